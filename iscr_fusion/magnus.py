@@ -1,0 +1,259 @@
+"""Backbone frames by the Magnus expansion, with the analytic pose Jacobian.
+
+The backbone obeys ``T'(s) = T(s) hat(xi(s))`` with the body twist ``xi(s) = [u(s); e3]``
+(conventions section 1).  On each step ``[s_k, s_k + h]`` the Magnus expansion gives
+``T(s_k + h) = T(s_k) exp(Omega_k)``, a product of exponentials.
+
+For ``Y' = A Y`` the Gauss–Legendre Magnus integrators are (Blanes, Casas & Ros)
+
+* order 4, ``A_1, A_2`` at ``h (1/2 -+ sqrt(3)/6)``:
+  ``Omega = h/2 (A_1 + A_2) + sqrt(3)/12 h^2 [A_2, A_1]``
+* order 6, ``A_1, A_2, A_3`` at ``h (1/2 - sqrt(15)/10, 1/2, 1/2 + sqrt(15)/10)``:
+  ``a1 = h A_2``, ``a2 = sqrt(15) h / 3 (A_3 - A_1)``, ``a3 = 10 h / 3 (A_3 - 2 A_2 + A_1)``,
+  ``C1 = [a1, a2]``, ``C2 = -1/60 [a1, 2 a3 + C1]``,
+  ``Omega = a1 + a3 / 12 + 1/240 [-20 a1 - a3 + C1, a2 + C2]``.
+
+Our equation multiplies on the right; transposing it shows that the same formulas hold with
+every bracket reversed, ``[X, Y] -> [Y, X]``.  In twist coordinates ``[X, Y] = ad_X Y``.
+
+Pose Jacobian
+-------------
+With ``T_{k+1} = T_k exp(Omega_k)`` and ``exp(Omega + d) = exp(Omega) exp(J_r(Omega) d)``, the
+spatial (segment-frame) twist Jacobian accumulates as
+``S_{k+1} = S_k + Ad(T_{k+1}) J_r(Omega_k) dOmega_k/dc = S_k + Ad(T_k) J_l(Omega_k) dOmega_k/dc`` and the body twist Jacobian of
+``T(s_j)`` is ``Ad(T_j^-1) S_j``: ``T(c + dc) = T(c) exp(hat(J_body dc))``.  ``dOmega/dc`` is
+exact: the brackets are bilinear, so their derivatives follow by the product rule.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .basis import curvature_basis
+
+Array = NDArray[np.float64]
+
+_GAUSS = {
+    4: np.array([0.5 - np.sqrt(3.0) / 6.0, 0.5 + np.sqrt(3.0) / 6.0]),
+    6: np.array([0.5 - np.sqrt(15.0) / 10.0, 0.5, 0.5 + np.sqrt(15.0) / 10.0]),
+}
+
+
+_HAT = np.zeros((3, 9))  # hat(w) == (w @ _HAT).reshape(3, 3)
+for _i, (_r, _c, _sgn) in enumerate([(0, 1, -1), (0, 2, 1), (1, 0, 1), (1, 2, -1), (2, 0, -1), (2, 1, 1)]):
+    _HAT[[2, 1, 2, 0, 1, 0][_i], 3 * _r + _c] = _sgn
+_LEVI = np.zeros((3, 3, 3))
+_LEVI[0, 1, 2] = _LEVI[1, 2, 0] = _LEVI[2, 0, 1] = 1.0
+_LEVI[0, 2, 1] = _LEVI[2, 1, 0] = _LEVI[1, 0, 2] = -1.0
+
+
+def fast_hat(w: Array) -> Array:
+    """``hat(w)`` for a batch (..., 3) by one matrix product (faster than element writes)."""
+    return (w @ _HAT).reshape(w.shape[:-1] + (3, 3))
+
+
+def _cross(a: Array, b: Array) -> Array:
+    return np.einsum("ijk,...j,...k->...i", _LEVI, a, b)
+
+
+def reversed_bracket(x: Array, y: Array) -> Array:
+    """``[Y, X] = ad_Y X`` in twist coordinates ``[omega; v]`` (broadcasting over leading axes)."""
+    wx, vx = x[..., :3], x[..., 3:]
+    wy, vy = y[..., :3], y[..., 3:]
+    return np.concatenate([_cross(wy, wx), _cross(wy, vx) - _cross(wx, vy)], axis=-1)
+
+
+def _br(x: tuple[Array, Array | None], y: tuple[Array, Array | None]) -> tuple[Array, Array | None]:
+    """Reversed bracket of (value, derivative) pairs; derivatives are (K, n_c, 6)."""
+    val = reversed_bracket(x[0], y[0])
+    if x[1] is None or y[1] is None:
+        return val, None
+    der = reversed_bracket(x[1], y[0][:, None, :]) + reversed_bracket(x[0][:, None, :], y[1])
+    return val, der
+
+
+def _lin(*terms: tuple[float | Array, tuple[Array, Array | None]]) -> tuple[Array, Array | None]:
+    """Linear combination ``sum a_i X_i`` of (value, derivative) pairs (``a_i`` scalar or (K,))."""
+    val = 0.0
+    der = 0.0
+    has_der = all(t[1][1] is not None for t in terms)
+    for a, (v, d) in terms:
+        a = np.asarray(a, dtype=float)
+        val = val + (a[..., None] if a.ndim else a) * v
+        if has_der:
+            der = der + (a[..., None, None] if a.ndim else a) * d
+    return val, (der if has_der else None)
+
+
+@dataclass(frozen=True)
+class MagnusGrid:
+    """A fixed uniform step grid on ``[0, L]`` plus one partial step per off-grid query point.
+
+    The first ``n_uniform`` steps cover ``[0, L]`` uniformly; the frames at their edges do not
+    depend on which points are queried.  A query point ``s_j`` inside a uniform step starting at
+    edge ``k`` is reached by one extra Magnus step ``[s_k, s_j]`` (``query_branch[j] >= 0``
+    indexes it); on an edge, ``query_branch[j] = -1``.
+    """
+
+    steps: Array  # (K + M,) step lengths: K uniform steps then M partial steps
+    nodes_basis: Array  # (K + M, n_gauss, 3, n_c)
+    n_uniform: int
+    query_edge: Array  # (n_s,) start edge of each query
+    query_branch: Array  # (n_s,) index into steps of the partial step, or -1
+    order: int
+
+
+def make_grid(length: float, modes: tuple[int, int, int], s: Array, steps: int, order: int) -> MagnusGrid:
+    """Build the step grid for query points ``s`` [m]: ``steps`` uniform steps of Magnus ``order``."""
+    if order not in _GAUSS:
+        raise ValueError(f"Magnus order must be 4 or 6, not {order}")
+    s = np.clip(np.atleast_1d(np.asarray(s, dtype=float)), 0.0, length)
+    h0 = length / steps
+    pos = s / h0
+    edge = np.clip(np.floor(pos + 1e-9).astype(int), 0, steps)
+    on_edge = np.abs(pos - np.round(pos)) < 1e-9
+    edge = np.where(on_edge, np.round(pos).astype(int), edge)
+    starts = list(np.arange(steps) * h0)
+    lengths = [h0] * steps
+    branch = np.full(s.size, -1)
+    for j in np.flatnonzero(~on_edge):
+        branch[j] = len(lengths)
+        starts.append(edge[j] * h0)
+        lengths.append(s[j] - edge[j] * h0)
+    starts_a, h = np.asarray(starts), np.asarray(lengths)
+    tau = _GAUSS[order]
+    nodes = starts_a[:, None] + h[:, None] * tau[None, :]
+    B = curvature_basis(nodes.ravel(), length, modes).reshape(len(h), len(tau), 3, -1)
+    return MagnusGrid(h, B, steps, edge, branch, order)
+
+
+def magnus_steps(grid: MagnusGrid, c: Array, jacobian: bool) -> tuple[Array, Array | None]:
+    """``Omega_k`` (K, 6) and, if asked, ``dOmega_k/dc`` (K, 6, n_c) for coefficients ``c``."""
+    B = grid.nodes_basis
+    K, n_g = B.shape[:2]
+    h = grid.steps
+    u = (B.reshape(-1, B.shape[-1]) @ c).reshape(K, n_g, 3)
+    if grid.order == 4:
+        # Omega = h/2 (A1 + A2) + k [A1, A2] with k = sqrt(3)/12 h^2 and A = [u; e3]:
+        # omega = h/2 (u1 + u2) + k u1 x u2,  v = h e3 + k (u1 - u2) x e3
+        u1, u2 = u[:, 0], u[:, 1]
+        k = (np.sqrt(3.0) / 12.0) * h * h
+        d = u1 - u2
+        omega = np.empty((K, 6))
+        omega[:, :3] = (0.5 * h)[:, None] * (u1 + u2) + k[:, None] * _cross(u1, u2)
+        omega[:, 3] = k * d[:, 1]
+        omega[:, 4] = -k * d[:, 0]
+        omega[:, 5] = h
+        if not jacobian:
+            return omega, None
+        B1, B2 = B[:, 0], B[:, 1]
+        dB = B1 - B2
+        dO = np.zeros((K, 6, B.shape[-1]))
+        dO[:, :3] = (0.5 * h)[:, None, None] * (B1 + B2) + k[:, None, None] * (
+            fast_hat(u1) @ B2 - fast_hat(u2) @ B1)
+        dO[:, 3] = k[:, None] * dB[:, 1]
+        dO[:, 4] = -k[:, None] * dB[:, 0]
+        return omega, dO
+    A = np.concatenate([u, np.broadcast_to([0.0, 0.0, 1.0], u.shape)], axis=-1)  # (K, n_g, 6)
+    dA = None
+    if jacobian:
+        dA = np.zeros((K, n_g, B.shape[-1], 6))
+        dA[..., :3] = np.swapaxes(B, -1, -2)
+    A1, A2, A3 = [(A[:, i], dA[:, i] if dA is not None else None) for i in range(n_g)]
+    al1 = _lin((h, A2))
+    al2 = _lin((np.sqrt(15.0) * h / 3.0, A3), (-np.sqrt(15.0) * h / 3.0, A1))
+    al3 = _lin((10.0 * h / 3.0, A3), (-20.0 * h / 3.0, A2), (10.0 * h / 3.0, A1))
+    C1 = _br(al1, al2)
+    C2 = _lin((-1.0 / 60.0, _br(al1, _lin((2.0, al3), (1.0, C1)))))
+    omega, d_omega = _lin((1.0, al1), (1.0 / 12.0, al3),
+                          (1.0 / 240.0, _br(_lin((-20.0, al1), (-1.0, al3), (1.0, C1)), _lin((1.0, al2), (1.0, C2)))))
+    return omega, (np.swapaxes(d_omega, -1, -2) if d_omega is not None else None)
+
+
+def _exp_parts(omega: Array, with_q: bool = False) -> tuple[Array, Array, Array, Array | None]:
+    """For twists (K, 6): ``R = exp(W)``, ``p = J_l(w) v``, ``V = J_l(w)`` and, if asked, Barfoot's ``Q``.
+
+    ``Q(omega, v)`` is the lower-left block of the SE(3) left Jacobian (see
+    :func:`iscr_fusion.lie.se3_left_jacobian`); all coefficients share one set of Taylor branches.
+    """
+    w, v = omega[:, :3], omega[:, 3:]
+    theta = np.sqrt(np.einsum("ki,ki->k", w, w))
+    small = theta < 1e-2
+    ts = np.where(small, 1.0, theta)
+    t2 = theta * theta
+    t4 = t2 * t2
+    st, ct = np.sin(ts), np.cos(ts)
+    a = np.where(small, 1.0 - t2 / 6.0 + t4 / 120.0, st / ts)
+    b = np.where(small, 0.5 - t2 / 24.0 + t4 / 720.0, (1.0 - ct) / (ts * ts))
+    c = np.where(small, 1.0 / 6.0 - t2 / 120.0 + t4 / 5040.0, (ts - st) / ts**3)
+    W = fast_hat(w)
+    W2 = W @ W
+    I = np.eye(3)
+    R = I + a[:, None, None] * W + b[:, None, None] * W2
+    V = I + b[:, None, None] * W + c[:, None, None] * W2
+    p = (V @ v[:, :, None])[:, :, 0]
+    if not with_q:
+        return R, p, V, None
+    c2 = np.where(small, 1.0 / 24.0 - t2 / 720.0 + t4 / 40320.0, (ts**2 + 2.0 * ct - 2.0) / (2.0 * ts**4))
+    c3 = np.where(small, 1.0 / 120.0 - t2 / 2520.0 + t4 / 120960.0,
+                  (2.0 * ts - 3.0 * st + ts * ct) / (2.0 * ts**5))
+    X = fast_hat(v)
+    WX = W @ X
+    XW = X @ W
+    WXW = WX @ W
+    Q = (0.5 * X + c[:, None, None] * (WX + XW + WXW)
+         + c2[:, None, None] * (W @ WX + XW @ W - 3.0 * WXW)
+         + c3[:, None, None] * (WXW @ W + W @ WXW))
+    return R, p, V, Q
+
+
+def frames_on_grid(grid: MagnusGrid, c: Array, jacobian: bool = False) -> tuple[Array, Array | None]:
+    """Frames ``T(s_j)`` (n_s, 4, 4) at the query points and, optionally, body Jacobians (n_s, 6, n_c)."""
+    omega, d_omega = magnus_steps(grid, np.asarray(c, dtype=float), jacobian)
+    R, p, V, Q = _exp_parts(omega, with_q=jacobian)
+    K = grid.n_uniform
+    T = np.zeros((K + 1, 4, 4))
+    T[0] = np.eye(4)
+    T[1:, :3, :3] = R[:K]
+    T[1:, :3, 3] = p[:K]
+    T[1:, 3, 3] = 1.0
+    d = 1
+    while d <= K:  # inclusive prefix products T_k = E_0 ... E_{k-1} (Hillis-Steele scan)
+        T[d + 1:] = T[1:K + 1 - d] @ T[d + 1:]
+        d *= 2
+    edge, branch = grid.query_edge, grid.query_branch
+    off = branch >= 0
+    frames = T[edge].copy()
+    if off.any():
+        E = np.zeros((int(off.sum()), 4, 4))
+        E[:, :3, :3] = R[branch[off]]
+        E[:, :3, 3] = p[branch[off]]
+        E[:, 3, 3] = 1.0
+        frames[off] = frames[off] @ E
+    if not jacobian:
+        return frames, None
+    # spatial contribution of step k: Ad(T_k) J_l(Omega_k) dOmega_k, with J_l = [[V, 0], [Q, V]]
+    assert d_omega is not None and Q is not None
+    dw, dv = d_omega[:, :3], d_omega[:, 3:]
+    top = V @ dw
+    bottom = Q @ dw + V @ dv
+    start = np.concatenate([np.arange(K), edge[off]])  # start edge of every step
+    sel = np.concatenate([np.arange(K), branch[off]])
+    Rs, ps = T[start, :3, :3], T[start, :3, 3]
+    s_top = Rs @ top[sel]
+    s_bot = fast_hat(ps) @ s_top + Rs @ bottom[sel]
+    S = np.zeros((K + 1, 6, d_omega.shape[-1]))
+    np.cumsum(s_top[:K], axis=0, out=S[1:, :3])
+    np.cumsum(s_bot[:K], axis=0, out=S[1:, 3:])
+    Sq = S[edge].copy()
+    Sq[off, :3] += s_top[K:]
+    Sq[off, 3:] += s_bot[K:]
+    # body Jacobian: Ad(T_j^-1) S_j = [[R^T, 0], [-R^T hat(p), R^T]] S_j
+    Rt = np.swapaxes(frames[:, :3, :3], -1, -2)
+    J = np.empty_like(Sq)
+    J[:, :3] = Rt @ Sq[:, :3]
+    J[:, 3:] = Rt @ (Sq[:, 3:] - fast_hat(frames[:, :3, 3]) @ Sq[:, :3])
+    return frames, J
