@@ -42,6 +42,57 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     return 0
 
 
+def _positive(kind: type = float) -> Callable[[str], float]:
+    def parse(text: str) -> float:
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if v <= 0:
+            raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+        return v
+    return parse
+
+
+def _probability(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0 <= v < 1:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1), got {text}")
+    return v
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from .bag import BagError
+    from .progress import Progress
+    from .robot import Robot
+    from .scenario import Scenario
+    from .simulate import simulate, write_simulation
+    robot = Robot.from_yaml(args.robot)
+    scenario = Scenario.from_yaml(args.scenario) if args.scenario else None
+    if args.out.exists() and not args.force:
+        raise BagError(f"{args.out}: exists already (use --force to replace it)")
+    duration = args.duration or (scenario.duration if scenario and scenario.duration else 10.0)
+    with Progress("simulate", quiet=args.quiet, unit="sample") as bar:
+        sim = simulate(robot, duration=duration, rate=args.rate, seed=args.seed, truth=args.truth,
+                       scenario=scenario, joint_rate=args.joint_rate, outlier_rate=args.outlier_rate,
+                       dropout_rate=args.dropout_rate, tendon_bias=args.tendon_bias,
+                       frames_per_segment=args.frames_per_segment, truth_motion=args.truth_motion,
+                       progress=bar.callback)
+    for w in sim.warnings:
+        sys.stderr.write(f"iscr-fusion simulate: warning: {w}\n")
+    write_simulation(sim, args.out, storage=args.storage, force=args.force)
+    if not args.quiet:
+        print(f"wrote {args.out} ({args.storage}): {len(sim.strings)} strings messages, {len(sim.joints)} joints "
+              f"messages, {duration:g} s, truth {args.truth}"
+              + (f", scenario {scenario.name}" if scenario else "")
+              + (f", {sim.counts['outliers']} outliers" if args.outlier_rate else "")
+              + (f", {sim.counts['dropouts']} dropouts" if args.dropout_rate else ""))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand."""
     parser = _Parser(prog="iscr-fusion",
@@ -66,6 +117,33 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bend-deg", type=float, default=60.0, help="typical bend of the sampled shapes [deg]")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=_cmd_analyze)
+
+    p = sub.add_parser("simulate", help="simulate a recording (modal or Cosserat-rod truth) as a bag",
+                       description="Simulate string, tendon and encoder readings with their truth (tip and "
+                                   "backbone topics) and write them as a bag (conventions section 3). Modal "
+                                   "truth follows the modal model; Cosserat truth is a quasi-static rod with "
+                                   "shear and extension under the scenario's tendon tensions and tip loads.")
+    _robot_arg(p)
+    p.add_argument("--out", required=True, type=Path, metavar="BAG", help="output bag (folder for ROS 2, file for ROS 1)")
+    p.add_argument("--duration", type=_positive(), default=None, metavar="S",
+                   help="seconds (default: the scenario's duration, else 10)")
+    p.add_argument("--rate", type=_positive(), default=50.0, metavar="HZ", help="strings topic rate (default 50)")
+    p.add_argument("--joint-rate", type=_positive(), default=None, metavar="HZ",
+                   help="joints topic rate (default: --rate)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--truth", choices=["modal", "cosserat"], default="modal")
+    p.add_argument("--truth-motion", choices=["smooth", "random_walk"], default="smooth",
+                   help="modal truth: smooth sinusoids (default) or the estimators' random-walk model")
+    p.add_argument("--scenario", type=Path, default=None, metavar="FILE",
+                   help="loads and motions (datasets/scenarios/*.yaml); cosserat default: unloaded_motion")
+    p.add_argument("--outlier-rate", type=_probability, default=0.0, metavar="P", help="per-reading outlier probability")
+    p.add_argument("--dropout-rate", type=_probability, default=0.0, metavar="P", help="per-reading dropout probability")
+    p.add_argument("--tendon-bias", action="store_true", help="add a random-walk bias to tendons with bias_sigma")
+    p.add_argument("--frames-per-segment", type=int, default=51, help="truth backbone frames per segment (default 51)")
+    p.add_argument("--storage", choices=["mcap", "sqlite3", "ros1"], default="mcap")
+    p.add_argument("--force", action="store_true", help="replace an existing output")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    p.set_defaults(func=_cmd_simulate)
 
     for register in _EXTRA_COMMANDS:
         register(sub)

@@ -1,0 +1,287 @@
+"""Quasi-static Cosserat-rod ground truth for the simulator (not the modal model).
+
+Each segment is a Cosserat rod with shear and extension (Antman; Rucker & Webster 2011):
+``p' = R v``, ``R' = R hat(u)``, with the linear constitutive law
+``m_b = K_bt u`` (``K_bt = diag(EI, EI, GJ)``) and ``n_b = K_se (v - e3)``
+(``K_se = diag(GA, GA, EA)``), stress-free straight.
+
+Loads are an external tip force ``F`` and moment ``M`` (base frame) and the tensions ``tau_i``
+of the actuation tendons, each routed on the segment's own path ``r_i(s)`` and terminating at
+its ``end``.  Tendons of more distal segments run through a proximal segment in a central
+sheath (at the backbone: they compress it, with no moment).  Cutting the robot at ``s`` and
+balancing the free body from ``s`` to the tip (which includes the tendon pieces) gives, with
+``t_i`` the unit tangent of tendon ``i`` and ``P`` the tip position::
+
+    n(s) = F - sum_i tau_i t_i(s)
+    m(s) = M + (P - p(s)) x F - sum_i (R r_i) x tau_i t_i(s)
+
+with ``t_i = R (v + u x r_i + r_i') / |v + u x r_i + r_i'|`` (an implicit equation in ``u, v``
+solved by fixed-point iteration; the contraction factor is about ``tau r^2 / EI``).  The unknown
+tip position ``P`` makes this a boundary-value problem, solved by Newton shooting on ``P``
+(finite-difference Jacobian, scipy-free inner RK4 in ``s``), vectorised over all time samples.
+
+Revolute joints are rigid: they transmit every load.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.interpolate import CubicSpline
+
+from .robot import Revolute, Robot
+from .segment import Segment
+
+Array = NDArray[np.float64]
+
+DEFAULT_EA = 1.0e4  # N, axial stiffness when the description gives none (nearly inextensible)
+DEFAULT_GA = 5.0e3  # N, shear stiffness
+
+
+def stiffness(seg: Segment) -> tuple[Array, Array]:
+    """``(K_bt, K_se)`` diagonals of a segment: ``[EI, EI, GJ]`` [N m^2] and ``[GA, GA, EA]`` [N]."""
+    st = seg.stiffness
+    EI = st.get("EI", 0.02)
+    GJ = st.get("GJ", 0.75 * EI)
+    EA = st.get("EA", DEFAULT_EA)
+    GA = st.get("GA", st.get("EA", DEFAULT_GA) / 2.0 if "EA" in st else DEFAULT_GA)
+    return np.array([EI, EI, GJ]), np.array([GA, GA, EA])
+
+
+@dataclass
+class RodSolution:
+    """Truth at ``N`` samples: per segment, nodes ``s`` (K,), frames (N, K, 4, 4), strains ``u, v`` (N, K, 3)."""
+
+    s: list[Array]
+    frames: list[Array]
+    u: list[Array]
+    v: list[Array]
+    tip: Array  # (N, 4, 4)
+    converged: Array  # (N,) bool
+
+
+def _cross(a: Array, b: Array) -> Array:
+    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+                     a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+
+
+class _SegmentRod:
+    """Precomputed tendon offsets of one segment at the RK4 stage points."""
+
+    def __init__(self, seg: Segment, steps: int, own_tendons: list[str], distal: list[str]) -> None:
+        self.seg = seg
+        self.steps = steps
+        self.h = seg.length / steps
+        self.s_nodes = np.linspace(0.0, seg.length, steps + 1)
+        self.Kbt, self.Kse = stiffness(seg)
+        self.paths = [p for p in seg.tendons.paths]
+        self.own = own_tendons
+        self.distal = distal
+        # r, r' at nodes and midpoints (RK4 stages use s_k, s_k + h/2, s_k + h)
+        half = np.linspace(0.0, seg.length, 2 * steps + 1)
+        self.s_half = half
+        m = len(self.paths)
+        self.r = np.zeros((m, half.size, 3))
+        self.dr = np.zeros((m, half.size, 3))
+        self.active = np.zeros((m, half.size), dtype=bool)
+        for i, p in enumerate(self.paths):
+            self.r[i], self.dr[i] = p.routing.offsets(half)
+            self.active[i] = half <= p.end + 1e-12
+
+    def strains(self, R: Array, p: Array, k2: int, F: Array, M: Array, P: Array,
+                tau_own: Array, tau_distal: Array) -> tuple[Array, Array]:
+        """Body strains ``u, v`` (B, 3) at half-grid index ``k2`` for states ``R`` (B,3,3), ``p`` (B,3)."""
+        Rt = np.swapaxes(R, -1, -2)
+        Fb = np.einsum("bij,bj->bi", Rt, F)
+        Mb = np.einsum("bij,bj->bi", Rt, M + _cross(P - p, F))
+        r = self.r[:, k2]  # (m, 3)
+        dr = self.dr[:, k2]
+        act = self.active[:, k2]
+        tau = tau_own * act[None, :]  # (B, m)
+        tau_c = tau_distal.sum(axis=1) if tau_distal.size else np.zeros(len(R))
+        u = Mb / self.Kbt
+        v = np.array([0.0, 0.0, 1.0]) + Fb / self.Kse
+        for _ in range(3):
+            w = v[:, None, :] + _cross(u[:, None, :], r[None]) + dr[None]  # (B, m, 3)
+            t = w / np.linalg.norm(w, axis=-1, keepdims=True)
+            tc = v / np.linalg.norm(v, axis=-1, keepdims=True)
+            nb = Fb - np.einsum("bm,bmi->bi", tau, t) - tau_c[:, None] * tc
+            mb = Mb - np.einsum("bm,bmi->bi", tau, _cross(np.broadcast_to(r, t.shape), t))
+            u = mb / self.Kbt
+            v = np.array([0.0, 0.0, 1.0]) + nb / self.Kse
+        return u, v
+
+    def integrate(self, R0: Array, p0: Array, F: Array, M: Array, P: Array, tau_own: Array,
+                  tau_distal: Array, keep: bool) -> tuple[Array, Array, list[tuple[Array, Array, Array, Array]]]:
+        """RK4 from the segment base; returns the end ``(R, p)`` and, if ``keep``, node data."""
+        R, p = R0.copy(), p0.copy()
+        nodes = []
+
+        def deriv(Rs: Array, ps: Array, k2: int) -> tuple[Array, Array, Array, Array]:
+            u, v = self.strains(Rs, ps, k2, F, M, P, tau_own, tau_distal)
+            dR = Rs @ _hat(u)
+            dp = np.einsum("bij,bj->bi", Rs, v)
+            return dR, dp, u, v
+
+        h = self.h
+        for k in range(self.steps):
+            k2 = 2 * k
+            dR1, dp1, u1, v1 = deriv(R, p, k2)
+            if keep:
+                nodes.append((R.copy(), p.copy(), u1, v1))
+            dR2, dp2, _, _ = deriv(R + 0.5 * h * dR1, p + 0.5 * h * dp1, k2 + 1)
+            dR3, dp3, _, _ = deriv(R + 0.5 * h * dR2, p + 0.5 * h * dp2, k2 + 1)
+            dR4, dp4, _, _ = deriv(R + h * dR3, p + h * dp3, k2 + 2)
+            R = R + h / 6.0 * (dR1 + 2 * dR2 + 2 * dR3 + dR4)
+            p = p + h / 6.0 * (dp1 + 2 * dp2 + 2 * dp3 + dp4)
+        # re-orthonormalise (RK4 drift is ~1e-12; keep frames exactly rotations)
+        U, _, Vt = np.linalg.svd(R)
+        R = U @ Vt
+        if keep:
+            _, _, u, v = deriv(R, p, 2 * self.steps)
+            nodes.append((R.copy(), p.copy(), u, v))
+        return R, p, nodes
+
+
+def _hat(w: Array) -> Array:
+    out = np.zeros(w.shape[:-1] + (3, 3))
+    out[..., 0, 1], out[..., 0, 2] = -w[..., 2], w[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = w[..., 2], -w[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -w[..., 1], w[..., 0]
+    return out
+
+
+class CosseratRobot:
+    """Quasi-static Cosserat model of a whole robot (see the module docstring).
+
+    Parameters
+    ----------
+    robot : the description (geometry, tendon routing, ``stiffness``).
+    steps : RK4 steps per segment (a multiple of 50 keeps 51 evenly spaced truth frames on nodes).
+    coarse_steps : RK4 steps of the coarse rod whose Newton solve (with a finite-difference
+        Jacobian) seeds the fine one; the fine iterations reuse the coarse Jacobian.
+    """
+
+    def __init__(self, robot: Robot, steps: int = 100, coarse_steps: int = 10) -> None:
+        self.robot = robot
+        self.steps = steps
+        self.tendon_names = [p.name for s in robot.segments for p in s.tendons.paths]
+        self._index = {n: i for i, n in enumerate(self.tendon_names)}
+        self.rods = self._rods(steps)
+        self.coarse = self._rods(coarse_steps)
+
+    def _rods(self, steps: int) -> list[_SegmentRod]:
+        segs = self.robot.segments
+        return [_SegmentRod(seg, steps, [p.name for p in seg.tendons.paths],
+                            [p.name for s in segs[i + 1:] for p in s.tendons.paths]) for i, seg in enumerate(segs)]
+
+    def _shoot(self, rods: list[_SegmentRod], joints: Array, tau: Array, F: Array, M: Array, P: Array,
+               keep: bool) -> tuple[Array, list]:
+        """Integrate base to tip for tip-position guesses ``P``; end frames (B, 4, 4) and node data."""
+        B = len(P)
+        W = np.broadcast_to(np.eye(4), (B, 4, 4)).copy()
+        out = []
+        ji = si = 0
+        for e in self.robot.elements:
+            if isinstance(e, Revolute):
+                th = joints[:, ji]
+                ji += 1
+                L = np.broadcast_to(np.eye(4), (B, 4, 4)).copy()
+                L[:, :3, :3] += np.sin(th)[:, None, None] * e._K + (1 - np.cos(th))[:, None, None] * e._K2
+                W = W @ e.origin @ L
+                continue
+            rod = rods[si]
+            si += 1
+            W = W @ e.origin
+            own = tau[:, [self._index[n] for n in rod.own]] if rod.own else np.zeros((B, 0))
+            dist = tau[:, [self._index[n] for n in rod.distal]] if rod.distal else np.zeros((B, 0))
+            R, p, nodes = rod.integrate(W[:, :3, :3], W[:, :3, 3], F, M, P, own, dist, keep)
+            W = np.broadcast_to(np.eye(4), (B, 4, 4)).copy()
+            W[:, :3, :3], W[:, :3, 3] = R, p
+            out.append(nodes)
+        return W, out
+
+    def _newton(self, rods: list[_SegmentRod], args: tuple[Array, ...], P: Array, J: Array | None,
+                tol: float, max_iterations: int) -> tuple[Array, Array, Array]:
+        """Newton on ``g(P) = p_end(P) - P``; with ``J`` given it is reused (a chord method)."""
+        B = len(P)
+        eps = 1e-7
+        for _ in range(max_iterations):
+            if J is None:
+                PP = np.concatenate([P] + [P + eps * np.eye(3)[k] for k in range(3)])
+                rep = [np.concatenate([x] * 4) for x in args]
+                W, _ = self._shoot(rods, *rep, PP, False)
+                g_all = W[:, :3, 3] - PP
+                g = g_all[:B]
+                Jk = np.stack([(g_all[(k + 1) * B:(k + 2) * B] - g) / eps for k in range(3)], axis=-1)
+            else:
+                W, _ = self._shoot(rods, *args, P, False)
+                g = W[:, :3, 3] - P
+                Jk = J
+            err = np.linalg.norm(g, axis=1)
+            if np.all(err < tol):
+                return P, Jk, err
+            step = np.linalg.solve(Jk, -g[..., None])[..., 0]
+            n = np.linalg.norm(step, axis=1, keepdims=True)
+            P = P + step * np.minimum(1.0, 0.05 / np.maximum(n, 1e-300))
+            if J is None:
+                last_J = Jk
+        W, _ = self._shoot(rods, *args, P, False)
+        return P, (J if J is not None else last_J), np.linalg.norm(W[:, :3, 3] - P, axis=1)
+
+    def solve(self, joints: Array, tensions: Array, force: Array, moment: Array,
+              tol: float = 1e-11, max_iterations: int = 40, batch: int = 512) -> RodSolution:
+        """Solve ``N`` static problems.
+
+        Parameters
+        ----------
+        joints : (N, n_joints) [rad].  tensions : (N, n_tendons) [N], description order, >= 0.
+        force, moment : (N, 3) external tip load in the base frame [N], [N m].
+        tol : tip-position residual [m] of the shooting.
+        """
+        N = len(force)
+        res_frames: list[list[Array]] = [[] for _ in self.rods]
+        res_u: list[list[Array]] = [[] for _ in self.rods]
+        res_v: list[list[Array]] = [[] for _ in self.rods]
+        tips, conv = [], []
+        for a in range(0, N, batch):
+            sl = slice(a, min(N, a + batch))
+            args = (joints[sl], tensions[sl], force[sl], moment[sl])
+            B = len(args[2])
+            P0 = self._shoot(self.coarse, args[0], np.zeros_like(args[1]), np.zeros((B, 3)), np.zeros((B, 3)),
+                             np.zeros((B, 3)), False)[0][:, :3, 3]
+            P, J, _ = self._newton(self.coarse, args, P0, None, tol, max_iterations)
+            P, _, err = self._newton(self.rods, args, P, J, tol, max_iterations)
+            W, nodes = self._shoot(self.rods, *args, P, True)
+            tips.append(W)
+            conv.append(err < max(10 * tol, 1e-10))
+            for i, nd in enumerate(nodes):
+                F4 = np.zeros((B, len(nd), 4, 4))
+                F4[..., 3, 3] = 1.0
+                for k, (R, p, u, v) in enumerate(nd):
+                    F4[:, k, :3, :3], F4[:, k, :3, 3] = R, p
+                res_frames[i].append(F4)
+                res_u[i].append(np.stack([x[2] for x in nd], axis=1))
+                res_v[i].append(np.stack([x[3] for x in nd], axis=1))
+        return RodSolution([r.s_nodes for r in self.rods], [np.concatenate(f) for f in res_frames],
+                           [np.concatenate(u) for u in res_u], [np.concatenate(v) for v in res_v],
+                           np.concatenate(tips), np.concatenate(conv))
+
+
+def path_lengths(seg: Segment, paths: str, s: Array, u: Array, v: Array) -> Array:
+    """Absolute lengths (N, m) of a segment's ``paths`` (``"strings"`` or ``"tendons"``) from strains.
+
+    ``l_i = int_0^{end_i} |v + u x r_i + r_i'| ds``: the length of ``p + R r_i`` (its derivative is
+    ``R (v + u x r_i + r_i')``), integrated by a cubic spline through the nodes ``s`` (error O(h^4)).
+    """
+    ps = seg.strings if paths == "strings" else seg.tendons
+    out = np.zeros((u.shape[0], len(ps)))
+    for i, p in enumerate(ps.paths):
+        r, dr = p.routing.offsets(s)
+        w = v + _cross(u, r[None]) + dr[None]
+        integrand = np.linalg.norm(w, axis=-1)  # (N, K)
+        out[:, i] = CubicSpline(s, integrand, axis=1).integrate(0.0, p.end)
+    return out
