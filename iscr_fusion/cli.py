@@ -93,6 +93,79 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _read_input(args: argparse.Namespace):
+    from .bag import BagError, read_for_robot
+    from .robot import Robot
+    robot = Robot.from_yaml(args.robot)
+    if args.out is not None and args.out.exists() and not args.force:
+        raise BagError(f"{args.out}: exists already (use --force to replace it)")
+    if args.out is not None and args.out.resolve() == Path(args.bag).resolve():
+        raise BagError(f"{args.out}: the output would replace the input")
+    rec = read_for_robot(args.bag, robot, args.start, args.end)
+    if not rec.strings:
+        raise BagError(f"{args.bag}: no {robot.topics['strings']} messages (in the time window)")
+    return robot, rec
+
+
+def _finish(args: argparse.Namespace, robot, rec, res, extra: list[str] | None = None) -> int:
+    from .bag import write_estimates
+    from .pipeline import summary_text, to_estimates
+    ests = to_estimates(robot, res, args.points_per_segment)
+    if args.out is not None:
+        write_estimates(args.out, ests, robot.base_frame, storage=args.storage, force=args.force)
+    if args.rrd is not None or getattr(args, "spawn", False) or getattr(args, "connect", None):
+        from .viz import log_run
+        log_run(robot, rec, res, ests, rrd=args.rrd, spawn=getattr(args, "spawn", False),
+                connect=getattr(args, "connect", None), sigma=args.sigma)
+    if not args.quiet:
+        print(summary_text(res, rec, extra))
+        if args.out is not None:
+            print(f"  wrote {args.out} ({args.storage}, {len(ests)} estimates)")
+        if args.rrd is not None:
+            print(f"  wrote {args.rrd}")
+    return 0
+
+
+def _cmd_track(args: argparse.Namespace) -> int:
+    from .progress import Progress
+    if args.udp:
+        from .live import run_live
+        return run_live(args)
+    if args.bag is None:
+        raise _usage("track needs a BAG or --udp HOST:PORT")
+    robot, rec = _read_input(args)
+    from .pipeline import run_tracker
+    with Progress("track", quiet=args.quiet, unit="msg") as bar:
+        res = run_tracker(robot, rec, motion=args.motion, gate=None if args.no_gating else args.gate,
+                          iterations=args.iterations, tendon_bias=args.tendon_bias, progress=bar.callback)
+    return _finish(args, robot, rec, res)
+
+
+def _usage(msg: str) -> Exception:
+    from .errors import IscrFusionError
+    return IscrFusionError(msg)
+
+
+def _estimator_args(p: argparse.ArgumentParser, bag_required: bool = True) -> None:
+    p.add_argument("bag", nargs=None if bag_required else "?", type=Path, metavar="BAG",
+                   help="input recording: ROS 1 .bag or ROS 2 folder (sqlite3 or mcap)")
+    _robot_arg(p)
+    p.add_argument("--out", type=Path, default=None, metavar="OUT_BAG", help="estimate bag (conventions section 4)")
+    p.add_argument("--storage", choices=["mcap", "sqlite3", "ros1"], default="mcap", help="output storage (default mcap)")
+    p.add_argument("--force", action="store_true", help="replace an existing output")
+    p.add_argument("--start", type=float, default=None, metavar="S", help="skip messages before S seconds into the bag")
+    p.add_argument("--end", type=float, default=None, metavar="S", help="stop at S seconds into the bag")
+    p.add_argument("--motion", choices=["random_walk", "constant_velocity"], default="random_walk",
+                   help="process model (default random_walk)")
+    p.add_argument("--tendon-bias", action="store_true", help="estimate a bias per tendon with bias_sigma")
+    p.add_argument("--points-per-segment", type=int, default=21, help="backbone frames per segment in the output")
+    p.add_argument("--rrd", type=Path, default=None, metavar="FILE.rrd", help="write a rerun recording")
+    p.add_argument("--spawn", action="store_true", help="also stream to a spawned rerun viewer")
+    p.add_argument("--connect", default=None, metavar="URL", help="also stream to a running rerun viewer (gRPC URL)")
+    p.add_argument("--sigma", type=float, default=2.0, help="n-sigma of the covariance ellipsoids in rerun (default 2)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand."""
     parser = _Parser(prog="iscr-fusion",
@@ -144,6 +217,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="replace an existing output")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("track", help="online EKF over a recording (or live UDP input); writes an estimate bag",
+                       description="Causal EKF tracking (filterpy) of the joint angles and modal coefficients, "
+                                   "with chi-square gating per sensor group. Replays BAG, or listens for the "
+                                   "robot's UDP sensor packets with --udp (format: datasets/README.md).")
+    _estimator_args(p, bag_required=False)
+    p.add_argument("--gate", type=_probability, default=0.9999, metavar="P",
+                   help="chi-square gate probability per sensor group (default 0.9999)")
+    p.add_argument("--no-gating", action="store_true", help="accept every reading")
+    p.add_argument("--iterations", type=int, default=1, help="IEKF iterations per update (default 1: EKF)")
+    p.add_argument("--udp", default=None, metavar="HOST:PORT", help="listen for live UDP sensor packets")
+    p.add_argument("--max-packets", type=int, default=None, help="with --udp: stop after this many packets")
+    p.add_argument("--idle-timeout", type=float, default=None, metavar="S",
+                   help="with --udp: stop when no packet arrived for S seconds")
+    p.set_defaults(func=_cmd_track)
 
     for register in _EXTRA_COMMANDS:
         register(sub)

@@ -257,3 +257,54 @@ def frames_on_grid(grid: MagnusGrid, c: Array, jacobian: bool = False) -> tuple[
     J[:, :3] = Rt @ Sq[:, :3]
     J[:, 3:] = Rt @ (Sq[:, 3:] - fast_hat(frames[:, :3, 3]) @ Sq[:, :3])
     return frames, J
+
+
+def stacked_tips(nodes_basis: Array, h: Array, C: Array) -> tuple[Array, Array]:
+    """Tip frames (S, 4, 4) and body Jacobians (S, 6, n) of ``S`` segments in one vectorised pass.
+
+    Order 4 only.  ``nodes_basis`` (S, K, 2, 3, n) is every segment's basis at its Gauss nodes
+    (zero-padded to a common ``n``), ``h`` (S, K) the step lengths, ``C`` (S, n) the coefficients.
+    Same maths as :func:`frames_on_grid` with the query at ``s = L``.
+    """
+    S, K = h.shape
+    u = np.einsum("skgin,sn->skgi", nodes_basis, C)  # (S, K, 2, 3)
+    u1, u2 = u[:, :, 0], u[:, :, 1]
+    k = (np.sqrt(3.0) / 12.0) * h * h
+    d = u1 - u2
+    omega = np.empty((S * K, 6))
+    om = omega.reshape(S, K, 6)
+    om[..., :3] = (0.5 * h)[..., None] * (u1 + u2) + k[..., None] * _cross(u1, u2)
+    om[..., 3] = k * d[..., 1]
+    om[..., 4] = -k * d[..., 0]
+    om[..., 5] = h
+    B1, B2 = nodes_basis[:, :, 0], nodes_basis[:, :, 1]  # (S, K, 3, n)
+    n = C.shape[1]
+    dO = np.zeros((S, K, 6, n))
+    dO[:, :, :3] = (0.5 * h)[..., None, None] * (B1 + B2) + k[..., None, None] * (
+        fast_hat(u1) @ B2 - fast_hat(u2) @ B1)
+    dB = B1 - B2
+    dO[:, :, 3] = k[..., None] * dB[:, :, 1]
+    dO[:, :, 4] = -k[..., None] * dB[:, :, 0]
+    R, p, V, Q = _exp_parts(omega, with_q=True)
+    T = np.zeros((S, K + 1, 4, 4))
+    T[:, 0] = np.eye(4)
+    T[:, 1:, :3, :3] = R.reshape(S, K, 3, 3)
+    T[:, 1:, :3, 3] = p.reshape(S, K, 3)
+    T[:, 1:, 3, 3] = 1.0
+    step = 1
+    while step <= K:
+        T[:, step + 1:] = T[:, 1:K + 1 - step] @ T[:, step + 1:]
+        step *= 2
+    dOf = dO.reshape(S * K, 6, n)
+    top = V @ dOf[:, :3]
+    bottom = Q @ dOf[:, :3] + V @ dOf[:, 3:]
+    Rs = T[:, :-1, :3, :3].reshape(S * K, 3, 3)
+    ps = T[:, :-1, :3, 3].reshape(S * K, 3)
+    s_top = (Rs @ top).reshape(S, K, 3, n).sum(axis=1)
+    s_bot = ((fast_hat(ps) @ (Rs @ top)) + Rs @ bottom).reshape(S, K, 3, n).sum(axis=1)
+    tip = T[:, -1]
+    Rt = np.swapaxes(tip[:, :3, :3], -1, -2)
+    J = np.empty((S, 6, n))
+    J[:, :3] = Rt @ s_top
+    J[:, 3:] = Rt @ (s_bot - fast_hat(tip[:, :3, 3]) @ s_top)
+    return tip, J

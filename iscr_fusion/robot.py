@@ -94,6 +94,22 @@ class Robot:
         self.state_names = names
         self.segments = [e for e in self.elements if isinstance(e, Segment)]
         self.joints = [e for e in self.elements if isinstance(e, Revolute)]
+        self._stack = self._tip_stack()
+
+    def _tip_stack(self) -> tuple[Array, Array, int] | None:
+        """Bases at the Gauss nodes of every segment, stacked for :func:`stacked_tips` (order 4,
+        equal step counts), or None when the segments differ."""
+        segs = self.segments
+        if not segs or any(s.magnus_order != 4 for s in segs) or len({s.magnus_steps for s in segs}) != 1:
+            return None
+        n = max(s.n_coeffs for s in segs)
+        grids = [s._grid([s.length], None, None) for s in segs]
+        K = segs[0].magnus_steps
+        B = np.zeros((len(segs), K, 2, 3, n))
+        for i, (s, g) in enumerate(zip(segs, grids)):
+            B[i, :, :, :, : s.n_coeffs] = g.nodes_basis[:K]
+        h = np.stack([g.steps[:K] for g in grids])
+        return B, h, n
 
     # ---------------------------------------------------------------- construction
     @classmethod
@@ -154,24 +170,40 @@ class Robot:
         return np.concatenate([np.atleast_1d(e.process_sigma) for e in self.elements])
 
     # ---------------------------------------------------------------- kinematics
+    def _segment_tips(self, x: Array, jacobian: bool) -> list[tuple[Array, Array | None]]:
+        """Every segment's tip frame (segment base frame) and body Jacobian (6, n_c)."""
+        if jacobian and self._stack is not None:
+            B, h, n = self._stack
+            C = np.zeros((len(self.segments), n))
+            for i, s in enumerate(self.segments):
+                C[i, : s.n_coeffs] = x[self.slices[s.name]]
+            from .magnus import stacked_tips
+            tips, J = stacked_tips(B, h, C)
+            return [(tips[i], J[i, :, : s.n_coeffs]) for i, s in enumerate(self.segments)]
+        out = []
+        for s in self.segments:
+            c = x[self.slices[s.name]]
+            if jacobian:
+                F, J = s.frames_and_jacobians(c, [s.length])
+                out.append((F[0], J[0]))
+            else:
+                out.append((s.frames(c, [s.length])[0], None))
+        return out
+
     def _chain(self, x: Array, jacobian: bool) -> tuple[list[Array], list[Array | None]]:
         """World frame at each element's end and each element's body Jacobian (6, n_i)."""
         x = np.asarray(x, dtype=float)
         W = np.eye(4)
         worlds, jacs = [], []
+        tips = iter(self._segment_tips(x, jacobian))
         for e in self.elements:
-            xi = x[self.slices[e.name]]
             if isinstance(e, Revolute):
-                W = W @ e.local(float(xi[0]))
+                W = W @ e.local(float(x[self.slices[e.name].start]))
                 jacs.append(e.body_jacobian if jacobian else None)
             else:
-                if jacobian:
-                    F, J = e.frames_and_jacobians(xi, [e.length])
-                    jacs.append(J[0])
-                else:
-                    F = e.frames(xi, [e.length])
-                    jacs.append(None)
-                W = W @ e.origin @ F[0]
+                F, J = next(tips)
+                jacs.append(J)
+                W = W @ e.origin @ F
             worlds.append(W)
         return worlds, jacs
 
@@ -180,16 +212,21 @@ class Robot:
         return self._chain(x, False)[0][-1]
 
     def tip_and_jacobian(self, x: Array) -> tuple[Array, Array]:
-        """Tip frame (4x4) and :meth:`tip_jacobian` (6, n) in one pass."""
+        """Tip frame (4x4) and :meth:`tip_jacobian` (6, n) in one pass.
+
+        An element ending at world frame ``(R, p)`` with body Jacobian ``[J_w; J_v]`` moves the
+        tip by ``dtheta = R J_w`` and ``dp = R J_v + (R J_w) x (p_tip - p)``.
+        """
         worlds, jacs = self._chain(x, True)
-        p = worlds[-1][:3, 3]
+        p_tip = worlds[-1][:3, 3]
         J = np.empty((6, self.state_size))
-        P = hat(p)
         for e, W, Jb in zip(self.elements, worlds, jacs):
-            zeta = se3_adjoint(W) @ Jb
+            R = W[:3, :3]
             sl = self.slices[e.name]
-            J[:3, sl] = zeta[3:] - P @ zeta[:3]
-            J[3:, sl] = zeta[:3]
+            Rw = R @ Jb[:3]
+            d = p_tip - W[:3, 3]
+            J[3:, sl] = Rw
+            J[:3, sl] = R @ Jb[3:] + np.array([[0.0, d[2], -d[1]], [-d[2], 0.0, d[0]], [d[1], -d[0], 0.0]]) @ Rw
         return worlds[-1], J
 
     def tip_jacobian(self, x: Array) -> Array:
