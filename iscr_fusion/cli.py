@@ -141,6 +141,26 @@ def _cmd_track(args: argparse.Namespace) -> int:
     return _finish(args, robot, rec, res)
 
 
+def _cmd_smooth(args: argparse.Namespace) -> int:
+    from .progress import Progress
+    from .smoother import Smoother
+    robot, rec = _read_input(args)
+    sm = Smoother(robot, motion=args.motion, tendon_bias=args.tendon_bias, robust=args.robust,
+                  max_iterations=args.max_iterations)
+    with Progress("smooth", quiet=args.quiet, unit="step") as bar:
+        res = sm.smooth_incremental(rec, args.window, bar.callback) if args.window else sm.smooth(rec, bar.callback)
+    return _finish(args, robot, rec, res)
+
+
+def _cmd_static(args: argparse.Namespace) -> int:
+    from .pipeline import run_static
+    from .progress import Progress
+    robot, rec = _read_input(args)
+    with Progress("static", quiet=args.quiet, unit="msg") as bar:
+        res = run_static(robot, rec, progress=bar.callback)
+    return _finish(args, robot, rec, res)
+
+
 def _usage(msg: str) -> Exception:
     from .errors import IscrFusionError
     return IscrFusionError(msg)
@@ -232,6 +252,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--idle-timeout", type=float, default=None, metavar="S",
                    help="with --udp: stop when no packet arrived for S seconds")
     p.set_defaults(func=_cmd_track)
+
+    p = sub.add_parser("smooth", help="offline factor-graph smoothing (gtsam) of a whole recording",
+                       description="Builds a factor graph (one state per strings message; string, tendon and "
+                                   "encoder factors; process factors), optimises it and writes means with "
+                                   "marginal covariances, propagated to the tip and backbone.")
+    _estimator_args(p)
+    p.add_argument("--robust", choices=["huber", "cauchy"], default=None,
+                   help="robust measurement noise; cauchy rejects glitches, huber only bounds their pull")
+    p.add_argument("--window", type=_positive(), default=None, metavar="S",
+                   help="fixed-lag smoothing with an S-second window (gtsam IncrementalFixedLagSmoother)")
+    p.add_argument("--max-iterations", type=int, default=30)
+    p.set_defaults(func=_cmd_smooth)
+
+    p = sub.add_parser("static", help="the per-sample static solve (the seed's baseline) over a recording",
+                       description="Solves l(c) = l* per strings message (Gauss-Newton with the prior, the most "
+                                   "recent encoder and tendon readings); no motion model.")
+    _estimator_args(p)
+    p.set_defaults(func=_cmd_static)
 
     for register in _EXTRA_COMMANDS:
         register(sub)

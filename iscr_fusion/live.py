@@ -33,7 +33,7 @@ import numpy as np
 
 from .bag import Measurement, Recording
 from .errors import IscrFusionError
-from .pipeline import RunResult
+from .pipeline import EstimateRecorder, RunResult
 from .robot import Robot
 from .tracker import Tracker
 
@@ -143,6 +143,7 @@ class LiveReceiver:
         """Receive until a stop condition; see the class docstring."""
         tr = self.tracker
         res = RunResult("ekf (live udp)", [], [], [], tr.layout.n_q, tr.layout.names)
+        recorder = EstimateRecorder(res, tr)
         t0 = time.perf_counter()
         last = time.monotonic()
         self.sock.settimeout(0.1)
@@ -164,24 +165,17 @@ class LiveReceiver:
                         self.counts["malformed"] += 1
                         continue
                     self.recording.measurements.append(m)
+                    recorder.before(m.t_ns)
                     est = tr.update(m.t_ns, strings=m.readings if m.kind == "strings" else None,
                                     joints=m.readings if m.kind == "joints" else None)
-                    if est.nis is not None:
-                        res.nis.append((est.nis, est.nis_dof))
-                    if m.kind == "strings" and not est.refused:
-                        res.t_ns.append(m.t_ns)
-                        res.means.append(est.mean)
-                        res.covs.append(est.cov)
-                        res.rejected.append(est.rejected)
-                        res.innovations.append(est.innovations)
-                        res.predicted.append(est.predicted)
-                        res.measured.append({k: v for k, v in m.readings.items() if np.isfinite(v)})
-                        if self.on_estimate is not None:
-                            self.on_estimate(est)
+                    recorder.after(m, est)
+                    if m.kind == "strings" and not est.refused and self.on_estimate is not None:
+                        self.on_estimate(est)
         except KeyboardInterrupt:
             sys.stderr.write("iscr-fusion track: interrupted; writing outputs\n")
         finally:
             self.sock.close()
+            recorder.flush()
         res.elapsed_s = time.perf_counter() - t0
         res.counts = dict(tr.counts) | {"packets": self.counts["packets"], "malformed": self.counts["malformed"]}
         return res

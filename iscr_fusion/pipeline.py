@@ -42,31 +42,68 @@ class RunResult:
     measured: list[dict[str, float]] = field(default_factory=list)
 
 
+class EstimateRecorder:
+    """Collects one estimate per strings message into a :class:`RunResult`.
+
+    The estimate recorded for a strings message at time ``t`` is the tracker's state after every
+    message stamped ``t`` (e.g. a joints message with the same stamp), so it is taken when the
+    next message with another stamp arrives, or at :meth:`flush`.  Bag replay and live UDP input
+    use this same rule.
+    """
+
+    def __init__(self, out: RunResult, tracker: Tracker) -> None:
+        self.out = out
+        self.tracker = tracker
+        self.pending: tuple[object, object] | None = None
+
+    def before(self, t_ns: int) -> None:
+        """Call before fusing a message stamped ``t_ns``."""
+        if self.pending is not None and t_ns != self.pending[0].t_ns:  # type: ignore[attr-defined]
+            self.flush()
+
+    def after(self, m: object, est: object) -> None:
+        """Call after fusing message ``m`` (its estimate ``est``)."""
+        if est.nis is not None:  # type: ignore[attr-defined]
+            self.out.nis.append((est.nis, est.nis_dof))  # type: ignore[attr-defined]
+        if m.kind == "strings" and not est.refused:  # type: ignore[attr-defined]
+            self.pending = (m, est)
+
+    def flush(self) -> None:
+        """Record the pending strings estimate, if any."""
+        if self.pending is None:
+            return
+        ms, es = self.pending
+        o = self.out
+        o.t_ns.append(ms.t_ns)  # type: ignore[attr-defined]
+        o.means.append(self.tracker.ekf.x.copy())
+        o.covs.append(self.tracker.ekf.P.copy())
+        o.rejected.append(es.rejected)  # type: ignore[attr-defined]
+        o.innovations.append(es.innovations)  # type: ignore[attr-defined]
+        o.predicted.append(es.predicted)  # type: ignore[attr-defined]
+        o.measured.append({k: v for k, v in ms.readings.items() if np.isfinite(v)})  # type: ignore[attr-defined]
+        self.pending = None
+
+
 def run_tracker(robot: Robot, rec: Recording, motion: str = "random_walk", gate: float | None = 0.9999,
                 iterations: int = 1, tendon_bias: bool = False,
                 progress: Callable[[int, int], None] | None = None) -> RunResult:
-    """Replay a recording through a :class:`Tracker`; one estimate per strings message."""
+    """Replay a recording through a :class:`Tracker`; one estimate per strings message
+    (see :class:`EstimateRecorder` for messages that share a stamp)."""
     tr = Tracker(robot, motion=motion, tendon_bias=tendon_bias, gate=gate, iterations=iterations)
     out = RunResult("ekf", [], [], [], tr.layout.n_q, tr.layout.names)
+    recorder = EstimateRecorder(out, tr)
     t0 = time.perf_counter()
     n = len(rec.measurements)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         for i, m in enumerate(rec.measurements):
+            recorder.before(m.t_ns)
             est = tr.update(m.t_ns, strings=m.readings if m.kind == "strings" else None,
                             joints=m.readings if m.kind == "joints" else None)
-            if est.nis is not None:
-                out.nis.append((est.nis, est.nis_dof))
-            if m.kind == "strings" and not est.refused:
-                out.t_ns.append(m.t_ns)
-                out.means.append(est.mean)
-                out.covs.append(est.cov)
-                out.rejected.append(est.rejected)
-                out.innovations.append(est.innovations)
-                out.predicted.append(est.predicted)
-                out.measured.append(dict(m.readings))
+            recorder.after(m, est)
             if progress and (i % 200 == 0 or i == n - 1):
                 progress(i + 1, n)
+    recorder.flush()
     out.elapsed_s = time.perf_counter() - t0
     out.counts = dict(tr.counts)
     return out
@@ -106,7 +143,7 @@ def summary_text(res: RunResult, rec: Recording, extra: list[str] | None = None)
              f"  state size {len(res.state_names)}"]
     for k, v in res.info.items():
         lines.append(f"  {k}: {v}")
-    if st.get("count"):
+    if st.get("count") and res.method.startswith("ekf"):
         ok = st["band_lo"] <= st["mean_per_dof"] <= st["band_hi"]
         lines.append(f"  NIS per dof {st['mean_per_dof']:.3f} (95% band {st['band_lo']:.3f}..{st['band_hi']:.3f}"
                      f"{', inside' if ok else ', OUTSIDE'}); {100 * st['fraction_above_97.5']:.1f}% of "
@@ -117,3 +154,38 @@ def summary_text(res: RunResult, rec: Recording, extra: list[str] | None = None)
         lines.append("  ignored unknown names: " + ", ".join(f"{k} ({v})" for k, v in sorted(rec.unknown_names.items())))
     lines += extra or []
     return "\n".join(lines)
+
+
+def run_static(robot: Robot, rec: Recording, prior: bool = True,
+               progress: Callable[[int, int], None] | None = None) -> RunResult:
+    """The seed's baseline: a per-sample Gauss–Newton solve of ``l(c) = l*`` (:func:`solve_shape`).
+
+    Each strings message is solved with the most recent joints message (encoders and tendons) and
+    the prior, warm-started from the previous solution; no motion model links the samples.
+    """
+    from .models import StateLayout
+    from .static import solve_shape
+    layout = StateLayout(robot)
+    out = RunResult("static", [], [], [], layout.n_q, layout.names)
+    t0 = time.perf_counter()
+    latest: dict[str, float] = {}
+    x = None
+    n = len(rec.measurements)
+    iters = 0
+    for i, m in enumerate(rec.measurements):
+        if m.kind == "joints":
+            latest = dict(m.readings)
+            continue
+        sol = solve_shape(robot, {**latest, **m.readings}, prior=prior, x0=x)
+        x = sol.mean
+        iters += sol.iterations
+        out.t_ns.append(m.t_ns)
+        out.means.append(sol.mean)
+        out.covs.append(sol.cov)
+        w = sol.whitened_residual
+        out.nis.append((float(w @ w), len(w)))
+        if progress and (i % 200 == 0 or i == n - 1):
+            progress(i + 1, n)
+    out.elapsed_s = time.perf_counter() - t0
+    out.info = {"Gauss-Newton iterations": f"{iters / max(len(out.t_ns), 1):.1f} per sample"}
+    return out
