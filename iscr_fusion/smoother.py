@@ -123,27 +123,38 @@ class Smoother:
 
     # ------------------------------------------------------------------ optimisation
     def optimize(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, keys: list[int],
-                 progress: Callable[[int, int], None] | None = None) -> tuple[gtsam.Values, int, float, bool]:
-        """Gauss–Newton with LM damping driven from Python; returns (values, iterations, cost, converged)."""
-        cost = graph.error(values)
+                 progress: Callable[[int, int], None] | None = None
+                 ) -> tuple[gtsam.Values, gtsam.GaussianFactorGraph, int, float, bool]:
+        """Gauss–Newton with LM damping driven from Python.
+
+        Every trial point is linearised once; without a robust loss that linearisation also gives
+        the cost (``1/2 |b|^2`` at ``delta = 0``), so no factor is evaluated twice per iteration.
+        Returns (values, linearisation at values, iterations, cost, converged).
+        """
+        exact = self.robust is not None  # robust losses: the linearised cost is IRLS-weighted
+        d = self.layout.size
+        zero = gtsam.VectorValues()
+        for key in keys:
+            zero.insert(key, np.zeros(d))
+        gfg = graph.linearize(values)
+        cost = graph.error(values) if exact else gfg.error(zero)
         lam = 0.0
         it = 0
         converged = False
-        d = self.layout.size
+        unit = gtsam.noiseModel.Unit.Create(d)
         for it in range(1, self.max_iterations + 1):
-            gfg = graph.linearize(values)
             accepted = False
             for _ in range(12):
                 lin = gfg
                 if lam > 0:
                     lin = gfg.clone()
                     s = np.sqrt(lam) * np.eye(d)
-                    unit = gtsam.noiseModel.Unit.Create(d)
                     for key in keys:
                         lin.add(key, s, np.zeros(d), unit)
                 delta = lin.optimize()
                 new = values.retract(delta)
-                new_cost = graph.error(new)
+                new_gfg = graph.linearize(new)
+                new_cost = graph.error(new) if exact else new_gfg.error(zero)
                 if new_cost <= cost:
                     accepted = True
                     break
@@ -155,16 +166,16 @@ class Smoother:
                 break
             step = float(np.max(np.abs(delta.vector()))) if delta.size() else 0.0
             decrease = cost - new_cost
-            values, cost = new, new_cost
+            values, gfg, cost = new, new_gfg, new_cost
             lam = lam / 10.0 if lam > 1e-3 else 0.0
             if decrease <= self.tol * max(cost, 1e-300) or step < 1e-12:
                 converged = True
                 break
-        return values, it, cost, converged
+        return values, gfg, it, cost, converged
 
-    def marginals(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, n: int) -> list[Array]:
-        """Marginal covariance of every state (symmetrised)."""
-        m = gtsam.Marginals(graph, values)
+    def marginals(self, lin: gtsam.GaussianFactorGraph, values: gtsam.Values, n: int) -> list[Array]:
+        """Marginal covariance of every state (symmetrised) from the linearisation at ``values``."""
+        m = gtsam.Marginals(lin, values)
         return [symmetrize(m.marginalCovariance(X(k))) for k in range(n)]
 
     def whitened_residuals(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
@@ -189,9 +200,9 @@ class Smoother:
         values = self.initial_values(rec, prob.times)
         cost0 = prob.graph.error(values)
         t_build = time.perf_counter() - t0
-        values, iters, cost, conv = self.optimize(prob.graph, values, keys, progress)
+        values, lin, iters, cost, conv = self.optimize(prob.graph, values, keys, progress)
         t_opt = time.perf_counter() - t0 - t_build
-        covs = self.marginals(prob.graph, values, n)
+        covs = self.marginals(lin, values, n)
         means = [values.atVector(X(k)) for k in range(n)]
         res = RunResult("smoother", prob.times, means, covs, self.layout.n_q, self.layout.names)
         res.nis = self.whitened_residuals(prob.graph, values, prob.measurement_factors)

@@ -113,6 +113,7 @@ class Tracker:
         self.t_ns: int | None = None
         self.counts = {"updates": 0, "refused": 0, "skipped": 0, "rejected": 0, "unknown": 0, "readings": 0}
         self._thresholds: dict[int, float] = {}
+        self._process: dict[int, tuple[Array, Array]] = {}
 
     def reset(self, mean: Array | None = None, cov: Array | None = None) -> None:
         """Restart from the prior (or from ``mean``, ``cov``)."""
@@ -136,7 +137,12 @@ class Tracker:
         if self.t_ns is not None:
             dt = (t_ns - self.t_ns) * 1e-9
             if dt > 0:
-                F, Q = self.layout.process(dt)
+                FQ = self._process.get(t_ns - self.t_ns)
+                if FQ is None:
+                    if len(self._process) > 256:
+                        self._process.clear()
+                    FQ = self._process[t_ns - self.t_ns] = self.layout.process(dt)
+                F, Q = FQ
                 self.ekf.F = F
                 self.ekf.Q = Q
                 self.ekf.predict()
@@ -168,27 +174,47 @@ class Tracker:
         self.counts["unknown"] += len(unknown)
         x_prior = self.ekf.x.copy()
         P = self.ekf.P
-        accepted_z, accepted_names, rejected = [], [], []
-        evs = []
-        for model, names, z in groups:
-            ev = model.evaluate(x_prior, names)
-            keep = np.ones(len(names), dtype=bool)
-            if self.gate is not None:
-                while keep.any():
-                    H = ev.H[keep]
-                    y = z[keep] - ev.h[keep]
-                    S = H @ P @ H.T + np.diag(ev.sigma[keep] ** 2)
-                    d2 = float(y @ np.linalg.solve(S, y))
-                    if d2 <= self._threshold(int(keep.sum())):
-                        break
-                    score = np.abs(y) / np.sqrt(np.diag(S))
-                    worst = np.flatnonzero(keep)[int(np.argmax(score))]
-                    keep[worst] = False
-                    rejected.append(names[worst])
-            if keep.any():
-                accepted_z.append(z[keep])
-                accepted_names += [n for n, k in zip(names, keep) if k]
-                evs.append((model, [n for n, k in zip(names, keep) if k], ev, keep))
+        evs = [model.evaluate(x_prior, names) for model, names, _ in groups]
+        keeps = [np.ones(len(names), dtype=bool) for _, names, _ in groups]
+        rejected: list[str] = []
+        if self.gate is not None and groups:
+            # all groups' innovation covariances at once: S_g = H_g P H_g^T + R_g
+            Hs = [ev.H for ev in evs]
+            ys = [z - ev.h for (_, _, z), ev in zip(groups, evs)]
+            while True:
+                active = [g for g, k in enumerate(keeps) if k.any()]
+                if not active:
+                    break
+                m = max(int(keeps[g].sum()) for g in active)
+                S = np.tile(np.eye(m), (len(active), 1, 1))
+                Y = np.zeros((len(active), m))
+                for a, g in enumerate(active):
+                    k = keeps[g]
+                    Hk = Hs[g][k]
+                    c = int(k.sum())
+                    S[a, :c, :c] = Hk @ P @ Hk.T + np.diag(evs[g].sigma[k] ** 2)
+                    Y[a, :c] = ys[g][k]
+                d2 = np.einsum("ai,ai->a", Y, np.linalg.solve(S, Y[..., None])[..., 0])
+                failed = False
+                for a, g in enumerate(active):
+                    k = keeps[g]
+                    if d2[a] > self._threshold(int(k.sum())):
+                        c = int(k.sum())
+                        score = np.abs(Y[a, :c]) / np.sqrt(np.diag(S[a])[:c])
+                        worst = np.flatnonzero(k)[int(np.argmax(score))]
+                        k[worst] = False
+                        rejected.append(groups[g][1][worst])
+                        failed = True
+                if not failed:
+                    break
+        accepted_z, accepted_names, kept = [], [], []
+        for (model, names, z), ev, k in zip(groups, evs, keeps):
+            if k.any():
+                accepted_z.append(z[k])
+                sub = [n for n, kk in zip(names, k) if kk]
+                accepted_names += sub
+                kept.append((model, sub, ev, k))
+        evs = kept
         self.counts["rejected"] += len(rejected)
         if not accepted_names:
             return self._estimate(t_ns, rejected=rejected, skipped=skipped)
@@ -214,8 +240,10 @@ class Tracker:
         self.ekf.update(z, HJacobian=lambda _x: H, Hx=lambda _x: lin, R=R)
         self.ekf.P = symmetrize(self.ekf.P)
         y0 = z - h0
-        S0 = H0 @ P @ H0.T + R
-        nis = float(y0 @ np.linalg.solve(S0, y0))
+        if self.iterations == 1:  # filterpy's S is the prior innovation covariance
+            nis = float(y0 @ self.ekf.SI @ y0)
+        else:
+            nis = float(y0 @ np.linalg.solve(H0 @ P @ H0.T + R, y0))
         self.counts["updates"] += 1
         self.counts["readings"] += len(accepted_names)
         return self._estimate(t_ns, nis=nis, nis_dof=len(accepted_names), rejected=rejected, skipped=skipped,
