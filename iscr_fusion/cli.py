@@ -161,6 +161,28 @@ def _cmd_static(args: argparse.Namespace) -> int:
     return _finish(args, robot, rec, res)
 
 
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from .evaluate import evaluate_bags, plot
+    from .robot import Robot
+    robot = Robot.from_yaml(args.robot) if args.robot else None
+    ev = evaluate_bags(args.est_bag, args.truth, robot)
+    name = args.name or Path(args.est_bag).name
+    if args.json:
+        print(ev.to_json())
+    else:
+        print(ev.table(name))
+    if args.plots is not None:
+        for p in plot(ev, args.plots, name):
+            if not args.json:
+                print(f"  wrote {p}")
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from .demo import run_demo
+    return run_demo(args)
+
+
 def _usage(msg: str) -> Exception:
     from .errors import IscrFusionError
     return IscrFusionError(msg)
@@ -270,6 +292,31 @@ def build_parser() -> argparse.ArgumentParser:
                                    "recent encoder and tendon readings); no motion model.")
     _estimator_args(p)
     p.set_defaults(func=_cmd_static)
+
+    p = sub.add_parser("evaluate", help="tip and backbone error, NEES and 2-sigma coverage of an estimate bag",
+                       description="Compares an estimate bag (conventions section 4) with the truth of a "
+                                   "simulated bag: tip position/orientation error (mean, RMS, max), backbone "
+                                   "error along arc length, tip NEES with its chi-square band, 2-sigma coverage.")
+    p.add_argument("est_bag", type=Path, metavar="EST_BAG")
+    p.add_argument("--truth", type=Path, default=None, metavar="TRUTH_BAG", help="simulated bag with /iscr/truth/*")
+    p.add_argument("--robot", type=Path, default=None, metavar="ROBOT.yaml",
+                   help="description, for backbone coverage (optional)")
+    p.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    p.add_argument("--plots", type=Path, default=None, metavar="DIR", help="write PNG plots into DIR")
+    p.add_argument("--name", default=None, help="label for the table and plot files")
+    p.set_defaults(func=_cmd_evaluate)
+
+    p = sub.add_parser("demo", help="simulate, track, smooth, static-solve and evaluate on the default robot",
+                       description="Simulates a Cosserat-truth recording with a tip load that comes and goes, "
+                                   "runs the EKF, the smoother and the per-sample static solve, evaluates all "
+                                   "three and writes bags, .rrd files, PNG plots and summary.md.")
+    p.add_argument("--out", type=Path, default=Path("demo_output"), help="output folder (default demo_output)")
+    p.add_argument("--robot", type=Path, default=DEFAULT_ROBOT, metavar="ROBOT.yaml")
+    p.add_argument("--duration", type=_positive(), default=20.0, metavar="S")
+    p.add_argument("--rate", type=_positive(), default=50.0, metavar="HZ")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_cmd_demo)
 
     for register in _EXTRA_COMMANDS:
         register(sub)

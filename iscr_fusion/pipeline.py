@@ -160,22 +160,27 @@ def run_static(robot: Robot, rec: Recording, prior: bool = True,
                progress: Callable[[int, int], None] | None = None) -> RunResult:
     """The seed's baseline: a per-sample Gauss–Newton solve of ``l(c) = l*`` (:func:`solve_shape`).
 
-    Each strings message is solved with the most recent joints message (encoders and tendons) and
-    the prior, warm-started from the previous solution; no motion model links the samples.
+    Each strings message is solved with the joints message nearest in time (encoders and tendons)
+    and the prior, warm-started from the previous solution; no motion model links the samples.
     """
     from .models import StateLayout
     from .static import solve_shape
     layout = StateLayout(robot)
     out = RunResult("static", [], [], [], layout.n_q, layout.names)
     t0 = time.perf_counter()
-    latest: dict[str, float] = {}
+    joints = [m for m in rec.measurements if m.kind == "joints"]
+    tj = np.array([m.t_ns for m in joints], dtype=np.int64)
     x = None
-    n = len(rec.measurements)
+    strings = rec.strings
+    n = len(strings)
     iters = 0
-    for i, m in enumerate(rec.measurements):
-        if m.kind == "joints":
-            latest = dict(m.readings)
-            continue
+    for i, m in enumerate(strings):
+        latest: dict[str, float] = {}
+        if len(tj):  # the joints message nearest in time
+            j = int(np.searchsorted(tj, m.t_ns))
+            if j == len(tj) or (j > 0 and m.t_ns - tj[j - 1] <= tj[j] - m.t_ns):
+                j -= 1
+            latest = joints[max(j, 0)].readings
         sol = solve_shape(robot, {**latest, **m.readings}, prior=prior, x0=x)
         x = sol.mean
         iters += sol.iterations
