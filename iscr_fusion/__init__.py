@@ -8,10 +8,12 @@ from .models import EncoderModel, SensorSuite, StateLayout, StringModel, TendonM
 from .robot import Revolute, Robot
 from .segment import Segment
 from .static import ShapeSolution, solve_shape, solve_shape_linear
+from .tracker import TrackEstimate, Tracker
 
 __all__ = [
     "BagError", "EncoderModel", "IscrFusionError", "Revolute", "Robot", "RobotDescriptionError",
-    "Segment", "SensorSuite", "ShapeSolution", "StateLayout", "StringModel", "TendonModel",
+    "Segment", "SensorSuite", "ShapeSolution", "StateLayout", "StringModel", "TendonModel", "TrackEstimate",
+    "Tracker",
     "solve_shape", "solve_shape_linear",
 ]
 __version__ = "0.1.0"

@@ -14,6 +14,7 @@ from __future__ import annotations
 import os
 import shutil
 import uuid
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
@@ -99,6 +100,19 @@ def _reader_errors() -> tuple[type[BaseException], ...]:
             OSError, AssertionError, IndexError, EOFError)
 
 
+@contextmanager
+def _reading(path: Path) -> Iterator[Any]:
+    """An open ``AnyReader``; every failure of a missing or damaged bag becomes one :class:`BagError`."""
+    try:
+        with _open_reader(path) as reader:
+            yield reader
+    except BagError:
+        raise
+    except _reader_errors() as exc:
+        text = str(exc).strip().splitlines()
+        raise BagError(f"{path}: cannot read bag ({type(exc).__name__}: {text[0] if text else 'damaged'})") from None
+
+
 def read_recording(path: str | Path, sensor_names: set[str], strings_topic: str = "/iscr/strings",
                    joints_topic: str = "/joint_states", start_ns: int | None = None,
                    end_ns: int | None = None, relative_window: bool = True) -> Recording:
@@ -118,50 +132,43 @@ def read_recording(path: str | Path, sensor_names: set[str], strings_topic: str 
     """
     path = Path(path)
     rec = Recording(path)
-    errors = _reader_errors()
     wanted = {strings_topic: "strings", joints_topic: "joints", TRUTH_TIP: "tip", TRUTH_BACKBONE: "backbone"}
-    try:
-        with _open_reader(path) as reader:
-            rec.topics = {c.topic: c.msgtype for c in reader.connections}
-            conns = [c for c in reader.connections if c.topic in wanted]
-            if not any(wanted[c.topic] in ("strings", "joints") for c in conns):
-                raise BagError(f"{path}: has neither {strings_topic} nor {joints_topic} "
-                               f"(topics: {', '.join(sorted(rec.topics)) or 'none'})")
-            t_first = reader.start_time
-            lo = hi = None
-            if start_ns is not None:
-                lo = t_first + start_ns if relative_window else start_ns
-            if end_ns is not None:
-                hi = t_first + end_ns if relative_window else end_ns
-            for conn, t_bag, raw in reader.messages(connections=conns):
-                kind = wanted[conn.topic]
-                msg = reader.deserialize(raw, conn.msgtype)
-                t = _stamp_ns(msg, t_bag)
-                if (lo is not None and t < lo) or (hi is not None and t > hi):
-                    continue
-                if kind in ("strings", "joints"):
-                    names = list(msg.name)
-                    pos = np.asarray(msg.position, dtype=float)
-                    if len(pos) != len(names):
-                        raise BagError(f"{path}: a {conn.topic} message has {len(names)} names but "
-                                       f"{len(pos)} positions")
-                    readings = {}
-                    for n, v in zip(names, pos.tolist()):
-                        if n in sensor_names:
-                            readings[n] = v
-                        else:
-                            rec.unknown_names[n] = rec.unknown_names.get(n, 0) + 1
-                    rec.measurements.append(Measurement(t, kind, readings))
-                elif kind == "tip":
-                    rec.truth_tip[t] = _pose_matrix(msg.pose)
-                else:
-                    rec.truth_backbone[t] = np.stack([_pose_matrix(p) for p in msg.poses]) if msg.poses else \
-                        np.zeros((0, 4, 4))
-    except BagError:
-        raise
-    except errors as exc:
-        text = str(exc).strip().splitlines()
-        raise BagError(f"{path}: cannot read bag ({type(exc).__name__}: {text[0] if text else 'damaged'})") from None
+    with _reading(path) as reader:
+        rec.topics = {c.topic: c.msgtype for c in reader.connections}
+        conns = [c for c in reader.connections if c.topic in wanted]
+        if not any(wanted[c.topic] in ("strings", "joints") for c in conns):
+            raise BagError(f"{path}: has neither {strings_topic} nor {joints_topic} "
+                           f"(topics: {', '.join(sorted(rec.topics)) or 'none'})")
+        t_first = reader.start_time
+        lo = hi = None
+        if start_ns is not None:
+            lo = t_first + start_ns if relative_window else start_ns
+        if end_ns is not None:
+            hi = t_first + end_ns if relative_window else end_ns
+        for conn, t_bag, raw in reader.messages(connections=conns):
+            kind = wanted[conn.topic]
+            msg = reader.deserialize(raw, conn.msgtype)
+            t = _stamp_ns(msg, t_bag)
+            if (lo is not None and t < lo) or (hi is not None and t > hi):
+                continue
+            if kind in ("strings", "joints"):
+                names = list(msg.name)
+                pos = np.asarray(msg.position, dtype=float)
+                if len(pos) != len(names):
+                    raise BagError(f"{path}: a {conn.topic} message has {len(names)} names but "
+                                   f"{len(pos)} positions")
+                readings = {}
+                for n, v in zip(names, pos.tolist()):
+                    if n in sensor_names:
+                        readings[n] = v
+                    else:
+                        rec.unknown_names[n] = rec.unknown_names.get(n, 0) + 1
+                rec.measurements.append(Measurement(t, kind, readings))
+            elif kind == "tip":
+                rec.truth_tip[t] = _pose_matrix(msg.pose)
+            else:
+                rec.truth_backbone[t] = np.stack([_pose_matrix(p) for p in msg.poses]) if msg.poses else \
+                    np.zeros((0, 4, 4))
     rec.measurements.sort(key=lambda m: m.t_ns)
     return rec
 
@@ -359,31 +366,25 @@ def read_estimates(path: str | Path) -> EstimateTrack:
     states: dict[int, tuple[Array, Array]] = {}
     truth_tip: dict[int, Array] = {}
     truth_bb: dict[int, Array] = {}
-    try:
-        with _open_reader(path) as reader:
-            topics = {c.topic for c in reader.connections}
-            if EST_TIP not in topics:
-                raise BagError(f"{path}: no {EST_TIP} topic (is it an estimate bag?)")
-            for conn, t_bag, raw in reader.messages():
-                msg = reader.deserialize(raw, conn.msgtype)
-                if conn.topic == EST_TIP:
-                    tips[_stamp_ns(msg, t_bag)] = (_pose_matrix(msg.pose.pose),
-                                                   np.asarray(msg.pose.covariance, dtype=float).reshape(6, 6))
-                elif conn.topic == EST_BACKBONE:
-                    bbs[_stamp_ns(msg, t_bag)] = np.stack([_pose_matrix(p) for p in msg.poses])
-                elif conn.topic == EST_STATE:
-                    d = np.asarray(msg.data, dtype=float)
-                    k = int(msg.layout.dim[0].size)
-                    states[int(t_bag)] = (d[:k], d[k:].reshape(k, k))
-                elif conn.topic == TRUTH_TIP:
-                    truth_tip[_stamp_ns(msg, t_bag)] = _pose_matrix(msg.pose)
-                elif conn.topic == TRUTH_BACKBONE:
-                    truth_bb[_stamp_ns(msg, t_bag)] = np.stack([_pose_matrix(p) for p in msg.poses])
-    except BagError:
-        raise
-    except _reader_errors() as exc:
-        text = str(exc).strip().splitlines()
-        raise BagError(f"{path}: cannot read bag ({type(exc).__name__}: {text[0] if text else 'damaged'})") from None
+    with _reading(path) as reader:
+        topics = {c.topic for c in reader.connections}
+        if EST_TIP not in topics:
+            raise BagError(f"{path}: no {EST_TIP} topic (is it an estimate bag?)")
+        for conn, t_bag, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            if conn.topic == EST_TIP:
+                tips[_stamp_ns(msg, t_bag)] = (_pose_matrix(msg.pose.pose),
+                                               np.asarray(msg.pose.covariance, dtype=float).reshape(6, 6))
+            elif conn.topic == EST_BACKBONE:
+                bbs[_stamp_ns(msg, t_bag)] = np.stack([_pose_matrix(p) for p in msg.poses])
+            elif conn.topic == EST_STATE:
+                d = np.asarray(msg.data, dtype=float)
+                k = int(msg.layout.dim[0].size)
+                states[int(t_bag)] = (d[:k], d[k:].reshape(k, k))
+            elif conn.topic == TRUTH_TIP:
+                truth_tip[_stamp_ns(msg, t_bag)] = _pose_matrix(msg.pose)
+            elif conn.topic == TRUTH_BACKBONE:
+                truth_bb[_stamp_ns(msg, t_bag)] = np.stack([_pose_matrix(p) for p in msg.poses])
     ts = np.array(sorted(tips), dtype=np.int64)
     st = [states[t] for t in sorted(states)]
     return EstimateTrack(ts, np.stack([tips[t][0] for t in ts]) if len(ts) else np.zeros((0, 4, 4)),

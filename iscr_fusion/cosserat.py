@@ -31,6 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.interpolate import CubicSpline
 
+from .lie import cross, hat
 from .robot import Revolute, Robot
 from .segment import Segment
 
@@ -62,12 +63,6 @@ class RodSolution:
     converged: Array  # (N,) bool
 
 
-def _cross(a: Array, b: Array) -> Array:
-    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
-                     a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
-
-
 class _SegmentRod:
     """Precomputed tendon offsets of one segment at the RK4 stage points."""
 
@@ -96,7 +91,7 @@ class _SegmentRod:
         """Body strains ``u, v`` (B, 3) at half-grid index ``k2`` for states ``R`` (B,3,3), ``p`` (B,3)."""
         Rt = np.swapaxes(R, -1, -2)
         Fb = np.einsum("bij,bj->bi", Rt, F)
-        Mb = np.einsum("bij,bj->bi", Rt, M + _cross(P - p, F))
+        Mb = np.einsum("bij,bj->bi", Rt, M + cross(P - p, F))
         r = self.r[:, k2]  # (m, 3)
         dr = self.dr[:, k2]
         act = self.active[:, k2]
@@ -105,11 +100,11 @@ class _SegmentRod:
         u = Mb / self.Kbt
         v = np.array([0.0, 0.0, 1.0]) + Fb / self.Kse
         for _ in range(3):
-            w = v[:, None, :] + _cross(u[:, None, :], r[None]) + dr[None]  # (B, m, 3)
+            w = v[:, None, :] + cross(u[:, None, :], r[None]) + dr[None]  # (B, m, 3)
             t = w / np.linalg.norm(w, axis=-1, keepdims=True)
             tc = v / np.linalg.norm(v, axis=-1, keepdims=True)
             nb = Fb - np.einsum("bm,bmi->bi", tau, t) - tau_c[:, None] * tc
-            mb = Mb - np.einsum("bm,bmi->bi", tau, _cross(np.broadcast_to(r, t.shape), t))
+            mb = Mb - np.einsum("bm,bmi->bi", tau, cross(np.broadcast_to(r, t.shape), t))
             u = mb / self.Kbt
             v = np.array([0.0, 0.0, 1.0]) + nb / self.Kse
         return u, v
@@ -122,7 +117,7 @@ class _SegmentRod:
 
         def deriv(Rs: Array, ps: Array, k2: int) -> tuple[Array, Array, Array, Array]:
             u, v = self.strains(Rs, ps, k2, F, M, P, tau_own, tau_distal)
-            dR = Rs @ _hat(u)
+            dR = Rs @ hat(u)
             dp = np.einsum("bij,bj->bi", Rs, v)
             return dR, dp, u, v
 
@@ -144,14 +139,6 @@ class _SegmentRod:
             _, _, u, v = deriv(R, p, 2 * self.steps)
             nodes.append((R.copy(), p.copy(), u, v))
         return R, p, nodes
-
-
-def _hat(w: Array) -> Array:
-    out = np.zeros(w.shape[:-1] + (3, 3))
-    out[..., 0, 1], out[..., 0, 2] = -w[..., 2], w[..., 1]
-    out[..., 1, 0], out[..., 1, 2] = w[..., 2], -w[..., 0]
-    out[..., 2, 0], out[..., 2, 1] = -w[..., 1], w[..., 0]
-    return out
 
 
 class CosseratRobot:
@@ -281,7 +268,7 @@ def path_lengths(seg: Segment, paths: str, s: Array, u: Array, v: Array) -> Arra
     out = np.zeros((u.shape[0], len(ps)))
     for i, p in enumerate(ps.paths):
         r, dr = p.routing.offsets(s)
-        w = v + _cross(u, r[None]) + dr[None]
+        w = v + cross(u, r[None]) + dr[None]
         integrand = np.linalg.norm(w, axis=-1)  # (N, K)
         out[:, i] = CubicSpline(s, integrand, axis=1).integrate(0.0, p.end)
     return out

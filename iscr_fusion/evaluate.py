@@ -203,7 +203,15 @@ def plot(ev: Evaluation, out_dir: Path, name: str = "estimate") -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     out_dir.mkdir(parents=True, exist_ok=True)
-    paths = []
+    paths: list[Path] = []
+
+    def save(fig: object, suffix: str) -> None:
+        fig.tight_layout()  # type: ignore[attr-defined]
+        p = out_dir / f"{name}_{suffix}.png"
+        fig.savefig(p, dpi=110)  # type: ignore[attr-defined]
+        plt.close(fig)  # type: ignore[arg-type]
+        paths.append(p)
+
     t = np.array(ev.series["t_s"])
     e = np.array(ev.series["tip_error_xyz_mm"])
     s = np.array(ev.series["tip_sigma_xyz_mm"])
@@ -216,11 +224,7 @@ def plot(ev: Evaluation, out_dir: Path, name: str = "estimate") -> list[Path]:
     axs[0].legend(loc="upper right")
     axs[0].set_title(f"{name}: tip position error (truth - estimate) with its 2-sigma envelope")
     axs[-1].set_xlabel("time [s]")
-    fig.tight_layout()
-    p = out_dir / f"{name}_tip_error.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    paths.append(p)
+    save(fig, "tip_error")
     if ev.backbone_rms_mm:
         fig, ax = plt.subplots(figsize=(7, 3.5))
         ax.plot(ev.backbone_arc, ev.backbone_rms_mm, marker=".")
@@ -228,11 +232,7 @@ def plot(ev: Evaluation, out_dir: Path, name: str = "estimate") -> list[Path]:
         ax.set_ylabel("RMS position error [mm]")
         ax.set_title(f"{name}: backbone error along arc length")
         ax.grid(alpha=0.3)
-        fig.tight_layout()
-        p = out_dir / f"{name}_backbone_error.png"
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        paths.append(p)
+        save(fig, "backbone_error")
     fig, ax = plt.subplots(figsize=(9, 3.5))
     ax.semilogy(t, np.maximum(ev.series["nees_position"], 1e-6), lw=0.7, label="tip position NEES")
     ax.axhline(3.0, color="k", lw=0.8, label="expected (3)")
@@ -242,9 +242,5 @@ def plot(ev: Evaluation, out_dir: Path, name: str = "estimate") -> list[Path]:
                  f"{ev.nees_position_band[1]:.2f}")
     ax.legend(loc="upper right")
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    p = out_dir / f"{name}_nees.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    paths.append(p)
+    save(fig, "nees")
     return paths

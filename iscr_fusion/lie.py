@@ -35,17 +35,21 @@ Array = NDArray[np.float64]
 _SMALL = 1e-4  # below this angle [rad] the Taylor branches are used
 
 
+_HAT = np.zeros((3, 9))  # hat(w) == (w @ _HAT).reshape(3, 3): one matrix product for any batch
+_HAT[2, 1], _HAT[1, 2], _HAT[2, 3], _HAT[0, 5], _HAT[1, 6], _HAT[0, 7] = -1.0, 1.0, 1.0, -1.0, -1.0, 1.0
+
+
 def hat(w: Array) -> Array:
     """Skew matrix ``hat(w)`` with ``hat(w) @ a = w x a``; ``w`` of shape (..., 3)."""
     w = np.asarray(w, dtype=float)
-    out = np.zeros(w.shape[:-1] + (3, 3))
-    out[..., 0, 1] = -w[..., 2]
-    out[..., 0, 2] = w[..., 1]
-    out[..., 1, 0] = w[..., 2]
-    out[..., 1, 2] = -w[..., 0]
-    out[..., 2, 0] = -w[..., 1]
-    out[..., 2, 1] = w[..., 0]
-    return out
+    return (w @ _HAT).reshape(w.shape[:-1] + (3, 3))
+
+
+def cross(a: Array, b: Array) -> Array:
+    """``a x b`` over the last axis, broadcasting (cheaper than ``np.cross`` on small arrays)."""
+    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+                     a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
 
 
 def vee(W: Array) -> Array:
@@ -220,36 +224,39 @@ def se3_ad(xi: Array) -> Array:
     return out
 
 
+def q_coefficients(theta: Array) -> tuple[Array, Array, Array]:
+    """``c1 = (t - sin t)/t^3``, ``c2 = (t^2 + 2 cos t - 2)/(2 t^4)``, ``c3 = (2 t - 3 sin t + t cos t)/(2 t^5)``
+    with Taylor branches below 1e-2 rad."""
+    small = theta < 1e-2
+    ts = np.where(small, 1.0, theta)
+    t2 = theta * theta
+    t4 = t2 * t2
+    st, ct = np.sin(ts), np.cos(ts)
+    c1 = np.where(small, 1.0 / 6.0 - t2 / 120.0 + t4 / 5040.0, (ts - st) / ts**3)
+    c2 = np.where(small, 1.0 / 24.0 - t2 / 720.0 + t4 / 40320.0, (ts**2 + 2.0 * ct - 2.0) / (2.0 * ts**4))
+    c3 = np.where(small, 1.0 / 120.0 - t2 / 2520.0 + t4 / 120960.0, (2.0 * ts - 3.0 * st + ts * ct) / (2.0 * ts**5))
+    return c1, c2, c3
+
+
+def q_from_hats(W: Array, V: Array, theta: Array) -> Array:
+    """Barfoot's ``Q`` from ``W = hat(omega)``, ``V = hat(v)`` and ``theta = |omega|`` (batched)."""
+    c1, c2, c3 = q_coefficients(theta)
+    WV = W @ V
+    VW = V @ W
+    WVW = WV @ W
+    return (0.5 * V + c1[..., None, None] * (WV + VW + WVW)
+            + c2[..., None, None] * (W @ WV + VW @ W - 3.0 * WVW)
+            + c3[..., None, None] * (WVW @ W + W @ WVW))
+
+
 def _q_matrix(w: Array, v: Array) -> Array:
     """Barfoot's ``Q(omega, v)`` (the lower-left block of the SE(3) left Jacobian).
 
     ``Q = 1/2 V + c1 (W V + V W + W V W) + c2 (W W V + V W W - 3 W V W)
-    + c3 (W V W W + W W V W)`` with ``V = hat(v)``, ``W = hat(omega)`` and
-    ``c1 = (t - sin t)/t^3``, ``c2 = (t^2 + 2 cos t - 2)/(2 t^4)``,
-    ``c3 = (2 t - 3 sin t + t cos t)/(2 t^5)``.
+    + c3 (W V W W + W W V W)`` with ``V = hat(v)``, ``W = hat(omega)`` and the coefficients
+    of :func:`q_coefficients`.
     """
-    theta = np.linalg.norm(w, axis=-1)
-    small = theta < 1e-2
-    ts = np.where(small, 1.0, theta)
-    t2 = theta * theta
-    st, ct = np.sin(ts), np.cos(ts)
-    c1 = np.where(small, 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0, (ts - st) / ts**3)
-    c2 = np.where(small, 1.0 / 24.0 - t2 / 720.0 + t2 * t2 / 40320.0,
-                  (ts**2 + 2.0 * ct - 2.0) / (2.0 * ts**4))
-    c3 = np.where(small, 1.0 / 120.0 - t2 / 2520.0 + t2 * t2 / 120960.0,
-                  (2.0 * ts - 3.0 * st + ts * ct) / (2.0 * ts**5))
-    W = hat(w)
-    V = hat(v)
-    WV = W @ V
-    VW = V @ W
-    WVW = WV @ W
-    WW = W @ W
-    return (
-        0.5 * V
-        + c1[..., None, None] * (WV + VW + WVW)
-        + c2[..., None, None] * (W @ WV + VW @ W - 3.0 * WVW)
-        + c3[..., None, None] * (WVW @ W + W @ WVW)
-    )
+    return q_from_hats(hat(w), hat(v), np.linalg.norm(w, axis=-1))
 
 
 def se3_left_jacobian(xi: Array) -> Array:

@@ -33,6 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .basis import curvature_basis
+from .lie import _coefficients, cross, hat, q_from_hats
 
 Array = NDArray[np.float64]
 
@@ -42,28 +43,11 @@ _GAUSS = {
 }
 
 
-_HAT = np.zeros((3, 9))  # hat(w) == (w @ _HAT).reshape(3, 3)
-for _i, (_r, _c, _sgn) in enumerate([(0, 1, -1), (0, 2, 1), (1, 0, 1), (1, 2, -1), (2, 0, -1), (2, 1, 1)]):
-    _HAT[[2, 1, 2, 0, 1, 0][_i], 3 * _r + _c] = _sgn
-_LEVI = np.zeros((3, 3, 3))
-_LEVI[0, 1, 2] = _LEVI[1, 2, 0] = _LEVI[2, 0, 1] = 1.0
-_LEVI[0, 2, 1] = _LEVI[2, 1, 0] = _LEVI[1, 0, 2] = -1.0
-
-
-def fast_hat(w: Array) -> Array:
-    """``hat(w)`` for a batch (..., 3) by one matrix product (faster than element writes)."""
-    return (w @ _HAT).reshape(w.shape[:-1] + (3, 3))
-
-
-def _cross(a: Array, b: Array) -> Array:
-    return np.einsum("ijk,...j,...k->...i", _LEVI, a, b)
-
-
 def reversed_bracket(x: Array, y: Array) -> Array:
     """``[Y, X] = ad_Y X`` in twist coordinates ``[omega; v]`` (broadcasting over leading axes)."""
     wx, vx = x[..., :3], x[..., 3:]
     wy, vy = y[..., :3], y[..., 3:]
-    return np.concatenate([_cross(wy, wx), _cross(wy, vx) - _cross(wx, vy)], axis=-1)
+    return np.concatenate([cross(wy, wx), cross(wy, vx) - cross(wx, vy)], axis=-1)
 
 
 def _br(x: tuple[Array, Array | None], y: tuple[Array, Array | None]) -> tuple[Array, Array | None]:
@@ -143,7 +127,7 @@ def magnus_steps(grid: MagnusGrid, c: Array, jacobian: bool) -> tuple[Array, Arr
         k = (np.sqrt(3.0) / 12.0) * h * h
         d = u1 - u2
         omega = np.empty((K, 6))
-        omega[:, :3] = (0.5 * h)[:, None] * (u1 + u2) + k[:, None] * _cross(u1, u2)
+        omega[:, :3] = (0.5 * h)[:, None] * (u1 + u2) + k[:, None] * cross(u1, u2)
         omega[:, 3] = k * d[:, 1]
         omega[:, 4] = -k * d[:, 0]
         omega[:, 5] = h
@@ -153,7 +137,7 @@ def magnus_steps(grid: MagnusGrid, c: Array, jacobian: bool) -> tuple[Array, Arr
         dB = B1 - B2
         dO = np.zeros((K, 6, B.shape[-1]))
         dO[:, :3] = (0.5 * h)[:, None, None] * (B1 + B2) + k[:, None, None] * (
-            fast_hat(u1) @ B2 - fast_hat(u2) @ B1)
+            hat(u1) @ B2 - hat(u2) @ B1)
         dO[:, 3] = k[:, None] * dB[:, 1]
         dO[:, 4] = -k[:, None] * dB[:, 0]
         return omega, dO
@@ -177,19 +161,12 @@ def _exp_parts(omega: Array, with_q: bool = False) -> tuple[Array, Array, Array,
     """For twists (K, 6): ``R = exp(W)``, ``p = J_l(w) v``, ``V = J_l(w)`` and, if asked, Barfoot's ``Q``.
 
     ``Q(omega, v)`` is the lower-left block of the SE(3) left Jacobian (see
-    :func:`iscr_fusion.lie.se3_left_jacobian`); all coefficients share one set of Taylor branches.
+    :func:`iscr_fusion.lie.se3_left_jacobian`), with the Taylor branches of :mod:`iscr_fusion.lie`.
     """
     w, v = omega[:, :3], omega[:, 3:]
     theta = np.sqrt(np.einsum("ki,ki->k", w, w))
-    small = theta < 1e-2
-    ts = np.where(small, 1.0, theta)
-    t2 = theta * theta
-    t4 = t2 * t2
-    st, ct = np.sin(ts), np.cos(ts)
-    a = np.where(small, 1.0 - t2 / 6.0 + t4 / 120.0, st / ts)
-    b = np.where(small, 0.5 - t2 / 24.0 + t4 / 720.0, (1.0 - ct) / (ts * ts))
-    c = np.where(small, 1.0 / 6.0 - t2 / 120.0 + t4 / 5040.0, (ts - st) / ts**3)
-    W = fast_hat(w)
+    a, b, c = _coefficients(theta)
+    W = hat(w)
     W2 = W @ W
     I = np.eye(3)
     R = I + a[:, None, None] * W + b[:, None, None] * W2
@@ -197,17 +174,7 @@ def _exp_parts(omega: Array, with_q: bool = False) -> tuple[Array, Array, Array,
     p = (V @ v[:, :, None])[:, :, 0]
     if not with_q:
         return R, p, V, None
-    c2 = np.where(small, 1.0 / 24.0 - t2 / 720.0 + t4 / 40320.0, (ts**2 + 2.0 * ct - 2.0) / (2.0 * ts**4))
-    c3 = np.where(small, 1.0 / 120.0 - t2 / 2520.0 + t4 / 120960.0,
-                  (2.0 * ts - 3.0 * st + ts * ct) / (2.0 * ts**5))
-    X = fast_hat(v)
-    WX = W @ X
-    XW = X @ W
-    WXW = WX @ W
-    Q = (0.5 * X + c[:, None, None] * (WX + XW + WXW)
-         + c2[:, None, None] * (W @ WX + XW @ W - 3.0 * WXW)
-         + c3[:, None, None] * (WXW @ W + W @ WXW))
-    return R, p, V, Q
+    return R, p, V, q_from_hats(W, hat(v), theta)
 
 
 def frames_on_grid(grid: MagnusGrid, c: Array, jacobian: bool = False) -> tuple[Array, Array | None]:
@@ -244,7 +211,7 @@ def frames_on_grid(grid: MagnusGrid, c: Array, jacobian: bool = False) -> tuple[
     sel = np.concatenate([np.arange(K), branch[off]])
     Rs, ps = T[start, :3, :3], T[start, :3, 3]
     s_top = Rs @ top[sel]
-    s_bot = fast_hat(ps) @ s_top + Rs @ bottom[sel]
+    s_bot = hat(ps) @ s_top + Rs @ bottom[sel]
     S = np.zeros((K + 1, 6, d_omega.shape[-1]))
     np.cumsum(s_top[:K], axis=0, out=S[1:, :3])
     np.cumsum(s_bot[:K], axis=0, out=S[1:, 3:])
@@ -255,7 +222,7 @@ def frames_on_grid(grid: MagnusGrid, c: Array, jacobian: bool = False) -> tuple[
     Rt = np.swapaxes(frames[:, :3, :3], -1, -2)
     J = np.empty_like(Sq)
     J[:, :3] = Rt @ Sq[:, :3]
-    J[:, 3:] = Rt @ (Sq[:, 3:] - fast_hat(frames[:, :3, 3]) @ Sq[:, :3])
+    J[:, 3:] = Rt @ (Sq[:, 3:] - hat(frames[:, :3, 3]) @ Sq[:, :3])
     return frames, J
 
 
@@ -273,7 +240,7 @@ def stacked_tips(nodes_basis: Array, h: Array, C: Array) -> tuple[Array, Array]:
     d = u1 - u2
     omega = np.empty((S * K, 6))
     om = omega.reshape(S, K, 6)
-    om[..., :3] = (0.5 * h)[..., None] * (u1 + u2) + k[..., None] * _cross(u1, u2)
+    om[..., :3] = (0.5 * h)[..., None] * (u1 + u2) + k[..., None] * cross(u1, u2)
     om[..., 3] = k * d[..., 1]
     om[..., 4] = -k * d[..., 0]
     om[..., 5] = h
@@ -281,7 +248,7 @@ def stacked_tips(nodes_basis: Array, h: Array, C: Array) -> tuple[Array, Array]:
     n = C.shape[1]
     dO = np.zeros((S, K, 6, n))
     dO[:, :, :3] = (0.5 * h)[..., None, None] * (B1 + B2) + k[..., None, None] * (
-        fast_hat(u1) @ B2 - fast_hat(u2) @ B1)
+        hat(u1) @ B2 - hat(u2) @ B1)
     dB = B1 - B2
     dO[:, :, 3] = k[..., None] * dB[:, :, 1]
     dO[:, :, 4] = -k[..., None] * dB[:, :, 0]
@@ -301,10 +268,10 @@ def stacked_tips(nodes_basis: Array, h: Array, C: Array) -> tuple[Array, Array]:
     Rs = T[:, :-1, :3, :3].reshape(S * K, 3, 3)
     ps = T[:, :-1, :3, 3].reshape(S * K, 3)
     s_top = (Rs @ top).reshape(S, K, 3, n).sum(axis=1)
-    s_bot = ((fast_hat(ps) @ (Rs @ top)) + Rs @ bottom).reshape(S, K, 3, n).sum(axis=1)
+    s_bot = ((hat(ps) @ (Rs @ top)) + Rs @ bottom).reshape(S, K, 3, n).sum(axis=1)
     tip = T[:, -1]
     Rt = np.swapaxes(tip[:, :3, :3], -1, -2)
     J = np.empty((S, 6, n))
     J[:, :3] = Rt @ s_top
-    J[:, 3:] = Rt @ (s_bot - fast_hat(tip[:, :3, 3]) @ s_top)
+    J[:, 3:] = Rt @ (s_bot - hat(tip[:, :3, 3]) @ s_top)
     return tip, J

@@ -126,7 +126,20 @@ class Evaluation:
         return np.diag(self.sigma**2)
 
 
-class _PathModel:
+class _NamedSensors:
+    """Name lookup shared by the measurement models (``names``, ``_lookup``)."""
+
+    names: list[str]
+    _lookup: dict[str, int]
+
+    def indices(self, names: list[str] | None) -> Array:
+        """Sensor indices for ``names`` (all when None); ``KeyError`` for unknown names."""
+        if names is None:
+            return np.arange(len(self.names))
+        return np.array([self._lookup[n] for n in names], dtype=int)
+
+
+class _PathModel(_NamedSensors):
     """Readings of one segment's strings or tendons (shared code)."""
 
     kind = ""
@@ -140,12 +153,6 @@ class _PathModel:
         self.cols = layout.robot.slices[segment.name]
         self._lookup = {n: i for i, n in enumerate(self.names)}
         self.bias_cols = np.array([layout.bias_index.get(n, -1) for n in self.names], dtype=int)
-
-    def indices(self, names: list[str] | None) -> Array:
-        """Sensor indices for ``names`` (all when None); ``KeyError`` for unknown names."""
-        if names is None:
-            return np.arange(len(self.names))
-        return np.array([self._lookup[n] for n in names], dtype=int)
 
     def evaluate(self, x: Array, names: list[str] | None = None) -> Evaluation:
         """``h(x)`` and ``H(x)`` for the sensors ``names`` (all when None)."""
@@ -182,7 +189,7 @@ class TendonModel(_PathModel):
         super().__init__(layout, segment, tendons=True)
 
 
-class EncoderModel:
+class EncoderModel(_NamedSensors):
     """Revolute-joint encoders: ``z = theta + v``, ``v ~ N(0, encoder_sigma^2)``."""
 
     kind = "encoders"
@@ -194,12 +201,6 @@ class EncoderModel:
         self.sigma = np.array([j.encoder_sigma for j in robot.joints])
         self.cols = np.array([robot.slices[j.name].start for j in robot.joints], dtype=int)
         self._lookup = {n: i for i, n in enumerate(self.names)}
-
-    def indices(self, names: list[str] | None) -> Array:
-        """Sensor indices for ``names`` (all when None)."""
-        if names is None:
-            return np.arange(len(self.names))
-        return np.array([self._lookup[n] for n in names], dtype=int)
 
     def evaluate(self, x: Array, names: list[str] | None = None) -> Evaluation:
         """``h(x) = theta`` and the selection matrix ``H``."""

@@ -226,7 +226,7 @@ class Robot:
             Rw = R @ Jb[:3]
             d = p_tip - W[:3, 3]
             J[3:, sl] = Rw
-            J[:3, sl] = R @ Jb[3:] + np.array([[0.0, d[2], -d[1]], [-d[2], 0.0, d[0]], [d[1], -d[0], 0.0]]) @ Rw
+            J[:3, sl] = R @ Jb[3:] - hat(d) @ Rw
         return worlds[-1], J
 
     def tip_jacobian(self, x: Array) -> Array:
