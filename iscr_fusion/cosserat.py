@@ -18,7 +18,10 @@ balancing the free body from ``s`` to the tip (which includes the tendon pieces)
 with ``t_i = R (v + u x r_i + r_i') / |v + u x r_i + r_i'|`` (an implicit equation in ``u, v``
 solved by fixed-point iteration; the contraction factor is about ``tau r^2 / EI``).  The unknown
 tip position ``P`` makes this a boundary-value problem, solved by Newton shooting on ``P``
-(finite-difference Jacobian, scipy-free inner RK4 in ``s``), vectorised over all time samples.
+(finite-difference Jacobian, an inner RK4 in ``s``), vectorised over all time samples.
+:func:`solve_bvp_reference` solves the same boundary-value problem with
+``scipy.integrate.solve_bvp`` (collocation, ``P`` as a free parameter); the tests check that both
+agree to 1e-8 m.
 
 Revolute joints are rigid: they transmit every load.
 """
@@ -89,24 +92,29 @@ class _SegmentRod:
     def strains(self, R: Array, p: Array, k2: int, F: Array, M: Array, P: Array,
                 tau_own: Array, tau_distal: Array) -> tuple[Array, Array]:
         """Body strains ``u, v`` (B, 3) at half-grid index ``k2`` for states ``R`` (B,3,3), ``p`` (B,3)."""
+        return self.strains_at(R, p, self.r[None, :, k2], self.dr[None, :, k2], self.active[None, :, k2],
+                               F, M, P, tau_own, tau_distal)
+
+    def strains_at(self, R: Array, p: Array, r: Array, dr: Array, active: Array, F: Array, M: Array, P: Array,
+                   tau_own: Array, tau_distal: Array) -> tuple[Array, Array]:
+        """Body strains from the cut balance (module docstring) for tendon offsets ``r, r'`` of shape
+        (B or 1, m, 3) and ``active`` (B or 1, m): the fixed-point solve of the implicit equations."""
         Rt = np.swapaxes(R, -1, -2)
         Fb = np.einsum("bij,bj->bi", Rt, F)
         Mb = np.einsum("bij,bj->bi", Rt, M + cross(P - p, F))
-        r = self.r[:, k2]  # (m, 3)
-        dr = self.dr[:, k2]
-        act = self.active[:, k2]
-        tau = tau_own * act[None, :]  # (B, m)
+        tau = tau_own * active  # (B, m)
         tau_c = tau_distal.sum(axis=1) if tau_distal.size else np.zeros(len(R))
+        e3 = np.array([0.0, 0.0, 1.0])
         u = Mb / self.Kbt
-        v = np.array([0.0, 0.0, 1.0]) + Fb / self.Kse
+        v = e3 + Fb / self.Kse
         for _ in range(3):
-            w = v[:, None, :] + cross(u[:, None, :], r[None]) + dr[None]  # (B, m, 3)
+            w = v[:, None, :] + cross(u[:, None, :], r) + dr  # (B, m, 3)
             t = w / np.linalg.norm(w, axis=-1, keepdims=True)
             tc = v / np.linalg.norm(v, axis=-1, keepdims=True)
             nb = Fb - np.einsum("bm,bmi->bi", tau, t) - tau_c[:, None] * tc
             mb = Mb - np.einsum("bm,bmi->bi", tau, cross(np.broadcast_to(r, t.shape), t))
             u = mb / self.Kbt
-            v = np.array([0.0, 0.0, 1.0]) + nb / self.Kse
+            v = e3 + nb / self.Kse
         return u, v
 
     def integrate(self, R0: Array, p0: Array, F: Array, M: Array, P: Array, tau_own: Array,
@@ -256,6 +264,71 @@ class CosseratRobot:
         return RodSolution([r.s_nodes for r in self.rods], [np.concatenate(f) for f in res_frames],
                            [np.concatenate(u) for u in res_u], [np.concatenate(v) for v in res_v],
                            np.concatenate(tips), np.concatenate(conv))
+
+
+def solve_bvp_reference(robot: Robot, joints: Array, tensions: Array, force: Array, moment: Array,
+                        nodes: int = 41, tol: float = 1e-10) -> tuple[Array, Array]:
+    """One static problem of a robot with a single segment, solved by ``scipy.integrate.solve_bvp``.
+
+    States ``y = [p, vec(R)]`` (12) along the segment, the unknown tip position ``P`` as a free
+    parameter, and 15 boundary conditions ``p(0) = p_0``, ``R(0) = R_0``, ``p(L) = P``; the strains
+    come from the same cut balance as :class:`CosseratRobot` (an independent collocation check
+    of its shooting).  Returns the arc-length mesh (K,) and frames (K, 4, 4) in the base frame.
+    """
+    from scipy.integrate import solve_bvp
+    if len(robot.segments) != 1:
+        raise ValueError("the scipy reference handles robots with one segment")
+    cr = CosseratRobot(robot, steps=2, coarse_steps=2)
+    rod = cr.rods[0]
+    seg = rod.seg
+    W = np.eye(4)
+    ji = 0
+    for e in robot.elements:
+        if isinstance(e, Revolute):
+            W = W @ e.local(float(joints[ji]))
+            ji += 1
+        else:
+            W = W @ e.origin
+            break
+    p0, R0 = W[:3, 3], W[:3, :3]
+    tau = np.asarray(tensions, dtype=float)[None, :]
+    F, M = np.asarray(force, dtype=float), np.asarray(moment, dtype=float)
+
+    def offsets(s: Array) -> tuple[Array, Array, Array]:
+        r = np.zeros((len(s), len(rod.paths), 3))
+        dr = np.zeros_like(r)
+        act = np.zeros((len(s), len(rod.paths)))
+        for i, pth in enumerate(rod.paths):
+            r[:, i], dr[:, i] = pth.routing.offsets(s)
+            act[:, i] = s <= pth.end + 1e-12
+        return r, dr, act
+
+    def fun(s: Array, y: Array, par: Array) -> Array:
+        K = len(s)
+        p = y[:3].T
+        R = y[3:].T.reshape(K, 3, 3)
+        r, dr, act = offsets(s)
+        u, v = rod.strains_at(R, p, r, dr, act, np.broadcast_to(F, (K, 3)), np.broadcast_to(M, (K, 3)),
+                              np.broadcast_to(par, (K, 3)), np.repeat(tau, K, axis=0), np.zeros((K, 0)))
+        dp = np.einsum("kij,kj->ki", R, v)
+        dR = R @ hat(u)
+        return np.concatenate([dp.T, dR.reshape(K, 9).T])
+
+    def bc(ya: Array, yb: Array, par: Array) -> Array:
+        return np.concatenate([ya[:3] - p0, ya[3:] - R0.ravel(), yb[:3] - par])
+
+    s = np.linspace(0.0, seg.length, nodes)
+    y0 = np.zeros((12, nodes))
+    y0[:3] = (p0[:, None] + R0[:, 2:3] * s[None, :])
+    y0[3:] = R0.ravel()[:, None]
+    sol = solve_bvp(fun, bc, s, y0, p=p0 + R0[:, 2] * seg.length, tol=tol, max_nodes=20000)
+    if not sol.success:
+        raise RuntimeError(f"solve_bvp did not converge: {sol.message}")
+    frames = np.zeros((len(sol.x), 4, 4))
+    frames[:, :3, 3] = sol.y[:3].T
+    frames[:, :3, :3] = sol.y[3:].T.reshape(-1, 3, 3)
+    frames[:, 3, 3] = 1.0
+    return sol.x, frames
 
 
 def path_lengths(seg: Segment, paths: str, s: Array, u: Array, v: Array) -> Array:

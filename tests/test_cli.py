@@ -102,7 +102,7 @@ def test_track_udp_command(bag, tmp_path):
     packets = recording_packets(robot, rec)
     port = free_port()
     p = subprocess.Popen([EXE, "track", "--udp", f"127.0.0.1:{port}", "--robot", ROBOT, "--out", str(tmp_path / "live"),
-                          "--max-packets", str(len(packets) + 2), "--idle-timeout", "20"],
+                          "--max-packets", str(len(packets) + 2), "--idle-timeout", "20", "--rrd", str(tmp_path / "live.rrd")],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(2.0)  # the receiver starts up
     send_packets([b"garbage"] + packets[:5] + [b"ISCR\x09" + packets[0][5:]] + packets[5:], "127.0.0.1", port)
@@ -113,6 +113,27 @@ def test_track_udp_command(bag, tmp_path):
     a, b = read_estimates(tmp_path / "live"), read_estimates(tmp_path / "replay")
     assert a.t_ns.tolist() == b.t_ns.tolist()
     assert np.allclose(a.tip, b.tip, atol=1e-12) and np.allclose(a.tip_cov, b.tip_cov, rtol=1e-9, atol=1e-18)
+    v = subprocess.run([str(Path(sys.executable).parent / "rerun"), "rrd", "verify", str(tmp_path / "live.rrd")],
+                       capture_output=True, text=True)
+    assert v.returncode == 0, v.stderr
+
+
+def test_track_udp_stops_cleanly_on_ctrl_c(bag, tmp_path):
+    import signal
+    robot = Robot.from_yaml(ROBOT)
+    packets = recording_packets(robot, read_for_robot(bag, robot))
+    port = free_port()
+    p = subprocess.Popen([EXE, "track", "--udp", f"127.0.0.1:{port}", "--robot", ROBOT, "--out", str(tmp_path / "live")],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(2.0)
+    send_packets(packets[:20], "127.0.0.1", port)
+    time.sleep(1.0)
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 0, err
+    assert "interrupted; writing outputs" in err and "Traceback" not in err
+    est = read_estimates(tmp_path / "live")  # complete, readable output
+    assert len(est.t_ns) == 10
 
 
 def test_shipped_sample_bags(tmp_path):

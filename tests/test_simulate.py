@@ -112,3 +112,21 @@ def test_shipped_scenarios_load_and_bad_ones_are_named(iscr):
     pulse = Scenario.from_dict({"tip_force": [{"type": "pulse", "start": 2, "end": 8, "ramp": 1, "value": [0, 1, 0]}]})
     f = pulse.force_at(np.array([0.0, 2.5, 5.0, 9.0]))[:, 1]
     assert f[0] == 0 and 0 < f[1] < 1 and f[2] == 1 and f[3] == 0
+
+
+@pytest.mark.parametrize("case", [
+    (np.array([3.0, 0.5, 0.0, 1.0]), np.array([0.05, -0.03, 0.01]), np.array([0.0, 0.002, 0.003])),
+    (np.array([0.0, 4.0, 0.0, 0.0]), np.array([0.0, 0.0, -0.2]), np.zeros(3)),
+])
+def test_shooting_agrees_with_scipy_solve_bvp(single, case):
+    from iscr_fusion.cosserat import solve_bvp_reference
+    tau, F, M = case
+    s, frames = solve_bvp_reference(single, np.zeros(0), tau, F, M)
+    sol = CosseratRobot(single, steps=50).solve(np.zeros((1, 0)), tau[None], F[None], M[None])
+    assert np.abs(frames[-1] - sol.tip[0]).max() < 1e-8
+    # and along the backbone, at the shooting's nodes
+    idx = [np.argmin(np.abs(s - si)) for si in sol.s[0][::10]]
+    close = [abs(s[i] - si) < 1e-12 for i, si in zip(idx, sol.s[0][::10])]
+    for i, k, ok in zip(idx, range(0, 51, 10), close):
+        if ok:
+            assert np.abs(frames[i] - sol.frames[0][0, k]).max() < 1e-8
