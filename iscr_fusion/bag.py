@@ -84,12 +84,47 @@ def _pose_matrix(p: Any) -> Array:
     return T
 
 
-def _open_reader(path: Path) -> Any:
+@dataclass(frozen=True)
+class CustomStrings:
+    """A user-defined strings message: its ``.msg`` definition and which fields hold what.
+
+    ``values_field`` holds the readings [m] (a float array); ``names_field``, if given, the
+    string names (a string array), else the values are in the description's string order.
+    """
+
+    msgtype: str
+    definition: str
+    values_field: str
+    names_field: str | None = None
+
+    @classmethod
+    def from_file(cls, path: str | Path, msgtype: str, values_field: str,
+                  names_field: str | None = None) -> "CustomStrings":
+        """Read a ``.msg`` file (``BagError`` if unreadable or invalid)."""
+        from rosbags.typesys import get_types_from_msg
+        try:
+            text = Path(path).read_text()
+            fields = get_types_from_msg(text, msgtype)
+        except OSError as exc:
+            raise BagError(f"{path}: cannot read message definition ({exc.strerror or exc})") from None
+        except Exception as exc:  # rosbags raises its own parser errors
+            raise BagError(f"{path}: invalid message definition for {msgtype} ({exc})") from None
+        names = {f[0] for f in fields[msgtype][1]}
+        for f in (values_field, names_field):
+            if f is not None and f not in names:
+                raise BagError(f"{path}: {msgtype} has no field {f!r} (fields: {', '.join(sorted(names))})")
+        return cls(msgtype, text, values_field, names_field)
+
+
+def _open_reader(path: Path, custom: CustomStrings | None = None) -> Any:
     from rosbags.highlevel import AnyReader
-    from rosbags.typesys import Stores, get_typestore
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
     if not path.exists():
         raise BagError(f"{path}: no such bag")
-    return AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    if custom is not None:
+        store.register(get_types_from_msg(custom.definition, custom.msgtype))
+    return AnyReader([path], default_typestore=store)
 
 
 def _reader_errors() -> tuple[type[BaseException], ...]:
@@ -101,10 +136,10 @@ def _reader_errors() -> tuple[type[BaseException], ...]:
 
 
 @contextmanager
-def _reading(path: Path) -> Iterator[Any]:
+def _reading(path: Path, custom: CustomStrings | None = None) -> Iterator[Any]:
     """An open ``AnyReader``; every failure of a missing or damaged bag becomes one :class:`BagError`."""
     try:
-        with _open_reader(path) as reader:
+        with _open_reader(path, custom) as reader:
             yield reader
     except BagError:
         raise
@@ -115,7 +150,8 @@ def _reading(path: Path) -> Iterator[Any]:
 
 def read_recording(path: str | Path, sensor_names: set[str], strings_topic: str = "/iscr/strings",
                    joints_topic: str = "/joint_states", start_ns: int | None = None,
-                   end_ns: int | None = None, relative_window: bool = True) -> Recording:
+                   end_ns: int | None = None, relative_window: bool = True,
+                   custom: CustomStrings | None = None, string_order: list[str] | None = None) -> Recording:
     """Read the sensor and truth messages of a bag.
 
     Parameters
@@ -124,6 +160,8 @@ def read_recording(path: str | Path, sensor_names: set[str], strings_topic: str 
     sensor_names : names the description knows (strings, tendons, joints); others are counted.
     start_ns, end_ns : time window [ns]; relative to the bag's first message when
         ``relative_window`` (as ``--start/--end`` seconds on the command line), else absolute.
+    custom : a user-defined strings message (its type on the strings topic); ``string_order`` are
+        the string names in description order, for messages without a names field.
 
     Raises
     ------
@@ -133,7 +171,7 @@ def read_recording(path: str | Path, sensor_names: set[str], strings_topic: str 
     path = Path(path)
     rec = Recording(path)
     wanted = {strings_topic: "strings", joints_topic: "joints", TRUTH_TIP: "tip", TRUTH_BACKBONE: "backbone"}
-    with _reading(path) as reader:
+    with _reading(path, custom) as reader:
         rec.topics = {c.topic: c.msgtype for c in reader.connections}
         conns = [c for c in reader.connections if c.topic in wanted]
         if not any(wanted[c.topic] in ("strings", "joints") for c in conns):
@@ -152,8 +190,13 @@ def read_recording(path: str | Path, sensor_names: set[str], strings_topic: str 
             if (lo is not None and t < lo) or (hi is not None and t > hi):
                 continue
             if kind in ("strings", "joints"):
-                names = list(msg.name)
-                pos = np.asarray(msg.position, dtype=float)
+                if kind == "strings" and custom is not None and conn.msgtype == custom.msgtype:
+                    pos = np.asarray(getattr(msg, custom.values_field), dtype=float).ravel()
+                    names = list(getattr(msg, custom.names_field)) if custom.names_field else \
+                        list(string_order or [])[: len(pos)]
+                else:
+                    names = list(msg.name)
+                    pos = np.asarray(msg.position, dtype=float)
                 if len(pos) != len(names):
                     raise BagError(f"{path}: a {conn.topic} message has {len(names)} names but "
                                    f"{len(pos)} positions")
@@ -403,8 +446,9 @@ def sensor_names(robot: Any) -> set[str]:
 
 
 def read_for_robot(path: str | Path, robot: Any, start_s: float | None = None,
-                   end_s: float | None = None) -> Recording:
+                   end_s: float | None = None, custom: CustomStrings | None = None) -> Recording:
     """:func:`read_recording` with the robot's topics and names; window in seconds from the bag start."""
     return read_recording(path, sensor_names(robot), robot.topics["strings"], robot.topics["joints"],
                           None if start_s is None else int(round(start_s * 1e9)),
-                          None if end_s is None else int(round(end_s * 1e9)))
+                          None if end_s is None else int(round(end_s * 1e9)), custom=custom,
+                          string_order=[n for s in robot.segments for n in s.strings.names])

@@ -101,7 +101,13 @@ def _read_input(args: argparse.Namespace):
         raise BagError(f"{args.out}: exists already (use --force to replace it)")
     if args.out is not None and args.out.resolve() == Path(args.bag).resolve():
         raise BagError(f"{args.out}: the output would replace the input")
-    rec = read_for_robot(args.bag, robot, args.start, args.end)
+    custom = None
+    if args.strings_msg is not None:
+        from .bag import CustomStrings
+        if not args.strings_type or not args.values_field:
+            raise BagError("--strings-msg needs --strings-type and --values-field")
+        custom = CustomStrings.from_file(args.strings_msg, args.strings_type, args.values_field, args.names_field)
+    rec = read_for_robot(args.bag, robot, args.start, args.end, custom)
     if not rec.strings:
         raise BagError(f"{args.bag}: no {robot.topics['strings']} messages (in the time window)")
     return robot, rec
@@ -206,6 +212,12 @@ def _estimator_args(p: argparse.ArgumentParser, bag_required: bool = True) -> No
     p.add_argument("--connect", default=None, metavar="URL", help="also stream to a running rerun viewer (gRPC URL)")
     p.add_argument("--sigma", type=float, default=2.0, help="n-sigma of the covariance ellipsoids in rerun (default 2)")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    g = p.add_argument_group("custom strings message (instead of sensor_msgs/JointState)")
+    g.add_argument("--strings-msg", type=Path, default=None, metavar="FILE.msg", help="its .msg definition")
+    g.add_argument("--strings-type", default=None, metavar="PKG/msg/NAME", help="its type name")
+    g.add_argument("--values-field", default=None, metavar="FIELD", help="field with the readings [m]")
+    g.add_argument("--names-field", default=None, metavar="FIELD",
+                   help="field with the string names (default: values in description order)")
 
 
 def build_parser() -> argparse.ArgumentParser:

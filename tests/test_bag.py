@@ -7,6 +7,7 @@ import pytest
 from iscr_fusion.bag import BagWriter, Estimate, read_estimates, read_for_robot, write_estimates
 from iscr_fusion.errors import BagError
 from iscr_fusion.simulate import simulate, write_simulation
+from conftest import ROOT
 
 
 @pytest.fixture(scope="module")
@@ -113,3 +114,29 @@ def test_estimate_bag_round_trip(tmp_path, storage, rng):
         assert np.allclose(tip, e.tip, atol=1e-12) and np.allclose(cov, e.tip_cov)
         assert np.allclose(bb, e.backbone, atol=1e-12)
         assert np.allclose(m, e.mean) and np.allclose(P, e.cov)
+
+
+def test_custom_strings_message_with_field_mapping(iscr, tmp_path, capsys):
+    from rosbags.typesys import get_types_from_msg
+    from iscr_fusion.bag import CustomStrings
+    from iscr_fusion.cli import main
+    msgdef = "std_msgs/Header header\nfloat64[] lengths\nuint32 n_modes\n"
+    (tmp_path / "StringLengths.msg").write_text(msgdef)
+    order = [n for s in iscr.segments for n in s.strings.names]
+    with BagWriter(tmp_path / "c") as w:
+        w.ts.register(get_types_from_msg(msgdef, "cr_msgs/msg/StringLengths"))
+        for k in range(5):
+            msg = w.T["cr_msgs/msg/StringLengths"](header=w.header(1_000_000_000 + k * 20_000_000, "base"),
+                                                   lengths=np.arange(8) * 1e-4 + k * 1e-5, n_modes=5)
+            w.write("/iscr/strings", msg, 1_000_000_000 + k * 20_000_000)
+    custom = CustomStrings.from_file(tmp_path / "StringLengths.msg", "cr_msgs/msg/StringLengths", "lengths")
+    rec = read_for_robot(tmp_path / "c", iscr, custom=custom)
+    assert len(rec.strings) == 5
+    assert list(rec.strings[2].readings) == order
+    assert np.allclose(list(rec.strings[2].readings.values()), np.arange(8) * 1e-4 + 2e-5)
+    args = ["track", str(tmp_path / "c"), "--robot", str(ROOT / "datasets/robots/iscr.yaml"), "--out",
+            str(tmp_path / "e"), "--strings-msg", str(tmp_path / "StringLengths.msg"),
+            "--strings-type", "cr_msgs/msg/StringLengths", "--values-field", "lengths", "--quiet"]
+    assert main(args) == 0
+    assert main(args[:-1] + ["--force", "--values-field", "nope"]) == 2
+    assert "has no field 'nope'" in capsys.readouterr().err
