@@ -58,6 +58,7 @@ class Simulation:
     truth_state: Array | None = None
     counts: dict[str, int] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    truth_bias: dict[str, Array] = field(default_factory=dict)  # tendon -> bias [m] at the joints times
 
 
 def _smooth_trajectories(robot: Robot, t: Array, rng: np.random.Generator, bend_deg: float) -> Array:
@@ -212,12 +213,15 @@ def simulate(robot: Robot, duration: float = 10.0, rate: float = 50.0, seed: int
             counts["outliers"] += int(hit.sum())
         return out
 
+    truth_bias: dict[str, Array] = {}
     if tendon_bias:
         for seg in robot.segments:
             for p in seg.tendons.paths:
                 if p.bias_sigma is not None:
                     dt = np.diff(t_all, prepend=t_all[0])
-                    tendon_z[p.name] = tendon_z[p.name] + np.cumsum(rng.normal(size=len(t_all)) * p.bias_sigma * np.sqrt(dt))
+                    b = np.cumsum(rng.normal(size=len(t_all)) * p.bias_sigma * np.sqrt(dt))
+                    tendon_z[p.name] = tendon_z[p.name] + b
+                    truth_bias[p.name] = b[i_j]
     zs = {n: noisy(n, z[i_s]) for n, z in string_z.items()}
     zj = {n: noisy(n, z[i_j]) for n, z in tendon_z.items()}
     for i, n in enumerate(joint_names):
@@ -240,7 +244,7 @@ def simulate(robot: Robot, duration: float = 10.0, rate: float = 50.0, seed: int
         sim_warnings += scenario.warnings
     sim = Simulation(robot, truth, messages(ts, zs), messages(tj, zj) if zj else [],
                      T0_NS + np.round(ts * 1e9).astype(np.int64), tip, bb,
-                     truth_state[i_s] if truth_state is not None else None, counts, sim_warnings)
+                     truth_state[i_s] if truth_state is not None else None, counts, sim_warnings, truth_bias)
     return sim
 
 

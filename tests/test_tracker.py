@@ -123,3 +123,23 @@ def test_live_udp_matches_bag_replay(iscr, tmp_path):
     assert live.t_ns == replay.t_ns
     assert np.allclose(np.array(live.means), np.array(replay.means), atol=1e-12, rtol=0)
     assert np.allclose(np.array(live.covs), np.array(replay.covs), atol=1e-15, rtol=1e-9)
+
+
+def test_tendon_bias_states_absorb_a_drifting_bias(single):
+    sim = simulate(single, duration=20.0, rate=50.0, seed=3, tendon_bias=True)
+    events = sorted([(t, 0, d) for t, d in sim.strings] + [(t, 1, d) for t, d in sim.joints], key=lambda e: e[:2])
+    out = {}
+    for bias in (False, True):
+        tr = Tracker(single, tendon_bias=bias)
+        for t, kind, d in events:
+            est = tr.update(t, strings=d if kind == 0 else None, joints=d if kind == 1 else None)
+        out[bias] = (tr, est)
+    assert out[False][0].counts["rejected"] > 200  # a drifting bias is inconsistent with the model
+    tr, est = out[True]
+    assert tr.counts["rejected"] < 20
+    idx = [tr.layout.bias_index[n] for n in sim.truth_bias]
+    true_b = np.array([b[-1] for b in sim.truth_bias.values()])
+    err = est.mean[idx] - true_b
+    sd = np.sqrt(np.diag(est.cov)[idx])
+    assert np.all(np.abs(err) < 4 * sd), (err, sd)
+    assert np.abs(true_b).max() > 3 * sd.max()  # the bias was really there to find
