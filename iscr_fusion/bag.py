@@ -151,7 +151,8 @@ def _reading(path: Path, custom: CustomStrings | None = None) -> Iterator[Any]:
 def read_recording(path: str | Path, sensor_names: set[str], strings_topic: str = "/iscr/strings",
                    joints_topic: str = "/joint_states", start_ns: int | None = None,
                    end_ns: int | None = None, relative_window: bool = True,
-                   custom: CustomStrings | None = None, string_order: list[str] | None = None) -> Recording:
+                   custom: CustomStrings | None = None, string_order: list[str] | None = None,
+                   require_sensors: bool = True) -> Recording:
     """Read the sensor and truth messages of a bag.
 
     Parameters
@@ -162,6 +163,7 @@ def read_recording(path: str | Path, sensor_names: set[str], strings_topic: str 
         ``relative_window`` (as ``--start/--end`` seconds on the command line), else absolute.
     custom : a user-defined strings message (its type on the strings topic); ``string_order`` are
         the string names in description order, for messages without a names field.
+    require_sensors : refuse a bag with neither sensor topic (off to read truth topics only).
 
     Raises
     ------
@@ -174,7 +176,7 @@ def read_recording(path: str | Path, sensor_names: set[str], strings_topic: str 
     with _reading(path, custom) as reader:
         rec.topics = {c.topic: c.msgtype for c in reader.connections}
         conns = [c for c in reader.connections if c.topic in wanted]
-        if not any(wanted[c.topic] in ("strings", "joints") for c in conns):
+        if require_sensors and not any(wanted[c.topic] in ("strings", "joints") for c in conns):
             raise BagError(f"{path}: has neither {strings_topic} nor {joints_topic} "
                            f"(topics: {', '.join(sorted(rec.topics)) or 'none'})")
         t_first = reader.start_time

@@ -177,7 +177,7 @@ def evaluate_bags(est_bag: str | Path, truth_bag: str | Path | None = None,
     """Read an estimate bag (and truth bag) and evaluate."""
     track = read_estimates(est_bag)
     if truth_bag is not None:
-        rec = read_recording(truth_bag, set(), "/iscr/strings", "/joint_states")
+        rec = read_recording(truth_bag, set(), require_sensors=False)
         truth_tip, truth_bb = rec.truth_tip, rec.truth_backbone
     else:
         truth_tip, truth_bb = track.truth_tip, track.truth_backbone

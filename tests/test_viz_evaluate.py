@@ -124,3 +124,15 @@ def test_demo_end_to_end_under_five_minutes(tmp_path):
     assert {m.split()[0] for m in methods} == {"factor-graph", "EKF", "static"}
     assert methods[-1].startswith("static")  # the seed's baseline is the one to beat
     assert not (tmp_path / ".demo.partial").exists()
+
+
+def test_evaluate_needs_only_the_truth_topics(iscr, tmp_path):
+    sim = simulate(iscr, duration=0.5, rate=10.0, seed=6)
+    with BagWriter(tmp_path / "truth_only") as w:  # no sensor topics at all
+        for (t, _), T in zip(sim.strings, sim.truth_tip):
+            w.write("/iscr/truth/tip", w.pose_stamped(t, "base", T), t)
+    ests = [Estimate(t, np.zeros(1), np.eye(1), T, np.eye(6) * 1e-6, np.stack([T])) for (t, _), T in
+            zip(sim.strings, sim.truth_tip)]
+    write_estimates(tmp_path / "e", ests, "base")
+    ev = evaluate_bags(tmp_path / "e", tmp_path / "truth_only")
+    assert ev.estimates == 6 and ev.tip_position.max < 1e-9 and ev.backbone_rms_mm == []
