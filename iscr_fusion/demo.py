@@ -18,7 +18,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 
 from .bag import read_for_robot, write_estimates
 from .evaluate import Evaluation, evaluate_bags, plot

@@ -230,8 +230,7 @@ class Tracker:
             K = np.linalg.solve(S, H @ P).T
             xn = x_prior + K @ (z - h - H @ (x_prior - xi))
             if np.max(np.abs(xn - xi)) < 1e-10:
-                xi = xn
-                break
+                break  # h, H stay those at xi: the update below then lands on xn
             xi = xn
             parts = [m.evaluate(xi, nm) for m, nm, _, _ in evs]
             h = np.concatenate([p.h for p in parts])

@@ -16,7 +16,6 @@ from iscr_fusion.robot import Robot
 from iscr_fusion.scenario import Scenario
 from iscr_fusion.simulate import simulate, write_simulation
 from iscr_fusion.smoother import Smoother, X
-from iscr_fusion.tracker import Tracker
 from conftest import ROOT
 
 
