@@ -226,7 +226,7 @@ def frames_on_grid(grid: MagnusGrid, c: Array, jacobian: bool = False) -> tuple[
     return frames, J
 
 
-def stacked_tips(nodes_basis: Array, h: Array, C: Array) -> tuple[Array, Array]:
+def stacked_tips(nodes_basis: Array, h: Array, C: Array, jacobian: bool = True) -> tuple[Array, Array | None]:
     """Tip frames (S, 4, 4) and body Jacobians (S, 6, n) of ``S`` segments in one vectorised pass.
 
     Order 4 only.  ``nodes_basis`` (S, K, 2, 3, n) is every segment's basis at its Gauss nodes
@@ -244,15 +244,7 @@ def stacked_tips(nodes_basis: Array, h: Array, C: Array) -> tuple[Array, Array]:
     om[..., 3] = k * d[..., 1]
     om[..., 4] = -k * d[..., 0]
     om[..., 5] = h
-    B1, B2 = nodes_basis[:, :, 0], nodes_basis[:, :, 1]  # (S, K, 3, n)
-    n = C.shape[1]
-    dO = np.zeros((S, K, 6, n))
-    dO[:, :, :3] = (0.5 * h)[..., None, None] * (B1 + B2) + k[..., None, None] * (
-        hat(u1) @ B2 - hat(u2) @ B1)
-    dB = B1 - B2
-    dO[:, :, 3] = k[..., None] * dB[:, :, 1]
-    dO[:, :, 4] = -k[..., None] * dB[:, :, 0]
-    R, p, V, Q = _exp_parts(omega, with_q=True)
+    R, p, V, Q = _exp_parts(omega, with_q=jacobian)
     T = np.zeros((S, K + 1, 4, 4))
     T[:, 0] = np.eye(4)
     T[:, 1:, :3, :3] = R.reshape(S, K, 3, 3)
@@ -262,14 +254,26 @@ def stacked_tips(nodes_basis: Array, h: Array, C: Array) -> tuple[Array, Array]:
     while step <= K:
         T[:, step + 1:] = T[:, 1:K + 1 - step] @ T[:, step + 1:]
         step *= 2
+    tip = T[:, -1]
+    if not jacobian:
+        return tip, None
+    B1, B2 = nodes_basis[:, :, 0], nodes_basis[:, :, 1]  # (S, K, 3, n)
+    n = C.shape[1]
+    dO = np.zeros((S, K, 6, n))
+    dO[:, :, :3] = (0.5 * h)[..., None, None] * (B1 + B2) + k[..., None, None] * (
+        hat(u1) @ B2 - hat(u2) @ B1)
+    dB = B1 - B2
+    dO[:, :, 3] = k[..., None] * dB[:, :, 1]
+    dO[:, :, 4] = -k[..., None] * dB[:, :, 0]
+    assert Q is not None
     dOf = dO.reshape(S * K, 6, n)
     top = V @ dOf[:, :3]
     bottom = Q @ dOf[:, :3] + V @ dOf[:, 3:]
     Rs = T[:, :-1, :3, :3].reshape(S * K, 3, 3)
     ps = T[:, :-1, :3, 3].reshape(S * K, 3)
-    s_top = (Rs @ top).reshape(S, K, 3, n).sum(axis=1)
-    s_bot = ((hat(ps) @ (Rs @ top)) + Rs @ bottom).reshape(S, K, 3, n).sum(axis=1)
-    tip = T[:, -1]
+    Rtop = Rs @ top
+    s_top = Rtop.reshape(S, K, 3, n).sum(axis=1)
+    s_bot = (hat(ps) @ Rtop + Rs @ bottom).reshape(S, K, 3, n).sum(axis=1)
     Rt = np.swapaxes(tip[:, :3, :3], -1, -2)
     J = np.empty((S, 6, n))
     J[:, :3] = Rt @ s_top

@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from .description import RobotDescriptionError, load_yaml, validate_description
 from .lie import hat, pose_from_xyzrpy, se3_adjoint
+from .magnus import stacked_tips
 from .routing import PathSpec, Routing
 from .segment import Segment
 
@@ -172,14 +173,13 @@ class Robot:
     # ---------------------------------------------------------------- kinematics
     def _segment_tips(self, x: Array, jacobian: bool) -> list[tuple[Array, Array | None]]:
         """Every segment's tip frame (segment base frame) and body Jacobian (6, n_c)."""
-        if jacobian and self._stack is not None:
+        if self._stack is not None:
             B, h, n = self._stack
             C = np.zeros((len(self.segments), n))
             for i, s in enumerate(self.segments):
                 C[i, : s.n_coeffs] = x[self.slices[s.name]]
-            from .magnus import stacked_tips
-            tips, J = stacked_tips(B, h, C)
-            return [(tips[i], J[i, :, : s.n_coeffs]) for i, s in enumerate(self.segments)]
+            tips, J = stacked_tips(B, h, C, jacobian)
+            return [(tips[i], J[i, :, : s.n_coeffs] if J is not None else None) for i, s in enumerate(self.segments)]
         out = []
         for s in self.segments:
             c = x[self.slices[s.name]]

@@ -132,6 +132,42 @@ class Tracker:
     def _estimate(self, t_ns: int, **kw: object) -> TrackEstimate:
         return TrackEstimate(t_ns, self.ekf.x.copy(), self.ekf.P.copy(), self.robot, self.layout.n_q, **kw)  # type: ignore[arg-type]
 
+    def _gate(self, groups: list, evs: list, keeps: list[Array], P: Array) -> list[str]:
+        """Chi-square gate per group, all groups in one batched solve per round; updates ``keeps``.
+
+        ``S_g = H_g P H_g^T + R_g``; a failing group loses its reading with the largest
+        ``|y_i| / sqrt(S_ii)`` and is tested again in the next round.
+        """
+        rejected: list[str] = []
+        counts = [len(k) for k in keeps]
+        ys = [z - ev.h for (_, _, z), ev in zip(groups, evs)]
+        while True:
+            active = [g for g, c in enumerate(counts) if c]
+            if not active:
+                return rejected
+            m = max(counts[g] for g in active)
+            S = np.tile(np.eye(m), (len(active), 1, 1))
+            Y = np.zeros((len(active), m))
+            for a, g in enumerate(active):
+                c, k, ev = counts[g], keeps[g], evs[g]
+                full = c == len(k)
+                Hk = ev.H if full else ev.H[k]
+                S[a, :c, :c] = Hk @ P @ Hk.T + np.diag((ev.sigma if full else ev.sigma[k]) ** 2)
+                Y[a, :c] = ys[g] if full else ys[g][k]
+            d2 = np.einsum("ai,ai->a", Y, np.linalg.solve(S, Y[..., None])[..., 0])
+            failed = False
+            for a, g in enumerate(active):
+                c = counts[g]
+                if d2[a] > self._threshold(c):
+                    score = np.abs(Y[a, :c]) / np.sqrt(np.diag(S[a])[:c])
+                    worst = np.flatnonzero(keeps[g])[int(np.argmax(score))]
+                    keeps[g][worst] = False
+                    counts[g] -= 1
+                    rejected.append(groups[g][1][worst])
+                    failed = True
+            if not failed:
+                return rejected
+
     def predict(self, t_ns: int) -> None:
         """Propagate to ``t_ns`` with the process model (no-op for the first message)."""
         if self.t_ns is not None:
@@ -178,38 +214,14 @@ class Tracker:
         keeps = [np.ones(len(names), dtype=bool) for _, names, _ in groups]
         rejected: list[str] = []
         if self.gate is not None and groups:
-            # all groups' innovation covariances at once: S_g = H_g P H_g^T + R_g
-            Hs = [ev.H for ev in evs]
-            ys = [z - ev.h for (_, _, z), ev in zip(groups, evs)]
-            while True:
-                active = [g for g, k in enumerate(keeps) if k.any()]
-                if not active:
-                    break
-                m = max(int(keeps[g].sum()) for g in active)
-                S = np.tile(np.eye(m), (len(active), 1, 1))
-                Y = np.zeros((len(active), m))
-                for a, g in enumerate(active):
-                    k = keeps[g]
-                    Hk = Hs[g][k]
-                    c = int(k.sum())
-                    S[a, :c, :c] = Hk @ P @ Hk.T + np.diag(evs[g].sigma[k] ** 2)
-                    Y[a, :c] = ys[g][k]
-                d2 = np.einsum("ai,ai->a", Y, np.linalg.solve(S, Y[..., None])[..., 0])
-                failed = False
-                for a, g in enumerate(active):
-                    k = keeps[g]
-                    if d2[a] > self._threshold(int(k.sum())):
-                        c = int(k.sum())
-                        score = np.abs(Y[a, :c]) / np.sqrt(np.diag(S[a])[:c])
-                        worst = np.flatnonzero(k)[int(np.argmax(score))]
-                        k[worst] = False
-                        rejected.append(groups[g][1][worst])
-                        failed = True
-                if not failed:
-                    break
+            rejected = self._gate(groups, evs, keeps, P)
         accepted_z, accepted_names, kept = [], [], []
         for (model, names, z), ev, k in zip(groups, evs, keeps):
-            if k.any():
+            if k.all():
+                accepted_z.append(z)
+                accepted_names += names
+                kept.append((model, names, ev, k))
+            elif k.any():
                 accepted_z.append(z[k])
                 sub = [n for n, kk in zip(names, k) if kk]
                 accepted_names += sub
@@ -219,9 +231,10 @@ class Tracker:
         if not accepted_names:
             return self._estimate(t_ns, rejected=rejected, skipped=skipped)
         z = np.concatenate(accepted_z)
-        h0 = np.concatenate([ev.h[k] for _, _, ev, k in evs])
-        H0 = np.vstack([ev.H[k] for _, _, ev, k in evs])
-        sig = np.concatenate([ev.sigma[k] for _, _, ev, k in evs])
+        sel = [(ev.h, ev.H, ev.sigma) if k.all() else (ev.h[k], ev.H[k], ev.sigma[k]) for _, _, ev, k in evs]
+        h0 = np.concatenate([a for a, _, _ in sel])
+        H0 = np.vstack([b for _, b, _ in sel])
+        sig = np.concatenate([c for _, _, c in sel])
         R = np.diag(sig**2)
         h, H = h0, H0
         xi = x_prior
