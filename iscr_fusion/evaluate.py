@@ -202,14 +202,15 @@ def plot(ev: Evaluation, out_dir: Path, name: str = "estimate") -> list[Path]:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
     out_dir.mkdir(parents=True, exist_ok=True)
     paths: list[Path] = []
 
-    def save(fig: object, suffix: str) -> None:
-        fig.tight_layout()  # type: ignore[attr-defined]
+    def save(fig: Figure, suffix: str) -> None:
+        fig.tight_layout()
         p = out_dir / f"{name}_{suffix}.png"
-        fig.savefig(p, dpi=110)  # type: ignore[attr-defined]
-        plt.close(fig)  # type: ignore[arg-type]
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
         paths.append(p)
 
     t = np.array(ev.series["t_s"])

@@ -11,10 +11,10 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.stats import chi2
 
-from .bag import Estimate, Recording
+from .bag import Estimate, Measurement, Recording
 from .propagate import backbone_with_covariance, tip_with_covariance
 from .robot import Robot
-from .tracker import Tracker
+from .tracker import TrackEstimate, Tracker
 
 Array = NDArray[np.float64]
 
@@ -54,18 +54,18 @@ class EstimateRecorder:
     def __init__(self, out: RunResult, tracker: Tracker) -> None:
         self.out = out
         self.tracker = tracker
-        self.pending: tuple[object, object] | None = None
+        self.pending: tuple[Measurement, TrackEstimate] | None = None
 
     def before(self, t_ns: int) -> None:
         """Call before fusing a message stamped ``t_ns``."""
-        if self.pending is not None and t_ns != self.pending[0].t_ns:  # type: ignore[attr-defined]
+        if self.pending is not None and t_ns != self.pending[0].t_ns:
             self.flush()
 
-    def after(self, m: object, est: object) -> None:
+    def after(self, m: Measurement, est: TrackEstimate) -> None:
         """Call after fusing message ``m`` (its estimate ``est``)."""
-        if est.nis is not None:  # type: ignore[attr-defined]
-            self.out.nis.append((est.nis, est.nis_dof))  # type: ignore[attr-defined]
-        if m.kind == "strings" and not est.refused:  # type: ignore[attr-defined]
+        if est.nis is not None:
+            self.out.nis.append((est.nis, est.nis_dof))
+        if m.kind == "strings" and not est.refused:
             self.pending = (m, est)
 
     def flush(self) -> None:
@@ -74,13 +74,13 @@ class EstimateRecorder:
             return
         ms, es = self.pending
         o = self.out
-        o.t_ns.append(ms.t_ns)  # type: ignore[attr-defined]
+        o.t_ns.append(ms.t_ns)
         o.means.append(self.tracker.ekf.x.copy())
         o.covs.append(self.tracker.ekf.P.copy())
-        o.rejected.append(es.rejected)  # type: ignore[attr-defined]
-        o.innovations.append(es.innovations)  # type: ignore[attr-defined]
-        o.predicted.append(es.predicted)  # type: ignore[attr-defined]
-        o.measured.append({k: v for k, v in ms.readings.items() if np.isfinite(v)})  # type: ignore[attr-defined]
+        o.rejected.append(es.rejected)
+        o.innovations.append(es.innovations)
+        o.predicted.append(es.predicted)
+        o.measured.append({k: v for k, v in ms.readings.items() if np.isfinite(v)})
         self.pending = None
 
 

@@ -96,6 +96,7 @@ class Robot:
         self.segments = [e for e in self.elements if isinstance(e, Segment)]
         self.joints = [e for e in self.elements if isinstance(e, Revolute)]
         self._stack = self._tip_stack()
+        self.static_suite: Any = None  # the static solve's SensorSuite, built on first use
 
     def _tip_stack(self) -> tuple[Array, Array, int] | None:
         """Bases at the Gauss nodes of every segment, stacked for :func:`stacked_tips` (order 4,

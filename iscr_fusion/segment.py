@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -52,6 +53,7 @@ class Segment:
         self.strings = PathSet(self.strings_spec, self.length, self.modes, self.quadrature_order)
         self.tendons = PathSet(self.tendons_spec, self.length, self.modes, self.quadrature_order)
         self._grids: dict[tuple, MagnusGrid] = {}
+        self.solo_robot: Any = None  # a one-segment Robot for the static solve, built on first use
         self.coefficient_names = [f"{self.name}/c{ax}{k}" for ax, n in zip("xyz", self.modes) for k in range(n)]
 
     # ----------------------------------------------------------------- curvature

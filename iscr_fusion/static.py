@@ -49,21 +49,19 @@ class ShapeSolution:
 
 
 def _as_robot(target: Segment | Robot) -> Robot:
+    """The robot itself, or a one-segment robot around a segment (cached on the segment)."""
     if isinstance(target, Robot):
         return target
-    cached = getattr(target, "_solo_robot", None)
-    if cached is None:
-        cached = Robot(target.name, [target])
-        target._solo_robot = cached  # type: ignore[attr-defined]
-    return cached
+    if target.solo_robot is None:
+        target.solo_robot = Robot(target.name, [target])
+    return target.solo_robot
 
 
 def _suite(robot: Robot) -> SensorSuite:
-    cached = getattr(robot, "_static_suite", None)
-    if cached is None:
-        cached = SensorSuite(StateLayout(robot))
-        robot._static_suite = cached  # type: ignore[attr-defined]
-    return cached
+    """The sensor suite of the robot's plain (random-walk, no bias) layout, cached on the robot."""
+    if robot.static_suite is None:
+        robot.static_suite = SensorSuite(StateLayout(robot))
+    return robot.static_suite
 
 
 def readings_dict(target: Segment | Robot, readings: Mapping[str, float] | Array) -> dict[str, float]:
