@@ -93,12 +93,19 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _refuse_existing(args: argparse.Namespace) -> None:
+    """Refuse to replace an existing ``--out`` or ``--rrd`` unless ``--force``."""
+    from .errors import IscrFusionError
+    for path in (args.out, getattr(args, "rrd", None)):
+        if path is not None and Path(path).exists() and not args.force:
+            raise IscrFusionError(f"{path}: exists already (use --force to replace it)")
+
+
 def _read_input(args: argparse.Namespace):
     from .bag import BagError, read_for_robot
     from .robot import Robot
     robot = Robot.from_yaml(args.robot)
-    if args.out is not None and args.out.exists() and not args.force:
-        raise BagError(f"{args.out}: exists already (use --force to replace it)")
+    _refuse_existing(args)
     if args.out is not None and args.out.resolve() == Path(args.bag).resolve():
         raise BagError(f"{args.out}: the output would replace the input")
     custom = None

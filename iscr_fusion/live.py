@@ -191,11 +191,11 @@ def parse_host_port(text: str) -> tuple[str, int]:
 
 def run_live(args: Any) -> int:
     """The ``track --udp`` command: receive, track, then write the outputs."""
-    from .bag import BagError, write_estimates
+    from .bag import write_estimates
     from .pipeline import summary_text, to_estimates
+    from .cli import _refuse_existing
     robot = Robot.from_yaml(args.robot)
-    if args.out is not None and args.out.exists() and not args.force:
-        raise BagError(f"{args.out}: exists already (use --force to replace it)")
+    _refuse_existing(args)
     host, port = parse_host_port(args.udp)
     viewer = None
     if args.rrd is not None or args.spawn or args.connect:

@@ -17,6 +17,7 @@ Time series go in bulk with ``send_columns``; the 3D geometry is logged once per
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
@@ -188,10 +189,26 @@ def log_series(rec: rr.RecordingStream, robot: Robot, res: RunResult, t0_ns: int
         rec.log("plots/nis/bound", rr.SeriesLines(names=["chi2 97.5%"], colors=[[200, 0, 0]]), static=True)
 
 
+def _partial(rrd: Path | None) -> Path | None:
+    """The temporary path an ``.rrd`` is written to before it is moved into place."""
+    return None if rrd is None else Path(rrd).parent / f".{Path(rrd).name}.partial-{os.getpid()}"
+
+
+def _finish_file(tmp: Path | None, rrd: Path | None, ok: bool) -> None:
+    if tmp is None or rrd is None:
+        return
+    if ok:
+        os.replace(tmp, rrd)
+    elif tmp.exists():
+        tmp.unlink()
+
+
 def log_run(robot: Robot, recording: Recording, res: RunResult, ests: list[Estimate], rrd: Path | None = None,
             spawn: bool = False, connect: str | None = None, sigma: float = 2.0, points_per_segment: int = 21) -> None:
-    """Write a whole run to rerun (file and/or viewer)."""
-    rec = open_stream(rrd, spawn, connect)
+    """Write a whole run to rerun (file and/or viewer); the file appears only when complete."""
+    tmp = _partial(rrd)
+    rec = open_stream(tmp, spawn, connect)
+    ok = False
     try:
         t0 = int(res.t_ns[0]) if res.t_ns else 0
         _axes(rec, "world/base", [np.eye(4)], 0.08, static=True)
@@ -199,9 +216,11 @@ def log_run(robot: Robot, recording: Recording, res: RunResult, ests: list[Estim
         for est in ests:
             log_estimate(rec, robot, est, sigma, t0, pps, recording.truth_backbone.get(est.t_ns))
         log_series(rec, robot, res, t0)
+        ok = True
     finally:
         rec.flush()
         rec.disconnect()
+        _finish_file(tmp, rrd, ok)
 
 
 class LiveViewer:
@@ -212,7 +231,9 @@ class LiveViewer:
         self.robot = robot
         self.sigma = sigma
         self.pps = points_per_segment
-        self.rec = open_stream(rrd, spawn, connect)
+        self.rrd = rrd
+        self._tmp = _partial(rrd)
+        self.rec = open_stream(self._tmp, spawn, connect)
         _axes(self.rec, "world/base", [np.eye(4)], 0.08, static=True)
         self.t0: int | None = None
 
@@ -233,6 +254,7 @@ class LiveViewer:
             self.rec.log("plots/nis/bound", rr.Scalars(float(chi2.ppf(0.975, est.nis_dof))))
 
     def close(self) -> None:
-        """Flush and close the sinks."""
+        """Flush and close the sinks; the ``.rrd`` file is moved into place."""
         self.rec.flush()
         self.rec.disconnect()
+        _finish_file(self._tmp, self.rrd, True)

@@ -52,6 +52,10 @@ def test_estimators_write_section_4_bags(bag, tmp_path, cmd, extra, capsys):
     assert np.all(np.linalg.eigvalsh(est.tip_cov) > 0)
     assert est.backbone[0].shape == (42, 4, 4)
     assert (tmp_path / "r.rrd").stat().st_size > 1000
+    assert not [p for p in tmp_path.iterdir() if "partial" in p.name]
+    assert main([cmd, str(bag), "--robot", ROBOT, "--out", str(tmp_path / "o2"), "--rrd", str(tmp_path / "r.rrd"),
+                 "--quiet"]) == 2  # an existing .rrd is an output too
+    assert "r.rrd: exists already" in capsys.readouterr().err and not (tmp_path / "o2").exists()
     # refuses to overwrite, then --force
     assert main([cmd, str(bag), "--robot", ROBOT, "--out", str(out), "--quiet"]) == 2
     assert "exists already" in capsys.readouterr().err
