@@ -7,7 +7,8 @@
 3. evaluate all three against the truth; write bags, ``.rrd`` recordings, PNG plots and
    ``summary.md`` ranking the methods by measured tip error.
 
-Everything is written into a temporary folder that replaces ``--out`` only when complete.
+Everything is written into a temporary folder that replaces ``--out`` only when complete; an
+existing ``--out`` is replaced only if it is empty or an earlier demo output (has ``summary.md``).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from typing import Any
 
 
 from .bag import read_for_robot, write_estimates
+from .errors import IscrFusionError
 from .evaluate import Evaluation, evaluate_bags, plot
 from .pipeline import RunResult, run_static, run_tracker, to_estimates
 from .robot import Robot
@@ -82,6 +84,9 @@ def summary_markdown(evs: dict[str, Evaluation], runtimes: dict[str, float], met
 def run_demo(args: Any) -> int:
     """Run the demo (see the module docstring); returns the exit status."""
     out = Path(args.out)
+    if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not (out / "summary.md").exists())):
+        raise IscrFusionError(f"{out}: exists and is not an earlier demo output (no summary.md); "
+                              "choose another --out")
     robot = Robot.from_yaml(args.robot)
     scenario = Scenario.from_yaml(SCENARIO)
     tmp = out.parent / f".{out.name}.partial"

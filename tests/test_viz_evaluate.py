@@ -123,6 +123,13 @@ def test_demo_end_to_end_under_five_minutes(tmp_path):
     assert {m.split()[0] for m in methods} == {"factor-graph", "EKF", "static"}
     assert methods[-1].startswith("static")  # the seed's baseline is the one to beat
     assert not (tmp_path / ".demo.partial").exists()
+    other = tmp_path / "mine"
+    other.mkdir()
+    (other / "precious.txt").write_text("keep")
+    r = subprocess.run([str(Path(sys.executable).parent / "iscr-fusion"), "demo", "--out", str(other), "--quiet"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "not an earlier demo output" in r.stderr
+    assert (other / "precious.txt").read_text() == "keep"
 
 
 def test_evaluate_needs_only_the_truth_topics(iscr, tmp_path):
