@@ -123,10 +123,11 @@ def _read_input(args: argparse.Namespace):
 def _finish(args: argparse.Namespace, robot, rec, res, extra: list[str] | None = None) -> int:
     from .bag import write_estimates
     from .pipeline import summary_text, to_estimates
-    ests = to_estimates(robot, res, args.points_per_segment)
+    viewer = args.rrd is not None or getattr(args, "spawn", False) or getattr(args, "connect", None)
+    ests = to_estimates(robot, res, args.points_per_segment) if args.out is not None or viewer else []
     if args.out is not None:
         write_estimates(args.out, ests, robot.base_frame, storage=args.storage, force=args.force)
-    if args.rrd is not None or getattr(args, "spawn", False) or getattr(args, "connect", None):
+    if viewer:
         from .viz import log_run
         log_run(robot, rec, res, ests, rrd=args.rrd, spawn=getattr(args, "spawn", False),
                 connect=getattr(args, "connect", None), sigma=args.sigma)
