@@ -106,6 +106,9 @@ def _read_input(args: argparse.Namespace):
     from .robot import Robot
     robot = Robot.from_yaml(args.robot)
     _refuse_existing(args)
+    if getattr(args, "connect", None):
+        from .viz import check_viewer
+        check_viewer(args.connect)  # fail before the work, not after it
     if args.out is not None and args.out.resolve() == Path(args.bag).resolve():
         raise BagError(f"{args.out}: the output would replace the input")
     custom = None

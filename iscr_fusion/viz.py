@@ -62,9 +62,41 @@ def blueprint() -> rrb.Blueprint:
     )
 
 
+VIEWER_FLUSH_TIMEOUT_S = 10.0
+
+
+def check_viewer(url: str, timeout_s: float = 2.0) -> None:
+    """Fail fast (``IscrFusionError``) when nothing listens at a viewer URL such as
+    ``rerun+http://127.0.0.1:9876/proxy``."""
+    import socket
+    from urllib.parse import urlparse
+    from .errors import IscrFusionError
+    u = urlparse(url.replace("rerun+", "", 1))
+    if not u.hostname:
+        raise IscrFusionError(f"--connect needs a viewer URL like rerun+http://127.0.0.1:9876/proxy, got {url!r}")
+    try:
+        with socket.create_connection((u.hostname, u.port or 9876), timeout=timeout_s):
+            pass
+    except OSError as exc:
+        raise IscrFusionError(f"cannot reach the rerun viewer at {url} ({exc.strerror or exc})") from None
+
+
+def close_stream(rec: rr.RecordingStream, viewer: bool) -> None:
+    """Flush (bounded in time when a viewer is attached) and disconnect."""
+    from .errors import IscrFusionError
+    try:
+        rec.flush(timeout_sec=VIEWER_FLUSH_TIMEOUT_S) if viewer else rec.flush()
+    except RuntimeError as exc:
+        raise IscrFusionError(f"the rerun viewer stopped answering ({str(exc).splitlines()[0]})") from None
+    finally:
+        rec.disconnect()
+
+
 def open_stream(rrd: Path | None = None, spawn: bool = False, connect: str | None = None,
                 recording_id: str | None = None) -> rr.RecordingStream:
     """A recording stream with the requested sinks (file, spawned viewer, gRPC URL)."""
+    if connect:
+        check_viewer(connect)
     rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
     sinks = []
     if rrd is not None:
@@ -216,10 +248,11 @@ def log_run(robot: Robot, recording: Recording, res: RunResult, ests: list[Estim
         for est in ests:
             log_estimate(rec, robot, est, sigma, t0, pps, recording.truth_backbone.get(est.t_ns))
         log_series(rec, robot, res, t0)
+        close_stream(rec, viewer=spawn or bool(connect))
         ok = True
     finally:
-        rec.flush()
-        rec.disconnect()
+        if not ok:
+            rec.disconnect()
         _finish_file(tmp, rrd, ok)
 
 
@@ -231,6 +264,7 @@ class LiveViewer:
         self.robot = robot
         self.sigma = sigma
         self.pps = points_per_segment
+        self.viewer = spawn or bool(connect)
         self.rrd = rrd
         self._tmp = _partial(rrd)
         self.rec = open_stream(self._tmp, spawn, connect)
@@ -255,6 +289,7 @@ class LiveViewer:
 
     def close(self) -> None:
         """Flush and close the sinks; the ``.rrd`` file is moved into place."""
-        self.rec.flush()
-        self.rec.disconnect()
-        _finish_file(self._tmp, self.rrd, True)
+        try:
+            close_stream(self.rec, self.viewer)
+        finally:
+            _finish_file(self._tmp, self.rrd, True)

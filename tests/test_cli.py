@@ -158,3 +158,28 @@ def test_summary_and_help(capsys):
             main([cmd, "--help"])
         assert e.value.code == 0
         assert "usage:" in capsys.readouterr().out
+
+
+def test_connect_to_a_viewer_or_fail_fast(bag, tmp_path):
+    r = run("track", str(bag), "--robot", ROBOT, "--out", str(tmp_path / "x"), "--connect",
+            f"rerun+http://127.0.0.1:{free_port()}/proxy")
+    assert r.returncode == 2 and "cannot reach the rerun viewer" in r.stderr and r.stderr.count("\n") == 1
+    assert not (tmp_path / "x").exists()
+    port = free_port()
+    server = subprocess.Popen([str(Path(sys.executable).parent / "rerun"), "--serve-grpc", "--port", str(port)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 20
+        while time.time() < deadline:  # wait for the headless server to listen
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
+                break
+            except OSError:
+                time.sleep(0.2)
+        r = run("smooth", str(bag), "--robot", ROBOT, "--out", str(tmp_path / "y"), "--quiet",
+                "--connect", f"rerun+http://127.0.0.1:{port}/proxy")
+        assert r.returncode == 0, r.stderr
+        assert (tmp_path / "y" / "metadata.yaml").exists()
+    finally:
+        server.kill()
+        server.wait(10)
