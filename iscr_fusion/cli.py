@@ -109,6 +109,9 @@ def _read_input(args: argparse.Namespace):
     if getattr(args, "connect", None):
         from .viz import check_viewer
         check_viewer(args.connect)  # fail before the work, not after it
+    if getattr(args, "spawn", False):
+        from .viz import check_display
+        check_display()
     if args.out is not None and args.out.resolve() == Path(args.bag).resolve():
         raise BagError(f"{args.out}: the output would replace the input")
     custom = None

@@ -197,6 +197,12 @@ def run_live(args: Any) -> int:
     robot = Robot.from_yaml(args.robot)
     _refuse_existing(args)
     host, port = parse_host_port(args.udp)
+    if args.connect:
+        from .viz import check_viewer
+        check_viewer(args.connect)
+    if args.spawn:
+        from .viz import check_display
+        check_display()
     viewer = None
     if args.rrd is not None or args.spawn or args.connect:
         from .viz import LiveViewer

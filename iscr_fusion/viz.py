@@ -81,6 +81,16 @@ def check_viewer(url: str, timeout_s: float = 2.0) -> None:
         raise IscrFusionError(f"cannot reach the rerun viewer at {url} ({exc.strerror or exc})") from None
 
 
+def check_display() -> None:
+    """``--spawn`` opens a window: refuse at once on a Linux machine without a display."""
+    import os
+    import sys
+    from .errors import IscrFusionError
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise IscrFusionError("--spawn needs a display (neither DISPLAY nor WAYLAND_DISPLAY is set); "
+                              "write --rrd FILE.rrd or --connect to a viewer elsewhere")
+
+
 def close_stream(rec: rr.RecordingStream, viewer: bool) -> None:
     """Flush (bounded in time when a viewer is attached) and disconnect."""
     from .errors import IscrFusionError
@@ -97,12 +107,22 @@ def open_stream(rrd: Path | None = None, spawn: bool = False, connect: str | Non
     """A recording stream with the requested sinks (file, spawned viewer, gRPC URL)."""
     if connect:
         check_viewer(connect)
+    if spawn:
+        check_display()
     rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
     sinks = []
     if rrd is not None:
         sinks.append(rr.FileSink(str(rrd)))
     if spawn:
-        rec.spawn(connect=False)
+        import shutil
+        import sys
+        from .errors import IscrFusionError
+        here = Path(sys.executable).parent / "rerun"  # the viewer installed with rerun-sdk in this environment
+        exe = str(here) if here.exists() else shutil.which("rerun")
+        try:
+            rr.spawn(connect=False, executable_path=exe, recording=rec)
+        except RuntimeError as exc:
+            raise IscrFusionError(f"cannot start the rerun viewer ({str(exc).strip().splitlines()[0]})") from None
         sinks.append(rr.GrpcSink())
     if connect:
         sinks.append(rr.GrpcSink(connect))

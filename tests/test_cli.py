@@ -183,3 +183,13 @@ def test_connect_to_a_viewer_or_fail_fast(bag, tmp_path):
     finally:
         server.kill()
         server.wait(10)
+
+
+def test_spawn_without_a_display_is_refused_at_once(bag, tmp_path):
+    import os
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    t0 = time.time()
+    r = subprocess.run([EXE, "track", str(bag), "--robot", ROBOT, "--out", str(tmp_path / "x"), "--spawn"],
+                       capture_output=True, text=True, timeout=60, env=env)
+    assert r.returncode == 2 and "--spawn needs a display" in r.stderr and r.stderr.count("\n") == 1
+    assert time.time() - t0 < 30 and not (tmp_path / "x").exists()
