@@ -65,15 +65,13 @@ def _probability(text: str) -> float:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from .bag import BagError
     from .progress import Progress
     from .robot import Robot
     from .scenario import Scenario
     from .simulate import simulate, write_simulation
     robot = Robot.from_yaml(args.robot)
     scenario = Scenario.from_yaml(args.scenario) if args.scenario else None
-    if args.out.exists() and not args.force:
-        raise BagError(f"{args.out}: exists already (use --force to replace it)")
+    _check_outputs(args)
     duration = args.duration or (scenario.duration if scenario and scenario.duration else 10.0)
     with Progress("simulate", quiet=args.quiet, unit="sample") as bar:
         sim = simulate(robot, duration=duration, rate=args.rate, seed=args.seed, truth=args.truth,
@@ -93,25 +91,25 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _refuse_existing(args: argparse.Namespace) -> None:
-    """Refuse to replace an existing ``--out`` or ``--rrd`` unless ``--force``."""
-    from .errors import IscrFusionError
+def _check_outputs(args: argparse.Namespace) -> None:
+    """Before any work: refuse an existing ``--out``/``--rrd`` (unless ``--force``), an unreachable
+    ``--connect`` viewer and ``--spawn`` without a display."""
     for path in (args.out, getattr(args, "rrd", None)):
         if path is not None and Path(path).exists() and not args.force:
             raise IscrFusionError(f"{path}: exists already (use --force to replace it)")
+    if getattr(args, "connect", None):
+        from .viz import check_viewer
+        check_viewer(args.connect)
+    if getattr(args, "spawn", False):
+        from .viz import check_display
+        check_display()
 
 
 def _read_input(args: argparse.Namespace):
     from .bag import BagError, read_for_robot
     from .robot import Robot
     robot = Robot.from_yaml(args.robot)
-    _refuse_existing(args)
-    if getattr(args, "connect", None):
-        from .viz import check_viewer
-        check_viewer(args.connect)  # fail before the work, not after it
-    if getattr(args, "spawn", False):
-        from .viz import check_display
-        check_display()
+    _check_outputs(args)
     if args.out is not None and args.out.resolve() == Path(args.bag).resolve():
         raise BagError(f"{args.out}: the output would replace the input")
     custom = None
@@ -126,10 +124,11 @@ def _read_input(args: argparse.Namespace):
     return robot, rec
 
 
-def _finish(args: argparse.Namespace, robot, rec, res, extra: list[str] | None = None) -> int:
+def _finish(args: argparse.Namespace, robot, rec, res, log_viewer: bool = True) -> int:
+    """Write the estimate bag (and the rerun recording when ``log_viewer``) and print the summary."""
     from .bag import write_estimates
     from .pipeline import summary_text, to_estimates
-    viewer = args.rrd is not None or getattr(args, "spawn", False) or getattr(args, "connect", None)
+    viewer = log_viewer and (args.rrd is not None or getattr(args, "spawn", False) or getattr(args, "connect", None))
     ests = to_estimates(robot, res, args.points_per_segment) if args.out is not None or viewer else []
     if args.out is not None:
         write_estimates(args.out, ests, robot.base_frame, storage=args.storage, force=args.force)
@@ -138,7 +137,7 @@ def _finish(args: argparse.Namespace, robot, rec, res, extra: list[str] | None =
         log_run(robot, rec, res, ests, rrd=args.rrd, spawn=getattr(args, "spawn", False),
                 connect=getattr(args, "connect", None), sigma=args.sigma)
     if not args.quiet:
-        print(summary_text(res, rec, extra))
+        print(summary_text(res, rec))
         if args.out is not None:
             print(f"  wrote {args.out} ({args.storage}, {len(ests)} estimates)")
         if args.rrd is not None:
@@ -152,7 +151,7 @@ def _cmd_track(args: argparse.Namespace) -> int:
         from .live import run_live
         return run_live(args)
     if args.bag is None:
-        raise _usage("track needs a BAG or --udp HOST:PORT")
+        raise IscrFusionError("track needs a BAG or --udp HOST:PORT")
     robot, rec = _read_input(args)
     from .pipeline import run_tracker
     with Progress("track", quiet=args.quiet, unit="msg") as bar:
@@ -201,11 +200,6 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from .demo import run_demo
     return run_demo(args)
-
-
-def _usage(msg: str) -> Exception:
-    from .errors import IscrFusionError
-    return IscrFusionError(msg)
 
 
 def _estimator_args(p: argparse.ArgumentParser, bag_required: bool = True) -> None:
@@ -344,12 +338,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_demo)
 
-    for register in _EXTRA_COMMANDS:
-        register(sub)
     return parser
-
-
-_EXTRA_COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = []
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -191,18 +191,10 @@ def parse_host_port(text: str) -> tuple[str, int]:
 
 def run_live(args: Any) -> int:
     """The ``track --udp`` command: receive, track, then write the outputs."""
-    from .bag import write_estimates
-    from .pipeline import summary_text, to_estimates
-    from .cli import _refuse_existing
+    from .cli import _check_outputs, _finish
     robot = Robot.from_yaml(args.robot)
-    _refuse_existing(args)
+    _check_outputs(args)
     host, port = parse_host_port(args.udp)
-    if args.connect:
-        from .viz import check_viewer
-        check_viewer(args.connect)
-    if args.spawn:
-        from .viz import check_display
-        check_display()
     viewer = None
     if args.rrd is not None or args.spawn or args.connect:
         from .viz import LiveViewer
@@ -213,15 +205,8 @@ def run_live(args: Any) -> int:
         sys.stderr.write(f"listening on {host}:{rx.port} (Ctrl-C to stop)\n")
     res = rx.run(args.max_packets, args.idle_timeout)
     if viewer is not None:
-        viewer.close()
-    ests = to_estimates(robot, res, args.points_per_segment)
-    if args.out is not None:
-        write_estimates(args.out, ests, robot.base_frame, storage=args.storage, force=args.force)
-    if not args.quiet:
-        print(summary_text(res, rx.recording))
-        if args.out is not None:
-            print(f"  wrote {args.out} ({args.storage}, {len(ests)} estimates)")
-    return 0
+        viewer.close()  # the viewer was fed live: _finish only writes the bag and the summary
+    return _finish(args, robot, rx.recording, res, log_viewer=False)
 
 
 def _main(argv: list[str] | None = None) -> int:

@@ -145,8 +145,7 @@ def simulate(robot: Robot, duration: float = 10.0, rate: float = 50.0, seed: int
         else:
             x = _smooth_trajectories(robot, t_all, rng, bend_deg)
             if scenario is not None and scenario.joints:
-                for i, j in enumerate(robot.joints):
-                    x[:, robot.slices[j.name].start] = scenario.joints_at(joint_names, t_all)[:, i]
+                x[:, [robot.slices[n].start for n in joint_names]] = scenario.joints_at(joint_names, t_all)
         truth_state = x
         joints = x[:, [robot.slices[n].start for n in joint_names]] if joint_names else np.zeros((len(t_all), 0))
         for seg in robot.segments:
@@ -157,7 +156,7 @@ def simulate(robot: Robot, duration: float = 10.0, rate: float = 50.0, seed: int
             seg_v.append(np.broadcast_to([0.0, 0.0, 1.0], seg_u[-1].shape))
             nodes.append(s)
         bb = np.stack([robot.backbone(x[k], frames_per_segment) for k in i_s])
-        tip = np.stack([robot.tip(x[k]) for k in i_s])
+        tip = bb[:, -1]  # the tip is the last backbone frame
         if progress:
             progress(len(t_all), len(t_all))
     else:
@@ -166,9 +165,8 @@ def simulate(robot: Robot, duration: float = 10.0, rate: float = 50.0, seed: int
         joints = scenario.joints_at(joint_names, t_all) if joint_names else np.zeros((len(t_all), 0))
         tens = scenario.tensions_at(tendon_names, t_all) if tendon_names else np.zeros((len(t_all), 0))
         F, M = scenario.force_at(t_all), scenario.moment_at(t_all)
-        steps = 50 * max(1, int(np.ceil((frames_per_segment - 1) / 50)))
-        if (steps % (frames_per_segment - 1)) != 0:
-            steps = frames_per_segment - 1
+        spacing = frames_per_segment - 1  # RK4 steps: at least 50, a multiple of the truth-frame spacing
+        steps = spacing * int(np.ceil(50 / spacing))
         rod = CosseratRobot(robot, steps=steps)
         sols = []
         batch = 128
@@ -179,7 +177,7 @@ def simulate(robot: Robot, duration: float = 10.0, rate: float = 50.0, seed: int
                 progress(b, len(t_all))
         if not all(s.converged.all() for s in sols):
             sim_warnings.append("the Cosserat shooting did not converge at some samples")
-        every = steps // (frames_per_segment - 1)
+        every = steps // spacing
         for i, seg in enumerate(robot.segments):
             nodes.append(sols[0].s[i])
             seg_u.append(np.concatenate([s.u[i] for s in sols]))

@@ -250,7 +250,6 @@ class Smoother:
         covs: list[Array | None] = [None] * n
         tsec = [(t - times[0]) * 1e-9 for t in times]
         live: list[int] = []
-        nis: list[tuple[float, int]] = []
         for k in range(n):
             # states about to leave the window: take their fixed-lag estimate now
             while live and tsec[live[0]] < tsec[k] - window_s:
@@ -275,7 +274,7 @@ class Smoother:
             means[j] = fls.calculateEstimateVector(X(j))
             covs[j] = symmetrize(fls.marginalCovariance(X(j)))
         res = RunResult(f"fixed-lag smoother ({window_s:g} s)", times, [np.asarray(m) for m in means],
-                        [np.asarray(c) for c in covs], self.layout.n_q, self.layout.names, nis)
+                        [np.asarray(c) for c in covs], self.layout.n_q, self.layout.names)
         res.elapsed_s = time.perf_counter() - t0
         res.info = {"states": n, "window": f"{window_s:g} s"}
         self._attach_readings(res, rec)
