@@ -8,7 +8,7 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
-from iscr_fusion.models import EncoderModel, StringModel, TendonModel
+from iscr_fusion.estimation.models import EncoderModel, StringModel, TendonModel
 
 Array = NDArray[np.float64]
 
@@ -48,7 +48,7 @@ def measurement_factor(model: StringModel | TendonModel | EncoderModel, key: int
 
 def string_factor(model: StringModel, key: int, names: Sequence[str], z: Array,
                   robust: str | None = None, k: float | None = None) -> gtsam.CustomFactor:
-    """String readings of one segment (seed eqs. 4 and 6)."""
+    """String readings of one segment (eqs. 4 and 6 of the seed paper: Orekhov, Seo, Simaan, *Kinematics and Shape Sensing of a Collaborative Continuum Robot*)."""
     return measurement_factor(model, key, names, z, robust, k)
 
 

@@ -8,7 +8,7 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
-from iscr_fusion.models import StateLayout
+from iscr_fusion.estimation.models import StateLayout
 
 Array = NDArray[np.float64]
 

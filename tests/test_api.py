@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 import iscr_fusion as isf
-from conftest import ROBOTS
+from helpers import ROBOTS
 
 
 def test_readme_example_runs():

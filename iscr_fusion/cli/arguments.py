@@ -1,0 +1,57 @@
+"""Arguments shared by several subcommands."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ..conventions import MOTIONS, POINTS_PER_SEGMENT, STORAGES
+from ..resources import robot_file
+
+
+def robot(p: argparse.ArgumentParser, required: bool = True) -> None:
+    """``--robot ROBOT.yaml`` (optional commands default to the shipped robot)."""
+    if required:
+        p.add_argument("--robot", required=True, type=Path, metavar="ROBOT.yaml",
+                       help="robot description (datasets/README.md section 2)")
+    else:
+        p.add_argument("--robot", type=Path, default=None, metavar="ROBOT.yaml",
+                       help="robot description (default: the shipped iscr robot, datasets/robots/iscr.yaml)")
+
+
+def robot_path(given: Path | None) -> Path:
+    """The ``--robot`` given, or the shipped default robot."""
+    return given if given is not None else robot_file()
+
+
+def storage(p: argparse.ArgumentParser) -> None:
+    """``--storage``."""
+    p.add_argument("--storage", choices=list(STORAGES), default="mcap", help="output storage (default mcap)")
+
+
+def estimator(p: argparse.ArgumentParser, bag_required: bool = True) -> None:
+    """Input, output and model flags of ``track``, ``smooth`` and ``static``."""
+    p.add_argument("bag", nargs=None if bag_required else "?", type=Path, metavar="BAG",
+                   help="input recording: ROS 1 .bag or ROS 2 folder (sqlite3 or mcap)")
+    robot(p)
+    p.add_argument("--out", type=Path, default=None, metavar="OUT_BAG",
+                   help="estimate bag (datasets/README.md section 4)")
+    storage(p)
+    p.add_argument("--force", action="store_true", help="replace an existing output")
+    p.add_argument("--start", type=float, default=None, metavar="S", help="skip messages before S seconds into the bag")
+    p.add_argument("--end", type=float, default=None, metavar="S", help="stop at S seconds into the bag")
+    p.add_argument("--motion", choices=list(MOTIONS), default="random_walk", help="process model (default random_walk)")
+    p.add_argument("--tendon-bias", action="store_true", help="estimate a bias per tendon with bias_sigma")
+    p.add_argument("--points-per-segment", type=int, default=POINTS_PER_SEGMENT,
+                   help=f"backbone frames per segment in the output (default {POINTS_PER_SEGMENT})")
+    p.add_argument("--rrd", type=Path, default=None, metavar="FILE.rrd", help="write a rerun recording")
+    p.add_argument("--spawn", action="store_true", help="also stream to a spawned rerun viewer")
+    p.add_argument("--connect", default=None, metavar="URL", help="also stream to a running rerun viewer (gRPC URL)")
+    p.add_argument("--sigma", type=float, default=2.0, help="n-sigma of the covariance ellipsoids in rerun (default 2)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    g = p.add_argument_group("custom strings message (instead of sensor_msgs/JointState)")
+    g.add_argument("--strings-msg", type=Path, default=None, metavar="FILE.msg", help="its .msg definition")
+    g.add_argument("--strings-type", default=None, metavar="PKG/msg/NAME", help="its type name")
+    g.add_argument("--values-field", default=None, metavar="FIELD", help="field with the readings [m]")
+    g.add_argument("--names-field", default=None, metavar="FIELD",
+                   help="field with the string names (default: values in description order)")

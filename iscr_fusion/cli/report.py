@@ -1,0 +1,31 @@
+"""The one-screen summary a command prints after a run."""
+
+from __future__ import annotations
+
+from ..estimation.types import RunResult
+from ..evaluation.consistency import nis_statistics
+from ..io.bags import Recording
+
+
+def summary_text(res: RunResult, rec: Recording, extra: list[str] | None = None) -> str:
+    """Estimates, messages, rate, the estimator's info, NIS against its band, reading counts."""
+    st = nis_statistics(res.nis)
+    c = res.counts
+    n_msgs = len(rec.measurements)
+    lines = [f"{res.method}: {len(res.t_ns)} estimates from {n_msgs} messages "
+             f"({len(rec.strings)} strings) in {res.elapsed_s:.2f} s "
+             f"({n_msgs / max(res.elapsed_s, 1e-9):.0f} messages/s)",
+             f"  state size {len(res.state_names)}"]
+    for k, v in res.info.items():
+        lines.append(f"  {k}: {v}")
+    if st.get("count") and res.method.startswith("ekf"):
+        ok = st["band_lo"] <= st["mean_per_dof"] <= st["band_hi"]
+        lines.append(f"  NIS per dof {st['mean_per_dof']:.3f} (95% band {st['band_lo']:.3f}..{st['band_hi']:.3f}"
+                     f"{', inside' if ok else ', OUTSIDE'}); {100 * st['fraction_above_97.5']:.1f}% of "
+                     f"{st['count']} above their 97.5% quantile")
+    if c:
+        lines.append("  readings: " + ", ".join(f"{k} {v}" for k, v in c.items()))
+    if rec.unknown_names:
+        lines.append("  ignored unknown names: " + ", ".join(f"{k} ({v})" for k, v in sorted(rec.unknown_names.items())))
+    lines += extra or []
+    return "\n".join(lines)

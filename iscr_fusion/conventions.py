@@ -1,0 +1,43 @@
+"""Names and defaults that every part of iscr-fusion shares (``datasets/README.md``).
+
+Topic names of the bags in and out (sections 3 and 4), the default sensor topics of a robot
+description (section 2), and the defaults of the estimators and of their outputs.  Each value
+is defined here once; the modules and the command line import it.
+"""
+
+from __future__ import annotations
+
+DEFAULT_TOPICS = {"strings": "/iscr/strings", "joints": "/joint_states"}
+"""Sensor topics of a description that names none (section 2)."""
+
+TRUTH_TIP = "/iscr/truth/tip"
+"""Simulated bags: truth tip pose, ``geometry_msgs/msg/PoseStamped`` (section 3)."""
+TRUTH_BACKBONE = "/iscr/truth/backbone"
+"""Simulated bags: truth backbone frames, ``geometry_msgs/msg/PoseArray`` (section 3)."""
+TRUTH_STATE = "/iscr/truth/state"
+"""Modal-truth bags: the true robot state, ``std_msgs/msg/Float64MultiArray``."""
+
+EST_TIP = "/iscr/estimate/tip"
+"""Estimate bags: tip pose with covariance, ``geometry_msgs/msg/PoseWithCovarianceStamped``."""
+EST_BACKBONE = "/iscr/estimate/backbone"
+"""Estimate bags: backbone frames, ``geometry_msgs/msg/PoseArray``."""
+EST_STATE = "/iscr/estimate/state"
+"""Estimate bags: state mean then covariance, ``std_msgs/msg/Float64MultiArray``."""
+
+DEFAULT_GATE = 0.9999
+"""Chi-square probability of the EKF's per-group innovation gate."""
+
+POINTS_PER_SEGMENT = 21
+"""Backbone frames per segment in estimate outputs."""
+
+TRUTH_FRAMES_PER_SEGMENT = 51
+"""Truth backbone frames per segment in simulated bags."""
+
+SMOOTHER_MAX_ITERATIONS = 30
+"""Gauss–Newton iterations of the smoother."""
+
+MOTIONS = ("random_walk", "constant_velocity")
+"""Process models of the estimators."""
+
+STORAGES = ("mcap", "sqlite3", "ros1")
+"""Bag storages that can be written."""

@@ -1,0 +1,294 @@
+"""Measurement and process models over the estimation state, shared by the EKF and the smoother.
+
+Estimation state
+----------------
+``x = [q, qdot, b]``: ``q`` the robot's kinematic state (revolute angles [rad], modal
+coefficients [1/m], in chain order; ``datasets/README.md`` section 2), ``qdot`` its rates (only with the
+constant-velocity motion model) and ``b`` one reading bias [m] per actuation tendon that has
+``bias_sigma`` (only when tendon biases are enabled).
+
+Measurement models
+------------------
+* strings of a segment:  ``z = l(c) - l(0) + v``, ``v ~ N(0, diag(sigma^2))``
+* tendons of a segment:  ``z = l(c) - l(0) + b + v`` (``b`` only when enabled)
+* revolute encoders:     ``z = theta + v``
+
+Each model evaluates ``h(x)`` and ``H(x) = dh/dx`` (over the full estimation state) for any
+subset of its sensors, given by name.
+
+Process models
+--------------
+* random walk: ``q_{k+1} = q_k + w``, ``Q = diag(process_sigma^2) dt``; bias: ``bias_sigma^2 dt``.
+* constant velocity: ``[q; qdot]_{k+1} = [[I, dt I], [0, I]] [q; qdot]_k + w`` with the
+  continuous white-acceleration noise of intensity ``process_sigma^2``:
+  ``Q = s^2 [[dt^3/3, dt^2/2], [dt^2/2, dt]]`` (``process_sigma`` then in units/s^(3/2)).
+
+Prior: mean zero, ``prior_sigma`` on ``q``; ``prior_sigma`` per second on ``qdot``;
+``10 bias_sigma`` (m) on each bias.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Mapping, NamedTuple
+
+import numpy as np
+
+from .._typing import Array, IntArray
+from ..conventions import MOTIONS
+from ..kinematics.robot import Robot
+from ..kinematics.segment import Segment
+
+BIAS_PRIOR_FACTOR = 10.0
+"""The prior std of a tendon bias is this many ``bias_sigma`` [m]."""
+
+
+@dataclass
+class StateLayout:
+    """Where everything sits in the estimation state ``x = [q, qdot, b]``."""
+
+    robot: Robot
+    motion: str = "random_walk"
+    tendon_bias: bool = False
+
+    def __post_init__(self) -> None:
+        if self.motion not in MOTIONS:
+            raise ValueError(f"motion must be one of {', '.join(MOTIONS)}, not {self.motion!r}")
+        n = self.robot.state_size
+        self.n_q = n
+        self.rate_slice = slice(n, 2 * n) if self.motion == "constant_velocity" else slice(n, n)
+        self.bias_index: dict[str, int] = {}
+        self._bias_sigmas: dict[str, float] = {}
+        i = self.rate_slice.stop
+        if self.tendon_bias:
+            for seg in self.robot.segments:
+                for p in seg.tendons.paths:
+                    if p.bias_sigma is not None:
+                        self.bias_index[p.name] = i
+                        self._bias_sigmas[p.name] = float(p.bias_sigma)
+                        i += 1
+        self.size = i
+        self.names = list(self.robot.state_names)
+        if self.motion == "constant_velocity":
+            self.names += [f"{nm}/rate" for nm in self.robot.state_names]
+        self.names += [f"{nm}/bias" for nm in self.bias_index]
+
+    def q(self, x: Array) -> Array:
+        """The kinematic part ``q`` of an estimation state."""
+        out: Array = np.asarray(x)[: self.n_q]
+        return out
+
+    def prior(self) -> tuple[Array, Array]:
+        """Prior mean (zeros) and covariance (diagonal) of the estimation state."""
+        sig = [self.robot.prior_sigma]
+        if self.motion == "constant_velocity":
+            sig.append(self.robot.prior_sigma)
+        if self.bias_index:
+            sig.append(np.array([BIAS_PRIOR_FACTOR * self._bias_sigma(nm) for nm in self.bias_index]))
+        s = np.concatenate(sig)
+        return np.zeros(self.size), np.diag(s**2)
+
+    def _bias_sigma(self, tendon: str) -> float:
+        return self._bias_sigmas[tendon]
+
+    def process(self, dt: float) -> tuple[Array, Array]:
+        """Transition matrix ``F`` and process covariance ``Q`` over ``dt`` seconds."""
+        dt = max(float(dt), 0.0)
+        n = self.n_q
+        F = np.eye(self.size)
+        Q = np.zeros((self.size, self.size))
+        s2 = self.robot.process_sigma**2
+        if self.motion == "random_walk":
+            Q[:n, :n] = np.diag(s2 * dt)
+        else:
+            r = self.rate_slice
+            F[:n, r] = dt * np.eye(n)
+            Q[:n, :n] = np.diag(s2 * dt**3 / 3.0)
+            Q[:n, r] = Q[r, :n] = np.diag(s2 * dt**2 / 2.0)
+            Q[r, r] = np.diag(s2 * dt)
+        for nm, i in self.bias_index.items():
+            Q[i, i] = self._bias_sigma(nm) ** 2 * dt
+        return F, Q
+
+
+@dataclass
+class Evaluation:
+    """A model evaluated for some sensors: names, prediction ``h`` (m,), ``H`` (m, n), noise ``sigma``."""
+
+    names: list[str]
+    h: Array
+    H: Array
+    sigma: Array
+
+    @property
+    def R(self) -> Array:
+        """Measurement noise covariance ``diag(sigma^2)``."""
+        return np.diag(self.sigma**2)
+
+
+class _NamedSensors:
+    """Name lookup shared by the measurement models (``names``, ``_lookup``)."""
+
+    names: list[str]
+    _lookup: dict[str, int]
+
+    def indices(self, names: list[str] | None) -> IntArray:
+        """Sensor indices for ``names`` (all when None); ``KeyError`` for unknown names."""
+        if names is None:
+            return np.arange(len(self.names))
+        return np.array([self._lookup[n] for n in names], dtype=int)
+
+
+class _PathModel(_NamedSensors):
+    """Readings of one segment's strings or tendons (shared code)."""
+
+    kind = ""
+
+    def __init__(self, layout: StateLayout, segment: Segment, tendons: bool) -> None:
+        self.layout = layout
+        self.segment = segment
+        self.paths = segment.tendons if tendons else segment.strings
+        self.names = list(self.paths.names)
+        self.sigma = self.paths.sigmas.copy()
+        self.cols = layout.robot.slices[segment.name]
+        self._lookup = {n: i for i, n in enumerate(self.names)}
+        self.bias_cols = np.array([layout.bias_index.get(n, -1) for n in self.names], dtype=int)
+
+    def evaluate(self, x: Array, names: list[str] | None = None) -> Evaluation:
+        """``h(x)`` and ``H(x)`` for the sensors ``names`` (all when None)."""
+        idx = self.indices(names)
+        x = np.asarray(x, dtype=float)
+        z, Jc = self.paths.readings_and_jacobian(x[self.cols])
+        H = np.zeros((len(idx), self.layout.size))
+        H[:, self.cols] = Jc[idx]
+        h = z[idx]
+        b = self.bias_cols[idx]
+        has_b = b >= 0
+        if has_b.any():
+            h = h.copy()
+            h[has_b] += x[b[has_b]]
+            H[np.flatnonzero(has_b), b[has_b]] = 1.0
+        return Evaluation([self.names[i] for i in idx], h, H, self.sigma[idx])
+
+
+class StringModel(_PathModel):
+    """String-potentiometer readings of one segment (``datasets/README.md`` section 1)."""
+
+    kind = "strings"
+
+    def __init__(self, layout: StateLayout, segment: Segment) -> None:
+        super().__init__(layout, segment, tendons=False)
+
+
+class TendonModel(_PathModel):
+    """Actuation-tendon readings of one segment, plus the tendon bias when it is in the state."""
+
+    kind = "tendons"
+
+    def __init__(self, layout: StateLayout, segment: Segment) -> None:
+        super().__init__(layout, segment, tendons=True)
+
+
+class EncoderModel(_NamedSensors):
+    """Revolute-joint encoders: ``z = theta + v``, ``v ~ N(0, encoder_sigma^2)``."""
+
+    kind = "encoders"
+
+    def __init__(self, layout: StateLayout) -> None:
+        self.layout = layout
+        robot = layout.robot
+        self.names = [j.name for j in robot.joints]
+        self.sigma = np.array([j.encoder_sigma for j in robot.joints])
+        self.cols = np.array([robot.slices[j.name].start for j in robot.joints], dtype=int)
+        self._lookup = {n: i for i, n in enumerate(self.names)}
+
+    def evaluate(self, x: Array, names: list[str] | None = None) -> Evaluation:
+        """``h(x) = theta`` and the selection matrix ``H``."""
+        idx = self.indices(names)
+        H = np.zeros((len(idx), self.layout.size))
+        H[np.arange(len(idx)), self.cols[idx]] = 1.0
+        return Evaluation([self.names[i] for i in idx], np.asarray(x, dtype=float)[self.cols[idx]], H, self.sigma[idx])
+
+
+Model = StringModel | TendonModel | EncoderModel
+
+
+class SplitReadings(NamedTuple):
+    """Readings grouped by model: ``groups`` ``[(model, names, z)]`` in model order, the
+    ``unknown`` names (not in the description) and the number ``skipped`` (NaN or inf)."""
+
+    groups: list[tuple[Model, list[str], Array]]
+    unknown: list[str]
+    skipped: int
+
+
+@dataclass
+class SensorSuite:
+    """Every measurement model of a robot, and the routing of named readings to them.
+
+    Attributes
+    ----------
+    models : one :class:`StringModel` and one :class:`TendonModel` per segment (when it has
+        such sensors), then one :class:`EncoderModel` (when there are joints).
+    owner : sensor name -> the model that predicts it.
+    """
+
+    layout: StateLayout
+    models: list[Model] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        if not self.models:
+            for seg in self.layout.robot.segments:
+                if len(seg.strings):
+                    self.models.append(StringModel(self.layout, seg))
+                if len(seg.tendons):
+                    self.models.append(TendonModel(self.layout, seg))
+            if self.layout.robot.joints:
+                self.models.append(EncoderModel(self.layout))
+        self.owner: dict[str, Model] = {n: m for m in self.models for n in m.names}
+        self._order = {id(m): i for i, m in enumerate(self.models)}
+
+    @property
+    def names(self) -> list[str]:
+        """All sensor names, in model order."""
+        return [n for m in self.models for n in m.names]
+
+    def split(self, readings: Mapping[str, float]) -> SplitReadings:
+        """Group the finite readings by model (the one place where NaN/inf readings are dropped,
+        for every estimator); unknown names and non-finite values are counted, not grouped."""
+        groups: dict[int, tuple[Model, list[str], list[float]]] = {}
+        unknown = []
+        skipped = 0
+        for name, value in readings.items():
+            m = self.owner.get(name)
+            if m is None:
+                unknown.append(name)
+                continue
+            v = float(value)
+            if not np.isfinite(v):
+                skipped += 1
+                continue
+            g = groups.setdefault(id(m), (m, [], []))
+            g[1].append(name)
+            g[2].append(v)
+        ordered = [(m, nm, np.asarray(z, dtype=float)) for m, nm, z in
+                   sorted(groups.values(), key=lambda g: self._order[id(g[0])])]
+        return SplitReadings(ordered, unknown, skipped)
+
+    def evaluate(self, x: Array, readings: Mapping[str, float]) -> tuple[Array, Evaluation]:
+        """Stack all models for the finite readings given: ``(z, Evaluation)`` (unknown names ignored)."""
+        groups = self.split(readings).groups
+        if not groups:
+            return np.zeros(0), Evaluation([], np.zeros(0), np.zeros((0, self.layout.size)), np.zeros(0))
+        evs = [m.evaluate(x, nm) for m, nm, _ in groups]
+        z = np.concatenate([g[2] for g in groups])
+        return z, Evaluation(sum((e.names for e in evs), []), np.concatenate([e.h for e in evs]),
+                             np.vstack([e.H for e in evs]), np.concatenate([e.sigma for e in evs]))
+
+    def predict(self, x: Array) -> dict[str, float]:
+        """Noise-free readings of every sensor at state ``x``."""
+        out: dict[str, float] = {}
+        for m in self.models:
+            e = m.evaluate(x)
+            out.update(zip(e.names, e.h.tolist()))
+        return out

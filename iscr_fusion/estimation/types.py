@@ -1,0 +1,107 @@
+"""The data the estimators take and give: :class:`Measurement` in, estimates out.
+
+Estimators know nothing of files: bags, UDP packets and ROS messages are turned into
+:class:`Measurement` s by :mod:`iscr_fusion.io` (or the ROS node), and the estimates are
+written back by it.  Times are integer nanoseconds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from .._typing import Array, IntArray
+
+KINDS = ("strings", "joints")
+"""Measurement kinds: a strings message (string potentiometers) or a joints message (revolute
+encoders and actuation-tendon readings), as on the two sensor topics of ``datasets/README.md``
+section 3."""
+
+
+@dataclass
+class Measurement:
+    """One sensor message: ``t_ns`` [ns], ``kind`` (``strings`` or ``joints``) and readings by name
+    [m for strings and tendons, rad for joints]."""
+
+    t_ns: int
+    kind: str
+    readings: dict[str, float]
+
+
+def strings_of(measurements: Iterable[Measurement]) -> list[Measurement]:
+    """The strings messages of a sequence, in order."""
+    return [m for m in measurements if m.kind == "strings"]
+
+
+def nearest_index(times: IntArray, t_ns: int) -> int:
+    """Index of the element of the sorted ``times`` nearest to ``t_ns`` (ties go to the earlier one).
+
+    The association rule of every estimator that pairs a joints message with a strings message
+    (the smoother's state, the static solve's sample).
+    """
+    i = int(np.searchsorted(times, t_ns))
+    if i == len(times) or (i > 0 and t_ns - times[i - 1] <= times[i] - t_ns):
+        i -= 1
+    return max(i, 0)
+
+
+@dataclass
+class Estimate:
+    """One estimate at ``t_ns``: state mean (n,) and covariance (n, n), tip pose and 6x6
+    covariance (``datasets/README.md`` section 4), backbone frames (N, 4, 4) and their 3x3
+    position covariances (N, 3, 3)."""
+
+    t_ns: int
+    mean: Array
+    cov: Array
+    tip: Array
+    tip_cov: Array
+    backbone: Array
+    backbone_cov: Array | None = None
+
+
+@dataclass
+class EstimateTrack:
+    """A time series of estimates as arrays (as read back from an estimate bag).
+
+    ``t_ns`` (K,), ``tip`` (K, 4, 4), ``tip_cov`` (K, 6, 6), ``backbone`` one (N, 4, 4) per
+    estimate, ``mean``/``cov`` the estimation state per estimate (empty when not stored).
+    """
+
+    t_ns: IntArray
+    tip: Array
+    tip_cov: Array
+    backbone: list[Array]
+    mean: list[Array]
+    cov: list[Array]
+
+
+@dataclass
+class RunResult:
+    """Estimates at every strings message, with diagnostics for the summary.
+
+    ``nis`` holds (nis, dof) per update (EKF) or per whitened-residual factor group (smoother).
+    ``rejected``, ``innovations``, ``predicted`` and ``measured`` are per estimate (for plots).
+    """
+
+    method: str
+    t_ns: list[int]
+    means: list[Array]
+    covs: list[Array]
+    n_q: int
+    state_names: list[str]
+    nis: list[tuple[float, int]] = field(default_factory=list)
+    counts: dict[str, int] = field(default_factory=dict)
+    elapsed_s: float = 0.0
+    info: dict[str, object] = field(default_factory=dict)
+    rejected: list[list[str]] = field(default_factory=list)
+    innovations: list[dict[str, float]] = field(default_factory=list)
+    predicted: list[dict[str, float]] = field(default_factory=list)
+    measured: list[dict[str, float]] = field(default_factory=list)
+
+
+def sorted_by_time(measurements: Sequence[Measurement]) -> list[Measurement]:
+    """The measurements in stamp order (stable for equal stamps)."""
+    return sorted(measurements, key=lambda m: m.t_ns)

@@ -1,0 +1,32 @@
+"""Consistency statistics: NIS per degree of freedom against its chi-square band.
+
+A consistent filter's normalised innovations squared ``y^T S^-1 y`` are chi-square
+distributed with the innovation's dimension as degrees of freedom; their sum over a run is
+chi-square with the total dof, so the mean per dof has the 95% band
+``chi2.ppf([0.025, 0.975], total) / total``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.stats import chi2
+
+
+def chi2_band(total_dof: int, probability: float = 0.95) -> tuple[float, float]:
+    """Two-sided band of the mean per dof of chi-square samples with ``total_dof`` dof in all."""
+    a = 0.5 * (1.0 - probability)
+    lo, hi = chi2.ppf([a, 1.0 - a], total_dof) / total_dof
+    return float(lo), float(hi)
+
+
+def nis_statistics(nis: list[tuple[float, int]]) -> dict[str, float]:
+    """Mean NIS per degree of freedom with its 95% band, and the fraction above the 97.5% quantile."""
+    if not nis:
+        return {"count": 0}
+    d2 = np.array([a for a, _ in nis])
+    dof = np.array([b for _, b in nis])
+    total = int(dof.sum())
+    lo, hi = chi2_band(total)
+    above = float(np.mean(d2 > chi2.ppf(0.975, dof)))
+    return {"count": len(nis), "mean_per_dof": float(d2.sum() / total), "band_lo": lo,
+            "band_hi": hi, "fraction_above_97.5": above}

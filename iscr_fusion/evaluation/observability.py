@@ -1,0 +1,222 @@
+"""Observability analysis of a string / tendon design (``iscr-fusion analyze``).
+
+Per segment, at the straight shape, the noise-whitened string Jacobian ``R^-1/2 dz/dc`` is
+decomposed by SVD: its singular values (in units of 1/noise per 1/m of coefficient), rank
+(singular values above ``1e-9`` of the largest) and condition number.  Its null space holds
+the coefficient directions the strings cannot see; a coefficient whose unit vector lies mostly
+(projector diagonal > 0.5) in that null space is reported as *unobservable without the prior*.
+
+The posterior tip-position standard deviation is ``sqrt(trace(J_p P J_p^T))`` [mm] (the RMS
+3D error), with ``P`` the information inverse for three sensor sets: strings alone; strings,
+tendons and encoders; and all sensors with the prior.  Robot-level figures use the whole
+state; segment-level ones the segment's tip in its own base frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .._typing import Array
+from ..estimation.models import SensorSuite, StateLayout
+from ..kinematics.robot import Robot
+from ..kinematics.segment import Segment
+
+RANK_TOL = 1e-9
+UNOBSERVABLE_FRACTION = 0.5
+
+
+@dataclass
+class SegmentObservability:
+    """Observability of one segment's coefficients from its strings (straight shape)."""
+
+    name: str
+    coefficient_names: list[str]
+    singular_values: Array
+    rank: int
+    condition: float
+    unobservable: list[str]
+    null_directions: list[Array]
+    tip_std_mm: dict[str, float] = field(default_factory=dict)  # straight shape
+    tip_std_mm_bent: dict[str, tuple[float, float]] = field(default_factory=dict)  # median, max
+    rank_bent_min: int = 0
+
+
+@dataclass
+class ObservabilityReport:
+    """Result of :func:`analyze_robot`; :meth:`format` gives the terminal table."""
+
+    robot: str
+    segments: list[SegmentObservability]
+    robot_tip_std_mm: dict[str, float]
+    robot_tip_std_mm_bent: dict[str, tuple[float, float]]
+    samples: int
+    bend_deg: float
+
+    def format(self) -> str:
+        """A human-readable report (one table per segment, then the robot tip)."""
+        out = [f"Observability of robot {self.robot!r} (strings: whitened Jacobian at the straight shape; "
+               f"bent: {self.samples} random shapes of about {self.bend_deg:g} deg)"]
+        for s in self.segments:
+            n = len(s.coefficient_names)
+            cond = "inf" if not np.isfinite(s.condition) else f"{s.condition:.3g}"
+            out.append("")
+            out.append(f"segment {s.name}: {n} coefficients, strings give rank {s.rank}/{n}, condition {cond}")
+            out.append("  singular values: " + " ".join(f"{v:.3g}" for v in s.singular_values))
+            if s.unobservable:
+                out.append(f"  WARNING: unobservable from the strings without the prior: {', '.join(s.unobservable)}")
+                for d in s.null_directions:
+                    terms = [f"{v:+.2f} {nm}" for v, nm in zip(d, s.coefficient_names) if abs(v) > 0.05]
+                    out.append("    unseen direction: " + " ".join(terms))
+                out.append("  add helical strings (torsion, higher modes) or strings ending mid-segment "
+                           "(linear and higher modes) to observe them")
+            elif s.rank < n:
+                out.append("  WARNING: the strings leave a combination of modes unobservable")
+            else:
+                out.append("  every mode is observable from the strings")
+            if s.rank_bent_min < n and s.rank == n:
+                out.append(f"  note: some bent shapes lose rank (min {s.rank_bent_min})")
+            out.append(f"  {'tip position std [mm]':34s} {'straight':>10s} {'bent median':>12s} {'bent max':>10s}")
+            for key in s.tip_std_mm:
+                med, mx = s.tip_std_mm_bent.get(key, (np.nan, np.nan))
+                out.append(f"  {key:34s} {_mm(s.tip_std_mm[key]):>10s} {_mm(med):>12s} {_mm(mx):>10s}")
+        out.append("")
+        out.append(f"robot tip ({len(self.segments)} segment(s) and joints):")
+        out.append(f"  {'tip position std [mm]':34s} {'straight':>10s} {'bent median':>12s} {'bent max':>10s}")
+        for key, v in self.robot_tip_std_mm.items():
+            med, mx = self.robot_tip_std_mm_bent.get(key, (np.nan, np.nan))
+            out.append(f"  {key:34s} {_mm(v):>10s} {_mm(med):>12s} {_mm(mx):>10s}")
+        return "\n".join(out)
+
+
+def _mm(v: float) -> str:
+    if not np.isfinite(v):
+        return "unobs."
+    return f"{v:.3f}"
+
+
+def _tip_std(info: Array, Jp: Array) -> float:
+    """``sqrt(trace(Jp info^-1 Jp^T))`` in mm, or inf when ``info`` is singular along ``Jp``."""
+    s = np.linalg.svd(info, compute_uv=False)
+    if s.size == 0 or s[-1] <= s[0] * 1e-12:
+        # singular: the tip may still be determined if Jp avoids the null space
+        U, sv, Vt = np.linalg.svd(info)
+        null = Vt[sv <= sv[0] * 1e-12]
+        if np.abs(Jp @ null.T).max() > 1e-9 * max(np.abs(Jp).max(), 1e-300):
+            return float("inf")
+        P = np.linalg.pinv(info, rcond=1e-12)
+    else:
+        P = np.linalg.inv(info)
+    return float(np.sqrt(max(np.trace(Jp @ P @ Jp.T), 0.0)) * 1e3)
+
+
+def _information(suite: SensorSuite, x: Array, kinds: set[str]) -> Array:
+    info = np.zeros((suite.layout.size, suite.layout.size))
+    for m in suite.models:
+        if m.kind in kinds:
+            e = m.evaluate(x)
+            Hw = e.H / e.sigma[:, None]
+            info += Hw.T @ Hw
+    return info
+
+
+SENSOR_SETS = {
+    "strings alone": ({"strings"}, False),
+    "strings + tendons + encoders": ({"strings", "tendons", "encoders"}, False),
+    "all sensors + prior": ({"strings", "tendons", "encoders"}, True),
+}
+
+
+def bent_samples(robot: Robot, samples: int, bend_deg: float, rng: np.random.Generator) -> list[Array]:
+    """Random states: each segment bent by about ``bend_deg`` in a random direction, plus smaller
+    higher modes and torsion; joints uniform in +-0.5 rad."""
+    out = []
+    for _ in range(samples):
+        x = np.zeros(robot.state_size)
+        for j in robot.joints:
+            x[robot.slices[j.name]] = rng.uniform(-0.5, 0.5)
+        for seg in robot.segments:
+            c = np.zeros(seg.n_coeffs)
+            kappa = np.deg2rad(bend_deg) / seg.length * rng.uniform(0.5, 1.0)
+            d = rng.normal(size=2)
+            d /= np.linalg.norm(d)
+            col = 0
+            for axis, n in enumerate(seg.modes):
+                for k in range(n):
+                    if axis < 2:
+                        c[col] = kappa * d[axis] if k == 0 else rng.normal(scale=0.2 * kappa)
+                    else:
+                        c[col] = rng.normal(scale=0.05 * kappa)
+                    col += 1
+            x[robot.slices[seg.name]] = c
+        out.append(x)
+    return out
+
+
+def segment_observability(seg: Segment) -> SegmentObservability:
+    """SVD of the whitened string Jacobian of one segment at the straight shape."""
+    c0 = np.zeros(seg.n_coeffs)
+    Jw = seg.strings.jacobian(c0) / seg.strings.sigmas[:, None] if len(seg.strings) else np.zeros((0, seg.n_coeffs))
+    _, s, Vt = np.linalg.svd(Jw) if Jw.size else (None, np.zeros(0), np.eye(seg.n_coeffs))
+    sv = np.zeros(seg.n_coeffs)
+    sv[: len(s)] = s
+    smax = sv.max() if sv.size else 0.0
+    rank = int(np.sum(sv > RANK_TOL * smax)) if smax > 0 else 0
+    null = Vt[rank:] if Vt.shape[0] == seg.n_coeffs else np.eye(seg.n_coeffs)[rank:]
+    frac = np.sum(null**2, axis=0) if len(null) else np.zeros(seg.n_coeffs)
+    unobs = [nm for nm, f in zip(seg.coefficient_names, frac) if f > UNOBSERVABLE_FRACTION]
+    cond = float(sv[0] / sv[-1]) if rank == seg.n_coeffs else float("inf")
+    return SegmentObservability(seg.name, list(seg.coefficient_names), sv, rank, cond, unobs, list(null))
+
+
+def analyze_robot(robot: Robot, samples: int = 20, seed: int = 0, bend_deg: float = 60.0) -> ObservabilityReport:
+    """Observability report of every segment and of the robot's tip (see module docstring)."""
+    if samples < 0:
+        raise ValueError("samples must be >= 0")
+    layout = StateLayout(robot)
+    suite = SensorSuite(layout)
+    _, P0 = layout.prior()
+    Lam = np.diag(1.0 / np.diag(P0))
+    rng = np.random.default_rng(seed)
+    states = bent_samples(robot, samples, bend_deg, rng)
+    x0 = robot.zero_state()
+
+    def robot_std(x: Array) -> dict[str, float]:
+        Jp = robot.tip_jacobian(x)[:3]
+        return {k: _tip_std(_information(suite, x, kinds) + (Lam if prior else 0.0), Jp)
+                for k, (kinds, prior) in SENSOR_SETS.items()}
+
+    segs = []
+    for seg in robot.segments:
+        rep = segment_observability(seg)
+        sl = robot.slices[seg.name]
+
+        def seg_std(x: Array) -> dict[str, float]:
+            c = x[sl]
+            _, Jb = seg.frames_and_jacobians(c, [seg.length])
+            R = seg.tip(c)[:3, :3]
+            Jp = R @ Jb[0, 3:]
+            out = {}
+            for k, (kinds, prior) in SENSOR_SETS.items():
+                info = _information(suite, x, kinds - {"encoders"})[sl, sl] + (Lam[sl, sl] if prior else 0.0)
+                out[k] = _tip_std(info, Jp)
+            return out
+
+        rep.tip_std_mm = seg_std(x0)
+        bent = [seg_std(x) for x in states]
+        rep.tip_std_mm_bent = {k: (float(np.median([b[k] for b in bent])), float(np.max([b[k] for b in bent])))
+                               for k in SENSOR_SETS} if bent else {}
+        ranks = []
+        for x in states:
+            J = seg.strings.jacobian(x[sl]) / seg.strings.sigmas[:, None] if len(seg.strings) else np.zeros((0, 1))
+            sv = np.linalg.svd(J, compute_uv=False) if J.size else np.zeros(1)
+            ranks.append(int(np.sum(sv > RANK_TOL * max(sv.max(), 1e-300))))
+        rep.rank_bent_min = min(ranks) if ranks else rep.rank
+        segs.append(rep)
+    bent_r = [robot_std(x) for x in states]
+    return ObservabilityReport(
+        robot.name, segs, robot_std(x0),
+        {k: (float(np.median([b[k] for b in bent_r])), float(np.max([b[k] for b in bent_r]))) for k in SENSOR_SETS}
+        if bent_r else {},
+        samples, bend_deg)

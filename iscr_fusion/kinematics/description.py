@@ -1,0 +1,254 @@
+"""Robot description (YAML, ``datasets/README.md`` section 2): parsing and validation.
+
+Every error is a :class:`RobotDescriptionError` whose message names the offending field as a
+path, e.g. ``chain[1] (seg1).strings[0] (seg1/s1).radius: must be > 0, got -0.01``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from ..conventions import DEFAULT_TOPICS
+from ..errors import RobotDescriptionError
+
+__all__ = ["DEFAULT_PRIOR_SIGMA", "DEFAULT_PROCESS_SIGMA", "RobotDescriptionError", "load_yaml",
+           "validate_description"]
+
+TOP_KEYS = {"name", "base_frame", "topics", "chain"}
+TOPIC_KEYS = {"strings", "joints"}
+REVOLUTE_KEYS = {"type", "name", "axis", "origin", "encoder_sigma", "process_sigma", "prior_sigma"}
+CONTINUUM_KEYS = {"type", "name", "origin", "length", "modes", "prior_sigma", "process_sigma",
+                  "stiffness", "strings", "tendons", "magnus_order", "magnus_steps", "quadrature_order"}
+PATH_KEYS = {"name", "routing", "radius", "phase_deg", "turns", "end", "sigma", "table"}
+TENDON_KEYS = PATH_KEYS | {"bias_sigma"}
+STIFFNESS_KEYS = {"EI", "GJ", "EA", "GA"}
+TABLE_KEYS = {"s", "rx", "ry"}
+
+DEFAULT_PRIOR_SIGMA = (10.0, 10.0, 2.0)
+"""Prior std [1/m] of each coefficient of ``u_x, u_y, u_z`` when a segment gives none."""
+DEFAULT_PROCESS_SIGMA = (3.0, 3.0, 1.0)
+"""Random-walk rate [(1/m)/sqrt(s)] of each coefficient of ``u_x, u_y, u_z`` when a segment gives none."""
+DEFAULT_JOINT_PROCESS_SIGMA = 1.0
+"""Random-walk rate [rad/sqrt(s)] of a revolute joint that gives none."""
+DEFAULT_JOINT_PRIOR_SIGMA = float(np.pi)
+"""Prior std [rad] of a revolute joint that gives none."""
+DEFAULT_MAGNUS_ORDER = 4
+DEFAULT_MAGNUS_STEPS = 16
+DEFAULT_QUADRATURE_ORDER = 8
+
+
+def _fail(where: str, msg: str) -> None:
+    raise RobotDescriptionError(f"{where}: {msg}")
+
+
+def _check_keys(d: Any, allowed: set[str], where: str) -> None:
+    if not isinstance(d, dict):
+        _fail(where, f"must be a mapping, got {type(d).__name__}")
+    for k in d:
+        if k not in allowed:
+            _fail(f"{where}.{k}" if where else str(k), f"unknown key (allowed: {', '.join(sorted(allowed))})")
+
+
+def _number(d: dict, key: str, where: str, *, default: Any = ..., positive: bool = False,
+            nonnegative: bool = False) -> float:
+    if key not in d:
+        if default is ...:
+            _fail(f"{where}.{key}", "missing")
+        return default
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+        _fail(f"{where}.{key}", f"must be a finite number, got {v!r}")
+    if positive and v <= 0:
+        _fail(f"{where}.{key}", f"must be > 0, got {v}")
+    if nonnegative and v < 0:
+        _fail(f"{where}.{key}", f"must be >= 0, got {v}")
+    return float(v)
+
+
+def _vector(d: dict, key: str, where: str, size: int, *, default: Any = ..., positive: bool = False) -> list[float]:
+    if key not in d:
+        if default is ...:
+            _fail(f"{where}.{key}", "missing")
+        return default
+    v = d[key]
+    if not isinstance(v, (list, tuple)) or len(v) != size or not all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x) for x in v):
+        _fail(f"{where}.{key}", f"must be a list of {size} finite numbers, got {v!r}")
+    if positive and any(x <= 0 for x in v):
+        _fail(f"{where}.{key}", f"every entry must be > 0, got {v!r}")
+    return [float(x) for x in v]
+
+
+def _name(d: dict, where: str) -> str:
+    n = d.get("name")
+    if not isinstance(n, str) or not n:
+        _fail(f"{where}.name", "missing or not a non-empty string")
+    return n
+
+
+def _validate_path(p: Any, where: str, length: float, tendon: bool) -> dict:
+    if not isinstance(p, dict):
+        _fail(where, "must be a mapping")
+    name = _name(p, where)
+    where = f"{where} ({name})"
+    _check_keys(p, TENDON_KEYS if tendon else PATH_KEYS, where)
+    routing = p.get("routing", "parallel")
+    if routing not in ("parallel", "helical", "table"):
+        _fail(f"{where}.routing", f"unknown routing {routing!r} (expected parallel, helical or table)")
+    out: dict[str, Any] = {"name": name, "routing": routing}
+    if routing in ("parallel", "helical"):
+        out["radius"] = _number(p, "radius", where, positive=True)
+        out["phase_deg"] = _number(p, "phase_deg", where, default=0.0)
+        if routing == "helical":
+            out["turns"] = _number(p, "turns", where)
+        elif "turns" in p:
+            _fail(f"{where}.turns", "only for helical routing")
+        if "table" in p:
+            _fail(f"{where}.table", "only for table routing")
+    else:
+        for k in ("radius", "phase_deg", "turns"):
+            if k in p:
+                _fail(f"{where}.{k}", "not used by table routing (give table: {s, rx, ry})")
+        t = p.get("table")
+        if t is None:
+            _fail(f"{where}.table", "missing (table routing needs table: {s: [...], rx: [...], ry: [...]})")
+        _check_keys(t, TABLE_KEYS, f"{where}.table")
+        arrs = {}
+        for k in ("s", "rx", "ry"):
+            v = t.get(k)
+            if not isinstance(v, list) or len(v) < 2 or not all(
+                    isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x) for x in v):
+                _fail(f"{where}.table.{k}", "must be a list of at least 2 finite numbers")
+            arrs[k] = [float(x) for x in v]
+        if not (len(arrs["s"]) == len(arrs["rx"]) == len(arrs["ry"])):
+            _fail(f"{where}.table", "s, rx and ry must have the same length")
+        if np.any(np.diff(arrs["s"]) <= 0):
+            _fail(f"{where}.table.s", "must be strictly increasing")
+        if arrs["s"][0] > 1e-12 or arrs["s"][-1] < min(p.get("end", length), length) - 1e-12:
+            _fail(f"{where}.table.s", f"must cover [0, end] (got {arrs['s'][0]} .. {arrs['s'][-1]})")
+        out["table"] = arrs
+    out["end"] = _number(p, "end", where, default=length, positive=True)
+    if out["end"] > length + 1e-12:
+        _fail(f"{where}.end", f"must be <= the segment length {length}, got {out['end']}")
+    out["sigma"] = _number(p, "sigma", where, positive=True)
+    if tendon and "bias_sigma" in p:
+        out["bias_sigma"] = _number(p, "bias_sigma", where, positive=True)
+    return out
+
+
+def validate_description(d: Any) -> dict:
+    """Validate a description mapping and return it normalised (defaults filled in).
+
+    Raises
+    ------
+    RobotDescriptionError
+        naming the first invalid field.
+    """
+    _check_keys(d, TOP_KEYS, "")
+    out: dict[str, Any] = {"name": d.get("name", "robot"), "base_frame": d.get("base_frame", "base")}
+    if not isinstance(out["name"], str) or not isinstance(out["base_frame"], str) or not out["base_frame"]:
+        _fail("name/base_frame", "must be strings")
+    topics = dict(DEFAULT_TOPICS)
+    if "topics" in d:
+        _check_keys(d["topics"], TOPIC_KEYS, "topics")
+        for k, v in d["topics"].items():
+            if not isinstance(v, str) or not v.startswith("/"):
+                _fail(f"topics.{k}", f"must be a topic name starting with '/', got {v!r}")
+            topics[k] = v
+    out["topics"] = topics
+    chain = d.get("chain")
+    if not isinstance(chain, list) or not chain:
+        _fail("chain", "missing or empty (a list of revolute and continuum elements)")
+    names: set[str] = set()
+
+    def claim(name: str, where: str) -> None:
+        if name in names:
+            _fail(where, f"duplicate name {name!r}")
+        names.add(name)
+
+    elements = []
+    for i, e in enumerate(chain):
+        where = f"chain[{i}]"
+        if not isinstance(e, dict):
+            _fail(where, "must be a mapping")
+        kind = e.get("type")
+        if kind not in ("revolute", "continuum"):
+            _fail(f"{where}.type", f"must be 'revolute' or 'continuum', got {kind!r}")
+        name = _name(e, where)
+        claim(name, f"{where}.name")
+        where = f"{where} ({name})"
+        if kind == "revolute":
+            _check_keys(e, REVOLUTE_KEYS, where)
+            axis = _vector(e, "axis", where, 3)
+            if np.linalg.norm(axis) < 1e-12:
+                _fail(f"{where}.axis", "must be nonzero")
+            elements.append({
+                "type": "revolute", "name": name,
+                "axis": list(np.asarray(axis) / np.linalg.norm(axis)),
+                "origin": _vector(e, "origin", where, 6, default=[0.0] * 6),
+                "encoder_sigma": _number(e, "encoder_sigma", where, positive=True),
+                "process_sigma": _number(e, "process_sigma", where, default=DEFAULT_JOINT_PROCESS_SIGMA, positive=True),
+                "prior_sigma": _number(e, "prior_sigma", where, default=DEFAULT_JOINT_PRIOR_SIGMA, positive=True),
+            })
+            continue
+        _check_keys(e, CONTINUUM_KEYS, where)
+        length = _number(e, "length", where, positive=True)
+        modes = e.get("modes")
+        if not isinstance(modes, list) or len(modes) != 3 or not all(isinstance(m, int) and not isinstance(m, bool) for m in modes):
+            _fail(f"{where}.modes", f"must be a list of 3 integers [n_x, n_y, n_z], got {modes!r}")
+        if any(m < 0 for m in modes):
+            _fail(f"{where}.modes", f"mode counts must be >= 0, got {modes}")
+        if sum(modes) == 0:
+            _fail(f"{where}.modes", "at least one mode is needed")
+        seg: dict[str, Any] = {
+            "type": "continuum", "name": name, "length": length, "modes": modes,
+            "origin": _vector(e, "origin", where, 6, default=[0.0] * 6),
+            "prior_sigma": _vector(e, "prior_sigma", where, 3, default=list(DEFAULT_PRIOR_SIGMA), positive=True),
+            "process_sigma": _vector(e, "process_sigma", where, 3, default=list(DEFAULT_PROCESS_SIGMA), positive=True),
+        }
+        stiff = e.get("stiffness", {})
+        _check_keys(stiff, STIFFNESS_KEYS, f"{where}.stiffness")
+        seg["stiffness"] = {k: _number(stiff, k, f"{where}.stiffness", positive=True) for k in stiff}
+        order = e.get("magnus_order", DEFAULT_MAGNUS_ORDER)
+        if order not in (4, 6):
+            _fail(f"{where}.magnus_order", f"must be 4 or 6, got {order!r}")
+        seg["magnus_order"] = order
+        for key, default in (("magnus_steps", DEFAULT_MAGNUS_STEPS), ("quadrature_order", DEFAULT_QUADRATURE_ORDER)):
+            v = e.get(key, default)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                _fail(f"{where}.{key}", f"must be a positive integer, got {v!r}")
+            seg[key] = v
+        for kind_key, tendon in (("strings", False), ("tendons", True)):
+            paths = e.get(kind_key, [])
+            if not isinstance(paths, list):
+                _fail(f"{where}.{kind_key}", "must be a list")
+            seg[kind_key] = []
+            for j, p in enumerate(paths):
+                pw = f"{where}.{kind_key}[{j}]"
+                vp = _validate_path(p, pw, length, tendon)
+                claim(vp["name"], f"{pw}.name")
+                seg[kind_key].append(vp)
+        elements.append(seg)
+    out["chain"] = elements
+    return out
+
+
+def load_yaml(path: str | Path) -> dict:
+    """Read a YAML file into a mapping (``RobotDescriptionError`` if unreadable or not a mapping)."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise RobotDescriptionError(f"{path}: cannot read robot description ({exc.strerror or exc})") from None
+    try:
+        d = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        first = str(exc).splitlines()[0] if str(exc) else "syntax error"
+        raise RobotDescriptionError(f"{path}: not valid YAML ({first})") from None
+    if not isinstance(d, dict):
+        raise RobotDescriptionError(f"{path}: a robot description must be a YAML mapping")
+    return d

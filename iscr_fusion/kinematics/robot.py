@@ -1,0 +1,333 @@
+"""The ISCR robot model: revolute joints and continuum segments in one chain.
+
+State layout (``datasets/README.md`` section 2): the revolute angles [rad] and every segment's modal
+coefficients [1/m], in chain order.  Names: the joint name, and ``<segment>/c<axis><k>``.
+
+Tip Jacobian (``datasets/README.md`` section 4): rows ``dp_tip/dx`` (base frame, 3) then ``dtheta/dx``
+(3) with ``R_true = exp(hat(dtheta)) R_est``.  From the spatial twist ``zeta = [w_s; v_s]``
+of a perturbation, ``dtheta = w_s`` and ``dp = v_s + w_s x p``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .._typing import Array
+from ..conventions import DEFAULT_TOPICS, POINTS_PER_SEGMENT
+from .description import (DEFAULT_JOINT_PRIOR_SIGMA, DEFAULT_JOINT_PROCESS_SIGMA, RobotDescriptionError,
+                          load_yaml, validate_description)
+from .lie import hat, pose_from_xyzrpy, se3_adjoint
+from .magnus import stacked_tips
+from .routing import PathSpec, Routing
+from .segment import Segment, per_coefficient
+
+DEFAULT_ENCODER_SIGMA = 5e-4
+"""Encoder noise std [rad] of a :class:`Revolute` built in code without one."""
+
+
+@dataclass(eq=False)
+class Revolute:
+    """A revolute joint: ``T = origin . exp(hat([axis theta; 0]))``.
+
+    encoder_sigma [rad], process_sigma [rad/sqrt(s)], prior_sigma [rad].
+    """
+
+    name: str
+    axis: Array
+    origin: Array = field(default_factory=lambda: np.eye(4))
+    encoder_sigma: float = DEFAULT_ENCODER_SIGMA
+    process_sigma: float = DEFAULT_JOINT_PROCESS_SIGMA
+    prior_sigma: float = DEFAULT_JOINT_PRIOR_SIGMA
+
+    n_states = 1
+
+    def __post_init__(self) -> None:
+        self.axis = np.asarray(self.axis, dtype=float)
+        self._K = hat(self.axis)
+        self._K2 = self._K @ self._K
+        self.body_jacobian = np.concatenate([self.axis, np.zeros(3)])[:, None]
+
+    def local(self, theta: float) -> Array:
+        """Transform from the previous element's end to this joint's output frame.
+
+        Rodrigues: ``exp(theta hat(a)) = I + sin(theta) K + (1 - cos(theta)) K^2`` for a unit axis.
+        """
+        T = np.eye(4)
+        T[:3, :3] += np.sin(theta) * self._K + (1.0 - np.cos(theta)) * self._K2
+        out: Array = self.origin @ T
+        return out
+
+
+def _path_spec(p: dict[str, Any], length: float) -> PathSpec:
+    t = p.get("table", {})
+    routing = Routing(p["routing"], radius=p.get("radius", 0.0), phase=np.deg2rad(p.get("phase_deg", 0.0)),
+                      turns=p.get("turns", 0.0), segment_length=length,
+                      table_s=tuple(t.get("s", ())), table_rx=tuple(t.get("rx", ())), table_ry=tuple(t.get("ry", ())))
+    return PathSpec(p["name"], routing, p["end"], p["sigma"], p.get("bias_sigma"))
+
+
+class Robot:
+    """A chain of :class:`Revolute` joints and :class:`~iscr_fusion.segment.Segment` s.
+
+    Build with :meth:`from_yaml` or :meth:`from_dict`.
+    """
+
+    def __init__(self, name: str, elements: list[Revolute | Segment], base_frame: str = "base",
+                 topics: dict[str, str] | None = None, description: dict[str, Any] | None = None) -> None:
+        self.name = name
+        self.base_frame = base_frame
+        self.elements = list(elements)
+        self.topics = dict(DEFAULT_TOPICS) | dict(topics or {})
+        self.description = description or {}
+        self.slices: dict[str, slice] = {}
+        names: list[str] = []
+        i = 0
+        for e in self.elements:
+            n = e.n_states if isinstance(e, Revolute) else e.n_coeffs
+            self.slices[e.name] = slice(i, i + n)
+            names += [e.name] if isinstance(e, Revolute) else e.coefficient_names
+            i += n
+        self.state_size = i
+        self.state_names = names
+        self.segments = [e for e in self.elements if isinstance(e, Segment)]
+        self.joints = [e for e in self.elements if isinstance(e, Revolute)]
+        self.string_names = [n for s in self.segments for n in s.strings.names]
+        """Every string of every segment, in description (chain) order."""
+        self.tendon_names = [n for s in self.segments for n in s.tendons.names]
+        """Every tendon of every segment, in description (chain) order."""
+        self.joint_names = [j.name for j in self.joints]
+        """Every revolute joint, in chain order."""
+        self._stack = self._tip_stack()
+
+    @property
+    def sensor_names(self) -> set[str]:
+        """Every reading name the description knows: strings, tendons and revolute joints."""
+        return set(self.string_names) | set(self.tendon_names) | set(self.joint_names)
+
+    def _tip_stack(self) -> tuple[Array, Array, int] | None:
+        """Bases at the Gauss nodes of every segment, stacked for :func:`stacked_tips` (order 4,
+        equal step counts), or None when the segments differ."""
+        segs = self.segments
+        if not segs or any(s.magnus_order != 4 for s in segs) or len({s.magnus_steps for s in segs}) != 1:
+            return None
+        n = max(s.n_coeffs for s in segs)
+        grids = [s.grid([s.length]) for s in segs]
+        K = segs[0].magnus_steps
+        B = np.zeros((len(segs), K, 2, 3, n))
+        for i, (s, g) in enumerate(zip(segs, grids)):
+            B[i, :, :, :, : s.n_coeffs] = g.nodes_basis[:K]
+        h = np.stack([g.steps[:K] for g in grids])
+        return B, h, n
+
+    # ---------------------------------------------------------------- construction
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "Robot":
+        """Build a robot from a description mapping (validated; ``RobotDescriptionError`` if invalid)."""
+        v = validate_description(d)
+        elements: list[Revolute | Segment] = []
+        for e in v["chain"]:
+            origin = pose_from_xyzrpy(e["origin"])
+            if e["type"] == "revolute":
+                elements.append(Revolute(e["name"], np.asarray(e["axis"]), origin, e["encoder_sigma"],
+                                         e["process_sigma"], e["prior_sigma"]))
+            else:
+                L = e["length"]
+                elements.append(Segment(
+                    e["name"], L, tuple(e["modes"]), origin,
+                    [_path_spec(p, L) for p in e["strings"]], [_path_spec(p, L) for p in e["tendons"]],
+                    per_coefficient(e["prior_sigma"], tuple(e["modes"])),
+                    per_coefficient(e["process_sigma"], tuple(e["modes"])),
+                    e["stiffness"], e["magnus_order"], e["magnus_steps"], e["quadrature_order"]))
+        return cls(v["name"], elements, v["base_frame"], v["topics"], v)
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> "Robot":
+        """Load and validate a YAML robot description (``datasets/README.md`` section 2)."""
+        try:
+            return cls.from_dict(load_yaml(path))
+        except RobotDescriptionError as exc:
+            msg = str(exc)
+            raise RobotDescriptionError(msg if msg.startswith(str(path)) else f"{path}: {msg}") from None
+
+    # ---------------------------------------------------------------- lookup
+    def segment(self, name: str) -> Segment:
+        """The segment called ``name`` (``KeyError`` if none)."""
+        for s in self.segments:
+            if s.name == name:
+                return s
+        raise KeyError(f"no segment named {name!r} (segments: {', '.join(s.name for s in self.segments)})")
+
+    def element(self, name: str) -> Revolute | Segment:
+        """The chain element called ``name``."""
+        for e in self.elements:
+            if e.name == name:
+                return e
+        raise KeyError(f"no element named {name!r}")
+
+    def zero_state(self) -> Array:
+        """The straight robot with every joint at 0."""
+        return np.zeros(self.state_size)
+
+    @property
+    def prior_sigma(self) -> Array:
+        """Prior standard deviation of every state (rad, 1/m)."""
+        return np.concatenate([np.atleast_1d(e.prior_sigma) for e in self.elements])
+
+    @property
+    def process_sigma(self) -> Array:
+        """Random-walk rate of every state (rad/sqrt(s), (1/m)/sqrt(s))."""
+        return np.concatenate([np.atleast_1d(e.process_sigma) for e in self.elements])
+
+    # ---------------------------------------------------------------- kinematics
+    def _segment_tips(self, x: Array, jacobian: bool) -> list[tuple[Array, Array | None]]:
+        """Every segment's tip frame (segment base frame) and body Jacobian (6, n_c)."""
+        if self._stack is not None:
+            B, h, n = self._stack
+            C = np.zeros((len(self.segments), n))
+            for i, s in enumerate(self.segments):
+                C[i, : s.n_coeffs] = x[self.slices[s.name]]
+            tips, J = stacked_tips(B, h, C, jacobian)
+            return [(tips[i], J[i, :, : s.n_coeffs] if J is not None else None) for i, s in enumerate(self.segments)]
+        out = []
+        for s in self.segments:
+            c = x[self.slices[s.name]]
+            if jacobian:
+                F, J = s.frames_and_jacobians(c, [s.length])
+                out.append((F[0], J[0]))
+            else:
+                out.append((s.frames(c, [s.length])[0], None))
+        return out
+
+    def _chain(self, x: Array, jacobian: bool) -> tuple[list[Array], list[Array | None]]:
+        """World frame at each element's end and each element's body Jacobian (6, n_i)."""
+        x = np.asarray(x, dtype=float)
+        W = np.eye(4)
+        worlds, jacs = [], []
+        tips = iter(self._segment_tips(x, jacobian))
+        for e in self.elements:
+            if isinstance(e, Revolute):
+                W = W @ e.local(float(x[self.slices[e.name].start]))
+                jacs.append(e.body_jacobian if jacobian else None)
+            else:
+                F, J = next(tips)
+                jacs.append(J)
+                W = W @ e.origin @ F
+            worlds.append(W)
+        return worlds, jacs
+
+    def tip(self, x: Array) -> Array:
+        """Tip frame (end of the last element) in the base frame, 4x4."""
+        return self._chain(x, False)[0][-1]
+
+    def tip_and_jacobian(self, x: Array) -> tuple[Array, Array]:
+        """Tip frame (4x4) and :meth:`tip_jacobian` (6, n) in one pass.
+
+        An element ending at world frame ``(R, p)`` with body Jacobian ``[J_w; J_v]`` moves the
+        tip by ``dtheta = R J_w`` and ``dp = R J_v + (R J_w) x (p_tip - p)``.
+        """
+        worlds, jacs = self._chain(x, True)
+        p_tip = worlds[-1][:3, 3]
+        J = np.empty((6, self.state_size))
+        for e, W, Jb in zip(self.elements, worlds, jacs):
+            R = W[:3, :3]
+            sl = self.slices[e.name]
+            Rw = R @ Jb[:3]
+            d = p_tip - W[:3, 3]
+            J[3:, sl] = Rw
+            J[:3, sl] = R @ Jb[3:] - hat(d) @ Rw
+        return worlds[-1], J
+
+    def tip_jacobian(self, x: Array) -> Array:
+        """``[dp_tip/dx; dtheta/dx]`` (6, n), base frame, rotation perturbed on the left."""
+        return self.tip_and_jacobian(x)[1]
+
+    def backbone(self, x: Array, points_per_segment: int = POINTS_PER_SEGMENT) -> Array:
+        """Frames evenly spaced in arc length over every segment, base to tip, (N, 4, 4)."""
+        return self.backbone_and_jacobians(x, points_per_segment, jacobian=False)[0]
+
+    def backbone_and_jacobians(self, x: Array, points_per_segment: int = POINTS_PER_SEGMENT,
+                               jacobian: bool = True) -> tuple[Array, Array | None]:
+        """Backbone frames (N, 4, 4) and position Jacobians ``dp/dx`` (N, 3, n) in the base frame.
+
+        A point ``q`` in the frame ``W_i`` at an element's end moves, under that element's
+        body perturbation ``[w; v]``, by ``R_i (v - hat(q) w)``; a point within a segment moves
+        under the segment's own coefficients by ``R(s) J_v(s)`` with the body Jacobian ``J(s)``.
+        """
+        x = np.asarray(x, dtype=float)
+        W = np.eye(4)
+        frames_all, jac_all = [], []
+        upstream: list[tuple[Array, Array, slice]] = []  # (world spatial Jacobian, slice)
+        for e in self.elements:
+            xi = x[self.slices[e.name]]
+            sl = self.slices[e.name]
+            if isinstance(e, Revolute):
+                W = W @ e.local(float(xi[0]))
+                if jacobian:
+                    upstream.append((se3_adjoint(W) @ e.body_jacobian, sl))
+                continue
+            s = np.linspace(0.0, e.length, points_per_segment)
+            base = W @ e.origin
+            if jacobian:
+                F, Jb = e.frames_and_jacobians(xi, s)
+            else:
+                F, Jb = e.frames(xi, s), None
+            Wf = base @ F
+            frames_all.append(Wf)
+            if jacobian:
+                Jp = np.zeros((len(s), 3, self.state_size))
+                p = Wf[:, :3, 3]
+                for zeta, usl in upstream:  # spatial twists: dp = v_s + w_s x p
+                    Jp[:, :, usl] = zeta[None, 3:, :] - hat(p) @ zeta[None, :3, :]
+                Jp[:, :, sl] = Wf[:, :3, :3] @ Jb[:, 3:, :]
+                jac_all.append(Jp)
+                Wend = base @ F[-1]
+                upstream.append((se3_adjoint(Wend) @ Jb[-1], sl))
+                W = Wend
+            else:
+                W = base @ F[-1]
+        frames = np.concatenate(frames_all) if frames_all else np.zeros((0, 4, 4))
+        if not jacobian:
+            return frames, None
+        return frames, np.concatenate(jac_all) if jac_all else np.zeros((0, 3, self.state_size))
+
+    def joint_frames(self, x: Array) -> list[tuple[str, Array]]:
+        """``(name, world frame)`` of every revolute joint's output frame."""
+        worlds, _ = self._chain(x, False)
+        return [(e.name, W) for e, W in zip(self.elements, worlds) if isinstance(e, Revolute)]
+
+    def segment_bases(self, x: Array) -> list[Array]:
+        """World frame at the base of every segment (after its origin)."""
+        worlds, _ = self._chain(x, False)
+        out = []
+        prev = np.eye(4)
+        for e, W in zip(self.elements, worlds):
+            if isinstance(e, Segment):
+                out.append(prev @ e.origin)
+            prev = W
+        return out
+
+    # ---------------------------------------------------------------- text
+    def summary(self) -> str:
+        """A human-readable description of the chain and the state layout."""
+        lines = [f"robot {self.name!r}: {len(self.joints)} revolute joint(s), {len(self.segments)} segment(s), "
+                 f"state size {self.state_size}, base frame {self.base_frame!r}",
+                 f"  topics: strings {self.topics['strings']}, joints {self.topics['joints']}"]
+        for e in self.elements:
+            sl = self.slices[e.name]
+            if isinstance(e, Revolute):
+                lines.append(f"  [{sl.start}] revolute {e.name}: axis {np.round(e.axis, 3).tolist()}, "
+                             f"encoder sigma {e.encoder_sigma:g} rad")
+            else:
+                lines.append(f"  [{sl.start}:{sl.stop}] continuum {e.name}: L = {e.length:g} m, modes {list(e.modes)}, "
+                             f"{len(e.strings)} string(s), {len(e.tendons)} tendon(s)")
+                for kind, ps in (("string", e.strings), ("tendon", e.tendons)):
+                    for p in ps.paths:
+                        r = p.routing
+                        geo = (f"r = {r.radius * 1e3:g} mm, phase {np.rad2deg(r.phase):g} deg"
+                               + (f", {r.turns:g} turns" if r.kind == "helical" else "")) if r.kind != "table" else "table"
+                        lines.append(f"      {kind} {p.name}: {r.kind}, {geo}, end {p.end:g} m, sigma {p.sigma:g} m")
+        return "\n".join(lines)

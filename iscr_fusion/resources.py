@@ -1,0 +1,30 @@
+"""The robot descriptions and scenarios shipped inside the package (loaded with importlib.resources).
+
+``datasets/`` at the top of the repository is the source; the package links it as
+``iscr_fusion/data`` and the wheel carries the robots and scenarios as package data, so the
+defaults work from any folder, editable install or not.
+"""
+
+from __future__ import annotations
+
+from importlib.resources import as_file, files
+from pathlib import Path
+
+DEFAULT_ROBOT = "iscr"
+"""The default robot description (``datasets/robots/iscr.yaml``)."""
+
+
+def _packaged(kind: str, name: str) -> Path:
+    res = files("iscr_fusion") / "data" / kind / f"{name}.yaml"
+    with as_file(res) as path:  # a real file for every installed layout this project supports
+        return Path(path)
+
+
+def robot_file(name: str = DEFAULT_ROBOT) -> Path:
+    """Path of a shipped robot description (``iscr``, ``single_segment``, ...)."""
+    return _packaged("robots", name)
+
+
+def scenario_file(name: str) -> Path:
+    """Path of a shipped scenario (``unloaded_motion``, ``tip_load``, ``contact_pushes``)."""
+    return _packaged("scenarios", name)

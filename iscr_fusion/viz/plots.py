@@ -1,0 +1,94 @@
+"""PNG plots (matplotlib, Agg backend): tip error with its 2-sigma envelope, backbone error
+along arc length, NEES over time, and several methods compared."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from scipy.stats import chi2
+
+from ..evaluation.metrics import Evaluation
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+COLORS = {"smoother": "tab:green", "ekf": "tab:orange", "static": "tab:gray"}
+DPI = 110
+
+
+def _pyplot() -> Any:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def save_figure(fig: Figure, path: Path) -> Path:
+    """Lay out, save as PNG and close a figure; returns the path."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    _pyplot().close(fig)
+    return path
+
+
+def plot(ev: Evaluation, out_dir: Path, name: str = "estimate") -> list[Path]:
+    """PNG plots: tip error over time with +-2 sigma, error along the backbone, NEES over time."""
+    plt = _pyplot()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths: list[Path] = []
+
+    def save(fig: Figure, suffix: str) -> None:
+        paths.append(save_figure(fig, out_dir / f"{name}_{suffix}.png"))
+
+    t = np.array(ev.series["t_s"])
+    e = np.array(ev.series["tip_error_xyz_mm"])
+    s = np.array(ev.series["tip_sigma_xyz_mm"])
+    fig, axs = plt.subplots(3, 1, figsize=(9, 6.5), sharex=True)
+    for k, ax in enumerate(axs):
+        ax.fill_between(t, -2 * s[:, k], 2 * s[:, k], color="tab:orange", alpha=0.3, label="+-2 sigma")
+        ax.plot(t, e[:, k], color="k", lw=0.8, label="error")
+        ax.set_ylabel(f"{'xyz'[k]} error [mm]")
+        ax.grid(alpha=0.3)
+    axs[0].legend(loc="upper right")
+    axs[0].set_title(f"{name}: tip position error (truth - estimate) with its 2-sigma envelope")
+    axs[-1].set_xlabel("time [s]")
+    save(fig, "tip_error")
+    if ev.backbone_rms_mm:
+        fig, ax = plt.subplots(figsize=(7, 3.5))
+        ax.plot(ev.backbone_arc, ev.backbone_rms_mm, marker=".")
+        ax.set_xlabel("arc length [segment index + fraction]")
+        ax.set_ylabel("RMS position error [mm]")
+        ax.set_title(f"{name}: backbone error along arc length")
+        ax.grid(alpha=0.3)
+        save(fig, "backbone_error")
+    fig, ax = plt.subplots(figsize=(9, 3.5))
+    ax.semilogy(t, np.maximum(ev.series["nees_position"], 1e-6), lw=0.7, label="tip position NEES")
+    ax.axhline(3.0, color="k", lw=0.8, label="expected (3)")
+    ax.axhline(chi2.ppf(0.975, 3), color="r", ls="--", lw=0.8, label="97.5% (single sample)")
+    ax.set_xlabel("time [s]")
+    ax.set_title(f"{name}: NEES {ev.nees_position:.2f}, band of the mean {ev.nees_position_band[0]:.2f}.."
+                 f"{ev.nees_position_band[1]:.2f}")
+    ax.legend(loc="upper right")
+    ax.grid(alpha=0.3)
+    save(fig, "nees")
+    return paths
+
+
+def comparison_plot(evs: dict[str, Evaluation], labels: dict[str, str], out: Path, title: str,
+                    shade: tuple[float, float] | None = None, shade_label: str = "") -> Path:
+    """Tip position error over time of several methods in one PNG (``out/comparison_tip_error.png``)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(9, 3.8))
+    for name, ev in evs.items():
+        ax.plot(ev.series["t_s"], ev.series["tip_error_mm"], lw=0.8, color=COLORS.get(name),
+                label=f"{labels.get(name, name)}: RMS {ev.tip_position.rms:.2f} mm")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("tip position error [mm]")
+    ax.set_title(title)
+    if shade is not None:
+        ax.axvspan(shade[0], shade[1], color="tab:blue", alpha=0.07, label=shade_label)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper left", fontsize=8)
+    return save_figure(fig, out / "comparison_tip_error.png")

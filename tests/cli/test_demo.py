@@ -1,0 +1,38 @@
+"""The demo end to end: every output, methods ranked by measured error, a foreign folder is never replaced."""
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+
+@pytest.mark.slow
+def test_demo_end_to_end_under_five_minutes(tmp_path):
+    t0 = time.perf_counter()
+    r = subprocess.run([str(Path(sys.executable).parent / "iscr-fusion"), "demo", "--out", str(tmp_path / "demo"), "--quiet"],
+                       capture_output=True, text=True, timeout=600)
+    elapsed = time.perf_counter() - t0
+    assert r.returncode == 0, r.stderr
+    assert elapsed < 300
+    d = tmp_path / "demo"
+    for f in ["summary.md", "ekf.rrd", "smoother.rrd", "recording/metadata.yaml", "ekf/metadata.yaml",
+              "smoother/metadata.yaml", "static/metadata.yaml", "plots/comparison_tip_error.png"]:
+        assert (d / f).exists(), f
+    rows = [ln for ln in (d / "summary.md").read_text().splitlines() if ln.startswith("| ") and ln[2].isdigit()]
+    assert len(rows) == 3
+    rms = [float(r.split("|")[3]) for r in rows]
+    assert rms == sorted(rms)  # ranked by measured error
+    methods = [r.split("|")[2].strip() for r in rows]
+    assert {m.split()[0] for m in methods} == {"factor-graph", "EKF", "static"}
+    assert methods[-1].startswith("static")  # the seed's baseline is the one to beat
+    assert not (tmp_path / ".demo.partial").exists()
+    other = tmp_path / "mine"
+    other.mkdir()
+    (other / "precious.txt").write_text("keep")
+    r = subprocess.run([str(Path(sys.executable).parent / "iscr-fusion"), "demo", "--out", str(other), "--quiet"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "not an earlier demo output" in r.stderr
+    assert (other / "precious.txt").read_text() == "keep"

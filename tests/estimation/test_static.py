@@ -1,0 +1,111 @@
+"""Static shape sensing (the seed's per-sample Gauss-Newton solve, seed eq. 5)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from iscr_fusion.kinematics.basis import constant_curvature_coefficients
+from iscr_fusion.kinematics.robot import Robot
+from iscr_fusion.kinematics.segment import Segment
+from iscr_fusion.kinematics.routing import PathSpec, Routing
+from iscr_fusion.estimation.static import ObservabilityError, is_linear, solve_shape, solve_shape_linear
+
+
+def random_bend(seg, rng, bend_deg=90.0):
+    d = rng.normal(size=2); d /= np.linalg.norm(d)
+    k = np.deg2rad(bend_deg) / seg.length
+    c = constant_curvature_coefficients(seg.modes, [k * d[0], k * d[1], 0.0])
+    return c + rng.normal(size=seg.n_coeffs) * np.where(np.isin(np.arange(seg.n_coeffs), [0, 3]), 0.0, 1.0)
+
+
+def test_recovers_random_shapes_noise_free(single, rng):
+    seg = single.segment("seg1")
+    for _ in range(10):
+        c = random_bend(seg, rng, bend_deg=rng.uniform(10, 90))
+        sol = solve_shape(seg, seg.string_readings(c), prior=False)
+        assert sol.converged
+        assert np.abs(sol.mean - c).max() < 1e-9
+        # dict input, any order
+        names = seg.strings.names[::-1]
+        z = dict(zip(names, seg.string_readings(c)[::-1]))
+        assert np.abs(solve_shape(seg, z, prior=False).mean - c).max() < 1e-9
+
+
+def test_converges_from_straight_for_90_degree_bends(single, rng):
+    seg = single.segment("seg1")
+    for _ in range(10):
+        c = random_bend(seg, rng, bend_deg=90.0)
+        tip_angle = np.rad2deg(np.arccos(np.clip(seg.tip(c)[2, 2], -1, 1)))
+        assert tip_angle > 60
+        z = seg.string_readings(c)
+        free = solve_shape(seg, z, prior=False)  # from the straight shape
+        assert free.converged and np.abs(free.mean - c).max() < 1e-9
+        map_ = solve_shape(seg, z, prior=True)  # the prior pulls the MAP slightly towards straight
+        from_truth = solve_shape(seg, z, prior=True, x0=c)
+        assert map_.converged and np.abs(map_.mean - from_truth.mean).max() < 1e-8
+        assert np.abs(map_.mean - c).max() < 0.01
+
+
+def test_covariance_matches_monte_carlo_and_nees(single):
+    rng = np.random.default_rng(7)
+    seg = single.segment("seg1")
+    c = random_bend(seg, rng, bend_deg=45.0)
+    z0 = seg.string_readings(c)
+    sig = seg.strings.sigmas
+    N = 2000
+    est = np.empty((N, seg.n_coeffs))
+    nees = np.empty(N)
+    for i in range(N):
+        sol = solve_shape(seg, z0 + rng.normal(size=z0.size) * sig, prior=False, x0=c)
+        est[i] = sol.mean
+        e = sol.mean - c
+        nees[i] = e @ np.linalg.solve(sol.cov, e)
+    cov_mc = np.cov(est.T)
+    cov_model = solve_shape(seg, z0, prior=False).cov
+    assert abs(np.trace(cov_mc) / np.trace(cov_model) - 1) < 0.10
+    lo, hi = chi2.ppf([0.025, 0.975], N * seg.n_coeffs) / N
+    assert lo < nees.mean() < hi, (nees.mean(), lo, hi)
+
+
+def test_unobservable_without_prior_is_refused(iscr):
+    seg = iscr.segment("seg1")  # 4 strings, 5 coefficients
+    with pytest.raises(ObservabilityError):
+        solve_shape(seg, np.zeros(4), prior=False)
+    sol = solve_shape(seg, np.zeros(4), prior=True)
+    assert np.allclose(sol.mean, 0) and np.all(np.linalg.eigvalsh(sol.cov) > 0)
+
+
+def test_whole_robot_with_tendons_and_encoders(iscr, rng):
+    from iscr_fusion.estimation.models import SensorSuite, StateLayout
+    x = np.zeros(iscr.state_size)
+    x[:3] = [0.2, -0.3, 0.1]
+    for seg in iscr.segments:
+        x[iscr.slices[seg.name]] = random_bend(seg, rng, 60.0)
+    readings = SensorSuite(StateLayout(iscr)).predict(x)
+    sol = solve_shape(iscr, readings, prior=False)
+    assert sol.converged and np.abs(sol.mean - x).max() < 1e-8
+    assert sol.names == iscr.state_names
+
+
+def planar_segment() -> Segment:
+    L = 0.25
+    specs = [PathSpec(f"p{i}", Routing("parallel", radius=0.01, phase=np.deg2rad(ph), segment_length=L), e, 1e-4)
+             for i, (ph, e) in enumerate([(0, L), (90, L), (180, L / 2), (270, L / 2), (0, L / 4), (90, L / 4),
+                                                      (180, 3 * L / 4), (270, 3 * L / 4)])]
+    return Segment("planar", L, (3, 3, 0), strings_spec=specs)
+
+
+def test_closed_form_agrees_with_gauss_newton(rng):
+    seg = planar_segment()
+    assert is_linear(seg)
+    for prior in (True, False):
+        c = rng.normal(scale=4.0, size=seg.n_coeffs)
+        z = seg.string_readings(c) + rng.normal(size=8) * 1e-4
+        a = solve_shape_linear(seg, z, prior=prior)
+        b = solve_shape(seg, z, prior=prior)
+        assert np.allclose(a.mean, b.mean, atol=1e-9, rtol=1e-9)
+        assert np.allclose(a.cov, b.cov, rtol=1e-8, atol=0)
+    with pytest.raises(ValueError):
+        solve_shape_linear(Robot.from_dict({"chain": [{"type": "continuum", "name": "s", "length": 0.2,
+                                                       "modes": [1, 1, 1]}]}).segment("s"), np.zeros(0))
