@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timing import median_us  # noqa: E402
+from _timing import median_us
 
-from iscr_fusion.robot import Robot  # noqa: E402
+from iscr_fusion.kinematics.robot import Robot
 
 ROBOTS = Path(__file__).resolve().parents[1] / "datasets" / "robots"
 
@@ -42,7 +42,7 @@ def main() -> None:
     print(f"{'what':62s} {'us/call':>9s} {'aim':>7s}")
     for name, fn, aim in rows:
         t = median_us(fn)
-        print(f"{name:62s} {t:9.1f} {('< %g' % aim) if aim else '':>7s}")
+        print(f"{name:62s} {t:9.1f} {f'< {aim:g}' if aim else '':>7s}")
 
 
 if __name__ == "__main__":

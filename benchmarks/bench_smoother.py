@@ -23,11 +23,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def one(n: int) -> dict:
-    from iscr_fusion.bag import Measurement, Recording
-    from iscr_fusion.models import SensorSuite, StateLayout
-    from iscr_fusion.propagate import tip_with_covariance
-    from iscr_fusion.robot import Robot
-    from iscr_fusion.smoother import Smoother
+    from iscr_fusion.estimation.models import SensorSuite, StateLayout
+    from iscr_fusion.estimation.propagate import tip_with_covariance
+    from iscr_fusion.estimation.smoother import Smoother
+    from iscr_fusion.estimation.types import Measurement
+    from iscr_fusion.kinematics.robot import Robot
     robot = Robot.from_yaml(ROOT / "datasets" / "robots" / "iscr.yaml")
     layout = StateLayout(robot)
     suite = SensorSuite(layout)
@@ -45,9 +45,8 @@ def one(n: int) -> dict:
         z = {nm: v + rng.normal() * sig[nm] for nm, v in suite.predict(x).items()}
         meas.append(Measurement(t, "strings", {k2: v for k2, v in z.items() if k2 in strings}))
         meas.append(Measurement(t, "joints", {k2: v for k2, v in z.items() if k2 not in strings}))
-    rec = Recording(ROOT, meas)
     t0 = time.perf_counter()
-    res = Smoother(robot).smooth(rec)
+    res = Smoother(robot).smooth(meas)
     t_smooth = time.perf_counter() - t0
     t0 = time.perf_counter()
     for m, P in zip(res.means, res.covs):
@@ -62,7 +61,8 @@ def main() -> None:
         print(json.dumps(one(int(sys.argv[2]))))
         return
     sizes = [int(a) for a in sys.argv[1:]] or [2000, 10000, 50000]
-    print(f"{'states':>7s} {'smooth [s]':>11s} {'us/state':>9s} {'+ tip cov [s]':>14s} {'peak RSS [MB]':>14s}  iterations; breakdown")
+    print(f"{'states':>7s} {'smooth [s]':>11s} {'us/state':>9s} {'+ tip cov [s]':>14s} {'peak RSS [MB]':>14s}  "
+          "iterations; breakdown")
     for n in sizes:
         out = subprocess.run([sys.executable, __file__, "--one", str(n)], capture_output=True, text=True, check=True)
         r = json.loads(out.stdout.strip().splitlines()[-1])

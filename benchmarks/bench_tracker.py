@@ -21,10 +21,10 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def main(n: int = 2000) -> None:
-    from iscr_fusion.robot import Robot
-    from iscr_fusion.simulate import simulate
-    from iscr_fusion.static import solve_shape
-    from iscr_fusion.tracker import Tracker
+    from iscr_fusion.estimation.static import solve_shape
+    from iscr_fusion.estimation.tracker import Tracker
+    from iscr_fusion.kinematics.robot import Robot
+    from iscr_fusion.simulation.simulate import simulate
     robot = Robot.from_yaml(ROOT / "datasets" / "robots" / "iscr.yaml")
     sim = simulate(robot, duration=(n - 1) / 50.0, rate=50.0, seed=1)
     enc = {j.name for j in robot.joints}

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import gtsam
 import numpy as np
@@ -37,7 +38,7 @@ def measurement_factor(model: StringModel | TendonModel | EncoderModel, key: int
     z = np.asarray(z, dtype=float)
     sigma = model.sigma[model.indices(names)]
 
-    def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None) -> Array:
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list[Array] | None) -> Array:
         ev = model.evaluate(values.atVector(key), names)
         if jacobians is not None:
             jacobians[0] = ev.H
@@ -48,7 +49,8 @@ def measurement_factor(model: StringModel | TendonModel | EncoderModel, key: int
 
 def string_factor(model: StringModel, key: int, names: Sequence[str], z: Array,
                   robust: str | None = None, k: float | None = None) -> gtsam.CustomFactor:
-    """String readings of one segment (eqs. 4 and 6 of the seed paper: Orekhov, Seo, Simaan, *Kinematics and Shape Sensing of a Collaborative Continuum Robot*)."""
+    """String readings of one segment (eqs. 4 and 6 of the seed paper: A. L. Orekhov, J. Seo,
+    N. Simaan, *Kinematics and Shape Sensing of a Collaborative Continuum Robot*)."""
     return measurement_factor(model, key, names, z, robust, k)
 
 

@@ -35,7 +35,7 @@ def process_factor(layout: StateLayout, k0: int, k1: int, dt: float) -> Any:
         return gtsam.BetweenFactorVector(k0, k1, np.zeros(n), noise)
     I = np.eye(n)
 
-    def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None) -> Array:
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list[Array] | None) -> Array:
         x0, x1 = values.atVector(k0), values.atVector(k1)
         if jacobians is not None:
             jacobians[0] = -F

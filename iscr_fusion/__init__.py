@@ -42,7 +42,7 @@ if TYPE_CHECKING:
     from .errors import BagError, IscrFusionError, RobotDescriptionError
     from .estimation.models import EncoderModel, SensorSuite, StateLayout, StringModel, TendonModel
     from .estimation.static import ShapeSolution, solve_shape, solve_shape_linear
-    from .estimation.tracker import TrackEstimate, Tracker
+    from .estimation.tracker import Tracker, TrackEstimate
     from .estimation.types import Measurement
     from .kinematics.robot import Revolute, Robot
     from .kinematics.segment import Segment

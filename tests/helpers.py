@@ -1,8 +1,8 @@
 """Helpers shared by the tests: paths, central differences, tip error, the 'model matches' data."""
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -18,7 +18,8 @@ def relative_error(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def central_difference(f: Callable[[np.ndarray], np.ndarray], x: np.ndarray, eps: float = 1e-6) -> np.ndarray:
-    """Jacobian of ``f`` at ``x`` by central differences: ``out[..., i] = (f(x + eps e_i) - f(x - eps e_i)) / 2 eps``."""
+    """Jacobian of ``f`` at ``x`` by central differences:
+    ``out[..., i] = (f(x + eps e_i) - f(x - eps e_i)) / (2 eps)``."""
     x = np.asarray(x, dtype=float)
     cols = [(np.asarray(f(x + eps * e)) - np.asarray(f(x - eps * e))) / (2 * eps) for e in np.eye(len(x))]
     return np.stack(cols, axis=-1)

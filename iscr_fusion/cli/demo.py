@@ -16,8 +16,9 @@ from __future__ import annotations
 import shutil
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from ..errors import IscrFusionError
 from ..estimation.propagate import to_estimates
@@ -36,7 +37,8 @@ from .commands.evaluate import evaluate_bags
 SCENARIO = "tip_load"
 LOAD_ON_S = (6.0, 14.0)
 """When the scenario's tip load is on [s] (shaded in the comparison plot)."""
-LABELS = {"smoother": "factor-graph smoother (gtsam)", "ekf": "EKF (filterpy)", "static": "static solve per sample (seed)"}
+LABELS = {"smoother": "factor-graph smoother (gtsam)", "ekf": "EKF (filterpy)",
+          "static": "static solve per sample (seed)"}
 
 
 def summary_markdown(evs: dict[str, Evaluation], runtimes: dict[str, float], meta: dict[str, Any]) -> str:
@@ -55,7 +57,8 @@ def summary_markdown(evs: dict[str, Evaluation], runtimes: dict[str, float], met
         lines.append(f"| {i} | {LABELS[k]} | {ev.tip_position.rms:.2f} | {ev.tip_position.mean:.2f} | "
                      f"{ev.tip_position.max:.2f} | {ev.tip_orientation.rms:.2f} | {ev.nees_position:.2f} | "
                      f"{100 * ev.coverage_tip_2sigma:.0f}% | {runtimes[k]:.1f} |")
-    lines += ["", f"Expected 2-sigma coverage of a consistent 3D estimate: {100 * evs[ranked[0]].expected_coverage_2sigma:.1f}%; "
+    expected = 100 * evs[ranked[0]].expected_coverage_2sigma
+    lines += ["", f"Expected 2-sigma coverage of a consistent 3D estimate: {expected:.1f}%; "
               "the NEES band of the mean is in each method's plot.", "",
               "The truth is a quasi-static Cosserat rod with shear and extension under tendon tensions and the tip "
               "load; the estimators use the modal (Chebyshev) model, so the errors include real model error.", "",

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 from ..conventions import POINTS_PER_SEGMENT
 from ..errors import OutputError
@@ -32,7 +32,7 @@ class OutputOptions:
     quiet: bool = False
 
     @classmethod
-    def from_args(cls, args: argparse.Namespace) -> "OutputOptions":
+    def from_args(cls, args: argparse.Namespace) -> OutputOptions:
         """The options of any subcommand (flags a subcommand does not have take their defaults)."""
         given = vars(args)
         defaults = cls()

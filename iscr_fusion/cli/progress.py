@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import sys
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 
 class Progress:
@@ -19,7 +20,7 @@ class Progress:
             self.bar = tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, leave=False,
                             disable=not sys.stderr.isatty())
 
-    def __enter__(self) -> "Progress":
+    def __enter__(self) -> Progress:
         return self
 
     def __exit__(self, *exc: object) -> None:

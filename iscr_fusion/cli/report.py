@@ -26,6 +26,7 @@ def summary_text(res: RunResult, rec: Recording, extra: list[str] | None = None)
     if c:
         lines.append("  readings: " + ", ".join(f"{k} {v}" for k, v in c.items()))
     if rec.unknown_names:
-        lines.append("  ignored unknown names: " + ", ".join(f"{k} ({v})" for k, v in sorted(rec.unknown_names.items())))
+        unknown = sorted(rec.unknown_names.items())
+        lines.append("  ignored unknown names: " + ", ".join(f"{k} ({v})" for k, v in unknown))
     lines += extra or []
     return "\n".join(lines)

@@ -29,8 +29,10 @@ Prior: mean zero, ``prior_sigma`` on ``q``; ``prior_sigma`` per second on ``qdot
 
 from __future__ import annotations
 
+import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Mapping, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
@@ -265,7 +267,7 @@ class SensorSuite:
                 unknown.append(name)
                 continue
             v = float(value)
-            if not np.isfinite(v):
+            if not math.isfinite(v):
                 skipped += 1
                 continue
             g = groups.setdefault(id(m), (m, [], []))
@@ -282,7 +284,7 @@ class SensorSuite:
             return np.zeros(0), Evaluation([], np.zeros(0), np.zeros((0, self.layout.size)), np.zeros(0))
         evs = [m.evaluate(x, nm) for m, nm, _ in groups]
         z = np.concatenate([g[2] for g in groups])
-        return z, Evaluation(sum((e.names for e in evs), []), np.concatenate([e.h for e in evs]),
+        return z, Evaluation([n for e in evs for n in e.names], np.concatenate([e.h for e in evs]),
                              np.vstack([e.H for e in evs]), np.concatenate([e.sigma for e in evs]))
 
     def predict(self, x: Array) -> dict[str, float]:

@@ -9,13 +9,14 @@ loss the linearisation also gives the cost ``1/2 |b|^2`` at ``delta = 0``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import gtsam
 import numpy as np
 
 from ..conventions import SMOOTHER_MAX_ITERATIONS as MAX_ITERATIONS
+
 RELATIVE_TOL = 1e-9
 """Convergence: the relative cost decrease of an accepted step."""
 STEP_TOL = 1e-12

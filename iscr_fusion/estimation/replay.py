@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 import warnings
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -19,7 +19,7 @@ from ..conventions import DEFAULT_GATE
 from ..kinematics.robot import Robot
 from .models import StateLayout
 from .static import solve_shape
-from .tracker import TrackEstimate, Tracker
+from .tracker import Tracker, TrackEstimate
 from .types import Measurement, RunResult, nearest_index, strings_of
 
 PROGRESS_EVERY = 200

@@ -19,7 +19,8 @@ window (a fixed-lag smoothed estimate), and the rest at the end.
 from __future__ import annotations
 
 import time
-from typing import Any, Callable, Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import gtsam
 import numpy as np
@@ -27,9 +28,10 @@ import numpy as np
 import factors
 
 from .._typing import Array
+from ..conventions import SMOOTHER_MAX_ITERATIONS as MAX_ITERATIONS
 from ..kinematics.robot import Robot
 from .models import SensorSuite, StateLayout
-from .optimizer import MAX_ITERATIONS, RELATIVE_TOL, optimize
+from .optimizer import RELATIVE_TOL, optimize
 from .propagate import symmetrize
 from .replay import run_tracker
 from .types import Measurement, RunResult, nearest_index, strings_of
@@ -127,7 +129,7 @@ class Smoother:
         """Per measurement factor: (sum of squared whitened residuals, dof) at the solution."""
         out = []
         for idx, dof in meas:
-            f = graph.at(idx)
+            f: Any = graph.at(idx)  # a NoiseModelFactor (the stubs type it as its base)
             e = f.unwhitenedError(values)
             nm = f.noiseModel()
             w = nm.whiten(e) if not isinstance(nm, gtsam.noiseModel.Robust) else nm.noise().whiten(e)

@@ -15,8 +15,8 @@ Sensing of a Collaborative Continuum Robot*.
 from __future__ import annotations
 
 import weakref
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Mapping
 
 import numpy as np
 
@@ -127,7 +127,7 @@ def solve_shape(target: Segment | Robot, readings: Mapping[str, float] | Array, 
     lam = 0.0
     converged = False
     it = 0
-    for it in range(1, max_iterations + 1):
+    for it in range(1, max_iterations + 1):  # noqa: B007 (the count is returned)
         Hw = H / sig[:, None]
         A = Hw.T @ Hw + Lam
         g = Hw.T @ ((z - h) / sig) - Lam @ (x - mu0)

@@ -24,8 +24,8 @@ import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
 from filterpy.kalman import ExtendedKalmanFilter
+from numpy.typing import NDArray
 from scipy.stats import chi2
 
 from .._typing import Array
@@ -224,7 +224,9 @@ class Tracker:
         rejected: list[str] = []
         if self.gate is not None and groups:
             rejected = self._gate(groups, evs, keeps, P)
-        accepted_z, accepted_names, kept = [], [], []
+        accepted_z: list[Array] = []
+        accepted_names: list[str] = []
+        kept: list[tuple[Model, list[str], Evaluation, NDArray[np.bool_]]] = []
         for (model, names, z), ev, k in zip(groups, evs, keeps):
             if k.all():
                 accepted_z.append(z)
@@ -235,12 +237,11 @@ class Tracker:
                 sub = [n for n, kk in zip(names, k) if kk]
                 accepted_names += sub
                 kept.append((model, sub, ev, k))
-        evs = kept
         self.counts["rejected"] += len(rejected)
         if not accepted_names:
             return self._estimate(t_ns, rejected=rejected, skipped=skipped)
         z = np.concatenate(accepted_z)
-        sel = [(ev.h, ev.H, ev.sigma) if k.all() else (ev.h[k], ev.H[k], ev.sigma[k]) for _, _, ev, k in evs]
+        sel = [(ev.h, ev.H, ev.sigma) if k.all() else (ev.h[k], ev.H[k], ev.sigma[k]) for _, _, ev, k in kept]
         h0 = np.concatenate([a for a, _, _ in sel])
         H0 = np.vstack([b for _, b, _ in sel])
         sig = np.concatenate([c for _, _, c in sel])
@@ -254,14 +255,16 @@ class Tracker:
             if np.max(np.abs(xn - xi)) < IEKF_STEP_TOL:
                 break  # h, H stay those at xi: the update below then lands on xn
             xi = xn
-            parts = [m.evaluate(xi, nm) for m, nm, _, _ in evs]
+            parts = [m.evaluate(xi, nm) for m, nm, _, _ in kept]
             h = np.concatenate([p.h for p in parts])
             H = np.vstack([p.H for p in parts])
         y0 = z - h0
-        S0 = H0 @ P @ H0.T + R  # prior innovation covariance (before ekf.update replaces P)
-        nis = float(y0 @ np.linalg.solve(S0, y0))
+        # NIS with the prior innovation covariance S = H P^- H^T + R: filterpy's documented ``S``
+        # (set by every version's update) when H is the prior's, else computed here
+        S0 = None if self.iterations == 1 else H0 @ P @ H0.T + R
         lin = h + H @ (x_prior - xi)  # prediction linearised at xi, evaluated at x^-
         self.ekf.update(z, HJacobian=lambda _x: H, Hx=lambda _x: lin, R=R)
+        nis = float(y0 @ np.linalg.solve(self.ekf.S if S0 is None else S0, y0))
         self.ekf.P = symmetrize(self.ekf.P)
         self.counts["updates"] += 1
         self.counts["readings"] += len(accepted_names)

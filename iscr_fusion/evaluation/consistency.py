@@ -15,7 +15,7 @@ from scipy.stats import chi2
 def chi2_band(total_dof: int, probability: float = 0.95) -> tuple[float, float]:
     """Two-sided band of the mean per dof of chi-square samples with ``total_dof`` dof in all."""
     a = 0.5 * (1.0 - probability)
-    lo, hi = chi2.ppf([a, 1.0 - a], total_dof) / total_dof
+    lo, hi = np.asarray(chi2.ppf([a, 1.0 - a], total_dof), dtype=float) / total_dof
     return float(lo), float(hi)
 
 

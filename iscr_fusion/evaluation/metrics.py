@@ -3,7 +3,7 @@
 Metrics (units explicit, as in evo's metric objects):
 
 * tip position error ``|p_est - p_true|`` [mm]: mean, RMS, max;
-* tip orientation error ``|log(R_true R_est^T)|`` [deg] (the conventions' left perturbation);
+* tip orientation error ``|log(R_true R_est^T)|`` [deg] (the left perturbation of ``datasets/README.md`` section 4);
 * backbone shape error along normalised arc length: RMS over time of the position error at each
   estimated backbone frame against the truth interpolated at the same arc length [mm];
 * tip NEES: position ``e^T P_pp^-1 e`` (3 dof) and pose (6 dof), averaged over time, with the 95%
@@ -31,6 +31,7 @@ from ..errors import IscrFusionError
 from ..estimation.types import EstimateTrack
 from ..kinematics.lie import so3_log
 from ..kinematics.robot import Robot
+from .consistency import chi2_band
 
 MAX_GUESSED_SEGMENTS = 8
 """Largest segment count :func:`guess_segments` tries."""
@@ -48,9 +49,13 @@ class ErrorStats:
     max: float
 
     @classmethod
-    def of(cls, e: Array, unit: str) -> "ErrorStats":
+    def of(cls, e: Array, unit: str) -> ErrorStats:
         e = np.asarray(e, dtype=float)
         return cls(unit, float(e.mean()), float(np.sqrt(np.mean(e**2))), float(e.max()))
+
+    def row(self) -> str:
+        """``mean RMS max`` as a table row."""
+        return f"{self.mean:9.3f} {self.rms:9.3f} {self.max:9.3f}"
 
 
 @dataclass
@@ -75,12 +80,13 @@ class Evaluation:
         """The terminal table."""
         lo, hi = self.nees_position_band
         lo6, hi6 = self.nees_pose_band
-        inside = lambda v, a, b: "inside" if a <= v <= b else "OUTSIDE"  # noqa: E731
+        def inside(v: float, a: float, b: float) -> str:
+            return "inside" if a <= v <= b else "OUTSIDE"
         rows = [
             f"{name}: {self.estimates} estimates matched to the truth",
             f"  {'metric':34s} {'mean':>9s} {'RMS':>9s} {'max':>9s}",
-            f"  {'tip position error [mm]':34s} {self.tip_position.mean:9.3f} {self.tip_position.rms:9.3f} {self.tip_position.max:9.3f}",
-            f"  {'tip orientation error [deg]':34s} {self.tip_orientation.mean:9.3f} {self.tip_orientation.rms:9.3f} {self.tip_orientation.max:9.3f}",
+            f"  {'tip position error [mm]':34s} {self.tip_position.row()}",
+            f"  {'tip orientation error [deg]':34s} {self.tip_orientation.row()}",
             f"  backbone RMS error [mm] along arc: base {self.backbone_rms_mm[0]:.3f}, "
             f"middle {self.backbone_rms_mm[len(self.backbone_rms_mm) // 2]:.3f}, tip {self.backbone_rms_mm[-1]:.3f}, "
             f"max {max(self.backbone_rms_mm):.3f}" if self.backbone_rms_mm else "  backbone: no truth backbone",
@@ -88,7 +94,8 @@ class Evaluation:
             f"{inside(self.nees_position, lo, hi)}); pose {self.nees_pose:.3f} (6 dof; band {lo6:.2f}..{hi6:.2f}, "
             f"{inside(self.nees_pose, lo6, hi6)})",
             f"  2-sigma coverage: tip {100 * self.coverage_tip_2sigma:.1f}%"
-            + (f", backbone {100 * self.coverage_backbone_2sigma:.1f}%" if self.coverage_backbone_2sigma is not None else "")
+            + ("" if self.coverage_backbone_2sigma is None
+               else f", backbone {100 * self.coverage_backbone_2sigma:.1f}%")
             + f" (expected {100 * self.expected_coverage_2sigma:.1f}%)",
         ]
         return "\n".join(rows)
@@ -133,8 +140,9 @@ def evaluate_track(track: EstimateTrack, truth_tip: dict[int, Array], truth_back
     dt = np.diff(t).mean() * 1e-9 if len(t) > 1 else 1.0
     stride = max(1, int(round(1.0 / max(dt, 1e-9))))
     n_ind = len(nees_p[::stride])
-    band3 = tuple(float(b) for b in chi2.ppf([0.025, 0.975], 3 * n_ind) / n_ind)
-    band6 = tuple(float(b) for b in chi2.ppf([0.025, 0.975], 6 * n_ind) / n_ind)
+    lo3, hi3 = chi2_band(3 * n_ind)  # band of the mean NEES: 3 (6) times the band per dof
+    lo6, hi6 = chi2_band(6 * n_ind)
+    band3, band6 = (3 * lo3, 3 * hi3), (6 * lo6, 6 * hi6)
     cover = float(np.mean(nees_p <= 4.0))
     # backbone along arc length
     bb_rms: list[float] = []
@@ -155,6 +163,7 @@ def evaluate_track(track: EstimateTrack, truth_tip: dict[int, Array], truth_back
             n = robot.state_size
             for j, i in enumerate(have_bb):
                 F, Jp = robot.backbone_and_jacobians(track.mean[i][:n], per)
+                assert Jp is not None
                 P = track.cov[i][:n, :n]
                 for k in range(F.shape[0]):
                     S = Jp[k] @ P @ Jp[k].T

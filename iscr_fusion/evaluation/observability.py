@@ -101,7 +101,7 @@ def _tip_std(info: Array, Jp: Array) -> float:
     s = np.linalg.svd(info, compute_uv=False)
     if s.size == 0 or s[-1] <= s[0] * 1e-12:
         # singular: the tip may still be determined if Jp avoids the null space
-        U, sv, Vt = np.linalg.svd(info)
+        _, sv, Vt = np.linalg.svd(info)
         null = Vt[sv <= sv[0] * 1e-12]
         if np.abs(Jp @ null.T).max() > 1e-9 * max(np.abs(Jp).max(), 1e-300):
             return float("inf")
@@ -187,24 +187,23 @@ def analyze_robot(robot: Robot, samples: int = 20, seed: int = 0, bend_deg: floa
         return {k: _tip_std(_information(suite, x, kinds) + (Lam if prior else 0.0), Jp)
                 for k, (kinds, prior) in SENSOR_SETS.items()}
 
+    def seg_std(seg: Segment, x: Array) -> dict[str, float]:
+        sl = robot.slices[seg.name]
+        c = x[sl]
+        F, Jb = seg.frames_and_jacobians(c, [seg.length])
+        Jp = F[0, :3, :3] @ Jb[0, 3:]  # tip position Jacobian in the segment base frame
+        out = {}
+        for k, (kinds, prior) in SENSOR_SETS.items():
+            info = _information(suite, x, kinds - {"encoders"})[sl, sl] + (Lam[sl, sl] if prior else 0.0)
+            out[k] = _tip_std(info, Jp)
+        return out
+
     segs = []
     for seg in robot.segments:
         rep = segment_observability(seg)
         sl = robot.slices[seg.name]
-
-        def seg_std(x: Array) -> dict[str, float]:
-            c = x[sl]
-            _, Jb = seg.frames_and_jacobians(c, [seg.length])
-            R = seg.tip(c)[:3, :3]
-            Jp = R @ Jb[0, 3:]
-            out = {}
-            for k, (kinds, prior) in SENSOR_SETS.items():
-                info = _information(suite, x, kinds - {"encoders"})[sl, sl] + (Lam[sl, sl] if prior else 0.0)
-                out[k] = _tip_std(info, Jp)
-            return out
-
-        rep.tip_std_mm = seg_std(x0)
-        bent = [seg_std(x) for x in states]
+        rep.tip_std_mm = seg_std(seg, x0)
+        bent = [seg_std(seg, x) for x in states]
         rep.tip_std_mm_bent = {k: (float(np.median([b[k] for b in bent])), float(np.max([b[k] for b in bent])))
                                for k in SENSOR_SETS} if bent else {}
         ranks = []

@@ -14,23 +14,32 @@ from __future__ import annotations
 import os
 import shutil
 import uuid
+from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Iterable, Iterator, Protocol
+from typing import Any, Literal, Protocol
 
 import numpy as np
 
 from .._typing import Array, IntArray
-from ..conventions import (DEFAULT_TOPICS, EST_BACKBONE, EST_STATE, EST_TIP, STORAGES, TRUTH_BACKBONE,
-                           TRUTH_STATE, TRUTH_TIP)
+from ..conventions import (
+    DEFAULT_TOPICS,
+    EST_BACKBONE,
+    EST_STATE,
+    EST_TIP,
+    STORAGES,
+    TRUTH_BACKBONE,
+    TRUTH_STATE,
+    TRUTH_TIP,
+)
 from ..errors import BagError
 from ..estimation.types import Estimate, EstimateTrack, Measurement, strings_of
 from ..kinematics.lie import quaternion_xyzw, rotation_from_quaternion
 from ..kinematics.robot import Robot
 
-ROS2_BAG_VERSION = 9
+ROS2_BAG_VERSION: Literal[9] = 9
 """rosbag2 metadata version written."""
 
 
@@ -88,7 +97,7 @@ class CustomStrings:
 
     @classmethod
     def from_file(cls, path: str | Path, msgtype: str, values_field: str,
-                  names_field: str | None = None) -> "CustomStrings":
+                  names_field: str | None = None) -> CustomStrings:
         """Read a ``.msg`` file (``BagError`` if unreadable or invalid)."""
         from rosbags.typesys import get_types_from_msg
         try:
@@ -240,7 +249,7 @@ class BagWriter:
         self._conns: dict[str, Any] = {}
         self._seq = 0
 
-    def __enter__(self) -> "BagWriter":
+    def __enter__(self) -> BagWriter:
         if self.storage == "ros1":
             from rosbags.rosbag1 import Writer as Writer1
             self._writer = Writer1(self._tmp)
@@ -320,7 +329,8 @@ class BagWriter:
         q = quaternion_xyzw(T[:3, :3])
         return self.T["geometry_msgs/msg/Pose"](
             position=self.T["geometry_msgs/msg/Point"](x=float(T[0, 3]), y=float(T[1, 3]), z=float(T[2, 3])),
-            orientation=self.T["geometry_msgs/msg/Quaternion"](x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])))
+            orientation=self.T["geometry_msgs/msg/Quaternion"](x=float(q[0]), y=float(q[1]), z=float(q[2]),
+                                                               w=float(q[3])))
 
     def pose_stamped(self, t_ns: int, frame_id: str, T: Array) -> Any:
         """A ``geometry_msgs/msg/PoseStamped``."""
@@ -371,7 +381,7 @@ class EstimateBag(EstimateTrack):
 
 
 def read_estimates(path: str | Path) -> EstimateBag:
-    """Read an estimate bag (section 4 topics) and any truth topics it carries."""
+    """Read an estimate bag (``datasets/README.md`` section 4 topics) and any truth topics it carries."""
     path = Path(path)
     tips: dict[int, tuple[Array, Array]] = {}
     bbs: dict[int, Array] = {}

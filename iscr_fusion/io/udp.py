@@ -26,16 +26,16 @@ import sys
 import time
 import warnings
 import zlib
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterable
 
 import numpy as np
 
 from ..conventions import DEFAULT_GATE
 from ..errors import IscrFusionError
 from ..estimation.replay import EstimateRecorder
-from ..estimation.tracker import TrackEstimate, Tracker
+from ..estimation.tracker import Tracker, TrackEstimate
 from ..estimation.types import Measurement, RunResult
 from ..kinematics.robot import Robot
 from .bags import Recording
@@ -170,7 +170,7 @@ class LiveReceiver:
                         reported = (self.counts["packets"], now)
                     try:
                         data, _ = self.sock.recvfrom(65536)
-                    except socket.timeout:
+                    except TimeoutError:
                         if idle_timeout is not None and time.monotonic() - last > idle_timeout:
                             break
                         continue
@@ -215,7 +215,8 @@ def _main(argv: list[str] | None = None) -> int:
     import argparse
 
     from .bags import read_for_robot
-    p = argparse.ArgumentParser(prog="python -m iscr_fusion.io.udp", description="send a recording as UDP sensor packets")
+    p = argparse.ArgumentParser(prog="python -m iscr_fusion.io.udp",
+                                description="send a recording as UDP sensor packets")
     p.add_argument("bag", type=Path)
     p.add_argument("--robot", type=Path, required=True)
     p.add_argument("--udp", required=True, metavar="HOST:PORT")

@@ -8,10 +8,9 @@ block-diagonal ``B(s)`` of shape (3, n_c), ``n_c = n_x + n_y + n_z``.
 from __future__ import annotations
 
 import numpy as np
-
-from .._typing import Array
 from numpy.polynomial import chebyshev as _cheb
 
+from .._typing import Array
 
 
 def chebyshev(s: Array, length: float, n: int, derivative: int = 0) -> Array:
@@ -29,7 +28,7 @@ def chebyshev(s: Array, length: float, n: int, derivative: int = 0) -> Array:
         return np.zeros((s.size, 0))
     x = 2.0 * s / length - 1.0
     if derivative == 0:
-        return _cheb.chebvander(x, n - 1)
+        return np.asarray(_cheb.chebvander(x, n - 1), dtype=float)
     out = np.empty((s.size, n))
     scale = (2.0 / length) ** derivative
     for k in range(n):

@@ -7,7 +7,7 @@ path, e.g. ``chain[1] (seg1).strings[0] (seg1/s1).radius: must be > 0, got -0.01
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 import yaml
@@ -41,7 +41,7 @@ DEFAULT_MAGNUS_STEPS = 16
 DEFAULT_QUADRATURE_ORDER = 8
 
 
-def _fail(where: str, msg: str) -> None:
+def _fail(where: str, msg: str) -> NoReturn:
     raise RobotDescriptionError(f"{where}: {msg}")
 
 
@@ -53,12 +53,12 @@ def _check_keys(d: Any, allowed: set[str], where: str) -> None:
             _fail(f"{where}.{k}" if where else str(k), f"unknown key (allowed: {', '.join(sorted(allowed))})")
 
 
-def _number(d: dict, key: str, where: str, *, default: Any = ..., positive: bool = False,
+def _number(d: dict[str, Any], key: str, where: str, *, default: Any = ..., positive: bool = False,
             nonnegative: bool = False) -> float:
     if key not in d:
         if default is ...:
             _fail(f"{where}.{key}", "missing")
-        return default
+        return float(default)
     v = d[key]
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
         _fail(f"{where}.{key}", f"must be a finite number, got {v!r}")
@@ -69,11 +69,12 @@ def _number(d: dict, key: str, where: str, *, default: Any = ..., positive: bool
     return float(v)
 
 
-def _vector(d: dict, key: str, where: str, size: int, *, default: Any = ..., positive: bool = False) -> list[float]:
+def _vector(d: dict[str, Any], key: str, where: str, size: int, *, default: Any = ...,
+            positive: bool = False) -> list[float]:
     if key not in d:
         if default is ...:
             _fail(f"{where}.{key}", "missing")
-        return default
+        return [float(x) for x in default]
     v = d[key]
     if not isinstance(v, (list, tuple)) or len(v) != size or not all(
             isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x) for x in v):
@@ -83,14 +84,14 @@ def _vector(d: dict, key: str, where: str, size: int, *, default: Any = ..., pos
     return [float(x) for x in v]
 
 
-def _name(d: dict, where: str) -> str:
+def _name(d: dict[str, Any], where: str) -> str:
     n = d.get("name")
     if not isinstance(n, str) or not n:
         _fail(f"{where}.name", "missing or not a non-empty string")
     return n
 
 
-def _validate_path(p: Any, where: str, length: float, tendon: bool) -> dict:
+def _validate_path(p: Any, where: str, length: float, tendon: bool) -> dict[str, Any]:
     if not isinstance(p, dict):
         _fail(where, "must be a mapping")
     name = _name(p, where)
@@ -140,7 +141,7 @@ def _validate_path(p: Any, where: str, length: float, tendon: bool) -> dict:
     return out
 
 
-def validate_description(d: Any) -> dict:
+def validate_description(d: Any) -> dict[str, Any]:
     """Validate a description mapping and return it normalised (defaults filled in).
 
     Raises
@@ -198,7 +199,8 @@ def validate_description(d: Any) -> dict:
         _check_keys(e, CONTINUUM_KEYS, where)
         length = _number(e, "length", where, positive=True)
         modes = e.get("modes")
-        if not isinstance(modes, list) or len(modes) != 3 or not all(isinstance(m, int) and not isinstance(m, bool) for m in modes):
+        if not isinstance(modes, list) or len(modes) != 3 or not all(
+                isinstance(m, int) and not isinstance(m, bool) for m in modes):
             _fail(f"{where}.modes", f"must be a list of 3 integers [n_x, n_y, n_z], got {modes!r}")
         if any(m < 0 for m in modes):
             _fail(f"{where}.modes", f"mode counts must be >= 0, got {modes}")
@@ -237,7 +239,7 @@ def validate_description(d: Any) -> dict:
     return out
 
 
-def load_yaml(path: str | Path) -> dict:
+def load_yaml(path: str | Path) -> dict[str, Any]:
     """Read a YAML file into a mapping (``RobotDescriptionError`` if unreadable or not a mapping)."""
     path = Path(path)
     try:

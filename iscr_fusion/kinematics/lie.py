@@ -2,8 +2,8 @@
 
 Conventions
 -----------
-A twist is ``xi = [omega; v]`` (rotation first, as in ``hat([u; e3])`` of the
-conventions), with ``hat(xi) = [[hat(omega), v], [0, 0]]``.  All functions
+A twist is ``xi = [omega; v]`` (rotation first, as in ``hat([u; e3])`` of
+``datasets/README.md`` section 1), with ``hat(xi) = [[hat(omega), v], [0, 0]]``.  All functions
 accept a leading batch of any shape, ``(..., 3)`` or ``(..., 6)``.
 
 Near zero angle every coefficient switches to its Taylor series (as
@@ -30,7 +30,6 @@ from __future__ import annotations
 import numpy as np
 
 from .._typing import Array
-
 
 _SMALL = 1e-4  # below this angle [rad] the Taylor branches are used
 
@@ -318,17 +317,16 @@ def quaternion_xyzw(R: Array) -> Array:
         tr = np.trace(m)
         if tr > 0:
             s = 2.0 * np.sqrt(tr + 1.0)
-            q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
+            q = np.array([(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s])
         elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
             s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-            q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+            q = np.array([0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s])
         elif m[1, 1] > m[2, 2]:
             s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-            q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+            q = np.array([(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s])
         else:
             s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-            q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
-        q = np.asarray(q)
+            q = np.array([(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s])
         q /= np.linalg.norm(q)
         out[i] = -q if q[3] < 0 else q
     return out[0] if single else out.reshape(R.shape[:-2] + (4,))

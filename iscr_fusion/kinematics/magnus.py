@@ -20,7 +20,8 @@ Pose Jacobian
 -------------
 With ``T_{k+1} = T_k exp(Omega_k)`` and ``exp(Omega + d) = exp(Omega) exp(J_r(Omega) d)``, the
 spatial (segment-frame) twist Jacobian accumulates as
-``S_{k+1} = S_k + Ad(T_{k+1}) J_r(Omega_k) dOmega_k/dc = S_k + Ad(T_k) J_l(Omega_k) dOmega_k/dc`` and the body twist Jacobian of
+``S_{k+1} = S_k + Ad(T_{k+1}) J_r(Omega_k) dOmega_k/dc = S_k + Ad(T_k) J_l(Omega_k) dOmega_k/dc``
+and the body twist Jacobian of
 ``T(s_j)`` is ``Ad(T_j^-1) S_j``: ``T(c + dc) = T(c) exp(hat(J_body dc))``.  ``dOmega/dc`` is
 exact: the brackets are bilinear, so their derivatives follow by the product rule.
 """
@@ -32,10 +33,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._typing import Array
-
 from .basis import curvature_basis
 from .lie import _coefficients, cross, hat, q_from_hats
-
 
 _GAUSS = {
     4: np.array([0.5 - np.sqrt(3.0) / 6.0, 0.5 + np.sqrt(3.0) / 6.0]),
@@ -61,13 +60,14 @@ def _br(x: tuple[Array, Array | None], y: tuple[Array, Array | None]) -> tuple[A
 
 def _lin(*terms: tuple[float | Array, tuple[Array, Array | None]]) -> tuple[Array, Array | None]:
     """Linear combination ``sum a_i X_i`` of (value, derivative) pairs (``a_i`` scalar or (K,))."""
-    val = 0.0
-    der = 0.0
+    val: Array = np.zeros(())
+    der: Array = np.zeros(())
     has_der = all(t[1][1] is not None for t in terms)
-    for a, (v, d) in terms:
-        a = np.asarray(a, dtype=float)
+    for coef, (v, d) in terms:
+        a = np.asarray(coef, dtype=float)
         val = val + (a[..., None] if a.ndim else a) * v
         if has_der:
+            assert d is not None
             der = der + (a[..., None, None] if a.ndim else a) * d
     return val, (der if has_der else None)
 

@@ -18,8 +18,13 @@ import numpy as np
 
 from .._typing import Array
 from ..conventions import DEFAULT_TOPICS, POINTS_PER_SEGMENT
-from .description import (DEFAULT_JOINT_PRIOR_SIGMA, DEFAULT_JOINT_PROCESS_SIGMA, RobotDescriptionError,
-                          load_yaml, validate_description)
+from .description import (
+    DEFAULT_JOINT_PRIOR_SIGMA,
+    DEFAULT_JOINT_PROCESS_SIGMA,
+    RobotDescriptionError,
+    load_yaml,
+    validate_description,
+)
 from .lie import hat, pose_from_xyzrpy, se3_adjoint
 from .magnus import stacked_tips
 from .routing import PathSpec, Routing
@@ -125,7 +130,7 @@ class Robot:
 
     # ---------------------------------------------------------------- construction
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "Robot":
+    def from_dict(cls, d: dict[str, Any]) -> Robot:
         """Build a robot from a description mapping (validated; ``RobotDescriptionError`` if invalid)."""
         v = validate_description(d)
         elements: list[Revolute | Segment] = []
@@ -145,7 +150,7 @@ class Robot:
         return cls(v["name"], elements, v["base_frame"], v["topics"], v)
 
     @classmethod
-    def from_yaml(cls, path: str | Path) -> "Robot":
+    def from_yaml(cls, path: str | Path) -> Robot:
         """Load and validate a YAML robot description (``datasets/README.md`` section 2)."""
         try:
             return cls.from_dict(load_yaml(path))
@@ -233,6 +238,7 @@ class Robot:
         p_tip = worlds[-1][:3, 3]
         J = np.empty((6, self.state_size))
         for e, W, Jb in zip(self.elements, worlds, jacs):
+            assert Jb is not None
             R = W[:3, :3]
             sl = self.slices[e.name]
             Rw = R @ Jb[:3]
@@ -259,8 +265,9 @@ class Robot:
         """
         x = np.asarray(x, dtype=float)
         W = np.eye(4)
-        frames_all, jac_all = [], []
-        upstream: list[tuple[Array, Array, slice]] = []  # (world spatial Jacobian, slice)
+        frames_all: list[Array] = []
+        jac_all: list[Array] = []
+        upstream: list[tuple[Array, slice]] = []  # (world spatial Jacobian, slice)
         for e in self.elements:
             xi = x[self.slices[e.name]]
             sl = self.slices[e.name]
@@ -271,13 +278,14 @@ class Robot:
                 continue
             s = np.linspace(0.0, e.length, points_per_segment)
             base = W @ e.origin
+            Jb: Array | None = None
             if jacobian:
                 F, Jb = e.frames_and_jacobians(xi, s)
             else:
-                F, Jb = e.frames(xi, s), None
+                F = e.frames(xi, s)
             Wf = base @ F
             frames_all.append(Wf)
-            if jacobian:
+            if Jb is not None:
                 Jp = np.zeros((len(s), 3, self.state_size))
                 p = Wf[:, :3, 3]
                 for zeta, usl in upstream:  # spatial twists: dp = v_s + w_s x p
@@ -327,7 +335,8 @@ class Robot:
                 for kind, ps in (("string", e.strings), ("tendon", e.tendons)):
                     for p in ps.paths:
                         r = p.routing
-                        geo = (f"r = {r.radius * 1e3:g} mm, phase {np.rad2deg(r.phase):g} deg"
-                               + (f", {r.turns:g} turns" if r.kind == "helical" else "")) if r.kind != "table" else "table"
+                        geo = "table" if r.kind == "table" else (
+                            f"r = {r.radius * 1e3:g} mm, phase {np.rad2deg(r.phase):g} deg"
+                            + (f", {r.turns:g} turns" if r.kind == "helical" else ""))
                         lines.append(f"      {kind} {p.name}: {r.kind}, {geo}, end {p.end:g} m, sigma {p.sigma:g} m")
         return "\n".join(lines)

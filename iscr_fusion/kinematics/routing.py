@@ -12,6 +12,9 @@ and since ``u(s) = B(s) c`` the integrand vector is affine in ``c``:
 
 Everything that does not depend on ``c`` is precomputed at the quadrature nodes, so one
 evaluation of all readings and their Jacobian is a handful of vectorised numpy calls.
+
+"Seed": A. L. Orekhov, J. Seo, N. Simaan, *Kinematics and Shape Sensing of a Collaborative
+Continuum Robot* (the equations numbered there).
 """
 
 from __future__ import annotations
@@ -19,13 +22,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-
-from .._typing import Array
 from scipy.interpolate import CubicSpline
 
+from .._typing import Array
 from .basis import curvature_basis
 from .lie import hat
-
 
 ROUTING_KINDS = ("parallel", "helical", "table")
 
@@ -50,7 +51,7 @@ class Routing:
     table_s: tuple[float, ...] = ()
     table_rx: tuple[float, ...] = ()
     table_ry: tuple[float, ...] = ()
-    _splines: tuple = field(default=(), compare=False, repr=False)
+    _splines: tuple[CubicSpline, ...] = field(default=(), compare=False, repr=False)
 
     def __post_init__(self) -> None:
         if self.kind not in ROUTING_KINDS:
@@ -165,7 +166,8 @@ class PathSet:
     def lengths(self, c: Array) -> Array:
         """Absolute path lengths ``l(c)`` [m], shape (m,)."""
         w = self._integrand(np.asarray(c, dtype=float))
-        return (np.sqrt(np.einsum("mqi,mqi->mq", w, w)) * self._weights).sum(axis=1)
+        out: Array = (np.sqrt(np.einsum("mqi,mqi->mq", w, w)) * self._weights).sum(axis=1)
+        return out
 
     def readings(self, c: Array) -> Array:
         """Readings ``z = l(c) - l(0)`` [m], shape (m,)."""

@@ -15,8 +15,13 @@ import numpy as np
 
 from .._typing import Array
 from .basis import curvature_basis
-from .description import (DEFAULT_MAGNUS_ORDER, DEFAULT_MAGNUS_STEPS, DEFAULT_PRIOR_SIGMA,
-                          DEFAULT_PROCESS_SIGMA, DEFAULT_QUADRATURE_ORDER)
+from .description import (
+    DEFAULT_MAGNUS_ORDER,
+    DEFAULT_MAGNUS_STEPS,
+    DEFAULT_PRIOR_SIGMA,
+    DEFAULT_PROCESS_SIGMA,
+    DEFAULT_QUADRATURE_ORDER,
+)
 from .magnus import MagnusGrid, frames_on_grid, make_grid
 from .routing import PathSet, PathSpec
 

@@ -190,7 +190,7 @@ class CosseratRobot:
                             [p.name for s in segs[i + 1:] for p in s.tendons.paths]) for i, seg in enumerate(segs)]
 
     def _shoot(self, rods: list[_SegmentRod], joints: Array, tau: Array, F: Array, M: Array, P: Array,
-               keep: bool) -> tuple[Array, list]:
+               keep: bool) -> tuple[Array, list[list[tuple[Array, Array, Array, Array]]]]:
         """Integrate base to tip for tip-position guesses ``P``; end frames (B, 4, 4) and node data."""
         B = len(P)
         W = np.broadcast_to(np.eye(4), (B, 4, 4)).copy()
@@ -220,16 +220,17 @@ class CosseratRobot:
         """Newton on ``g(P) = p_end(P) - P``; with ``J`` given it is reused (a chord method)."""
         B = len(P)
         eps = SHOOTING_FD_STEP
+        joints, tau, F, M = args
         for _ in range(max_iterations):
             if J is None:
                 PP = np.concatenate([P] + [P + eps * np.eye(3)[k] for k in range(3)])
-                rep = [np.concatenate([x] * 4) for x in args]
-                W, _ = self._shoot(rods, *rep, PP, False)
+                j4, tau4, F4, M4 = (np.concatenate([x] * 4) for x in args)
+                W, _ = self._shoot(rods, j4, tau4, F4, M4, PP, False)
                 g_all = W[:, :3, 3] - PP
                 g = g_all[:B]
                 Jk = np.stack([(g_all[(k + 1) * B:(k + 2) * B] - g) / eps for k in range(3)], axis=-1)
             else:
-                W, _ = self._shoot(rods, *args, P, False)
+                W, _ = self._shoot(rods, joints, tau, F, M, P, False)
                 g = W[:, :3, 3] - P
                 Jk = J
             err = np.linalg.norm(g, axis=1)
@@ -240,7 +241,7 @@ class CosseratRobot:
             P = P + step * np.minimum(1.0, SHOOTING_MAX_STEP / np.maximum(n, 1e-300))
             if J is None:
                 last_J = Jk
-        W, _ = self._shoot(rods, *args, P, False)
+        W, _ = self._shoot(rods, joints, tau, F, M, P, False)
         return P, (J if J is not None else last_J), np.linalg.norm(W[:, :3, 3] - P, axis=1)
 
     def solve(self, joints: Array, tensions: Array, force: Array, moment: Array,
@@ -273,7 +274,7 @@ class CosseratRobot:
             for i, nd in enumerate(nodes):
                 F4 = np.zeros((B, len(nd), 4, 4))
                 F4[..., 3, 3] = 1.0
-                for k, (R, p, u, v) in enumerate(nd):
+                for k, (R, p, _, _) in enumerate(nd):
                     F4[:, k, :3, :3], F4[:, k, :3, 3] = R, p
                 res_frames[i].append(F4)
                 res_u[i].append(np.stack([x[2] for x in nd], axis=1))

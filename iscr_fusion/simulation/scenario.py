@@ -52,12 +52,14 @@ def _smoothstep(x: Array) -> Array:
 
 def _vec(v: Any, dim: int, where: str) -> Array:
     a = np.asarray(v, dtype=float) if isinstance(v, (list, tuple, int, float)) and not isinstance(v, bool) else None
-    if a is None or not np.all(np.isfinite(a)) or (dim == 3 and a.shape not in ((3,), ())) or (dim == 1 and a.shape != ()):
-        raise ScenarioError(f"{where}: must be {'a number' if dim == 1 else 'a number or a list of 3 numbers'}, got {v!r}")
+    shape_ok = a is not None and (a.shape in ((3,), ()) if dim == 3 else a.shape == ())
+    if a is None or not shape_ok or not np.all(np.isfinite(a)):
+        kind = "a number" if dim == 1 else "a number or a list of 3 numbers"
+        raise ScenarioError(f"{where}: must be {kind}, got {v!r}")
     return a
 
 
-def evaluate_profile(p: dict, t: Array, dim: int, where: str) -> Array:
+def evaluate_profile(p: dict[str, Any], t: Array, dim: int, where: str) -> Array:
     """Values of one profile at times ``t`` [s]: shape (len(t),) or (len(t), 3)."""
     if not isinstance(p, dict) or p.get("type") not in PROFILE_KEYS:
         raise ScenarioError(f"{where}.type: must be one of {', '.join(PROFILE_KEYS)}")
@@ -70,7 +72,7 @@ def evaluate_profile(p: dict, t: Array, dim: int, where: str) -> Array:
         if key not in p:
             if default is ...:
                 raise ScenarioError(f"{where}.{key}: missing")
-            return default
+            return float(default)
         v = p[key]
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
             raise ScenarioError(f"{where}.{key}: must be a number, got {v!r}")
@@ -121,15 +123,15 @@ class Scenario:
     name: str
     description: str = ""
     duration: float | None = None
-    joints: dict[str, list[dict]] = field(default_factory=dict)
-    tendons: dict[str, list[dict]] = field(default_factory=dict)
-    tip_force: list[dict] = field(default_factory=list)
-    tip_moment: list[dict] = field(default_factory=list)
+    joints: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
+    tendons: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
+    tip_force: list[dict[str, Any]] = field(default_factory=list)
+    tip_moment: list[dict[str, Any]] = field(default_factory=list)
     source: str = "<dict>"
     warnings: list[str] = field(default_factory=list)
 
     @classmethod
-    def from_dict(cls, d: Any, source: str = "<dict>") -> "Scenario":
+    def from_dict(cls, d: Any, source: str = "<dict>") -> Scenario:
         """Validate a mapping (``ScenarioError`` naming the field)."""
         if not isinstance(d, dict):
             raise ScenarioError(f"{source}: a scenario must be a YAML mapping")
@@ -161,7 +163,7 @@ class Scenario:
         return sc
 
     @classmethod
-    def from_yaml(cls, path: str | Path) -> "Scenario":
+    def from_yaml(cls, path: str | Path) -> Scenario:
         """Load and validate a scenario file."""
         path = Path(path)
         try:
@@ -172,7 +174,7 @@ class Scenario:
             raise ScenarioError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from None
         return cls.from_dict(d, str(path))
 
-    def _channel(self, chans: dict[str, list[dict]], names: list[str], t: Array, key: str) -> Array:
+    def _channel(self, chans: dict[str, list[dict[str, Any]]], names: list[str], t: Array, key: str) -> Array:
         out = np.zeros((len(t), len(names)))
         for pattern, profs in chans.items():
             hit = [i for i, n in enumerate(names) if fnmatch(n, pattern)]
@@ -203,5 +205,5 @@ class Scenario:
         return sum((evaluate_profile(p, t, 3, "tip_moment") for p in self.tip_moment), np.zeros((len(t), 3)))
 
 
-def _as_list(v: Any) -> list[dict]:
+def _as_list(v: Any) -> list[dict[str, Any]]:
     return v if isinstance(v, list) else [v]

@@ -17,8 +17,8 @@ coefficients of the estimator; then ``z = l - l_straight`` plus Gaussian noise o
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
@@ -74,11 +74,8 @@ def _smooth_trajectories(robot: Robot, t: Array, rng: np.random.Generator, bend_
             amps = np.array([0.25])
         else:
             kappa = np.deg2rad(bend_deg) / e.length
-            amps = []
-            for axis, n in enumerate(e.modes):
-                for k in range(n):
-                    amps.append(kappa * (1.0 if k == 0 else 0.3) if axis < 2 else 0.1 * kappa)
-            amps = np.array(amps)
+            amps = np.array([kappa * (1.0 if k == 0 else 0.3) if axis < 2 else 0.1 * kappa
+                             for axis, n in enumerate(e.modes) for k in range(n)])
         for j, a in zip(range(sl.start, sl.stop), amps):
             f = rng.uniform(0.03, 0.3, 3)
             ph = rng.uniform(0, 2 * np.pi, 3)
@@ -90,7 +87,7 @@ def _smooth_trajectories(robot: Robot, t: Array, rng: np.random.Generator, bend_
 
 def _random_walk_trajectory(robot: Robot, t: Array, rng: np.random.Generator) -> Array:
     layout = StateLayout(robot)
-    mu, P0 = layout.prior()
+    _, P0 = layout.prior()
     x = np.zeros((len(t), robot.state_size))
     x[0] = rng.normal(size=robot.state_size) * np.sqrt(np.diag(P0)) * 0.3
     for k in range(1, len(t)):
@@ -183,7 +180,7 @@ def simulate(robot: Robot, duration: float = 10.0, rate: float = 50.0, seed: int
         if not all(s.converged.all() for s in sols):
             sim_warnings.append("the Cosserat shooting did not converge at some samples")
         every = steps // spacing
-        for i, seg in enumerate(robot.segments):
+        for i in range(len(robot.segments)):
             nodes.append(sols[0].s[i])
             seg_u.append(np.concatenate([s.u[i] for s in sols]))
             seg_v.append(np.concatenate([s.v[i] for s in sols]))
@@ -221,10 +218,10 @@ def simulate(robot: Robot, duration: float = 10.0, rate: float = 50.0, seed: int
         for seg in robot.segments:
             for p in seg.tendons.paths:
                 if p.bias_sigma is not None:
-                    dt = np.diff(t_all, prepend=t_all[0])
-                    b = np.cumsum(rng.normal(size=len(t_all)) * p.bias_sigma * np.sqrt(dt))
-                    tendon_z[p.name] = tendon_z[p.name] + b
-                    truth_bias[p.name] = b[i_j]
+                    root_dt = np.sqrt(np.diff(t_all, prepend=t_all[0]))
+                    bias = np.cumsum(rng.normal(size=len(t_all)) * p.bias_sigma * root_dt)
+                    tendon_z[p.name] = tendon_z[p.name] + bias
+                    truth_bias[p.name] = bias[i_j]
     zs = {n: noisy(n, z[i_s]) for n, z in string_z.items()}
     zj = {n: noisy(n, z[i_j]) for n, z in tendon_z.items()}
     for i, n in enumerate(joint_names):

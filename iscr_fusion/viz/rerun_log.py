@@ -29,7 +29,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 from scipy.stats import chi2
 
-from .._typing import Array
+from .._typing import Array, IntArray
 from ..conventions import POINTS_PER_SEGMENT
 from ..errors import IscrFusionError
 from ..estimation.tracker import TrackEstimate
@@ -106,7 +106,7 @@ def open_stream(rrd: Path | None = None, spawn: bool = False, connect: str | Non
     if spawn:
         check_display()
     rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
-    sinks = []
+    sinks: list[rr.FileSink | rr.GrpcSink] = []
     if rrd is not None:
         sinks.append(rr.FileSink(str(rrd)))
     if spawn:
@@ -176,7 +176,7 @@ def log_estimate(rec: rr.RecordingStream, robot: Robot, est: Estimate, sigma: fl
                                                         radii=0.0012))
 
 
-def _series(rec: rr.RecordingStream, path: str, t_ns: Array, values: Array, t0_ns: int) -> None:
+def _series(rec: rr.RecordingStream, path: str, t_ns: IntArray, values: Array, t0_ns: int) -> None:
     ok = np.isfinite(values)
     if not ok.any():
         return
@@ -213,14 +213,14 @@ def log_series(rec: rr.RecordingStream, robot: Robot, res: RunResult, t0_ns: int
             if res.rejected and res.measured else np.full(len(t), np.nan)
         if np.isfinite(rej).any():
             _series(rec, f"plots/rejected/{name}", t, rej, t0_ns)
-            rec.log(f"plots/rejected/{name}", rr.SeriesPoints(markers="cross", colors=[[230, 0, 0]],
-                                                              marker_sizes=4.0, names=[f"{name} rejected"]), static=True)
+            rec.log(f"plots/rejected/{name}", rr.SeriesPoints(
+                markers="cross", colors=[[230, 0, 0]], marker_sizes=4.0, names=[f"{name} rejected"]), static=True)
     if res.nis and res.method.startswith("ekf"):
         # one NIS per update; place them at the estimate times they precede (the last one per time)
         d2 = np.array([a for a, _ in res.nis[-len(t):]])
         dof = np.array([b for _, b in res.nis[-len(t):]])
         _series(rec, "plots/nis/nis", t[-len(d2):], d2, t0_ns)
-        _series(rec, "plots/nis/bound", t[-len(d2):], chi2.ppf(0.975, dof), t0_ns)
+        _series(rec, "plots/nis/bound", t[-len(d2):], np.asarray(chi2.ppf(0.975, dof), dtype=float), t0_ns)
         rec.log("plots/nis/nis", rr.SeriesLines(names=["NIS"]), static=True)
         rec.log("plots/nis/bound", rr.SeriesLines(names=["chi2 97.5%"], colors=[[200, 0, 0]]), static=True)
     elif res.innovations:

@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
+from iscr_fusion.estimation.static import ObservabilityError, is_linear, solve_shape, solve_shape_linear
 from iscr_fusion.kinematics.basis import constant_curvature_coefficients
 from iscr_fusion.kinematics.robot import Robot
-from iscr_fusion.kinematics.segment import Segment
 from iscr_fusion.kinematics.routing import PathSpec, Routing
-from iscr_fusion.estimation.static import ObservabilityError, is_linear, solve_shape, solve_shape_linear
+from iscr_fusion.kinematics.segment import Segment
 
 
 def random_bend(seg, rng, bend_deg=90.0):

@@ -3,10 +3,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from iscr_fusion.evaluation.observability import analyze_robot, segment_observability
-from iscr_fusion.cli import main
-from iscr_fusion.kinematics.robot import Robot
 from helpers import ROBOTS
+from iscr_fusion.cli import main
+from iscr_fusion.evaluation.observability import analyze_robot, segment_observability
+from iscr_fusion.kinematics.robot import Robot
 
 
 def one_segment(strings):

@@ -119,8 +119,9 @@ def test_estimate_bag_round_trip(tmp_path, storage, rng):
 
 def test_custom_strings_message_with_field_mapping(iscr, tmp_path, capsys):
     from rosbags.typesys import get_types_from_msg
-    from iscr_fusion.io.bags import CustomStrings
+
     from iscr_fusion.cli import main
+    from iscr_fusion.io.bags import CustomStrings
     msgdef = "std_msgs/Header header\nfloat64[] lengths\nuint32 n_modes\n"
     (tmp_path / "StringLengths.msg").write_text(msgdef)
     order = [n for s in iscr.segments for n in s.strings.names]

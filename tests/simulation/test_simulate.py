@@ -4,13 +4,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from iscr_fusion.simulation.cosserat import CosseratRobot
+from helpers import SCENARIOS
 from iscr_fusion.errors import ScenarioError
 from iscr_fusion.kinematics.lie import so3_exp
 from iscr_fusion.kinematics.robot import Robot
+from iscr_fusion.simulation.cosserat import CosseratRobot
 from iscr_fusion.simulation.scenario import Scenario
 from iscr_fusion.simulation.simulate import simulate
-from helpers import ROOT
 
 
 def rod_robot(EI=0.02, L=0.25):
@@ -48,7 +48,7 @@ def polyline_length(points):
 @pytest.mark.parametrize("truth", ["modal", "cosserat"])
 def test_readings_agree_with_lengths_from_the_truth_backbone(iscr, truth):
     sim = simulate(iscr, duration=1.0, rate=10.0, seed=1, truth=truth,
-                   scenario=Scenario.from_yaml(ROOT / "datasets/scenarios/tip_load.yaml") if truth == "cosserat" else None)
+                   scenario=Scenario.from_yaml(SCENARIOS / "tip_load.yaml") if truth == "cosserat" else None)
     for k, (t, readings) in enumerate(sim.strings):
         frames = sim.truth_backbone[k]
         for i, seg in enumerate(iscr.segments):
@@ -95,7 +95,7 @@ def test_tendon_bias_random_walk(single):
 
 
 def test_shipped_scenarios_load_and_bad_ones_are_named(iscr):
-    for p in sorted((ROOT / "datasets" / "scenarios").glob("*.yaml")):
+    for p in sorted(SCENARIOS.glob("*.yaml")):
         sc = Scenario.from_yaml(p)
         t = np.linspace(0, 20, 50)
         assert sc.tensions_at(["seg1/t1", "seg2/t3"], t).min() >= 0

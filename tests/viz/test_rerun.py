@@ -49,7 +49,7 @@ def test_rrd_verifies_and_holds_the_entities(iscr, tmp_path):
     sizes = []
     for ch in ents["/world/tip/ellipsoid"]:
         rb = ch.to_record_batch()
-        col = [c for c in rb.schema.names if c.endswith("half_sizes")][0]
+        col = next(c for c in rb.schema.names if c.endswith("half_sizes"))
         sizes += [np.array(v[0]) for v in rb.column(col).to_pylist() if v]
     w = np.sort(np.sqrt(np.linalg.eigvalsh(known)) * 3.0)
     assert np.allclose(np.sort(sizes[-1]), w, rtol=1e-5)

@@ -22,7 +22,8 @@ def register(sub: Any) -> None:
                                    "Modal truth follows the modal model; Cosserat truth is a quasi-static rod "
                                    "with shear and extension under the scenario's tendon tensions and tip loads.")
     arguments.robot(p, required=False)
-    p.add_argument("--out", required=True, type=Path, metavar="BAG", help="output bag (folder for ROS 2, file for ROS 1)")
+    p.add_argument("--out", required=True, type=Path, metavar="BAG",
+                   help="output bag (folder for ROS 2, file for ROS 1)")
     p.add_argument("--duration", type=positive(), default=None, metavar="S",
                    help=f"seconds (default: the scenario's duration, else {DEFAULT_DURATION_S:g})")
     p.add_argument("--rate", type=positive(), default=50.0, metavar="HZ", help="strings topic rate (default 50)")
