@@ -1,0 +1,165 @@
+"""Editing robot descriptions in place of a copy: change some values, keep everything else.
+
+``tune`` and ``design`` write a new YAML that differs from its input only in the values they
+set; every other key, every comment, the key order, flow style and indentation stay as written
+(ruamel.yaml round trip).  The result is validated as a description before it is written,
+atomically (a temporary sibling renamed into place), and an existing output is refused unless
+``force``; the output may never be the input.
+"""
+
+from __future__ import annotations
+
+import difflib
+import io
+import itertools
+import os
+import uuid
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+from ruamel.yaml import YAML
+from ruamel.yaml.comments import CommentedMap, CommentedSeq
+
+from ..errors import OutputError, RobotDescriptionError
+from ..kinematics.description import validate_description
+
+DIGITS = 6
+"""Significant digits of the numbers an edit writes."""
+
+
+INDENTS = [(m, s, o) for m, s, o in itertools.product((2, 4), (2, 4, 6), (0, 2, 4)) if o < s]
+"""Candidate (mapping, sequence, offset) indentations; the one that writes the file back as it is wins."""
+
+
+def _writer(mapping: int, sequence: int, offset: int) -> YAML:
+    y = YAML(typ="rt")
+    y.width = 4096
+    y.preserve_quotes = True
+    y.indent(mapping=mapping, sequence=sequence, offset=offset)
+    return y
+
+
+def _dump(y: YAML, doc: Any) -> str:
+    buf = io.StringIO()
+    y.dump(doc, buf)
+    return buf.getvalue()
+
+
+def _yaml(text: str) -> tuple[YAML, Any]:
+    """Parse ``text`` and find the indentation that reproduces it (else the closest one)."""
+    try:
+        doc = _writer(2, 4, 2).load(text)
+    except Exception as exc:  # ruamel raises several parser error classes
+        raise RobotDescriptionError(f"not valid YAML ({str(exc).splitlines()[0]})") from None
+    best: tuple[float, YAML] | None = None
+    for m, s, o in INDENTS:
+        y = _writer(m, s, o)
+        out = _dump(y, doc)
+        if out == text:
+            return y, doc
+        score = difflib.SequenceMatcher(None, out, text, autojunk=False).quick_ratio()
+        if best is None or score > best[0]:
+            best = (score, y)
+    assert best is not None
+    return best[1], doc
+
+
+def load_round_trip(path: str | Path) -> tuple[YAML, CommentedMap]:
+    """The description at ``path`` as an editable round-trip document (and the YAML that writes it back)."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise RobotDescriptionError(f"{path}: cannot read robot description ({exc.strerror or exc})") from None
+    try:
+        y, doc = _yaml(text)
+    except RobotDescriptionError as exc:
+        raise RobotDescriptionError(f"{path}: {exc}") from None
+    if not isinstance(doc, CommentedMap):
+        raise RobotDescriptionError(f"{path}: a robot description must be a YAML mapping")
+    return y, doc
+
+
+def number(v: float) -> float | int:
+    """A float rounded to :data:`DIGITS` significant digits (an int stays an int)."""
+    if isinstance(v, int) and not isinstance(v, bool):
+        return v
+    return float(f"{float(v):.{DIGITS}g}")
+
+
+def flow_list(values: list[float]) -> CommentedSeq:
+    """A YAML flow sequence ``[a, b, c]`` of rounded numbers."""
+    seq = CommentedSeq([number(v) for v in values])
+    seq.fa.set_flow_style()
+    return seq
+
+
+def elements(doc: CommentedMap) -> Iterator[CommentedMap]:
+    """The chain elements of a description document."""
+    yield from doc.get("chain", [])
+
+
+def element(doc: CommentedMap, name: str) -> CommentedMap:
+    """The chain element (joint or segment) called ``name``."""
+    for e in elements(doc):
+        if e.get("name") == name:
+            return e
+    raise KeyError(f"no chain element named {name!r}")
+
+
+def sensor(doc: CommentedMap, name: str) -> CommentedMap:
+    """The string or tendon entry called ``name``."""
+    for e in elements(doc):
+        for key in ("strings", "tendons"):
+            for p in e.get(key, []) or []:
+                if p.get("name") == name:
+                    return p
+    raise KeyError(f"no string or tendon named {name!r}")
+
+
+def plain(node: Any) -> Any:
+    """A round-trip node as plain Python (dicts, lists, numbers, strings)."""
+    if isinstance(node, dict):
+        return {str(k): plain(v) for k, v in node.items()}
+    if isinstance(node, list):
+        return [plain(v) for v in node]
+    return node
+
+
+def write_edited(src: str | Path, dst: str | Path, edit: Callable[[CommentedMap], None], force: bool = False,
+                 header: str | None = None) -> None:
+    """Write ``dst``: the description ``src`` with ``edit(doc)`` applied, everything else unchanged.
+
+    ``header`` (lines without ``#``) becomes a comment block at the top. Raises
+    ``RobotDescriptionError`` when the edited description is invalid and ``OutputError`` when
+    ``dst`` is ``src``, exists (without ``force``) or is not a regular file.
+    """
+    src, dst = Path(src), Path(dst)
+    check_output(src, dst, force)
+    y, doc = load_round_trip(src)
+    edit(doc)
+    validate_description(plain(doc))
+    text = _dump(y, doc)
+    if header:
+        text = "".join(f"# {line}\n" if line else "#\n" for line in header.splitlines()) + text
+    tmp = dst.parent / f".{dst.name}.partial-{uuid.uuid4().hex[:8]}"
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, dst)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise OutputError(f"{dst}: cannot write ({exc.strerror or exc})") from None
+
+
+def check_output(src: Path, dst: Path, force: bool) -> None:
+    """Refuse an output that is the input, exists without ``force``, is not a regular file, or
+    lies in a missing folder."""
+    if dst.exists() and dst.resolve() == src.resolve():
+        raise OutputError(f"{dst}: the output would replace the input description")
+    if dst.exists() and not dst.is_file():
+        raise OutputError(f"{dst}: exists and is not a regular file")
+    if dst.exists() and not force:
+        raise OutputError(f"{dst}: exists already (use --force to replace it)")
+    if not dst.parent.is_dir():
+        raise OutputError(f"{dst.parent}: no such directory")
