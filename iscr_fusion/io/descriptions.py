@@ -113,7 +113,7 @@ def sensor(doc: CommentedMap, name: str) -> CommentedMap:
     for e in elements(doc):
         for key in ("strings", "tendons"):
             for p in e.get(key, []) or []:
-                if p.get("name") == name:
+                if isinstance(p, CommentedMap) and p.get("name") == name:
                     return p
     raise KeyError(f"no string or tendon named {name!r}")
 
