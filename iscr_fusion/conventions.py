@@ -41,3 +41,12 @@ MOTIONS = ("random_walk", "constant_velocity")
 
 STORAGES = ("mcap", "sqlite3", "ros1")
 """Bag storages that can be written."""
+
+DISKS_PER_SEGMENT = POINTS_PER_SEGMENT
+"""Disk links per segment in the URDF and the TF frames (``/tf`` live and in estimate bags), evenly
+spaced in arc length from the segment's base to its end, like the backbone frames of the estimates."""
+
+ROBOT_DESCRIPTION = "/robot_description"
+"""The URDF as ``std_msgs/msg/String`` (transient-local / latched), live and in estimate bags."""
+TF = "/tf"
+"""Frame transforms, ``tf2_msgs/msg/TFMessage``: base -> joint links -> disk frames -> tip."""
