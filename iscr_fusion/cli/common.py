@@ -35,7 +35,7 @@ def finish(opts: OutputOptions, robot: Robot, rec: Recording, res: RunResult, lo
     viewer = log_viewer and opts.viewer
     ests = to_estimates(robot, res, opts.points_per_segment) if opts.out is not None or viewer else []
     if opts.out is not None:
-        write_estimates(opts.out, ests, robot.base_frame, storage=opts.storage, force=opts.force)
+        write_estimates(opts.out, ests, robot.base_frame, storage=opts.storage, force=opts.force, robot=robot)
     if viewer:
         from ..viz.rerun_log import log_run
         log_run(robot, res, ests, rec.truth_backbone, rrd=opts.rrd, spawn=opts.spawn, connect=opts.connect,

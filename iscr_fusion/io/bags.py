@@ -310,6 +310,19 @@ class BagWriter:
             self.ts.serialize_cdr(msg, msg.__msgtype__)
         self._writer.write(conn, int(t_ns), data)
 
+    def latch(self, topic: str, msgtype: str) -> None:
+        """Open ``topic`` as latched, before its first message: transient-local durability in ROS 2
+        (``ros2 bag play`` then serves it to late subscribers), ``latching=1`` in ROS 1."""
+        if self.storage == "ros1":
+            self._conns[topic] = self._writer.add_connection(topic, msgtype, typestore=self.ts, latching=1)
+            return
+        from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+        zero = QosTime(0, 0)
+        qos = Qos(QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL, zero, zero,
+                  QosLiveliness.AUTOMATIC, zero, False)
+        self._conns[topic] = self._writer.add_connection(topic, msgtype, typestore=self.ts,
+                                                         offered_qos_profiles=[qos])
+
     def header(self, t_ns: int, frame_id: str) -> Any:
         """A ``std_msgs/msg/Header`` stamped ``t_ns``."""
         stamp = self.T["builtin_interfaces/msg/Time"](sec=int(t_ns // 1_000_000_000), nanosec=int(t_ns % 1_000_000_000))
@@ -358,11 +371,17 @@ class BagWriter:
 
 
 def write_estimates(path: str | Path, estimates: Iterable[Estimate], base_frame: str,
-                    storage: str = "mcap", force: bool = False) -> int:
-    """Write estimates as in ``datasets/README.md`` section 4; returns the number written."""
+                    storage: str = "mcap", force: bool = False, robot: Robot | None = None) -> int:
+    """Write estimates as in ``datasets/README.md`` section 4; returns the number written.
+
+    With ``robot``, also ``/robot_description`` and ``/tf`` (section 8, :mod:`iscr_fusion.io.tf`)."""
+    from .tf import TfWriter
+    tf = TfWriter(robot) if robot is not None else None
     n = 0
     with BagWriter(path, storage, force) as w:
         for est in estimates:
+            if tf is not None:
+                tf.write(w, est)
             w.write(EST_TIP, w.pose_with_covariance(est.t_ns, base_frame, est.tip, est.tip_cov), est.t_ns)
             w.write(EST_BACKBONE, w.pose_array(est.t_ns, base_frame, est.backbone), est.t_ns)
             k = len(est.mean)

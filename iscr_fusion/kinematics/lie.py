@@ -307,29 +307,64 @@ def pose_from_xyzrpy(origin: Array) -> Array:
     return T
 
 
+QUATERNION_VECTOR_MIN = 16
+"""From this many matrices on, :func:`quaternion_xyzw` runs vectorised (below, a loop is faster)."""
+
+
+def _quaternion_one(m: Array) -> Array:
+    """Shepperd's method for one rotation matrix (``w >= 0``)."""
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = np.array([(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s])
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = np.array([0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s])
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = np.array([(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s])
+    else:
+        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = np.array([(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s])
+    q /= np.linalg.norm(q)
+    out: Array = -q if q[3] < 0 else q
+    return out
+
+
 def quaternion_xyzw(R: Array) -> Array:
-    """Unit quaternion ``[x, y, z, w]`` (``w >= 0``) of rotation matrices, shape (..., 4)."""
+    """Unit quaternion ``[x, y, z, w]`` (``w >= 0``) of rotation matrices, shape (..., 4).
+
+    Shepperd's method, vectorised: each matrix uses the branch of its largest of ``trace``,
+    ``R_00``, ``R_11``, ``R_22`` (the first that applies of ``trace > 0``, ``R_00`` largest, ...).
+    """
     R = np.asarray(R, dtype=float)
     single = R.ndim == 2
-    Rb = R.reshape(-1, 3, 3)
-    out = np.empty((Rb.shape[0], 4))
-    for i, m in enumerate(Rb):
-        tr = np.trace(m)
-        if tr > 0:
-            s = 2.0 * np.sqrt(tr + 1.0)
-            q = np.array([(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s])
-        elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-            s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-            q = np.array([0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s])
-        elif m[1, 1] > m[2, 2]:
-            s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-            q = np.array([(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s])
-        else:
-            s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-            q = np.array([(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s])
-        q /= np.linalg.norm(q)
-        out[i] = -q if q[3] < 0 else q
-    return out[0] if single else out.reshape(R.shape[:-2] + (4,))
+    m = R.reshape(-1, 3, 3)
+    if len(m) < QUATERNION_VECTOR_MIN:
+        out = np.array([_quaternion_one(r) for r in m]).reshape(-1, 4)
+        return out[0] if single else out.reshape(R.shape[:-2] + (4,))
+    d0, d1, d2 = m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]
+    tr = d0 + d1 + d2
+    c0 = tr > 0
+    c1 = ~c0 & (d0 > d1) & (d0 > d2)
+    c2 = ~c0 & ~c1 & (d1 > d2)
+    c3 = ~(c0 | c1 | c2)
+    q = np.empty((m.shape[0], 4))
+    a21, a12 = m[:, 2, 1], m[:, 1, 2]
+    a02, a20 = m[:, 0, 2], m[:, 2, 0]
+    a10, a01 = m[:, 1, 0], m[:, 0, 1]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s = 2.0 * np.sqrt(np.where(c0, tr + 1.0, 1.0))
+        q[c0] = np.stack([(a21 - a12) / s, (a02 - a20) / s, (a10 - a01) / s, 0.25 * s], axis=1)[c0]
+        s = 2.0 * np.sqrt(np.where(c1, 1.0 + d0 - d1 - d2, 1.0))
+        q[c1] = np.stack([0.25 * s, (a01 + a10) / s, (a02 + a20) / s, (a21 - a12) / s], axis=1)[c1]
+        s = 2.0 * np.sqrt(np.where(c2, 1.0 + d1 - d0 - d2, 1.0))
+        q[c2] = np.stack([(a01 + a10) / s, 0.25 * s, (a12 + a21) / s, (a02 - a20) / s], axis=1)[c2]
+        s = 2.0 * np.sqrt(np.where(c3, 1.0 + d2 - d0 - d1, 1.0))
+        q[c3] = np.stack([(a02 + a20) / s, (a12 + a21) / s, 0.25 * s, (a10 - a01) / s], axis=1)[c3]
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q[q[:, 3] < 0] *= -1.0
+    return q[0] if single else q.reshape(R.shape[:-2] + (4,))
 
 
 def rotation_from_quaternion(q: Array) -> Array:

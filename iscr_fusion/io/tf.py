@@ -1,0 +1,72 @@
+"""TF and the robot description in estimate bags (``datasets/README.md`` section 8), with rosbags.
+
+An estimate bag written for a robot carries, besides the estimates of section 4:
+
+* ``/robot_description`` (``std_msgs/msg/String``): the URDF of
+  :func:`~iscr_fusion.kinematics.urdf.urdf_xml`, once, at the first estimate's time, on a latched
+  connection (transient-local in ROS 2, ``latching=1`` in ROS 1), so ``ros2 bag play`` serves it
+  to a late RViz;
+* ``/tf`` (``tf2_msgs/msg/TFMessage``): with every estimate, stamped with it, one
+  ``TransformStamped`` per URDF link (``header.frame_id`` the parent link, ``child_frame_id``
+  the link): base -> joint links -> disk frames -> tip
+  (:class:`~iscr_fusion.kinematics.urdf.FrameTree`).
+
+A viewer that opens the bag (Foxglove, RViz through ``ros2 bag play``) shows the robot moving.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .._typing import Array
+from ..conventions import DISKS_PER_SEGMENT, ROBOT_DESCRIPTION, TF
+from ..estimation.types import Estimate
+from ..kinematics.lie import quaternion_xyzw
+from ..kinematics.robot import Robot
+from ..kinematics.urdf import FrameTree, urdf_xml
+from .bags import BagWriter
+
+TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+STRING = "std_msgs/msg/String"
+TF_MESSAGE_DEFINITION = "geometry_msgs/TransformStamped[] transforms\n"
+"""``tf2_msgs/TFMessage``, registered where a type store lacks it (rosbags' ROS 1 store)."""
+
+
+def tf_message(w: BagWriter, t_ns: int, edges: list[tuple[str, str]], transforms: Array) -> Any:
+    """A ``tf2_msgs/msg/TFMessage`` of ``(parent, child)`` edges and their transforms (K, 4, 4), stamped ``t_ns``."""
+    if TF_MESSAGE not in w.ts.types:
+        from rosbags.typesys import get_types_from_msg
+        w.ts.register(get_types_from_msg(TF_MESSAGE_DEFINITION, TF_MESSAGE))
+    T = w.ts.types
+    quats = quaternion_xyzw(transforms[:, :3, :3])
+    out = []
+    for (parent, child), M, q in zip(edges, transforms, quats.tolist()):
+        p = M[:3, 3].tolist()
+        out.append(T["geometry_msgs/msg/TransformStamped"](
+            header=w.header(t_ns, parent), child_frame_id=child,
+            transform=T["geometry_msgs/msg/Transform"](
+                translation=T["geometry_msgs/msg/Vector3"](x=p[0], y=p[1], z=p[2]),
+                rotation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]))))
+    return T[TF_MESSAGE](transforms=out)
+
+
+class TfWriter:
+    """Adds ``/robot_description`` (once) and ``/tf`` (per estimate) to an estimate bag being written."""
+
+    def __init__(self, robot: Robot, disks: int = DISKS_PER_SEGMENT) -> None:
+        self.robot = robot
+        self.tree = FrameTree(robot, disks)
+        self.urdf = urdf_xml(robot, disks)
+        self._described = False
+
+    def write(self, w: BagWriter, est: Estimate) -> None:
+        """Write the frames of ``est`` (and, the first time, the URDF) into ``w``."""
+        if not self._described:
+            w.latch(ROBOT_DESCRIPTION, STRING)
+            w.write(ROBOT_DESCRIPTION, w.T[STRING](data=self.urdf), est.t_ns)
+            self._described = True
+        q = np.asarray(est.mean[: self.robot.state_size], dtype=float)
+        backbone = est.backbone if len(est.backbone) == self.tree.disks * len(self.robot.segments) else None
+        w.write(TF, tf_message(w, est.t_ns, self.tree.edges, self.tree.transforms(q, backbone)), est.t_ns)
