@@ -16,12 +16,16 @@ A viewer that opens the bag (Foxglove, RViz through ``ros2 bag play``) shows the
 
 from __future__ import annotations
 
+import os
+import uuid
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from .._typing import Array
 from ..conventions import DISKS_PER_SEGMENT, ROBOT_DESCRIPTION, TF
+from ..errors import OutputError
 from ..estimation.types import Estimate
 from ..kinematics.lie import quaternion_xyzw
 from ..kinematics.robot import Robot
@@ -70,3 +74,22 @@ class TfWriter:
         q = np.asarray(est.mean[: self.robot.state_size], dtype=float)
         backbone = est.backbone if len(est.backbone) == self.tree.disks * len(self.robot.segments) else None
         w.write(TF, tf_message(w, est.t_ns, self.tree.edges, self.tree.transforms(q, backbone)), est.t_ns)
+
+
+def write_urdf(robot: Robot, source: str | Path, path: str | Path, disks: int = DISKS_PER_SEGMENT,
+               force: bool = False) -> str:
+    """Write the URDF of ``robot`` to ``path`` atomically (a temporary sibling renamed into place);
+    returns the text.  ``OutputError`` when ``path`` exists (without ``force``), is the robot's
+    ``source`` description, is not a regular file or lies in a missing folder."""
+    from .descriptions import check_output
+    path = Path(path)
+    text = urdf_xml(robot, disks)
+    check_output(Path(source), path, force)
+    tmp = path.parent / f".{path.name}.partial-{uuid.uuid4().hex[:8]}"
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from None
+    return text

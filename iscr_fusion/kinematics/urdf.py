@@ -226,7 +226,7 @@ def _shape(link: ET.Element, T: Array, geometry: tuple[str, dict[str, str]], mat
         el = ET.SubElement(link, tag)
         _origin(el, T)
         g = ET.SubElement(el, "geometry")
-        ET.SubElement(g, geometry[0], **geometry[1])
+        ET.SubElement(g, geometry[0], attrib=geometry[1])
         if tag == "visual":
             ET.SubElement(el, "material", name=material)
 

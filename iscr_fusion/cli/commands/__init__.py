@@ -5,6 +5,6 @@
 
 from __future__ import annotations
 
-from . import analyze, demo, evaluate, simulate, smooth, static, summary, track
+from . import analyze, demo, evaluate, ros, ros_play, simulate, smooth, static, summary, track, urdf
 
-COMMANDS = [summary, analyze, simulate, track, smooth, static, evaluate, demo]
+COMMANDS = [summary, analyze, simulate, track, smooth, static, evaluate, demo, urdf, ros, ros_play]

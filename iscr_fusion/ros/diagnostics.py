@@ -1,0 +1,122 @@
+"""The node's health on ``/diagnostics`` (``diagnostic_msgs/DiagnosticArray``).
+
+One ``DiagnosticStatus`` named :data:`STATUS_NAME` (``hardware_id`` the robot's name) with
+these values (``KeyValue``, numbers as text):
+
+* ``nis_per_dof`` (every update since the start) and ``nis_band_lo`` / ``nis_band_hi``, its 95%
+  chi-square band ``chi2.ppf([0.025, 0.975], total_dof) / total_dof``; ``nis_per_dof_recent``
+  with its band over the last :data:`RECENT` updates;
+* ``messages``, ``estimates``, ``updates``, ``rejected``, ``skipped`` (NaN/inf readings),
+  ``unknown`` (names not in the description), ``late`` (older than a fused message: refused),
+  ``malformed`` (unreadable messages), ``errors`` (updates that failed; the tracker restarts),
+  ``restarts`` (the stamps jumped back by more than a second, e.g. a new replay: the tracker restarts);
+* ``update_rate_hz`` (estimates per second since the last report), ``latency_median_ms``,
+  ``latency_p99_ms``, ``latency_max_ms`` (from a strings message's arrival to its estimate's
+  publication, over the last :data:`RECENT` estimates), ``held`` (messages in the reorder buffer);
+* ``wrong_type_publishers``: publishers of another type on a sensor topic (their messages never
+  arrive).
+
+The level is ERROR with a wrong-type publisher, WARN when the recent NIS is outside its band or
+messages were late or malformed since the last report, else OK.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from scipy.stats import chi2
+
+from .messages import header
+
+STATUS_NAME = "iscr_fusion: estimator"
+RECENT = 200
+"""Updates (NIS) and estimates (latency) in the recent statistics."""
+OK, WARN, ERROR = 0, 1, 2
+"""``DiagnosticStatus`` levels (the message stores them as one byte)."""
+COUNTS = ("messages", "estimates", "updates", "rejected", "skipped", "unknown", "late", "malformed", "errors",
+          "restarts")
+
+
+def nis_band(total_dof: int) -> tuple[float, float]:
+    """95% band of the mean NIS per dof of chi-square samples with ``total_dof`` dof in all."""
+    lo, hi = np.asarray(chi2.ppf([0.025, 0.975], total_dof), dtype=float) / total_dof
+    return float(lo), float(hi)
+
+
+@dataclass
+class Health:
+    """Counters and recent statistics of the node (see the module docstring)."""
+
+    counts: dict[str, int] = field(default_factory=lambda: dict.fromkeys(COUNTS, 0))
+    nis_sum: float = 0.0
+    dof_sum: int = 0
+    recent_nis: deque[tuple[float, int]] = field(default_factory=lambda: deque(maxlen=RECENT))
+    latency_s: deque[float] = field(default_factory=lambda: deque(maxlen=RECENT))
+    wrong_types: dict[tuple[str, str], str] = field(default_factory=dict)
+    _last_report: tuple[float, int, int, int] | None = None  # (time, estimates, late, malformed)
+
+    def add_nis(self, nis: float, dof: int) -> None:
+        """One update's NIS and its degrees of freedom."""
+        self.nis_sum += nis
+        self.dof_sum += dof
+        self.recent_nis.append((nis, dof))
+
+    def nis(self) -> tuple[float, float, float] | None:
+        """NIS per dof since the start and its band, or None before the first update."""
+        if not self.dof_sum:
+            return None
+        return (self.nis_sum / self.dof_sum, *nis_band(self.dof_sum))
+
+    def recent(self) -> tuple[float, float, float] | None:
+        """NIS per dof over the recent updates and its band."""
+        dof = sum(d for _, d in self.recent_nis)
+        if not dof:
+            return None
+        return (sum(n for n, _ in self.recent_nis) / dof, *nis_band(dof))
+
+    def values(self, now: float, held: int) -> tuple[int, str, list[tuple[str, str]]]:
+        """(level, message, key-values) of a report at ``now`` [s, monotonic]."""
+        c = self.counts
+        last = self._last_report or (now, c["estimates"], c["late"], c["malformed"])
+        dt = now - last[0]
+        rate = (c["estimates"] - last[1]) / dt if dt > 0 else 0.0
+        self._last_report = (now, c["estimates"], c["late"], c["malformed"])
+        kv: list[tuple[str, str]] = [(k, str(c[k])) for k in COUNTS]
+        level, problems = OK, []
+        total, recent = self.nis(), self.recent()
+        if total is not None:
+            kv += [("nis_per_dof", f"{total[0]:.6f}"), ("nis_band_lo", f"{total[1]:.6f}"),
+                   ("nis_band_hi", f"{total[2]:.6f}"), ("nis_dof", str(self.dof_sum))]
+        if recent is not None:
+            kv += [("nis_per_dof_recent", f"{recent[0]:.6f}"), ("nis_band_recent_lo", f"{recent[1]:.6f}"),
+                   ("nis_band_recent_hi", f"{recent[2]:.6f}")]
+            if not recent[1] <= recent[0] <= recent[2]:
+                level = WARN
+                problems.append(f"NIS per dof {recent[0]:.2f} outside {recent[1]:.2f}..{recent[2]:.2f}")
+        kv.append(("update_rate_hz", f"{rate:.2f}"))
+        if self.latency_s:
+            ms = 1e3 * np.array(self.latency_s)
+            kv += [("latency_median_ms", f"{np.median(ms):.3f}"), ("latency_p99_ms", f"{np.percentile(ms, 99):.3f}"),
+                   ("latency_max_ms", f"{ms.max():.3f}")]
+        kv.append(("held", str(held)))
+        for what, i in (("late", 2), ("malformed", 3)):
+            if c[what] > last[i]:
+                level = max(level, WARN)
+                problems.append(f"{c[what] - last[i]} {what} message(s)")
+        kv.append(("wrong_type_publishers", "; ".join(f"{t} on {topic} ({node})"
+                                                      for (topic, t), node in self.wrong_types.items())))
+        if self.wrong_types:
+            level = ERROR
+            problems.append("publisher(s) of a wrong message type on a sensor topic")
+        msg = "; ".join(problems) if problems else f"{c['estimates']} estimates, NIS consistent"
+        return level, msg, kv
+
+    def array(self, t_ns: int, now: float, robot_name: str, held: int) -> DiagnosticArray:
+        """The ``DiagnosticArray`` of a report stamped ``t_ns`` (the node's clock)."""
+        level, msg, kv = self.values(now, held)
+        st = DiagnosticStatus(level=bytes([level]), name=STATUS_NAME, message=msg, hardware_id=robot_name,
+                              values=[KeyValue(key=k, value=v) for k, v in kv])
+        return DiagnosticArray(header=header(t_ns, ""), status=[st])

@@ -1,0 +1,484 @@
+"""The live ROS 2 node behind ``iscr-fusion ros`` (``datasets/README.md`` section 8).
+
+:class:`EstimatorNode` subscribes to the description's strings and joints topics
+(``sensor_msgs/msg/JointState``), merges them in header-stamp order through a
+:class:`~iscr_fusion.ros.reorder.ReorderBuffer` and fuses one message at a time through the
+same :class:`~iscr_fusion.estimation.tracker.Tracker` as ``iscr-fusion track``, with the same
+:class:`~iscr_fusion.estimation.replay.EstimateRecorder` rule: the estimate of a strings message
+at ``t`` is the state after every message stamped ``t``.  Each estimate is published with that
+stamp and the base frame on
+
+* ``/iscr/estimate/tip`` (``PoseWithCovarianceStamped``), ``/iscr/estimate/backbone`` (``PoseArray``),
+  ``/iscr/estimate/state`` (``Float64MultiArray``, :func:`~iscr_fusion.ros.messages.state_array`),
+* ``/iscr/estimate/markers`` (``MarkerArray``, :mod:`iscr_fusion.ros.markers`),
+* ``/tf`` (``tf2_msgs/TFMessage``) when ``tf2_msgs`` is importable (a system ROS 2),
+
+and the node reports on ``/diagnostics`` (:mod:`iscr_fusion.ros.diagnostics`) and serves the URDF
+on ``/robot_description`` (transient-local).  Bad messages are counted, never fatal.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import time
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass, fields, replace
+from types import FrameType
+from typing import Any
+
+import numpy as np
+
+from ..conventions import (
+    DEFAULT_GATE,
+    DISKS_PER_SEGMENT,
+    EST_BACKBONE,
+    EST_STATE,
+    EST_TIP,
+    MOTIONS,
+    POINTS_PER_SEGMENT,
+    ROBOT_DESCRIPTION,
+    TF,
+)
+from ..errors import IscrFusionError
+from ..estimation.replay import EstimateRecorder
+from ..estimation.tracker import Tracker, TrackEstimate
+from ..estimation.types import Measurement, RunResult
+from ..kinematics.robot import Robot
+from ..kinematics.urdf import FrameTree, urdf_xml
+from .reorder import REORDER_S, ReorderBuffer
+from .runtime import (
+    OUTPUT_DEPTH,
+    RosError,
+    describe_qos,
+    init,
+    latched_qos,
+    output_qos,
+    require_rclpy,
+    sensor_qos,
+    tf_message_class,
+)
+
+NODE_NAME = "iscr_fusion"
+MARKERS = "/iscr/estimate/markers"
+DIAGNOSTICS = "/diagnostics"
+SENSOR_TYPE = "sensor_msgs/msg/JointState"
+POLL_S = 0.1
+"""The spin loop wakes at least this often [s] (to notice Ctrl-C)."""
+CLOSE_ACK_S = 1.0
+"""At shutdown, the longest wait [s] per output topic for its subscribers' acknowledgements."""
+JUMP_BACK_NS = 1_000_000_000
+"""A message this much older [ns] than the last fused one starts a new recording (the tracker restarts)."""
+
+
+def say(line: str) -> None:
+    """One status line of the node on stderr."""
+    sys.stderr.write(f"iscr-fusion ros: {line}\n")
+    sys.stderr.flush()
+
+
+@dataclass(frozen=True)
+class NodeConfig:
+    """The node's settings; each is also a ROS parameter of the same name (``--ros-args -p gate:=0.999``),
+    which overrides the command-line flag.
+
+    robot : robot description YAML.  motion, tendon_bias, gate, no_gating, iterations : the
+    tracker's (as ``track``).  points_per_segment : backbone frames per segment.  disks : disk
+    links per segment of the URDF and ``/tf``.  sigma : n-sigma of the marker ellipsoids.
+    reorder : longest hold of a message in the reorder buffer [s] (0: fuse on arrival).
+    qos_reliability : ``reliable`` or ``best_effort`` (sensor subscriptions).  qos_depth : their
+    history depth, 0 = keep all.  output_depth : keep-last depth of the outputs.  markers :
+    publish the marker array.  diagnostics_period : seconds between diagnostics reports (and
+    checks of the sensor topics' publishers).
+    """
+
+    robot: str = ""
+    motion: str = "random_walk"
+    tendon_bias: bool = False
+    gate: float = DEFAULT_GATE
+    no_gating: bool = False
+    iterations: int = 1
+    points_per_segment: int = POINTS_PER_SEGMENT
+    disks: int = DISKS_PER_SEGMENT
+    sigma: float = 2.0
+    reorder: float = REORDER_S
+    qos_reliability: str = "reliable"
+    qos_depth: int = 0
+    output_depth: int = OUTPUT_DEPTH
+    markers: bool = True
+    diagnostics_period: float = 1.0
+
+    def checked(self) -> NodeConfig:
+        """The settings with their types enforced (``IscrFusionError`` naming a bad one)."""
+        out: dict[str, Any] = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            default = getattr(NodeConfig, f.name)
+            try:
+                if isinstance(default, bool):
+                    if not isinstance(v, bool):
+                        raise TypeError
+                elif isinstance(default, int):
+                    if isinstance(v, bool) or int(v) != v:
+                        raise TypeError
+                    v = int(v)
+                elif isinstance(default, float):
+                    if isinstance(v, (bool, str)) or not np.isfinite(float(v)):
+                        raise TypeError
+                    v = float(v)
+                elif not isinstance(v, str):
+                    raise TypeError
+            except (TypeError, ValueError):
+                raise IscrFusionError(f"parameter {f.name}: expected a {type(default).__name__}, got {v!r}") from None
+            out[f.name] = v
+        c = NodeConfig(**out)
+        problems = [
+            (c.motion in MOTIONS, "motion", f"must be one of {', '.join(MOTIONS)}"),
+            (0 <= c.gate < 1, "gate", "must be in [0, 1)"),
+            (c.iterations >= 1, "iterations", "must be >= 1"),
+            (c.points_per_segment >= 2, "points_per_segment", "must be >= 2"),
+            (c.disks >= 2, "disks", "must be >= 2"),
+            (c.sigma > 0, "sigma", "must be > 0"),
+            (c.reorder >= 0, "reorder", "must be >= 0"),
+            (c.qos_reliability in ("reliable", "best_effort"), "qos_reliability", "must be reliable or best_effort"),
+            (c.qos_depth >= 0, "qos_depth", "must be >= 0 (0: keep all)"),
+            (c.output_depth >= 1, "output_depth", "must be >= 1"),
+            (c.diagnostics_period > 0, "diagnostics_period", "must be > 0"),
+        ]
+        for ok, name, text in problems:
+            if not ok:
+                raise IscrFusionError(f"parameter {name}: {text}, got {getattr(c, name)!r}")
+        if not c.robot:
+            raise IscrFusionError("no robot description: give --robot ROBOT.yaml (or --ros-args -p robot:=ROBOT.yaml)")
+        return c
+
+
+def declare_parameters(node: Any, config: NodeConfig) -> NodeConfig:
+    """Declare every :class:`NodeConfig` field as a ROS parameter (default: ``config``'s value) and
+    return the settings with the overrides of ``--ros-args -p`` applied."""
+    from rcl_interfaces.msg import ParameterDescriptor
+    values = {}
+    for f in fields(config):
+        p = node.declare_parameter(f.name, getattr(config, f.name), ParameterDescriptor(dynamic_typing=True))
+        values[f.name] = p.value
+    return replace(config, **values).checked()
+
+
+class EstimatorNode:
+    """The estimator on an rclpy node (see the module docstring).
+
+    ``on_estimate`` is called with every published :class:`TrackEstimate` (e.g. a rerun viewer's
+    ``log``); ``clock`` is the monotonic clock [s] of arrival times and deadlines.
+    """
+
+    def __init__(self, node: Any, robot: Robot, config: NodeConfig,
+                 on_estimate: Callable[[TrackEstimate], None] | None = None,
+                 clock: Callable[[], float] = time.perf_counter) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PoseArray, PoseWithCovarianceStamped
+        from rclpy.event_handler import SubscriptionEventCallbacks
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64MultiArray, String
+        from visualization_msgs.msg import MarkerArray
+
+        from .diagnostics import Health
+        from .markers import MarkerBuilder
+        self.node = node
+        self.robot = robot
+        self.config = config
+        self.on_estimate = on_estimate
+        self.clock = clock
+        self.tracker = Tracker(robot, config.motion, config.tendon_bias, None if config.no_gating else config.gate,
+                               config.iterations)
+        self.names = list(self.tracker.layout.names)
+        self.result = RunResult("ekf (ros)", [], [], [], self.tracker.layout.n_q, self.names)
+        self.recorder = EstimateRecorder(self.result, self.tracker)
+        self.kinds = [k for k, used in (("strings", bool(robot.string_names)),
+                                        ("joints", bool(robot.joint_names or robot.tendon_names))) if used]
+        self.buffer = ReorderBuffer(self.kinds, config.reorder)
+        self.health = Health()
+        self.pending_arrival = 0.0
+        self.callbacks = 0
+        self.tree = FrameTree(robot, config.disks)
+        self.markers = MarkerBuilder(robot, config.points_per_segment, config.sigma) if config.markers else None
+        out = output_qos(config.output_depth)
+        self.pub_tip = node.create_publisher(PoseWithCovarianceStamped, EST_TIP, out)
+        self.pub_backbone = node.create_publisher(PoseArray, EST_BACKBONE, out)
+        self.pub_state = node.create_publisher(Float64MultiArray, EST_STATE, out)
+        self.pub_markers = node.create_publisher(MarkerArray, MARKERS, out) if config.markers else None
+        self.pub_diagnostics = node.create_publisher(DiagnosticArray, DIAGNOSTICS, output_qos(10))
+        self.pub_description = node.create_publisher(String, ROBOT_DESCRIPTION, latched_qos())
+        self.pub_description.publish(String(data=urdf_xml(robot, config.disks)))
+        self.tf_class = tf_message_class()
+        self.pub_tf = node.create_publisher(self.tf_class, TF, out) if self.tf_class is not None else None
+        qos = sensor_qos(config.qos_reliability, config.qos_depth)
+        self.topics = {k: robot.topics[k] for k in self.kinds}
+        self.subscriptions = [
+            node.create_subscription(JointState, topic, self._callback(kind), qos, event_callbacks=
+                                     SubscriptionEventCallbacks(incompatible_qos=self._incompatible(topic),
+                                                                matched=self._matched(kind)))
+            for kind, topic in self.topics.items()]
+        self._warned: set[str] = set()
+        self.timer = node.create_timer(config.diagnostics_period, self.report)
+
+    # ------------------------------------------------------------------ input
+    def _callback(self, kind: str) -> Callable[[Any], None]:
+        def on_message(msg: Any) -> None:
+            self.receive(kind, msg)
+        return on_message
+
+    def _matched(self, kind: str) -> Callable[[Any], None]:
+        def on_event(status: Any) -> None:
+            if status.current_count_change > 0:  # a new publisher: its first message may lag the other topic's
+                self.buffer.expect(kind, self.clock())
+        return on_event
+
+    def _incompatible(self, topic: str) -> Callable[[Any], None]:
+        def on_event(status: Any) -> None:
+            self.warn_once(f"qos:{topic}", f"{topic}: a publisher's QoS is incompatible with this subscription "
+                                           f"({describe_qos(self.config.qos_reliability, self.config.qos_depth)}); "
+                                           f"its messages are not received (see --qos-reliability)")
+        return on_event
+
+    def warn_once(self, key: str, line: str) -> None:
+        """Print ``line`` the first time ``key`` comes up."""
+        if key not in self._warned:
+            self._warned.add(key)
+            say(f"warning: {line}")
+
+    def receive(self, kind: str, msg: Any) -> None:
+        """A sensor message arrived (the subscription callback); never raises."""
+        from .messages import BadMessage, measurement
+        arrival = self.clock()
+        self.callbacks += 1
+        self.health.counts["messages"] += 1
+        try:
+            m = measurement(msg, kind, self.node.get_clock().now().nanoseconds)
+        except BadMessage as exc:
+            self.health.counts["malformed"] += 1
+            self.warn_once(f"malformed:{kind}", f"{self.topics[kind]}: malformed message ({exc}) ignored; "
+                                                f"later ones are counted in /diagnostics")
+            return
+        try:
+            self.buffer.push(m, arrival)
+            self.service(arrival)
+        except Exception as exc:  # a failure must never stop the node: count it and restart the tracker
+            self._failed(exc)
+
+    def _failed(self, exc: BaseException) -> None:
+        self.health.counts["errors"] += 1
+        self.tracker.reset()
+        self.recorder.pending = None
+        text = str(exc).strip().splitlines()
+        say(f"error: update failed ({type(exc).__name__}: {text[0] if text else ''}); the tracker restarts "
+            f"from the prior")
+
+    def service(self, now: float) -> None:
+        """Fuse every message the reorder buffer releases at ``now`` and publish a complete estimate."""
+        for m, arrival in self.buffer.pop_ready(now):
+            self._fuse(m, arrival)
+        p = self.recorder.pending
+        if p is not None and (self.buffer.complete(p[0].t_ns, now) or self.buffer.timed_out(self.pending_arrival, now)):
+            self.publish()
+
+    def next_deadline(self, now: float) -> float | None:
+        """The next time [s, ``clock``] something may be released or published without new input."""
+        return self.buffer.next_deadline(now, self.pending_arrival if self.recorder.pending else None)
+
+    def _fuse(self, m: Measurement, arrival: float) -> None:
+        rec = self.recorder
+        if rec.pending is not None and rec.pending[0].t_ns != m.t_ns:
+            self.publish()
+        est = self.tracker.fuse(m)
+        last = self.tracker.t_ns
+        if est.refused and last is not None and last - m.t_ns > JUMP_BACK_NS:
+            say(f"the stamps jumped back by {(last - m.t_ns) * 1e-9:.3f} s (a new recording?): the tracker restarts "
+                f"from the prior")
+            self.tracker.reset()
+            self.buffer.restart(self.clock())
+            self.health.counts["restarts"] += 1
+            est = self.tracker.fuse(m)
+        if est.refused:
+            self.health.counts["late"] += 1
+            self.warn_once("late", f"a {m.kind} message stamped {m.t_ns} ns came after a later one had been fused; "
+                                   f"refused (late messages are counted in /diagnostics; see --reorder)")
+        if not (np.all(np.isfinite(est.mean)) and np.all(np.isfinite(est.cov))):
+            raise FloatingPointError("the state became non-finite")
+        if est.nis is not None:
+            self.health.add_nis(est.nis, est.nis_dof)
+        rec.after(m, est)
+        if rec.pending is not None and rec.pending[0] is m:
+            self.pending_arrival = arrival
+
+    # ------------------------------------------------------------------ output
+    def publish(self) -> None:
+        """Publish the pending strings estimate (tip, backbone, state, markers, TF)."""
+        from .messages import pose_array, pose_with_covariance, state_array, transforms
+        est = self.recorder.flush()
+        for lst in (self.result.t_ns, self.result.means, self.result.covs, self.result.nis, self.result.rejected,
+                    self.result.innovations, self.result.predicted, self.result.measured):
+            lst.clear()  # the node runs for hours: keep nothing
+        if est is None:
+            return
+        frame = self.robot.base_frame
+        t = est.t_ns
+        frames, covs = est.backbone(self.config.points_per_segment)
+        self.pub_tip.publish(pose_with_covariance(t, frame, est.tip, est.tip_cov))
+        self.pub_backbone.publish(pose_array(t, frame, frames))
+        self.pub_state.publish(state_array(est.mean, est.cov, self.names))
+        if self.pub_markers is not None and self.markers is not None:
+            self.pub_markers.publish(self.markers.build(est, frames, covs, frame))
+        if self.pub_tf is not None and self.tf_class is not None:
+            bb = frames if self.config.points_per_segment == self.tree.disks else None
+            self.pub_tf.publish(self.tf_class(transforms=transforms(t, self.tree.edges,
+                                                                    self.tree.transforms(est.q, bb))))
+        self.health.counts["estimates"] += 1
+        self.health.latency_s.append(self.clock() - self.pending_arrival)
+        if self.on_estimate is not None:
+            try:
+                self.on_estimate(est)
+            except Exception as exc:
+                say(f"warning: the estimate callback failed ({type(exc).__name__}: {exc}); it is switched off")
+                self.on_estimate = None
+
+    def check_publishers(self) -> None:
+        """Note publishers of another message type on the sensor topics (their messages never arrive)."""
+        current: dict[tuple[str, str], str] = {}
+        for topic in self.topics.values():
+            for info in self.node.get_publishers_info_by_topic(topic):
+                if info.topic_type != SENSOR_TYPE:
+                    who = f"node {info.node_namespace.rstrip('/')}/{info.node_name}"
+                    current[(topic, info.topic_type)] = who
+                    self.warn_once(f"type:{topic}:{info.topic_type}",
+                                   f"{topic}: {who} publishes {info.topic_type}, expected {SENSOR_TYPE}; "
+                                   f"its messages are ignored")
+        self.health.wrong_types = current
+
+    def report(self) -> None:
+        """Publish ``/diagnostics`` (the timer callback)."""
+        try:
+            self.check_publishers()
+            c = self.health.counts
+            for k in ("updates", "rejected", "skipped", "unknown"):
+                c[k] = self.tracker.counts[k]
+            self.pub_diagnostics.publish(self.health.array(self.node.get_clock().now().nanoseconds, self.clock(),
+                                                           self.robot.name, len(self.buffer)))
+        except Exception as exc:
+            self.warn_once("report", f"diagnostics failed ({type(exc).__name__}: {exc})")
+
+    def close(self) -> None:
+        """Fuse what is held, publish the last estimate and a last report (before the node goes)."""
+        for m, arrival in self.buffer.drain():
+            try:
+                self._fuse(m, arrival)
+            except Exception as exc:
+                self._failed(exc)
+        if self.recorder.pending is not None:
+            self.publish()
+        self.report()
+        from rclpy.duration import Duration
+        for pub in (self.pub_tip, self.pub_backbone, self.pub_state, self.pub_markers, self.pub_diagnostics,
+                    self.pub_tf):
+            if pub is not None:  # deliver the last messages before the node goes (bounded)
+                pub.wait_for_all_acked(Duration(seconds=CLOSE_ACK_S))
+
+    def summary(self) -> str:
+        """One line of counts and the NIS."""
+        c = self.health.counts
+        nis = self.health.nis()
+        text = (f"{c['messages']} messages, {c['estimates']} estimates; rejected {c['rejected']}, skipped "
+                f"{c['skipped']}, unknown {c['unknown']}, late {c['late']}, malformed {c['malformed']}, errors "
+                f"{c['errors']}")
+        if nis is not None:
+            inside = "inside" if nis[1] <= nis[0] <= nis[2] else "OUTSIDE"
+            text += f"; NIS per dof {nis[0]:.3f} (95% band {nis[1]:.3f}..{nis[2]:.3f}, {inside})"
+        return text
+
+
+class _Stop:
+    """SIGINT / SIGTERM set a flag that ends the spin loop (the previous handlers come back after)."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._old: dict[int, Any] = {}
+
+    def __enter__(self) -> _Stop:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        self.requested = True
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
+def start_line(node: Any, en: EstimatorNode) -> str:
+    """The readiness line (what is subscribed and published; whether ``/tf`` is)."""
+    c = en.config
+    r = en.robot
+    subs = ", ".join(en.topics.values()) or "nothing (the description has no sensors)"
+    outs = [EST_TIP, EST_BACKBONE, EST_STATE] + ([MARKERS] if c.markers else []) + [DIAGNOSTICS, ROBOT_DESCRIPTION]
+    tf = ("/tf on" if en.pub_tf is not None else
+          "/tf off: tf2_msgs is not importable (it has no pip wheel; source a ROS 2 installation to publish /tf)")
+    return (f"ready: node {node.get_fully_qualified_name()}, robot {r.name!r} (state {len(en.names)}), "
+            f"subscribed to {subs} ({SENSOR_TYPE}, {describe_qos(c.qos_reliability, c.qos_depth)}), "
+            f"reorder {c.reorder * 1e3:g} ms; publishing {', '.join(outs)}; {tf}")
+
+
+def run_node(config: NodeConfig, ros_args: list[str] | None = None,
+             on_estimate: Callable[[TrackEstimate], None] | None = None) -> EstimatorNode:
+    """Run the node until Ctrl-C or SIGTERM; returns it (its counts) after a clean shutdown.
+
+    Raises
+    ------
+    IscrFusionError
+        without ROS 2, for bad ROS arguments or parameters, or an invalid robot description.
+    """
+    require_rclpy()
+    from rclpy.executors import SingleThreadedExecutor
+    context = init(["--ros-args", *ros_args] if ros_args else None)
+    node = None
+    executor = None
+    try:
+        import rclpy
+        try:
+            node = rclpy.create_node(NODE_NAME, context=context)
+        except Exception as exc:
+            raise RosError(f"cannot create the node ({type(exc).__name__}: {str(exc).strip().splitlines()[0]})") \
+                from None
+        config = declare_parameters(node, config)
+        robot = Robot.from_yaml(config.robot)
+        en = EstimatorNode(node, robot, config, on_estimate)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        with _Stop() as stop, warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # late messages are counted, not warned about
+            say(start_line(node, en))
+            while not stop.requested and context.ok():
+                now = en.clock()
+                deadline = en.next_deadline(now)
+                wait = POLL_S if deadline is None else min(POLL_S, max(deadline - now, 0.0))
+                executor.spin_once(timeout_sec=wait)
+                if deadline is not None and en.clock() >= deadline:
+                    while True:  # take what DDS already holds before a deadline releases anything
+                        n = en.callbacks
+                        executor.spin_once(timeout_sec=0.0)
+                        if en.callbacks == n:
+                            break
+                try:
+                    en.service(en.clock())
+                except Exception as exc:
+                    en._failed(exc)
+            en.close()
+        say(f"stopped: {en.summary()}")
+        return en
+    finally:
+        if executor is not None:
+            executor.shutdown()
+        if node is not None:
+            node.destroy_node()
+        context.try_shutdown()
