@@ -73,3 +73,17 @@ def test_pose_from_xyzrpy_is_urdf_order():
     T = lie.pose_from_xyzrpy([1, 2, 3, 0.1, 0.2, 0.3])
     Rx = lie.so3_exp([0.1, 0, 0]); Ry = lie.so3_exp([0, 0.2, 0]); Rz = lie.so3_exp([0, 0, 0.3])
     assert np.allclose(T[:3, :3], Rz @ Ry @ Rx) and np.allclose(T[:3, 3], [1, 2, 3])
+
+
+def test_quaternion_of_a_stack_is_each_matrix_quaternion(rng):
+    """The vectorised path (stacks of QUATERNION_VECTOR_MIN or more) equals the per-matrix one, in
+    every branch of Shepperd's method (trace > 0, and R_00, R_11, R_22 largest), and keeps w >= 0."""
+    near_pi = [lie.so3_exp(np.pi * 0.999 * a) for a in np.eye(3)]
+    Rs = np.stack([lie.so3_exp(rng.normal(size=3) * s) for s in (0.1, 1.0, 3.0) for _ in range(20)] + near_pi
+                  + [np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]), np.diag([-1.0, -1.0, 1.0])])
+    assert len(Rs) >= lie.QUATERNION_VECTOR_MIN
+    Q = lie.quaternion_xyzw(Rs)
+    assert np.allclose(Q, np.stack([lie.quaternion_xyzw(R) for R in Rs]), rtol=0, atol=1e-15)
+    assert np.all(Q[:, 3] >= 0) and np.allclose(np.linalg.norm(Q, axis=1), 1.0)
+    assert np.allclose(lie.rotation_from_quaternion(Q), Rs, atol=1e-12)
+    assert lie.quaternion_xyzw(Rs.reshape(-1, 2, 3, 3) if len(Rs) % 2 == 0 else Rs[:-1].reshape(-1, 2, 3, 3)).shape[-1] == 4

@@ -1,0 +1,106 @@
+"""Estimate bags carry /tf and /robot_description: /tf round-trips through rosbags, its frames are the
+URDF's links and compose to the estimate's backbone; the URDF is latched."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from helpers import ROBOT
+from iscr_fusion.cli import main as cli
+from iscr_fusion.errors import OutputError
+from iscr_fusion.io.bags import read_estimates, write_simulation
+from iscr_fusion.io.tf import write_urdf
+from iscr_fusion.kinematics.lie import rotation_from_quaternion
+from iscr_fusion.kinematics.robot import Robot
+from iscr_fusion.kinematics.urdf import FrameTree, urdf_xml
+from iscr_fusion.simulation.simulate import simulate
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    d = tmp_path_factory.mktemp("tf")
+    write_simulation(simulate(Robot.from_yaml(ROBOT), duration=0.5, rate=20.0, seed=4), d / "rec")
+    return d / "rec"
+
+
+def read_tf(path: Path):
+    from rosbags.highlevel import AnyReader
+    tf, desc, conns = [], [], {}
+    with AnyReader([path]) as r:
+        for c in r.connections:
+            conns[c.topic] = c
+        for c, t, raw in r.messages(connections=[c for c in r.connections if c.topic in ("/tf", "/robot_description")]):
+            msg = r.deserialize(raw, c.msgtype)
+            (tf if c.topic == "/tf" else desc).append((t, msg))
+    return tf, desc, conns
+
+
+def as_matrix(tr) -> np.ndarray:
+    T = np.eye(4)
+    q = tr.rotation
+    T[:3, :3] = rotation_from_quaternion(np.array([q.x, q.y, q.z, q.w]))
+    T[:3, 3] = [tr.translation.x, tr.translation.y, tr.translation.z]
+    return T
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3", "ros1"])
+def test_tf_in_estimate_bags_round_trips(recording, tmp_path, storage):
+    out = tmp_path / ("est.bag" if storage == "ros1" else "est")
+    assert cli(["track", str(recording), "--robot", ROBOT, "--out", str(out), "--storage", storage, "--quiet"]) == 0
+    robot = Robot.from_yaml(ROBOT)
+    tree = FrameTree(robot)
+    est = read_estimates(out)
+    tf, desc, conns = read_tf(out)
+    assert conns["/tf"].msgtype == "tf2_msgs/msg/TFMessage"
+    assert conns["/robot_description"].msgtype == "std_msgs/msg/String"
+    assert len(desc) == 1 and desc[0][1].data == urdf_xml(robot) and desc[0][0] == est.t_ns[0]
+    if storage == "ros1":
+        assert conns["/robot_description"].ext.latching == 1
+    else:
+        qos = conns["/robot_description"].ext.offered_qos_profiles
+        assert qos and qos[0].durability.name == "TRANSIENT_LOCAL" and qos[0].depth == 1
+    assert [t for t, _ in tf] == est.t_ns.tolist()
+    for (t, msg), backbone, tip, mean in zip(tf, est.backbone, est.tip, est.mean):
+        edges = [(x.header.frame_id, x.child_frame_id) for x in msg.transforms]
+        assert edges == tree.edges
+        assert {x.header.stamp.sec * 10**9 + x.header.stamp.nanosec for x in msg.transforms} == {t}
+        world = {"base": np.eye(4)}
+        for x in msg.transforms:
+            world[x.child_frame_id] = world[x.header.frame_id] @ as_matrix(x.transform)
+        disks = [f.name for f in tree.frames if f.kind == "floating"]
+        assert np.allclose(np.stack([world[n] for n in disks]), backbone, atol=1e-9)
+        assert np.allclose(world["tip"], tip, atol=1e-9)
+        assert np.allclose(np.stack([world[n] for n in disks]), robot.backbone(mean[: robot.state_size]), atol=1e-9)
+
+
+def test_urdf_links_are_the_tf_frames(recording, tmp_path):
+    yourdfpy = pytest.importorskip("yourdfpy")
+    assert cli(["track", str(recording), "--robot", ROBOT, "--out", str(tmp_path / "est"), "--quiet"]) == 0
+    tf, desc, _ = read_tf(tmp_path / "est")
+    (tmp_path / "r.urdf").write_text(desc[0][1].data)
+    u = yourdfpy.URDF.load(str(tmp_path / "r.urdf"), load_meshes=False, build_scene_graph=False)
+    frames = {x.child_frame_id for x in tf[0][1].transforms} | {x.header.frame_id for x in tf[0][1].transforms}
+    assert set(u.link_map) == frames
+    assert {(j.parent, j.child) for j in u.robot.joints} == {(x.header.frame_id, x.child_frame_id)
+                                                              for x in tf[0][1].transforms}
+
+
+def test_write_urdf_is_atomic_and_refuses(tmp_path):
+    robot = Robot.from_yaml(ROBOT)
+    out = tmp_path / "r.urdf"
+    text = write_urdf(robot, ROBOT, out)
+    assert out.read_text() == text == urdf_xml(robot)
+    with pytest.raises(OutputError, match="exists already"):
+        write_urdf(robot, ROBOT, out)
+    write_urdf(robot, ROBOT, out, disks=5, force=True)
+    assert out.read_text() == urdf_xml(robot, 5)
+    src = tmp_path / "robot.yaml"
+    src.write_text(yaml.safe_dump(yaml.safe_load(open(ROBOT))))
+    with pytest.raises(OutputError, match="would replace the input"):
+        write_urdf(robot, src, src, force=True)
+    with pytest.raises(OutputError, match="no such directory"):
+        write_urdf(robot, ROBOT, tmp_path / "missing" / "r.urdf")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.urdf", "robot.yaml"]  # no partial file left
