@@ -10,9 +10,12 @@ these values (``KeyValue``, numbers as text):
   ``unknown`` (names not in the description), ``late`` (older than a fused message: refused),
   ``malformed`` (unreadable messages), ``errors`` (updates that failed; the tracker restarts),
   ``restarts`` (the stamps jumped back by more than a second, e.g. a new replay: the tracker restarts);
-* ``update_rate_hz`` (estimates per second since the last report), ``latency_median_ms``,
-  ``latency_p99_ms``, ``latency_max_ms`` (from a strings message's arrival to its estimate's
-  publication, over the last :data:`RECENT` estimates), ``held`` (messages in the reorder buffer);
+* ``update_rate_hz`` (estimates per second since the last report), ``cpu_s`` (the process's CPU
+  time since its start, DDS threads included), ``latency_median_ms``,
+  ``latency_p99_ms``, ``latency_max_ms`` (from a strings message's arrival to the publication of
+  its estimate: tip, backbone, state and ``/tf``; over the last :data:`RECENT` estimates), the same
+  as ``markers_latency_*`` to the publication of its markers (published after the estimate),
+  ``held`` (messages in the reorder buffer);
 * ``wrong_type_publishers``: publishers of another type on a sensor topic (their messages never
   arrive).
 
@@ -22,6 +25,7 @@ messages were late or malformed since the last report, else OK.
 
 from __future__ import annotations
 
+import time
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -55,6 +59,7 @@ class Health:
     dof_sum: int = 0
     recent_nis: deque[tuple[float, int]] = field(default_factory=lambda: deque(maxlen=RECENT))
     latency_s: deque[float] = field(default_factory=lambda: deque(maxlen=RECENT))
+    marker_latency_s: deque[float] = field(default_factory=lambda: deque(maxlen=RECENT))
     wrong_types: dict[tuple[str, str], str] = field(default_factory=dict)
     _last_report: tuple[float, int, int, int] | None = None  # (time, estimates, late, malformed)
 
@@ -96,11 +101,12 @@ class Health:
             if not recent[1] <= recent[0] <= recent[2]:
                 level = WARN
                 problems.append(f"NIS per dof {recent[0]:.2f} outside {recent[1]:.2f}..{recent[2]:.2f}")
-        kv.append(("update_rate_hz", f"{rate:.2f}"))
-        if self.latency_s:
-            ms = 1e3 * np.array(self.latency_s)
-            kv += [("latency_median_ms", f"{np.median(ms):.3f}"), ("latency_p99_ms", f"{np.percentile(ms, 99):.3f}"),
-                   ("latency_max_ms", f"{ms.max():.3f}")]
+        kv += [("update_rate_hz", f"{rate:.2f}"), ("cpu_s", f"{time.process_time():.3f}")]
+        for name, lat in (("latency", self.latency_s), ("markers_latency", self.marker_latency_s)):
+            if lat:
+                ms = 1e3 * np.array(lat)
+                kv += [(f"{name}_median_ms", f"{np.median(ms):.3f}"),
+                       (f"{name}_p99_ms", f"{np.percentile(ms, 99):.3f}"), (f"{name}_max_ms", f"{ms.max():.3f}")]
         kv.append(("held", str(held)))
         for what, i in (("late", 2), ("malformed", 3)):
             if c[what] > last[i]:

@@ -1,7 +1,7 @@
 """RViz markers of one estimate (``/iscr/estimate/markers``, ``visualization_msgs/MarkerArray``).
 
-Every array starts with a ``DELETEALL`` marker, then (all in the base frame, stamped with the
-estimate), by namespace:
+All in the base frame, stamped with the estimate, with fixed ids per namespace (RViz updates them
+in place):
 
 * ``backbone``: the backbone as a line strip through the estimate's backbone frames;
 * ``disks``: a flat cylinder at each backbone frame, of the URDF's disk radius there;
@@ -11,7 +11,11 @@ estimate), by namespace:
 * ``tip``: the tip's ``n``-sigma ellipsoid (from the tip covariance's position block);
 * ``strings``: the string paths ``p + R r`` along the backbone;
 * ``rejected``: readings the gate rejected, highlighted in red: the path of a rejected string or
-  tendon (thick), a sphere at a rejected joint, each with its name as text.
+  tendon (thick), a sphere at a rejected joint, each with its name as text; markers of earlier
+  rejections are deleted (``DELETE``) when the reading is accepted again.
+
+The markers are built once and updated in place for each estimate (a message is copied when it
+is published), which makes an array about five times cheaper than building it anew.
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 from geometry_msgs.msg import Point, Pose, Quaternion, Vector3
 from numpy.typing import NDArray
-from std_msgs.msg import ColorRGBA
+from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
 from .._typing import Array
@@ -27,13 +31,15 @@ from ..estimation.tracker import TrackEstimate
 from ..kinematics.lie import quaternion_xyzw
 from ..kinematics.robot import Robot
 from ..kinematics.urdf import DISK_THICKNESS, FrameTree
-from .messages import header
+from .messages import set_pose, stamp
 
 ELLIPSOID_STRIDE = 5
 """An ellipsoid at every 5th backbone frame (and at each segment's end)."""
 LINE_WIDTH = 0.003
 STRING_WIDTH = 0.001
 REJECTED_WIDTH = 0.004
+JOINT_MARK = 0.03
+"""Diameter [m] of the sphere at a rejected joint reading."""
 COLORS = {"backbone": (1.0, 0.55, 0.0, 1.0), "disk": (0.85, 0.55, 0.15, 0.6), "ellipsoid": (1.0, 0.8, 0.0, 0.3),
           "tip": (1.0, 0.25, 0.25, 0.5), "string": (0.35, 0.63, 1.0, 0.9), "rejected": (0.9, 0.0, 0.0, 1.0)}
 
@@ -66,7 +72,7 @@ def _points(P: Array) -> list[Point]:
 class MarkerBuilder:
     """Builds the :class:`MarkerArray` of estimates of ``robot`` with ``points_per_segment`` backbone frames."""
 
-    def __init__(self, robot: Robot, points_per_segment: int, sigma: float) -> None:
+    def __init__(self, robot: Robot, points_per_segment: int, sigma: float, frame_id: str) -> None:
         self.robot = robot
         self.pps = points_per_segment
         self.sigma = sigma
@@ -86,6 +92,24 @@ class MarkerBuilder:
                 self.paths[p.name] = (i, keep, p.routing.offsets(s[keep])[0])
         self.string_names = list(robot.string_names)
         self.joint_index = {j.name: k for k, j in enumerate(robot.joints)}
+        self.header = Header(frame_id=frame_id)  # shared by every marker; its stamp is set per estimate
+        self.backbone = self._marker("backbone", 0, Marker.LINE_STRIP, "backbone", n_points=n,
+                                     scale=Vector3(x=LINE_WIDTH))
+        self.disks = [self._marker("disks", k, Marker.CYLINDER, "disk", scale=Vector3(
+            x=2.0 * float(r), y=2.0 * float(r), z=self.thickness)) for k, r in enumerate(self.disk_radius)]
+        self.ellipsoids = [self._marker("ellipsoids", j, Marker.SPHERE, "ellipsoid")
+                           for j in range(len(self.ellipsoid_index))]
+        self.tip = self._marker("tip", 0, Marker.SPHERE, "tip")
+        self.strings = [self._marker("strings", j, Marker.LINE_STRIP, "string", n_points=len(self.paths[name][1]),
+                                     scale=Vector3(x=STRING_WIDTH)) for j, name in enumerate(self.string_names)]
+        self._rejected_ids: set[int] = set()
+
+    def _marker(self, ns: str, mid: int, kind: int, color: str, n_points: int = 0, **fields: object) -> Marker:
+        m = Marker(ns=ns, id=mid, type=kind, action=Marker.ADD, color=_color(color), **fields)
+        m.header = self.header
+        if n_points:
+            m.points = [Point() for _ in range(n_points)]
+        return m
 
     def path_points(self, frames: Array, name: str) -> Array:
         """The points ``p + R r`` (M, 3) of string or tendon ``name`` along the backbone ``frames``."""
@@ -94,47 +118,58 @@ class MarkerBuilder:
         out: Array = F[:, :3, 3] + np.einsum("kij,kj->ki", F[:, :3, :3], r)
         return out
 
-    def _marker(self, h: object, ns: str, mid: int, kind: int, color: str, **fields: object) -> Marker:
-        return Marker(header=h, ns=ns, id=mid, type=kind, action=Marker.ADD, color=_color(color), **fields)
-
-    def build(self, est: TrackEstimate, frames: Array, covs: Array, frame_id: str) -> MarkerArray:
+    def build(self, est: TrackEstimate, frames: Array, covs: Array) -> MarkerArray:
         """The markers of ``est`` with its backbone ``frames`` (N, 4, 4) and position covariances ``covs``."""
-        h = header(est.t_ns, frame_id)
-        out = [Marker(header=h, action=Marker.DELETEALL)]
+        self.header.stamp = stamp(est.t_ns)
         pts = frames[:, :3, 3]
-        out.append(self._marker(h, "backbone", 0, Marker.LINE_STRIP, "backbone", points=_points(pts),
-                                scale=Vector3(x=LINE_WIDTH), pose=Pose()))
-        qd = quaternion_xyzw(frames[:, :3, :3])
-        for k in range(len(frames)):
-            d = 2.0 * float(self.disk_radius[k])
-            out.append(self._marker(h, "disks", k, Marker.CYLINDER, "disk", pose=_pose(pts[k], qd[k]),
-                                    scale=Vector3(x=d, y=d, z=self.thickness)))
+        _set_points(self.backbone, pts)
+        qd = quaternion_xyzw(frames[:, :3, :3]).tolist()
+        for m, p, q in zip(self.disks, pts.tolist(), qd):
+            set_pose(m.pose, p, q)
         idx = self.ellipsoid_index
         axes, qe = ellipsoids(covs[idx], self.sigma)
-        for j, (k, a, q) in enumerate(zip(idx, axes, qe)):
-            out.append(self._marker(h, "ellipsoids", j, Marker.SPHERE, "ellipsoid", pose=_pose(pts[k], q),
-                                    scale=Vector3(x=float(a[0]), y=float(a[1]), z=float(a[2]))))
+        for m, p, a, q in zip(self.ellipsoids, pts[idx].tolist(), axes.tolist(), qe.tolist()):
+            set_pose(m.pose, p, q)
+            _set_scale(m.scale, a)
         at, qt = ellipsoids(est.tip_cov[None, :3, :3], self.sigma)
-        out.append(self._marker(h, "tip", 0, Marker.SPHERE, "tip", pose=_pose(est.tip[:3, 3], qt[0]),
-                                scale=Vector3(x=float(at[0, 0]), y=float(at[0, 1]), z=float(at[0, 2]))))
-        for j, name in enumerate(self.string_names):
-            out.append(self._marker(h, "strings", j, Marker.LINE_STRIP, "string", pose=Pose(),
-                                    points=_points(self.path_points(frames, name)), scale=Vector3(x=STRING_WIDTH)))
+        set_pose(self.tip.pose, est.tip[:3, 3].tolist(), qt[0].tolist())
+        _set_scale(self.tip.scale, at[0].tolist())
+        for m, name in zip(self.strings, self.string_names):
+            _set_points(m, self.path_points(frames, name))
+        out = [self.backbone, *self.disks, *self.ellipsoids, self.tip, *self.strings]
         mid = 0
         for name in est.rejected:
             if name in self.paths:
                 P = self.path_points(frames, name)
-                out.append(self._marker(h, "rejected", mid, Marker.LINE_STRIP, "rejected", pose=Pose(),
-                                        points=_points(P), scale=Vector3(x=REJECTED_WIDTH)))
+                out.append(self._rejected(mid, Marker.LINE_STRIP, points=_points(P), scale=Vector3(x=REJECTED_WIDTH)))
                 anchor = P[-1]
             elif name in self.joint_index:
                 anchor = self.robot.joint_frames(est.q)[self.joint_index[name]][1][:3, 3]
-                out.append(self._marker(h, "rejected", mid, Marker.SPHERE, "rejected", pose=_pose(anchor),
-                                        scale=Vector3(x=0.03, y=0.03, z=0.03)))
+                out.append(self._rejected(mid, Marker.SPHERE, pose=_pose(anchor),
+                                          scale=Vector3(x=JOINT_MARK, y=JOINT_MARK, z=JOINT_MARK)))
             else:
                 continue
-            out.append(self._marker(h, "rejected", mid + 1, Marker.TEXT_VIEW_FACING, "rejected",
-                                    pose=_pose(anchor + np.array([0.0, 0.0, 0.02])), scale=Vector3(z=0.015),
-                                    text=f"rejected {name}"))
+            out.append(self._rejected(mid + 1, Marker.TEXT_VIEW_FACING, pose=_pose(anchor + np.array([0.0, 0.0, 0.02])),
+                                      scale=Vector3(z=0.015), text=f"rejected {name}"))
             mid += 2
+        ids = set(range(mid))
+        for old in sorted(self._rejected_ids - ids):
+            gone = Marker(ns="rejected", id=old, action=Marker.DELETE)
+            gone.header = self.header
+            out.append(gone)
+        self._rejected_ids = ids
         return MarkerArray(markers=out)
+
+    def _rejected(self, mid: int, kind: int, **fields: object) -> Marker:
+        m = Marker(ns="rejected", id=mid, type=kind, action=Marker.ADD, color=_color("rejected"), **fields)
+        m.header = self.header
+        return m
+
+
+def _set_scale(v: Vector3, a: list[float]) -> None:
+    v.x, v.y, v.z = a
+
+
+def _set_points(m: Marker, P: Array) -> None:
+    for point, (x, y, z) in zip(m.points, P.tolist()):
+        point.x, point.y, point.z = x, y, z

@@ -49,6 +49,7 @@ from ..kinematics.robot import Robot
 from ..kinematics.urdf import FrameTree, urdf_xml
 from .reorder import REORDER_S, ReorderBuffer
 from .runtime import (
+    MARKER_RATE,
     OUTPUT_DEPTH,
     RosError,
     describe_qos,
@@ -89,8 +90,10 @@ class NodeConfig:
     reorder : longest hold of a message in the reorder buffer [s] (0: fuse on arrival).
     qos_reliability : ``reliable`` or ``best_effort`` (sensor subscriptions).  qos_depth : their
     history depth, 0 = keep all.  output_depth : keep-last depth of the outputs.  markers :
-    publish the marker array.  diagnostics_period : seconds between diagnostics reports (and
-    checks of the sensor topics' publishers).
+    publish the marker array.  marker_rate : at most this many marker arrays per second [Hz] (wall
+    clock; 0: with every estimate), and always when readings are (or stop being) rejected.
+    diagnostics_period : seconds between diagnostics reports (and checks of the sensor topics'
+    publishers).
     """
 
     robot: str = ""
@@ -107,6 +110,7 @@ class NodeConfig:
     qos_depth: int = 0
     output_depth: int = OUTPUT_DEPTH
     markers: bool = True
+    marker_rate: float = MARKER_RATE
     diagnostics_period: float = 1.0
 
     def checked(self) -> NodeConfig:
@@ -144,6 +148,7 @@ class NodeConfig:
             (c.qos_reliability in ("reliable", "best_effort"), "qos_reliability", "must be reliable or best_effort"),
             (c.qos_depth >= 0, "qos_depth", "must be >= 0 (0: keep all)"),
             (c.output_depth >= 1, "output_depth", "must be >= 1"),
+            (c.marker_rate >= 0, "marker_rate", "must be >= 0 (0: with every estimate)"),
             (c.diagnostics_period > 0, "diagnostics_period", "must be > 0"),
         ]
         for ok, name, text in problems:
@@ -184,6 +189,7 @@ class EstimatorNode:
 
         from .diagnostics import Health
         from .markers import MarkerBuilder
+        from .messages import EstimateMessages
         self.node = node
         self.robot = robot
         self.config = config
@@ -200,8 +206,12 @@ class EstimatorNode:
         self.health = Health()
         self.pending_arrival = 0.0
         self.callbacks = 0
+        self.last_markers: float | None = None
+        self.marked_rejected = False
         self.tree = FrameTree(robot, config.disks)
-        self.markers = MarkerBuilder(robot, config.points_per_segment, config.sigma) if config.markers else None
+        self.messages = EstimateMessages(robot.base_frame, config.points_per_segment * len(robot.segments), self.names)
+        self.markers = MarkerBuilder(robot, config.points_per_segment, config.sigma, robot.base_frame) \
+            if config.markers else None
         out = output_qos(config.output_depth)
         self.pub_tip = node.create_publisher(PoseWithCovarianceStamped, EST_TIP, out)
         self.pub_backbone = node.create_publisher(PoseArray, EST_BACKBONE, out)
@@ -314,33 +324,47 @@ class EstimatorNode:
     # ------------------------------------------------------------------ output
     def publish(self) -> None:
         """Publish the pending strings estimate (tip, backbone, state, markers, TF)."""
-        from .messages import pose_array, pose_with_covariance, state_array, transforms
+        from .messages import transforms
         est = self.recorder.flush()
         for lst in (self.result.t_ns, self.result.means, self.result.covs, self.result.nis, self.result.rejected,
                     self.result.innovations, self.result.predicted, self.result.measured):
             lst.clear()  # the node runs for hours: keep nothing
         if est is None:
             return
-        frame = self.robot.base_frame
         t = est.t_ns
-        frames, covs = est.backbone(self.config.points_per_segment)
-        self.pub_tip.publish(pose_with_covariance(t, frame, est.tip, est.tip_cov))
-        self.pub_backbone.publish(pose_array(t, frame, frames))
-        self.pub_state.publish(state_array(est.mean, est.cov, self.names))
-        if self.pub_markers is not None and self.markers is not None:
-            self.pub_markers.publish(self.markers.build(est, frames, covs, frame))
+        pps = self.config.points_per_segment
+        frames = self.robot.backbone(est.q, pps)
+        msgs = self.messages
+        msgs.update(t, est.tip, est.tip_cov, frames, est.mean, est.cov)
+        self.pub_tip.publish(msgs.tip)
+        self.pub_backbone.publish(msgs.backbone)
+        self.pub_state.publish(msgs.state)
         if self.pub_tf is not None and self.tf_class is not None:
             bb = frames if self.config.points_per_segment == self.tree.disks else None
             self.pub_tf.publish(self.tf_class(transforms=transforms(t, self.tree.edges,
                                                                     self.tree.transforms(est.q, bb))))
         self.health.counts["estimates"] += 1
         self.health.latency_s.append(self.clock() - self.pending_arrival)
+        if self.pub_markers is not None and self.markers is not None and self._markers_due(est):
+            frames, covs = est.backbone(pps)  # with position covariances (after the estimate: for the ellipsoids)
+            self.pub_markers.publish(self.markers.build(est, frames, covs))
+            self.health.marker_latency_s.append(self.clock() - self.pending_arrival)
         if self.on_estimate is not None:
             try:
                 self.on_estimate(est)
             except Exception as exc:
                 say(f"warning: the estimate callback failed ({type(exc).__name__}: {exc}); it is switched off")
                 self.on_estimate = None
+
+    def _markers_due(self, est: TrackEstimate) -> bool:
+        now = self.clock()
+        rate = self.config.marker_rate
+        due = (rate == 0 or self.last_markers is None or now - self.last_markers >= 1.0 / rate
+               or bool(est.rejected) or self.marked_rejected)
+        if due:
+            self.last_markers = now
+            self.marked_rejected = bool(est.rejected)
+        return due
 
     def check_publishers(self) -> None:
         """Note publishers of another message type on the sensor topics (their messages never arrive)."""

@@ -63,7 +63,7 @@ def recorded(path) -> dict:
 
 def test_ros_play_to_node_equals_track(procs, bags, tmp_path):
     rec, track, n = bags
-    node = procs.cli("ros", "--robot", ROBOT, "--reorder", "0.5", "--diagnostics-period", "0.2")
+    node = procs.cli("ros", "--robot", ROBOT, "--reorder", "0.5", "--diagnostics-period", "0.2", "--marker-rate", "0")
     wait_for_line(node.stderr, "ready: node")
     recorder = procs.tool("record", str(tmp_path / "out.json"), "--expect", str(n))
     wait_for_line(recorder.stdout, "recorder ready")
@@ -112,11 +112,17 @@ def test_ros_play_to_node_equals_track(procs, bags, tmp_path):
     assert s0["labels"][2:] == robot.state_names
 
     # markers: stamped like the estimate, in the base frame, every namespace; rejected readings highlighted
+    previous: set[int] = set()
     for ma, tip in zip(out["markers"], out["tip"]):
-        assert ma[0]["action"] == 3  # DELETEALL first
-        assert {m["t"] for m in ma[1:]} == {tip["t"]} and {m["frame"] for m in ma[1:]} == {"base"}
-        spaces = {m["ns"] for m in ma[1:]}
+        assert {m["t"] for m in ma} == {tip["t"]} and {m["frame"] for m in ma} == {"base"}
+        assert len({(m["ns"], m["id"]) for m in ma}) == len(ma)
+        spaces = {m["ns"] for m in ma}
         assert {"backbone", "disks", "ellipsoids", "tip", "strings"} <= spaces
+        assert sum(m["ns"] == "disks" for m in ma) == 2 * POINTS_PER_SEGMENT
+        assert next(m for m in ma if m["ns"] == "backbone")["points"] == 2 * POINTS_PER_SEGMENT
+        now = {m["id"] for m in ma if m["ns"] == "rejected" and m["action"] == 0}
+        assert {m["id"] for m in ma if m["ns"] == "rejected" and m["action"] == 2} == previous - now  # DELETE
+        previous = now
         tipm = next(m for m in ma if m["ns"] == "tip")
         assert np.allclose(tipm["pose"][:3], tip["pose"][:3])
         axes = 2 * 2.0 * np.sqrt(np.linalg.eigvalsh(np.reshape(tip["cov"], (6, 6))[:3, :3]))

@@ -14,7 +14,7 @@ from ...conventions import DEFAULT_GATE, DISKS_PER_SEGMENT, MOTIONS, POINTS_PER_
 from ...estimation.tracker import TrackEstimate
 from ...kinematics.robot import Robot
 from ...ros.reorder import REORDER_S
-from ...ros.runtime import OUTPUT_DEPTH
+from ...ros.runtime import MARKER_RATE, OUTPUT_DEPTH
 from ..options import OutputOptions, positive, probability
 
 
@@ -40,6 +40,9 @@ def register(sub: Any) -> None:
                    help=f"disk links per segment in the URDF and /tf (default {DISKS_PER_SEGMENT})")
     p.add_argument("--sigma", type=positive(), default=2.0, help="n-sigma of the covariance ellipsoids (default 2)")
     p.add_argument("--no-markers", action="store_true", help="do not publish /iscr/estimate/markers")
+    p.add_argument("--marker-rate", type=float, default=MARKER_RATE, metavar="HZ",
+                   help=f"at most HZ marker arrays per second, and always at rejections (default {MARKER_RATE:g}, "
+                        f"as RViz draws; 0: with every estimate)")
     g = p.add_argument_group("input")
     g.add_argument("--reorder", type=float, default=REORDER_S, metavar="S",
                    help=f"longest hold of a message in the stamp-order buffer (default {REORDER_S} s; 0: none)")
@@ -95,6 +98,7 @@ def run(args: argparse.Namespace) -> int:
                         disks=int(args.disks), sigma=float(args.sigma), reorder=float(args.reorder),
                         qos_reliability=args.qos_reliability, qos_depth=int(args.qos_depth),
                         output_depth=int(args.output_depth), markers=not args.no_markers,
+                        marker_rate=float(args.marker_rate),
                         diagnostics_period=float(args.diagnostics_period))
     viewer = _Viewer(opts) if opts.viewer else None
     try:
