@@ -28,3 +28,9 @@ def robot_file(name: str = DEFAULT_ROBOT) -> Path:
 def scenario_file(name: str) -> Path:
     """Path of a shipped scenario (``unloaded_motion``, ``tip_load``, ``contact_pushes``)."""
     return _packaged("scenarios", name)
+
+
+def rviz_config() -> Path:
+    """Path of the shipped RViz 2 configuration (``datasets/iscr.rviz``: ``rviz2 -d PATH``)."""
+    with as_file(files("iscr_fusion") / "data" / "iscr.rviz") as path:
+        return Path(path)
