@@ -272,7 +272,7 @@ class EstimatorNode:
             return
         try:
             self.buffer.push(m, arrival)
-            self.service(arrival)
+            self.service(arrival, timeouts=False)  # timeouts only once DDS has given everything (the spin loop)
         except Exception as exc:  # a failure must never stop the node: count it and restart the tracker
             self._failed(exc)
 
@@ -284,12 +284,14 @@ class EstimatorNode:
         say(f"error: update failed ({type(exc).__name__}: {text[0] if text else ''}); the tracker restarts "
             f"from the prior")
 
-    def service(self, now: float) -> None:
-        """Fuse every message the reorder buffer releases at ``now`` and publish a complete estimate."""
-        for m, arrival in self.buffer.pop_ready(now):
+    def service(self, now: float, timeouts: bool = True) -> None:
+        """Fuse every message the reorder buffer releases at ``now`` and publish a complete estimate
+        (``timeouts``: also what has waited too long; only after every arrived message was pushed)."""
+        for m, arrival in self.buffer.pop_ready(now, timeouts):
             self._fuse(m, arrival)
         p = self.recorder.pending
-        if p is not None and (self.buffer.complete(p[0].t_ns, now) or self.buffer.timed_out(self.pending_arrival, now)):
+        if p is not None and (self.buffer.complete(p[0].t_ns, now) or
+                              (timeouts and self.buffer.timed_out(self.pending_arrival, now))):
             self.publish()
 
     def next_deadline(self, now: float) -> float | None:
@@ -372,7 +374,8 @@ class EstimatorNode:
         for topic in self.topics.values():
             for info in self.node.get_publishers_info_by_topic(topic):
                 if info.topic_type != SENSOR_TYPE:
-                    who = f"node {info.node_namespace.rstrip('/')}/{info.node_name}"
+                    known = not info.node_name.startswith("_NODE_NAME_UNKNOWN")  # the graph may lag the endpoint
+                    who = f"node {info.node_namespace.rstrip('/')}/{info.node_name}" if known else "a publisher"
                     current[(topic, info.topic_type)] = who
                     self.warn_once(f"type:{topic}:{info.topic_type}",
                                    f"{topic}: {who} publishes {info.topic_type}, expected {SENSOR_TYPE}; "
@@ -487,12 +490,13 @@ def run_node(config: NodeConfig, ros_args: list[str] | None = None,
                 deadline = en.next_deadline(now)
                 wait = POLL_S if deadline is None else min(POLL_S, max(deadline - now, 0.0))
                 executor.spin_once(timeout_sec=wait)
-                if deadline is not None and en.clock() >= deadline:
-                    while True:  # take what DDS already holds before a deadline releases anything
-                        n = en.callbacks
-                        executor.spin_once(timeout_sec=0.0)
-                        if en.callbacks == n:
-                            break
+                if deadline is None or en.clock() < deadline:
+                    continue  # the callbacks fused what the other topics cover
+                while True:  # take everything DDS already holds before a timeout releases anything
+                    n = en.callbacks
+                    executor.spin_once(timeout_sec=0.0)
+                    if en.callbacks == n:
+                        break
                 try:
                     en.service(en.clock())
                 except Exception as exc:

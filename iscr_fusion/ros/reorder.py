@@ -108,13 +108,16 @@ class ReorderBuffer:
         """Whether something that arrived at ``arrival`` has waited long enough for the others."""
         return now - arrival >= self.window_s and not self.awaiting(now, exclude=kind)
 
-    def pop_ready(self, now: float) -> list[tuple[Measurement, float]]:
-        """Release every message that may be fused now, in stamp order, with its arrival time."""
+    def pop_ready(self, now: float, timeouts: bool = True) -> list[tuple[Measurement, float]]:
+        """Release every message that may be fused now, in stamp order, with its arrival time;
+        without ``timeouts`` only those the other topics cover (call it so before everything
+        that already arrived has been pushed)."""
         out = []
         while self.heap:
             top = self.heap[0]
             m = top.measurement
-            if not (self._covered(m.t_ns, now, exclude=m.kind) or self.timed_out(top.arrival, now, m.kind)):
+            if not (self._covered(m.t_ns, now, exclude=m.kind) or
+                    (timeouts and self.timed_out(top.arrival, now, m.kind))):
                 break
             heapq.heappop(self.heap)
             out.append((m, top.arrival))

@@ -47,8 +47,18 @@ def tf_message_class() -> Any | None:
 def init(args: list[str] | None) -> Any:
     """``rclpy.init`` with our own signal handling (Ctrl-C and SIGTERM end the spin loop cleanly);
     returns the context.  ``args`` are the ``--ros-args ...`` (``RosError`` if rclpy refuses them
-    or the middleware cannot load)."""
+    or the middleware cannot load).
+
+    With Fast DDS (the default rmw) and unless the environment says otherwise, messages are sent
+    from the publishing call (``RMW_FASTRTPS_PUBLICATION_MODE=SYNCHRONOUS``) rather than from a
+    thread of Fast DDS: about 1 ms less CPU per estimate of the node, and the strings and joints
+    topics leave in the order they are published.
+    """
+    import os
+
     import rclpy
+    if os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") == "rmw_fastrtps_cpp":
+        os.environ.setdefault("RMW_FASTRTPS_PUBLICATION_MODE", "SYNCHRONOUS")
     from rclpy.context import Context
     from rclpy.signals import SignalHandlerOptions
     context = Context()

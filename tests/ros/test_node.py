@@ -159,8 +159,9 @@ def test_bad_messages_are_counted_not_fatal(procs, tmp_path):
     bad = procs.tool("bad", "--robot", ROBOT, stdin=subprocess.PIPE)
     wait_for_line(bad.stdout, "bad done")
     lines = lines_until(node.stderr, ["std_msgs/msg/String", "malformed message"])
-    assert "/iscr/strings: node /iscr_test_wrong_type publishes std_msgs/msg/String, expected " \
-           "sensor_msgs/msg/JointState; its messages are ignored" in lines["std_msgs/msg/String"]
+    line = lines["std_msgs/msg/String"]
+    assert "/iscr/strings: node /iscr_test_wrong_type publishes" in line or "/iscr/strings: a publisher publishes" in line
+    assert "publishes std_msgs/msg/String, expected sensor_msgs/msg/JointState; its messages are ignored" in line
     assert "/iscr/strings: malformed message (8 names but 7 positions) ignored" in lines["malformed message"]
     assert node.poll() is None
     rc, err = stop(node)
