@@ -57,6 +57,7 @@ def main(rates: list[float], seconds: float = 4.0) -> None:
 
 def run(rates: list[float], seconds: float, extra: list[str]) -> None:
     os.environ.update(ROS_DOMAIN_ID=str(20 + os.getpid() % 80), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    os.environ.setdefault("RMW_FASTRTPS_PUBLICATION_MODE", "SYNCHRONOUS")  # the publisher here, as the node
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PoseWithCovarianceStamped

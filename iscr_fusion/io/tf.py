@@ -19,7 +19,7 @@ from __future__ import annotations
 import os
 import uuid
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -30,7 +30,19 @@ from ..estimation.types import Estimate
 from ..kinematics.lie import quaternion_xyzw
 from ..kinematics.robot import Robot
 from ..kinematics.urdf import FrameTree, urdf_xml
-from .bags import BagWriter
+
+
+class BagWriter(Protocol):
+    """What this module needs of :class:`iscr_fusion.io.bags.BagWriter` (no import: ``bags`` calls here)."""
+
+    ts: Any
+    T: Any
+
+    def header(self, t_ns: int, frame_id: str) -> Any: ...
+
+    def latch(self, topic: str, msgtype: str) -> None: ...
+
+    def write(self, topic: str, msg: Any, t_ns: int) -> None: ...
 
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 STRING = "std_msgs/msg/String"

@@ -320,6 +320,7 @@ class EstimatorNode:
         if est.nis is not None:
             self.health.add_nis(est.nis, est.nis_dof)
         rec.after(m, est)
+        self.result.nis.clear()  # the NIS is in self.health; keep nothing (a robot may have no strings)
         if rec.pending is not None and rec.pending[0] is m:
             self.pending_arrival = arrival
 
@@ -443,6 +444,19 @@ class _Stop:
             signal.signal(sig, old)
 
 
+DRAIN_IDLE_SPINS = 4
+"""Spins without a sensor message that end :func:`drain` (a timer or guard condition can take one)."""
+
+
+def drain(executor: Any, en: EstimatorNode) -> None:
+    """Hand every sensor message DDS holds to the node (spin without waiting until none comes)."""
+    idle = 0
+    while idle < DRAIN_IDLE_SPINS:
+        n = en.callbacks
+        executor.spin_once(timeout_sec=0.0)
+        idle = idle + 1 if en.callbacks == n else 0
+
+
 def start_line(node: Any, en: EstimatorNode) -> str:
     """The readiness line (what is subscribed and published; whether ``/tf`` is)."""
     c = en.config
@@ -492,15 +506,12 @@ def run_node(config: NodeConfig, ros_args: list[str] | None = None,
                 executor.spin_once(timeout_sec=wait)
                 if deadline is None or en.clock() < deadline:
                     continue  # the callbacks fused what the other topics cover
-                while True:  # take everything DDS already holds before a timeout releases anything
-                    n = en.callbacks
-                    executor.spin_once(timeout_sec=0.0)
-                    if en.callbacks == n:
-                        break
+                drain(executor, en)  # take everything DDS already holds before a timeout releases anything
                 try:
                     en.service(en.clock())
                 except Exception as exc:
                     en._failed(exc)
+            drain(executor, en)  # at the end, take what DDS has delivered but not handed over yet
             en.close()
         say(f"stopped: {en.summary()}")
         return en

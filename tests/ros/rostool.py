@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import signal
 import sys
 import time
@@ -42,6 +43,7 @@ def pose(p) -> list[float]:
 
 
 def start(name: str):
+    os.environ.setdefault("RMW_FASTRTPS_PUBLICATION_MODE", "SYNCHRONOUS")  # as the node and ros-play do
     ctx = Context()
     rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node(name, context=ctx)
@@ -104,6 +106,11 @@ def record(args) -> int:
 
     while not stop["now"] and not done() and time.monotonic() < deadline:
         ex.spin_once(timeout_sec=0.05)
+    while True:  # take what DDS has delivered but not handed over yet
+        before = sum(len(v) for v in out.values())
+        ex.spin_once(timeout_sec=0.2)
+        if sum(len(v) for v in out.values()) == before:
+            break
     out["graph"] = {t: ty for t, ty in node.get_topic_names_and_types()}
     with open(args.out, "w") as f:
         json.dump(out, f)
@@ -119,8 +126,10 @@ def bad(args) -> int:
     d = yaml.safe_load(open(args.robot))
     strings = [p["name"] for e in d["chain"] if e["type"] == "continuum" for p in e.get("strings", [])]
     joints = [e["name"] for e in d["chain"] if e["type"] == "revolute"]
-    ctx, node, _ = start("iscr_test_bad_publisher")
-    ctx2, node2, _ = start("iscr_test_wrong_type")  # another participant: one cannot have two types on a topic
+    from iscr_fusion.ros.play import fast_heartbeat
+    with fast_heartbeat():  # messages a subscriber drops during discovery come again within 20 ms
+        ctx, node, _ = start("iscr_test_bad_publisher")
+        ctx2, node2, _ = start("iscr_test_wrong_type")  # another participant: one cannot have two types on a topic
     wrong = node2.create_publisher(String, "/iscr/strings", KEEP_ALL)
     ps = node.create_publisher(JointState, "/iscr/strings", KEEP_ALL)
     pj = node.create_publisher(JointState, "/joint_states", KEEP_ALL)
@@ -149,9 +158,8 @@ def bad(args) -> int:
     ]
     for pub, m in sequence:
         pub.publish(m)
-    for pub in (ps, pj, wrong):
-        pub.wait_for_all_acked(Duration(seconds=10))
-    print("bad done", flush=True)
+    acked = [pub.wait_for_all_acked(Duration(seconds=10)) for pub in (ps, pj, wrong)]
+    print(f"bad done (acknowledged: {acked})", flush=True)
     sys.stdin.read()
     for n, c in ((node, ctx), (node2, ctx2)):
         n.destroy_node()

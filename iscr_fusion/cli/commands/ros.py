@@ -8,14 +8,16 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ...conventions import DEFAULT_GATE, DISKS_PER_SEGMENT, MOTIONS, POINTS_PER_SEGMENT
-from ...estimation.tracker import TrackEstimate
 from ...kinematics.robot import Robot
 from ...ros.reorder import REORDER_S
 from ...ros.runtime import MARKER_RATE, OUTPUT_DEPTH
 from ..options import OutputOptions, positive, probability
+
+if TYPE_CHECKING:
+    from ...estimation.tracker import TrackEstimate
 
 
 def register(sub: Any) -> None:
