@@ -1,7 +1,8 @@
 """ROS 2 for iscr-fusion (``datasets/README.md`` section 8): the live node and ros-play.
 
 * :mod:`~iscr_fusion.ros.node`: :class:`~iscr_fusion.ros.node.EstimatorNode` and
-  :func:`~iscr_fusion.ros.node.run_node` (``iscr-fusion ros``);
+  :func:`~iscr_fusion.ros.node.run_node` (``iscr-fusion ros``), with the settings of
+  :mod:`~iscr_fusion.ros.config` (flags and ROS parameters);
 * :mod:`~iscr_fusion.ros.play`: :func:`~iscr_fusion.ros.play.play` (``iscr-fusion ros-play``);
 * :mod:`~iscr_fusion.ros.reorder`: the stamp-order merge of the sensor topics (pure Python);
 * :mod:`~iscr_fusion.ros.messages`, :mod:`~iscr_fusion.ros.markers`, :mod:`~iscr_fusion.ros.diagnostics`:

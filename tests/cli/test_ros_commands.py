@@ -40,7 +40,7 @@ def test_urdf_command(tmp_path, capsys):
 
 def test_every_node_setting_is_a_flag_of_ros():
     """The ROS parameters (NodeConfig fields) mirror the flags of ``iscr-fusion ros``."""
-    from iscr_fusion.ros.node import NodeConfig
+    from iscr_fusion.ros.config import NodeConfig
     options = {o for a in subcommand("ros")._actions for o in a.option_strings}
     for f in dataclasses.fields(NodeConfig):
         flag = "--no-markers" if f.name == "markers" else "--" + f.name.replace("_", "-")

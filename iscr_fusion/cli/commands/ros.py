@@ -91,7 +91,8 @@ def run(args: argparse.Namespace) -> int:
     if args.robot is not None:
         Robot.from_yaml(args.robot)  # a bad description fails here, before ROS starts
     opts.check()
-    from ...ros.node import NodeConfig, run_node
+    from ...ros.config import NodeConfig
+    from ...ros.node import run_node
     from ...ros.runtime import require_rclpy
     require_rclpy()
     config = NodeConfig(robot=str(args.robot) if args.robot is not None else "", motion=args.motion,
