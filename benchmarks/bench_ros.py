@@ -15,6 +15,8 @@ simulated motion; ``RATE`` ticks per second (default 50, 100, 150, 200, 300), ``
 * the node's CPU time per estimate (a strings and a joints message, DDS threads included);
 * estimates received / strings sent, late messages, whether the rate is sustained: every estimate
   came back, none late, and the end-to-end p99 stayed under 4 tick periods + 20 ms (no queue built up).
+
+``BENCH_PROFILE=FILE`` runs the node under cProfile (its statistics go to FILE).
 """
 
 from __future__ import annotations
