@@ -15,7 +15,7 @@ venv: $(STAMP)
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[test,dev]'
+	$(PY) -m pip install -q -e '.[test,dev,ros]'
 	touch $(STAMP)
 
 test: $(STAMP)
@@ -35,6 +35,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_kinematics.py
 	$(PY) benchmarks/bench_tracker.py
 	$(PY) benchmarks/bench_smoother.py
+	$(PY) benchmarks/bench_ros.py
 
 clean:
 	rm -rf $(VENV) demo_output .pytest_cache .mypy_cache .ruff_cache
