@@ -10,6 +10,11 @@ The posterior tip-position standard deviation is ``sqrt(trace(J_p P J_p^T))`` [m
 3D error), with ``P`` the information inverse for three sensor sets: strings alone; strings,
 tendons and encoders; and all sensors with the prior.  Robot-level figures use the whole
 state; segment-level ones the segment's tip in its own base frame.
+
+No sensor couples two chain elements (strings and tendons see their own segment's coefficients,
+encoders their own joint, the prior is diagonal), so the information matrix is block diagonal
+and the robot's tip variance is the sum of one term per element: ``iscr-fusion design``
+(:mod:`iscr_fusion.evaluation.design`) optimises each segment's term with the functions here.
 """
 
 from __future__ import annotations
@@ -53,11 +58,16 @@ class ObservabilityReport:
     robot_tip_std_mm_bent: dict[str, tuple[float, float]]
     samples: int
     bend_deg: float
+    workspace: str = ""
+    """What the bent shapes are, when not random (e.g. ``scenario tip_load``)."""
+    robot_tip_std_mm_samples: dict[str, list[float]] = field(default_factory=dict)
+    """The robot tip std of every bent shape, per sensor set."""
 
     def format(self) -> str:
         """A human-readable report (one table per segment, then the robot tip)."""
+        bent = self.workspace or f"{self.samples} random shapes of about {self.bend_deg:g} deg"
         out = [f"Observability of robot {self.robot!r} (strings: whitened Jacobian at the straight shape; "
-               f"bent: {self.samples} random shapes of about {self.bend_deg:g} deg)"]
+               f"bent: {bent})"]
         for s in self.segments:
             n = len(s.coefficient_names)
             cond = "inf" if not np.isfinite(s.condition) else f"{s.condition:.3g}"
@@ -96,8 +106,9 @@ def _mm(v: float) -> str:
     return f"{v:.3f}"
 
 
-def _tip_std(info: Array, Jp: Array) -> float:
-    """``sqrt(trace(Jp info^-1 Jp^T))`` in mm, or inf when ``info`` is singular along ``Jp``."""
+def tip_std_mm(info: Array, Jp: Array) -> float:
+    """``sqrt(trace(Jp info^-1 Jp^T))`` in mm (``Jp`` in m per state unit), or inf when ``info`` is
+    singular along ``Jp``."""
     s = np.linalg.svd(info, compute_uv=False)
     if s.size == 0 or s[-1] <= s[0] * 1e-12:
         # singular: the tip may still be determined if Jp avoids the null space
@@ -111,7 +122,9 @@ def _tip_std(info: Array, Jp: Array) -> float:
     return float(np.sqrt(max(np.trace(Jp @ P @ Jp.T), 0.0)) * 1e3)
 
 
-def _information(suite: SensorSuite, x: Array, kinds: set[str]) -> Array:
+def information(suite: SensorSuite, x: Array, kinds: set[str]) -> Array:
+    """Fisher information ``sum H^T R^-1 H`` at ``x`` of the suite's models of the given kinds
+    (``strings``, ``tendons``, ``encoders``), over the whole estimation state."""
     info = np.zeros((suite.layout.size, suite.layout.size))
     for m in suite.models:
         if m.kind in kinds:
@@ -119,6 +132,28 @@ def _information(suite: SensorSuite, x: Array, kinds: set[str]) -> Array:
             Hw = e.H / e.sigma[:, None]
             info += Hw.T @ Hw
     return info
+
+
+def prior_information(layout: StateLayout) -> Array:
+    """The prior's information ``P0^-1`` (diagonal) over the estimation state."""
+    _, P0 = layout.prior()
+    out: Array = np.diag(1.0 / np.diag(P0))
+    return out
+
+
+def segment_tip_jacobian(seg: Segment, c: Array) -> Array:
+    """Position Jacobian (3, n_c) of a segment's tip in its own base frame [m per 1/m]."""
+    F, Jb = seg.frames_and_jacobians(c, [seg.length])
+    out: Array = F[0, :3, :3] @ Jb[0, 3:]
+    return out
+
+
+def string_rank(J: Array, sigmas: Array) -> tuple[Array, int]:
+    """Singular values of the whitened reading Jacobian ``J / sigma`` and its rank (``RANK_TOL``)."""
+    Jw = J / sigmas[:, None]
+    sv = np.asarray(np.linalg.svd(Jw, compute_uv=False), dtype=float) if Jw.size else np.zeros(0)
+    smax = sv.max() if sv.size else 0.0
+    return sv, int(np.sum(sv > RANK_TOL * smax)) if smax > 0 else 0
 
 
 SENSOR_SETS = {
@@ -170,32 +205,36 @@ def segment_observability(seg: Segment) -> SegmentObservability:
     return SegmentObservability(seg.name, list(seg.coefficient_names), sv, rank, cond, unobs, list(null))
 
 
-def analyze_robot(robot: Robot, samples: int = 20, seed: int = 0, bend_deg: float = 60.0) -> ObservabilityReport:
-    """Observability report of every segment and of the robot's tip (see module docstring)."""
+def analyze_robot(robot: Robot, samples: int = 20, seed: int = 0, bend_deg: float = 60.0,
+                  states: list[Array] | None = None, workspace: str = "") -> ObservabilityReport:
+    """Observability report of every segment and of the robot's tip (see module docstring).
+
+    The bent shapes are ``samples`` random ones (:func:`bent_samples`, ``seed``, ``bend_deg``), or
+    the given robot ``states`` (``workspace`` then says what they are).
+    """
     if samples < 0:
         raise ValueError("samples must be >= 0")
     layout = StateLayout(robot)
     suite = SensorSuite(layout)
-    _, P0 = layout.prior()
-    Lam = np.diag(1.0 / np.diag(P0))
-    rng = np.random.default_rng(seed)
-    states = bent_samples(robot, samples, bend_deg, rng)
+    Lam = prior_information(layout)
+    if states is None:
+        states = bent_samples(robot, samples, bend_deg, np.random.default_rng(seed))
+    else:
+        samples = len(states)
     x0 = robot.zero_state()
 
     def robot_std(x: Array) -> dict[str, float]:
         Jp = robot.tip_jacobian(x)[:3]
-        return {k: _tip_std(_information(suite, x, kinds) + (Lam if prior else 0.0), Jp)
+        return {k: tip_std_mm(information(suite, x, kinds) + (Lam if prior else 0.0), Jp)
                 for k, (kinds, prior) in SENSOR_SETS.items()}
 
     def seg_std(seg: Segment, x: Array) -> dict[str, float]:
         sl = robot.slices[seg.name]
-        c = x[sl]
-        F, Jb = seg.frames_and_jacobians(c, [seg.length])
-        Jp = F[0, :3, :3] @ Jb[0, 3:]  # tip position Jacobian in the segment base frame
+        Jp = segment_tip_jacobian(seg, x[sl])
         out = {}
         for k, (kinds, prior) in SENSOR_SETS.items():
-            info = _information(suite, x, kinds - {"encoders"})[sl, sl] + (Lam[sl, sl] if prior else 0.0)
-            out[k] = _tip_std(info, Jp)
+            info = information(suite, x, kinds - {"encoders"})[sl, sl] + (Lam[sl, sl] if prior else 0.0)
+            out[k] = tip_std_mm(info, Jp)
         return out
 
     segs = []
@@ -206,11 +245,8 @@ def analyze_robot(robot: Robot, samples: int = 20, seed: int = 0, bend_deg: floa
         bent = [seg_std(seg, x) for x in states]
         rep.tip_std_mm_bent = {k: (float(np.median([b[k] for b in bent])), float(np.max([b[k] for b in bent])))
                                for k in SENSOR_SETS} if bent else {}
-        ranks = []
-        for x in states:
-            J = seg.strings.jacobian(x[sl]) / seg.strings.sigmas[:, None] if len(seg.strings) else np.zeros((0, 1))
-            sv = np.linalg.svd(J, compute_uv=False) if J.size else np.zeros(1)
-            ranks.append(int(np.sum(sv > RANK_TOL * max(sv.max(), 1e-300))))
+        ranks = [string_rank(seg.strings.jacobian(x[sl]), seg.strings.sigmas)[1] for x in states] \
+            if len(seg.strings) else [0 for _ in states]
         rep.rank_bent_min = min(ranks) if ranks else rep.rank
         segs.append(rep)
     bent_r = [robot_std(x) for x in states]
@@ -218,4 +254,4 @@ def analyze_robot(robot: Robot, samples: int = 20, seed: int = 0, bend_deg: floa
         robot.name, segs, robot_std(x0),
         {k: (float(np.median([b[k] for b in bent_r])), float(np.max([b[k] for b in bent_r]))) for k in SENSOR_SETS}
         if bent_r else {},
-        samples, bend_deg)
+        samples, bend_deg, workspace, {k: [b[k] for b in bent_r] for k in SENSOR_SETS})

@@ -22,11 +22,12 @@ TOP_KEYS = {"name", "base_frame", "topics", "chain"}
 TOPIC_KEYS = {"strings", "joints"}
 REVOLUTE_KEYS = {"type", "name", "axis", "origin", "encoder_sigma", "process_sigma", "prior_sigma"}
 CONTINUUM_KEYS = {"type", "name", "origin", "length", "modes", "prior_sigma", "process_sigma",
-                  "stiffness", "strings", "tendons", "magnus_order", "magnus_steps", "quadrature_order"}
+                  "stiffness", "strings", "tendons", "magnus_order", "magnus_steps", "quadrature_order", "design"}
 PATH_KEYS = {"name", "routing", "radius", "phase_deg", "turns", "end", "sigma", "table"}
 TENDON_KEYS = PATH_KEYS | {"bias_sigma"}
 STIFFNESS_KEYS = {"EI", "GJ", "EA", "GA"}
 TABLE_KEYS = {"s", "rx", "ry"}
+DESIGN_KEYS = {"radius", "min_spacing_deg", "max_turns", "min_end"}
 
 DEFAULT_PRIOR_SIGMA = (10.0, 10.0, 2.0)
 """Prior std [1/m] of each coefficient of ``u_x, u_y, u_z`` when a segment gives none."""
@@ -141,6 +142,28 @@ def _validate_path(p: Any, where: str, length: float, tendon: bool) -> dict[str,
     return out
 
 
+def _validate_design(d: Any, where: str, length: float) -> dict[str, Any]:
+    """The optional ``design`` block of a segment: manufacturability bounds of ``iscr-fusion design``."""
+    _check_keys(d, DESIGN_KEYS, where)
+    out: dict[str, Any] = {}
+    if "radius" in d:
+        r = _vector(d, "radius", where, 2, positive=True)
+        if r[0] > r[1]:
+            _fail(f"{where}.radius", f"must be [min, max] with min <= max, got {r}")
+        out["radius"] = r
+    if "min_spacing_deg" in d:
+        out["min_spacing_deg"] = _number(d, "min_spacing_deg", where, nonnegative=True)
+        if out["min_spacing_deg"] >= 180.0:
+            _fail(f"{where}.min_spacing_deg", f"must be < 180, got {out['min_spacing_deg']}")
+    if "max_turns" in d:
+        out["max_turns"] = _number(d, "max_turns", where, nonnegative=True)
+    if "min_end" in d:
+        out["min_end"] = _number(d, "min_end", where, positive=True)
+        if out["min_end"] > length + 1e-12:
+            _fail(f"{where}.min_end", f"must be <= the segment length {length}, got {out['min_end']}")
+    return out
+
+
 def validate_description(d: Any) -> dict[str, Any]:
     """Validate a description mapping and return it normalised (defaults filled in).
 
@@ -234,6 +257,8 @@ def validate_description(d: Any) -> dict[str, Any]:
                 vp = _validate_path(p, pw, length, tendon)
                 claim(vp["name"], f"{pw}.name")
                 seg[kind_key].append(vp)
+        if "design" in e:
+            seg["design"] = _validate_design(e["design"], f"{where}.design", length)
         elements.append(seg)
     out["chain"] = elements
     return out

@@ -20,6 +20,7 @@ Continuum Robot* (the equations numbered there).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 from scipy.interpolate import CubicSpline
@@ -90,9 +91,16 @@ class Routing:
         return np.linspace(0.0, end, panels + 1)
 
 
+@lru_cache(maxsize=16)
+def _leggauss(order: int) -> tuple[Array, Array]:
+    """Gauss–Legendre nodes and weights on [-1, 1] (computed once per order; not to be modified)."""
+    x, w = np.polynomial.legendre.leggauss(order)
+    return x, w
+
+
 def gauss_legendre(edges: Array, order: int) -> tuple[Array, Array]:
     """Composite Gauss–Legendre nodes and weights on the panels ``edges`` (``order`` per panel)."""
-    x, w = np.polynomial.legendre.leggauss(order)
+    x, w = _leggauss(order)
     a, b = edges[:-1, None], edges[1:, None]
     nodes = 0.5 * (b - a) * x[None, :] + 0.5 * (a + b)
     weights = 0.5 * (b - a) * w[None, :]

@@ -92,3 +92,46 @@ def comparison_plot(evs: dict[str, Evaluation], labels: dict[str, str], out: Pat
     ax.grid(alpha=0.3)
     ax.legend(loc="upper left", fontsize=8)
     return save_figure(fig, out / "comparison_tip_error.png")
+
+
+def design_plot(tips: np.ndarray, std_before: np.ndarray, std_after: np.ndarray, out: Path, title: str,
+                straight: tuple[float, float] | None = None) -> Path:
+    """Predicted tip std over the workspace before and after a routing design, in one PNG.
+
+    Left and middle: the workspace's tip positions ``tips`` (K, 3) [m] seen from above (x, y),
+    coloured by the tip std [mm] before and after on one colour scale.  Right: the std of every
+    shape before and after, shapes sorted by their std before, with the medians and (``straight``:
+    before, after) the straight robot's.
+    """
+    plt = _pyplot()
+    b, a = np.asarray(std_before, dtype=float), np.asarray(std_after, dtype=float)
+    finite = np.concatenate([b[np.isfinite(b)], a[np.isfinite(a)]])
+    vmax = float(finite.max()) if finite.size else 1.0
+    fig, axs = plt.subplots(1, 3, figsize=(13, 4.2), gridspec_kw={"width_ratios": [1, 1, 1.3]})
+    xy = np.asarray(tips, dtype=float)[:, :2] * 1e3
+    sc = None
+    for ax, v, name in ((axs[0], b, "before"), (axs[1], a, "after")):
+        sc = ax.scatter(xy[:, 0], xy[:, 1], c=np.where(np.isfinite(v), v, vmax), cmap="viridis", vmin=0.0,
+                        vmax=vmax, s=28, edgecolors="k", linewidths=0.3)
+        ax.set_title(f"{name}: median {np.median(v):.2f} mm")
+        ax.set_xlabel("tip x [mm]")
+        ax.set_ylabel("tip y [mm]")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(alpha=0.3)
+    fig.colorbar(sc, ax=axs[:2], label="predicted tip std [mm]", shrink=0.85)
+    order = np.argsort(b)
+    k = np.arange(len(b))
+    axs[2].plot(k, b[order], "o-", ms=3, lw=0.8, color="tab:gray", label="before")
+    axs[2].plot(k, a[order], "o-", ms=3, lw=0.8, color="tab:green", label="after")
+    if straight is not None:
+        axs[2].axhline(straight[0], color="tab:gray", ls="--", lw=0.8, label=f"straight, before ({straight[0]:.2f})")
+        axs[2].axhline(straight[1], color="tab:green", ls="--", lw=0.8, label=f"straight, after ({straight[1]:.2f})")
+    axs[2].set_ylim(bottom=0.0)
+    axs[2].set_xlabel("workspace shape (sorted by std before)")
+    axs[2].set_ylabel("predicted tip std [mm]")
+    axs[2].legend(loc="upper left", fontsize=8)
+    axs[2].grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.savefig(out, dpi=DPI, bbox_inches="tight")
+    plt.close(fig)
+    return out
