@@ -5,7 +5,8 @@
 2. run the EKF (``track``), the factor-graph smoother (``smooth``) and the per-sample static
    solve (the seed's baseline) on it;
 3. evaluate all three against the truth; write bags, ``.rrd`` recordings, PNG plots and
-   ``summary.md`` ranking the methods by measured tip error.
+   ``summary.md`` ranking the methods by measured tip error;
+4. for the shipped default robot, the same for its designed twin (:mod:`.demo_design`), side by side.
 
 Everything is written into a temporary folder that replaces ``--out`` only when complete; an
 existing ``--out`` is replaced only if it is empty or an earlier demo output (has ``summary.md``).
@@ -33,6 +34,7 @@ from ..simulation.scenario import Scenario
 from ..simulation.simulate import simulate
 from ..viz.plots import comparison_plot, plot
 from .commands.evaluate import evaluate_bags
+from .demo_design import design_section, designed_twin
 
 SCENARIO = "tip_load"
 LOAD_ON_S = (6.0, 14.0)
@@ -119,6 +121,9 @@ def run_demo(out: Path, robot_path: Path, duration: float, rate: float, seed: in
         meta = {"robot": robot.name, "scenario": scenario.name, "duration": duration, "rate": rate,
                 "seed": seed, "states": len(sim.strings)}
         md = summary_markdown(evs, runtimes, meta)
+        twin = designed_twin(robot_path)
+        if twin is not None:
+            md += "\n" + design_section(robot, twin, scenario, duration, rate, seed, evs, tmp / "designed", say)
         (tmp / "summary.md").write_text(md)
         if out.exists():
             shutil.rmtree(out)

@@ -107,18 +107,19 @@ def design_plot(tips: np.ndarray, std_before: np.ndarray, std_after: np.ndarray,
     b, a = np.asarray(std_before, dtype=float), np.asarray(std_after, dtype=float)
     finite = np.concatenate([b[np.isfinite(b)], a[np.isfinite(a)]])
     vmax = float(finite.max()) if finite.size else 1.0
-    fig, axs = plt.subplots(1, 3, figsize=(13, 4.2), gridspec_kw={"width_ratios": [1, 1, 1.3]})
+    fig, axs = plt.subplots(1, 3, figsize=(14, 4.8), layout="constrained",
+                            gridspec_kw={"width_ratios": [1, 1, 1.25]})
     xy = np.asarray(tips, dtype=float)[:, :2] * 1e3
     sc = None
     for ax, v, name in ((axs[0], b, "before"), (axs[1], a, "after")):
         sc = ax.scatter(xy[:, 0], xy[:, 1], c=np.where(np.isfinite(v), v, vmax), cmap="viridis", vmin=0.0,
                         vmax=vmax, s=28, edgecolors="k", linewidths=0.3)
         ax.set_title(f"{name}: median {np.median(v):.2f} mm")
-        ax.set_xlabel("tip x [mm]")
-        ax.set_ylabel("tip y [mm]")
+        ax.set_xlabel("tip x [mm] (seen from above)")
         ax.set_aspect("equal", adjustable="datalim")
         ax.grid(alpha=0.3)
-    fig.colorbar(sc, ax=axs[:2], label="predicted tip std [mm]", shrink=0.85)
+    axs[0].set_ylabel("tip y [mm]")
+    fig.colorbar(sc, ax=axs[1], label="predicted tip std [mm]", shrink=0.9)
     order = np.argsort(b)
     k = np.arange(len(b))
     axs[2].plot(k, b[order], "o-", ms=3, lw=0.8, color="tab:gray", label="before")
@@ -131,7 +132,7 @@ def design_plot(tips: np.ndarray, std_before: np.ndarray, std_after: np.ndarray,
     axs[2].set_ylabel("predicted tip std [mm]")
     axs[2].legend(loc="upper left", fontsize=8)
     axs[2].grid(alpha=0.3)
-    fig.suptitle(title)
-    fig.savefig(out, dpi=DPI, bbox_inches="tight")
+    fig.suptitle(title, fontsize=11)
+    fig.savefig(out, dpi=DPI)
     plt.close(fig)
     return out

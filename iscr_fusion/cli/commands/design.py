@@ -53,10 +53,10 @@ def register(sub: Any) -> None:
     g.add_argument("--starts", type=positive(int), default=8, metavar="M",
                    help="optimiser starts per segment: the input design and M-1 random ones (default 8)")
     g.add_argument("--seed", type=int, default=0, help="seed of the random starts and shapes (default 0)")
-    g.add_argument("--axial-strain", type=float, default=None, metavar="EPS",
-                   help="unmodelled axial strain of every segment (e.g. 2.5e-4 of compression) whose tip bias "
-                        "the tip and A criteria add; default: with --workspace the rod's own strain at each sample, "
-                        "else 0")
+    g.add_argument("--axial-strain", type=float, nargs="+", default=None, metavar="EPS",
+                   help="unmodelled axial strain (magnitude, e.g. 2.5e-4) of every segment, or one per segment in "
+                        "chain order, whose tip bias the tip and A criteria add; default: with --workspace the "
+                        "rod's own strain at each sample, else 0")
     g.add_argument("--string-sigma", type=positive(), default=None, metavar="M",
                    help="reading noise std [m] of new strings (default: the segment's first string's)")
     g = p.add_argument_group("manufacturability bounds (override every segment's design block)")
@@ -88,7 +88,8 @@ def _command_line(args: argparse.Namespace, robot_path: Path) -> str:
     parts = ["iscr-fusion design", f"--robot {robot_path}", f"--out {args.out}"]
     for flag, value in (("--strings", args.strings), ("--workspace", args.workspace), ("--shapes", args.shapes),
                         ("--criterion", args.criterion), ("--routing", args.routing), ("--starts", args.starts),
-                        ("--seed", args.seed), ("--axial-strain", args.axial_strain),
+                        ("--seed", args.seed),
+                        ("--axial-strain", " ".join(f"{e:g}" for e in args.axial_strain) if args.axial_strain else None),
                         ("--string-sigma", args.string_sigma),
                         ("--min-spacing-deg", args.min_spacing_deg), ("--max-turns", args.max_turns),
                         ("--min-end", args.min_end)):
@@ -147,9 +148,11 @@ def run(args: argparse.Namespace) -> int:
         shapes = bent_samples(robot, args.shapes, args.bend_deg, np.random.default_rng(args.seed))
         workspace = f"{len(shapes)} random shapes of about {args.bend_deg:g} deg"
     if args.axial_strain is not None:
-        if not np.isfinite(args.axial_strain):
-            raise dz.DesignError(f"--axial-strain must be a finite number, got {args.axial_strain}")
-        strain = {s.name: abs(args.axial_strain) for s in robot.segments}
+        eps = list(args.axial_strain)
+        if len(eps) not in (1, len(robot.segments)) or not np.all(np.isfinite(eps)):
+            raise dz.DesignError(f"--axial-strain needs one finite value or one per segment ({len(robot.segments)}), "
+                                 f"got {' '.join(f'{e:g}' for e in eps)}")
+        strain = {s.name: abs(eps[i if len(eps) > 1 else 0]) for i, s in enumerate(robot.segments)}
     states = [robot.zero_state()] + shapes
 
     overrides = {"radius": list(args.radius) if args.radius is not None else None,
@@ -184,8 +187,9 @@ def run(args: argparse.Namespace) -> int:
     std1 = np.array(after.robot_tip_std_mm_samples[key])
     tmp = plot.with_name(f".{plot.stem}.partial-{uuid.uuid4().hex[:8]}.png")
     try:
-        design_plot(tips, std0, std1, tmp, f"{robot.name}: predicted tip std ({key}) over the workspace "
-                    f"({workspace}), before and after the routing design",
+        design_plot(tips, std0, std1, tmp, f"{robot.name}: predicted tip std ({key}) before and after the "
+                    f"routing design\nworkspace: {workspace}; {len(robot.string_names)} -> "
+                    f"{len(designed.string_names)} strings",
                     straight=(float(before.robot_tip_std_mm[key]), float(after.robot_tip_std_mm[key])))
         os.replace(tmp, plot)
     except OSError as exc:
