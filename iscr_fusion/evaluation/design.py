@@ -685,7 +685,7 @@ class SegmentDesign:
 
         return {"name": self.name, "constraints": self.constraints.to_dict(),
                 "strings_before": strings(self.before), "strings_after": strings(self.after),
-                "criterion_before": self.figure_before, "criterion_after": self.figure_after,
+                "criterion_before": _finite(self.figure_before), "criterion_after": _finite(self.figure_after),
                 "starts": self.starts, "feasible_starts": self.feasible_starts,
                 "axial_strain_rms": self.axial_strain_rms,
                 "input_violations": self.violations_before}

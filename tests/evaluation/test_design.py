@@ -131,6 +131,21 @@ def test_table_routing_refines_the_helical_design():
                           family="table")
 
 
+def test_a_segment_without_strings_gets_new_ones():
+    tendons = [{"name": f"s/t{i}", "routing": "parallel", "radius": 0.012, "phase_deg": 90 * i, "sigma": 5e-4}
+               for i in range(4)]
+    robot = segment_robot([], tendons=tendons)
+    seg = robot.segment("s")
+    with pytest.raises(dz.DesignError, match="radius range"):
+        dz.segment_constraints(robot, seg)
+    cons = dz.Constraints((0.008, 0.008), 30.0, 0.0, L)
+    with pytest.raises(dz.DesignError, match="--string-sigma"):
+        dz.design_segment(robot, seg, [robot.zero_state()], "tip", 3, cons, starts=1)
+    res = dz.design_segment(robot, seg, [robot.zero_state()], "tip", 3, cons, starts=1, string_sigma=2e-4)
+    assert [(s.name, s.sigma) for s in res.after] == [("s/s1", 2e-4), ("s/s2", 2e-4), ("s/s3", 2e-4)]
+    assert res.value_before > res.value_after and res.to_dict()["criterion_after"] > 0
+
+
 def test_bounds_that_no_routing_satisfies_are_design_errors():
     robot = Robot.from_yaml(ROBOTS / "iscr.yaml")
     seg = robot.segment("seg1")

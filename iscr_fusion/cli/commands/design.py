@@ -85,12 +85,11 @@ def _plot_path(args: argparse.Namespace) -> Path:
 
 
 def _command_line(args: argparse.Namespace, robot_path: Path) -> str:
+    strain = " ".join(f"{e:g}" for e in args.axial_strain) if args.axial_strain else None
     parts = ["iscr-fusion design", f"--robot {robot_path}", f"--out {args.out}"]
     for flag, value in (("--strings", args.strings), ("--workspace", args.workspace), ("--shapes", args.shapes),
                         ("--criterion", args.criterion), ("--routing", args.routing), ("--starts", args.starts),
-                        ("--seed", args.seed),
-                        ("--axial-strain", " ".join(f"{e:g}" for e in args.axial_strain) if args.axial_strain else None),
-                        ("--string-sigma", args.string_sigma),
+                        ("--seed", args.seed), ("--axial-strain", strain), ("--string-sigma", args.string_sigma),
                         ("--min-spacing-deg", args.min_spacing_deg), ("--max-turns", args.max_turns),
                         ("--min-end", args.min_end)):
         if value is not None:
