@@ -59,7 +59,7 @@ def test_report_json_and_determinism(designed, capsys, tmp_path):
 
 def test_text_report_and_scenario_workspace(capsys, tmp_path):
     out = tmp_path / "w.yaml"
-    assert main(["design", "--robot", ROBOT, "--out", str(out), "--strings", "6", "--workspace", "unloaded_motion",
+    assert main(["design", "--robot", ROBOT, "--out", str(out), "--strings", "5", "--workspace", "unloaded_motion",
                  "--shapes", "3", "--starts", "1", "--max-turns", "0.5"]) == 0
     text = capsys.readouterr().out
     assert "scenario unloaded_motion, 3 samples" in text and "axial strain" in text

@@ -9,6 +9,7 @@ import yaml
 from helpers import ROBOTS, SCENARIOS, central_difference, tip_rms
 from iscr_fusion.errors import RobotDescriptionError
 from iscr_fusion.evaluation import design as dz
+from iscr_fusion.evaluation.design_space import HelicalFamily, TableFamily
 from iscr_fusion.evaluation.observability import analyze_robot
 from iscr_fusion.kinematics.robot import Robot
 from iscr_fusion.simulation.scenario import Scenario
@@ -70,14 +71,14 @@ def test_spacing_and_table_constraint_jacobians_match_central_differences():
     rng = np.random.default_rng(0)
     cons = dz.Constraints((0.008, 0.01), 15.0, 1.0, 0.06)
     names, sig = [f"s{i}" for i in range(4)], [SIGMA] * 4
-    hel = dz._Helical(names, sig, L, cons)
+    hel = HelicalFamily(names, sig, L, cons)
     th = hel.base.copy()
     th[:, 0], th[:, 1] = [0.1, 1.7, 3.3, 4.9], 0.5
     th[:, 2], th[:, 3] = [0.3, -0.2, 0.1, 0.5], [0.2, 0.7, 0.4, 0.9]
     u = hel.prepare(th[hel.free])
     J = hel._spacing(u)[1]
     assert np.allclose(J, central_difference(lambda v: hel._spacing(v)[0], u, 1e-7), atol=1e-6)
-    tab = dz._Table(names, sig, L, cons, 6)
+    tab = TableFamily(names, sig, L, cons, 6)
     th = tab.base.copy()
     th[:, :6] = rng.uniform(0, 2 * np.pi, (4, 1)) + np.cumsum(rng.normal(scale=0.3, size=(4, 6)), axis=1)
     th[:, 6:12], th[:, -1] = rng.uniform(0.2, 0.8, (4, 6)), 0.5
