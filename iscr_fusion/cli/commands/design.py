@@ -128,6 +128,12 @@ def run(args: argparse.Namespace) -> int:
     if args.max_turns is not None and args.max_turns < 0:
         raise dz.DesignError(f"--max-turns must be >= 0, got {args.max_turns:g}")
     robot = Robot.from_yaml(robot_path)
+    overrides = {"radius": list(args.radius) if args.radius is not None else None,
+                 "min_spacing_deg": args.min_spacing_deg, "max_turns": args.max_turns, "min_end": args.min_end}
+    segs = [s for s in robot.segments if len(s.strings) or args.strings]
+    constraints = {s.name: dz.segment_constraints(robot, s, overrides) for s in segs}
+    for s in segs:  # bounds that no routing satisfies: before any work
+        constraints[s.name].check(args.strings or len(s.strings), s.length, s.name)
 
     # the workspace: the straight robot and K shapes
     strain: dict[str, Any] = {}
@@ -154,10 +160,6 @@ def run(args: argparse.Namespace) -> int:
         strain = {s.name: abs(eps[i if len(eps) > 1 else 0]) for i, s in enumerate(robot.segments)}
     states = [robot.zero_state()] + shapes
 
-    overrides = {"radius": list(args.radius) if args.radius is not None else None,
-                 "min_spacing_deg": args.min_spacing_deg, "max_turns": args.max_turns, "min_end": args.min_end}
-    segs = [s for s in robot.segments if len(s.strings) or args.strings]
-    constraints = {s.name: dz.segment_constraints(robot, s, overrides) for s in segs}
     with Progress("design", quiet=args.quiet or args.json, unit="start") as bar:
         result = dz.design_robot(robot, states, args.criterion, args.strings, constraints, args.starts, args.seed,
                                  args.routing, args.knots, args.string_sigma, bar.callback, strain)
