@@ -12,13 +12,13 @@ from typing import Any, NoReturn
 import numpy as np
 import yaml
 
-from ..conventions import DEFAULT_TOPICS
+from ..conventions import DEFAULT_TOPICS, MOTIONS
 from ..errors import RobotDescriptionError
 
 __all__ = ["DEFAULT_PRIOR_SIGMA", "DEFAULT_PROCESS_SIGMA", "RobotDescriptionError", "load_yaml",
            "validate_description"]
 
-TOP_KEYS = {"name", "base_frame", "topics", "chain"}
+TOP_KEYS = {"name", "base_frame", "topics", "chain", "motion"}
 TOPIC_KEYS = {"strings", "joints"}
 REVOLUTE_KEYS = {"type", "name", "axis", "origin", "encoder_sigma", "process_sigma", "prior_sigma"}
 CONTINUUM_KEYS = {"type", "name", "origin", "length", "modes", "prior_sigma", "process_sigma",
@@ -161,6 +161,9 @@ def validate_description(d: Any) -> dict[str, Any]:
                 _fail(f"topics.{k}", f"must be a topic name starting with '/', got {v!r}")
             topics[k] = v
     out["topics"] = topics
+    out["motion"] = d.get("motion", MOTIONS[0])
+    if out["motion"] not in MOTIONS:
+        _fail("motion", f"must be one of {', '.join(MOTIONS)}, got {out['motion']!r}")
     chain = d.get("chain")
     if not isinstance(chain, list) or not chain:
         _fail("chain", "missing or empty (a list of revolute and continuum elements)")
