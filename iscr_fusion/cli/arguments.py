@@ -40,7 +40,8 @@ def estimator(p: argparse.ArgumentParser, bag_required: bool = True) -> None:
     p.add_argument("--force", action="store_true", help="replace an existing output")
     p.add_argument("--start", type=float, default=None, metavar="S", help="skip messages before S seconds into the bag")
     p.add_argument("--end", type=float, default=None, metavar="S", help="stop at S seconds into the bag")
-    p.add_argument("--motion", choices=list(MOTIONS), default="random_walk", help="process model (default random_walk)")
+    p.add_argument("--motion", choices=list(MOTIONS), default=None,
+                   help="process model (default: the description's motion, else random_walk)")
     p.add_argument("--tendon-bias", action="store_true", help="estimate a bias per tendon with bias_sigma")
     p.add_argument("--points-per-segment", type=int, default=POINTS_PER_SEGMENT,
                    help=f"backbone frames per segment in the output (default {POINTS_PER_SEGMENT})")

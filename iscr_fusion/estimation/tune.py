@@ -82,6 +82,10 @@ GTOL = 1e-7
 """L-BFGS-B: largest gradient component per reading at which it stops."""
 
 
+CHANGED = ("tuned", "at bound", "bounded")
+"""Statuses of a parameter whose tuned value is written."""
+
+
 @dataclass
 class NoiseParameter:
     """One scale of the description's sigmas.
@@ -162,7 +166,7 @@ class TuneResult:
     @property
     def tuned(self) -> list[ParameterResult]:
         """The parameters whose value changed."""
-        return [p for p in self.params if p.status in ("tuned", "at bound")]
+        return [p for p in self.params if p.status in CHANGED]
 
     def description(self) -> dict[str, Any]:
         """The robot's validated description with the tuned sigmas (and ``motion``), for ``Robot.from_dict``."""
@@ -683,22 +687,16 @@ def tune(robot: Robot, measurements: Sequence[Measurement], params: Sequence[str
         if runs[mo].last.loglik > runs[motion0].last.loglik and regate(mo):
             for m2 in list(runs):
                 fit(m2, None)
-    best = max(runs, key=lambda m: (runs[m].last.loglik, m == motion0))
+    finals: dict[str, list[ParameterResult]] = {}
+    for mo in sorted(runs, key=lambda m: -runs[m].last.loglik):  # finalising can only lower a likelihood
+        if finals and max(runs[m].last.loglik for m in finals) >= runs[mo].last.loglik:
+            break
+        finals[mo] = _finalise(runs[mo], method, say)
+    best = max(finals, key=lambda m: (runs[m].last.loglik, m == motion0))
     run = runs[best]
-    results = _uncertainty(run, say)
-    if any(pr.status == "not determined" for pr in results):
-        keep = [i for i, pr in enumerate(results) if pr.status != "not determined"]
-        say(f"refitting without the {len(results) - len(keep)} undetermined scale(s) ...")
-        fixed = [pr for pr in results if pr.status == "not determined"]
-        run.params = [run.params[i] for i in keep]
-        run.u = run.u[keep]
-        run.last = _pass(run.problem, run.params, run.u)
-        run.passes += 1
-        run.lin = Linearization(run.problem, run.last)
-        _fit(run, method, say, coarse_start=False)
-        results = _uncertainty(run, say) + fixed
-    order = {id(p): i for i, p in enumerate(parameters(run.problem.layout, run.problem, kinds)[0])}
-    results.sort(key=lambda pr: order.get(id(pr.parameter), len(order)))
+    results = finals[best]
+    order = {p.name: i for i, p in enumerate(parameters(run.problem.layout, run.problem, kinds)[0])}
+    results.sort(key=lambda pr: order.get(pr.parameter.name, len(order)))
     for p in run.held:
         results.append(ParameterResult(p, 1.0, float("inf"), "not determined",
                                        "the recording barely informs it; held at the hand-set value"))
@@ -721,12 +719,31 @@ def tune(robot: Robot, measurements: Sequence[Measurement], params: Sequence[str
                       "motion" in kinds, notes)
 
 
+def _finalise(run: _Run, method: str, say: Callable[[str], None]) -> list[ParameterResult]:
+    """The uncertainty of every scale; the undetermined ones back at their hand-set values and
+    the others refitted without them."""
+    results = _uncertainty(run, say)
+    if not any(pr.status == "not determined" for pr in results):
+        return results
+    keep = [i for i, pr in enumerate(results) if pr.status != "not determined"]
+    say(f"{run.problem.layout.motion}: refitting without the {len(results) - len(keep)} undetermined scale(s) ...")
+    fixed = [pr for pr in results if pr.status == "not determined"]
+    run.params = [run.params[i] for i in keep]
+    run.u = run.u[keep]
+    run.last = _pass(run.problem, run.params, run.u)
+    run.passes += 1
+    run.lin = Linearization(run.problem, run.last)
+    _fit(run, method, say, coarse_start=False)
+    return _uncertainty(run, say) + fixed
+
+
 def _uncertainty(run: _Run, say: Callable[[str], None]) -> list[ParameterResult]:
     """Each parameter's scale and standard deviation (Fisher information at the optimum of the
-    last linearisation), and whether the recording determines it: its standard deviation is at
-    most ``UNDETERMINED_STD`` and a change of its sigma by a factor ``e`` either way lowers the
-    log-likelihood by at least ``LR_THRESHOLD`` (checked where the quadratic estimate is
-    not decisive: the likelihood of a noise variance can be flat on one side)."""
+    last linearisation), and what the recording says about it.  Where the standard deviation
+    exceeds a tenth of ``UNDETERMINED_STD`` the likelihood itself is probed at a factor ``e``
+    either way (the likelihood of a noise variance is often flat on one side): if neither side
+    lowers it by ``LR_THRESHOLD`` the parameter is not determined (left at its hand-set value);
+    if one side does not, the recording bounds it from one side only (kept, and reported)."""
     results = [ParameterResult(p) for p in run.params]
     if not run.params:
         return results
@@ -738,21 +755,24 @@ def _uncertainty(run: _Run, say: Callable[[str], None]) -> list[ParameterResult]
     for i, pr in enumerate(results):
         pr.std = float(std[i])
         pr.scale = float(np.exp(run.u[i]))
-        flat = not np.isfinite(std[i]) or std[i] > UNDETERMINED_STD
-        if not flat and std[i] > 0.1 * UNDETERMINED_STD:
+        flat_sides: list[float] = []
+        if not np.isfinite(std[i]) or std[i] > 0.1 * UNDETERMINED_STD:
             for side in (-1.0, 1.0):
                 v = run.u.copy()
                 v[i] = np.clip(v[i] + side * UNDETERMINED_STD, -lim, lim)
-                if v[i] != run.u[i] and ll - run.lin.loglik(*obj.scales(v)) < LR_THRESHOLD:
-                    flat = True
-                    break
-        if flat:
+                if v[i] == run.u[i] or ll - run.lin.loglik(*obj.scales(v)) < LR_THRESHOLD:
+                    flat_sides.append(side)
+        if len(flat_sides) == 2:
             pr.status, pr.scale = "not determined", 1.0
-            pr.note = "the recording does not determine it (a factor e changes the likelihood too little); " \
-                      "left unchanged"
+            pr.note = "the recording does not determine it (a factor e either way changes the likelihood too " \
+                      "little); left unchanged"
         elif abs(run.u[i]) > lim - 1e-6:
             pr.status = "at bound"
             pr.note = f"the recording asks for {'more' if run.u[i] > 0 else 'less'} than x{BOUND:g}"
+        elif flat_sides:
+            pr.status = "bounded"
+            pr.note = (f"the recording bounds it from {'above' if flat_sides[0] < 0 else 'below'} only "
+                       f"(the likelihood is flat {'below' if flat_sides[0] < 0 else 'above'})")
     return results
 
 

@@ -5,6 +5,6 @@
 
 from __future__ import annotations
 
-from . import analyze, demo, evaluate, simulate, smooth, static, summary, track
+from . import analyze, demo, evaluate, simulate, smooth, static, summary, track, tune
 
-COMMANDS = [summary, analyze, simulate, track, smooth, static, evaluate, demo]
+COMMANDS = [summary, analyze, simulate, track, smooth, static, tune, evaluate, demo]

@@ -5,10 +5,11 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from ...conventions import SMOOTHER_MAX_ITERATIONS
+from ...conventions import DEFAULT_GATE, SMOOTHER_MAX_ITERATIONS
 from .. import arguments
 from ..common import finish, read_input
 from ..options import OutputOptions, positive
+from ..tuning import add_tune_flag, motion_of, tuned_for_estimator
 
 
 def register(sub: Any) -> None:
@@ -23,6 +24,7 @@ def register(sub: Any) -> None:
                    help="fixed-lag smoothing with an S-second window (gtsam IncrementalFixedLagSmoother)")
     p.add_argument("--max-iterations", type=int, default=SMOOTHER_MAX_ITERATIONS,
                    help=f"Gauss-Newton iterations (default {SMOOTHER_MAX_ITERATIONS})")
+    add_tune_flag(p)
     p.set_defaults(func=run)
 
 
@@ -31,9 +33,13 @@ def run(args: argparse.Namespace) -> int:
     from ..progress import Progress
     opts = OutputOptions.from_args(args)
     robot, rec = read_input(args, opts)
-    sm = Smoother(robot, motion=args.motion, tendon_bias=args.tendon_bias, robust=args.robust,
+    noise: dict[str, object] = {}
+    if args.tune:
+        robot, args.motion, noise = tuned_for_estimator(args, robot, rec, DEFAULT_GATE)
+    sm = Smoother(robot, motion=motion_of(args, robot), tendon_bias=args.tendon_bias, robust=args.robust,
                   max_iterations=args.max_iterations)
     with Progress("smooth", quiet=opts.quiet, unit="step") as bar:
         res = (sm.smooth_incremental(rec.measurements, args.window, bar.callback) if args.window
                else sm.smooth(rec.measurements, bar.callback))
+    res.info.update(noise)
     return finish(opts, robot, rec, res)

@@ -11,6 +11,7 @@ from ...errors import IscrFusionError
 from .. import arguments
 from ..common import finish, read_input
 from ..options import OutputOptions, probability
+from ..tuning import add_tune_flag, motion_of, tuned_for_estimator
 
 
 def register(sub: Any) -> None:
@@ -27,6 +28,7 @@ def register(sub: Any) -> None:
     p.add_argument("--max-packets", type=int, default=None, help="with --udp: stop after this many packets")
     p.add_argument("--idle-timeout", type=float, default=None, metavar="S",
                    help="with --udp: stop when no packet arrived for S seconds")
+    add_tune_flag(p)
     p.set_defaults(func=run)
 
 
@@ -43,9 +45,13 @@ def run(args: argparse.Namespace) -> int:
     from ...estimation.replay import run_tracker
     from ..progress import Progress
     robot, rec = read_input(args, opts)
+    noise: dict[str, object] = {}
+    if args.tune:
+        robot, args.motion, noise = tuned_for_estimator(args, robot, rec, _gate(args))
     with Progress("track", quiet=opts.quiet, unit="msg") as bar:
-        res = run_tracker(robot, rec.measurements, motion=args.motion, gate=_gate(args),
+        res = run_tracker(robot, rec.measurements, motion=motion_of(args, robot), gate=_gate(args),
                           iterations=args.iterations, tendon_bias=args.tendon_bias, progress=bar.callback)
+    res.info.update(noise)
     return finish(opts, robot, rec, res)
 
 
@@ -55,6 +61,9 @@ def run_live(args: argparse.Namespace, opts: OutputOptions) -> int:
     from ...kinematics.robot import Robot
     robot = Robot.from_yaml(args.robot)
     opts.check()
+    if args.tune:
+        raise IscrFusionError("--tune needs a recording (tune it first with iscr-fusion tune, then track --udp)")
+    args.motion = motion_of(args, robot)
     host, port = parse_host_port(args.udp)
     viewer = None
     if opts.viewer:

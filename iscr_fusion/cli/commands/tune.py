@@ -1,0 +1,63 @@
+"""``iscr-fusion tune``: noise parameters of a description learnt from a recording."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from ...conventions import DEFAULT_GATE, MOTIONS
+from ..options import probability
+from ..tuning import parse_params
+
+
+def register(sub: Any) -> None:
+    from ...estimation.tune import METHODS, PARAMS
+    p = sub.add_parser("tune", help="learn the noise parameters of a description from a recording (no truth needed)",
+                       description="Maximises the EKF's innovation log-likelihood of the recording over scales of "
+                                   "the description's process_sigma (per segment coefficient group and per joint), "
+                                   "sensor sigmas (per group: a segment's strings or tendons, the encoders), "
+                                   "tendon bias_sigma, and the motion model; prints the parameters before and "
+                                   "after with their uncertainty, the log-likelihood and the NIS per sensor group, "
+                                   "and writes the tuned description (every other line kept).")
+    p.add_argument("bag", type=Path, metavar="BAG", help="the recording: ROS 1 .bag or ROS 2 folder")
+    p.add_argument("--robot", required=True, type=Path, metavar="ROBOT.yaml", help="the hand-set description")
+    p.add_argument("--out", required=True, type=Path, metavar="TUNED.yaml", help="the tuned description")
+    p.add_argument("--params", type=parse_params, default=list(PARAMS), metavar="LIST",
+                   help=f"what to tune, comma-separated (default {','.join(PARAMS)})")
+    p.add_argument("--start", type=float, default=None, metavar="S", help="skip messages before S seconds into the bag")
+    p.add_argument("--end", type=float, default=None, metavar="S", help="stop at S seconds into the bag")
+    p.add_argument("--motion", choices=list(MOTIONS), default=None,
+                   help="the hand-set motion model (default: the description's, else random_walk)")
+    p.add_argument("--tendon-bias", action="store_true", help="estimate tendon biases (and tune bias_sigma)")
+    p.add_argument("--gate", type=probability, default=DEFAULT_GATE, metavar="P",
+                   help=f"the tracker's gate: readings it rejects are left out (default {DEFAULT_GATE})")
+    p.add_argument("--no-gating", action="store_true", help="use every reading")
+    p.add_argument("--method", choices=list(METHODS), default="scoring",
+                   help="optimiser (default scoring: Fisher scoring)")
+    p.add_argument("--force", action="store_true", help="replace an existing --out")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--quiet", action="store_true", help="no progress or summary")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ...errors import BagError
+    from ...io.bags import read_for_robot
+    from ...io.descriptions import check_output, write_edited
+    from ...kinematics.robot import Robot
+    from ..tuning import header, run_tune, to_json, yaml_edit
+    robot = Robot.from_yaml(args.robot)
+    check_output(args.robot, args.out, args.force)
+    rec = read_for_robot(args.bag, robot, args.start, args.end)
+    if not rec.measurements:
+        raise BagError(f"{args.bag}: no sensor messages of {robot.name} (in the time window)")
+    res = run_tune(robot, rec, args.params, args.motion, args.tendon_bias, None if args.no_gating else args.gate,
+                   args.method, quiet=args.quiet or args.json)
+    write_edited(args.robot, args.out, yaml_edit(res), force=args.force, header=header(res, args.bag))
+    if args.json:
+        print(to_json(res))
+    elif not args.quiet:
+        print(res.format())
+        print(f"  wrote {args.out}")
+    return 0
