@@ -1,0 +1,168 @@
+"""Noise tuning: the likelihood is the EKF's, its derivatives are exact, tune recovers known noise,
+and parameters the recording says nothing about are left alone."""
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+from helpers import tame_description
+from iscr_fusion.estimation.likelihood import Linearization, Problem, ekf_pass
+from iscr_fusion.estimation.models import StateLayout
+from iscr_fusion.estimation.replay import run_tracker
+from iscr_fusion.estimation.tune import tune
+from iscr_fusion.estimation.types import Measurement, sorted_by_time
+from iscr_fusion.kinematics.robot import Robot
+from iscr_fusion.simulation.simulate import simulate
+
+
+def measurements(sim) -> list[Measurement]:
+    return sorted_by_time([Measurement(t, "strings", d) for t, d in sim.strings]
+                          + [Measurement(t, "joints", d) for t, d in sim.joints])
+
+
+def known_noise() -> dict:
+    """The truth: slow joints (so that the encoder noise is identifiable), every curvature mode moving."""
+    d = tame_description()
+    for e in d["chain"]:
+        if e["type"] == "continuum":
+            e["process_sigma"] = [1.0, 1.0, 1.0]
+        else:
+            e["process_sigma"] = 0.002
+    return d
+
+
+def wrong(d: dict) -> Robot:
+    """A hand-set description with every sigma off by a factor 2 to 3."""
+    d = copy.deepcopy(d)
+    for e in d["chain"]:
+        if e["type"] == "continuum":
+            e["process_sigma"] = [3 * v for v in e["process_sigma"]]
+            for p in e["strings"]:
+                p["sigma"] *= 0.5
+            for p in e["tendons"]:
+                p["sigma"] *= 2.0
+        else:
+            e["process_sigma"] *= 0.3
+            e["encoder_sigma"] *= 2.0
+    return Robot.from_dict(d)
+
+
+@pytest.mark.parametrize("motion", ["random_walk", "constant_velocity"])
+def test_the_likelihood_pass_is_the_trackers_ekf(single, motion):
+    sim = simulate(single, duration=4.0, rate=20.0, seed=2, tendon_bias=True)
+    ms = measurements(sim)
+    layout = StateLayout(single, motion, tendon_bias=True)
+    prob = Problem.build(layout, ms)
+    res = ekf_pass(prob, np.ones(layout.size), np.ones(len(prob.group_names)), record=True)
+    tr = run_tracker(single, ms, motion=motion, gate=None, tendon_bias=True)
+    strings_means = [m for m, st in zip(res.means, prob.steps) if st.groups and st.groups[0][0].kind == "strings"]
+    assert len(strings_means) == len(tr.means)
+    # the tracker's estimate at a strings message includes the joints message of the same stamp
+    after_joints = res.means[1::2]
+    assert max(np.abs(a - b).max() for a, b in zip(after_joints, tr.means)) < 1e-9
+    assert np.isclose(res.nis.sum(), sum(v for v, _ in tr.nis), rtol=1e-9)
+    assert res.dof.sum() == sum(d for _, d in tr.nis)
+    # the linearisation at its own reference point is the same likelihood
+    lin = Linearization(prob, res)
+    assert np.isclose(lin.loglik(np.ones(layout.size), np.ones(len(prob.group_names))), res.loglik, rtol=1e-12)
+
+
+@pytest.mark.parametrize("motion", ["random_walk", "constant_velocity"])
+def test_gradients_and_smoother_statistics_match_central_differences(single, motion, rng):
+    sim = simulate(single, duration=3.0, rate=20.0, seed=1, tendon_bias=True)
+    layout = StateLayout(single, motion, tendon_bias=True)
+    prob = Problem.build(layout, measurements(sim))
+    G = len(prob.group_names)
+    lin = Linearization(prob, ekf_pass(prob, np.ones(layout.size), np.ones(G), record=True))
+    n = layout.n_q
+    sets = [[0, 1], [6], list(layout.bias_index.values())]
+    if motion == "constant_velocity":
+        sets = [s + [i + n for i in s if i < n] for s in sets]
+    sm = np.zeros((len(sets) + G, layout.size))
+    gm = np.zeros((len(sets) + G, G))
+    for i, s in enumerate(sets):
+        sm[i, s] = 1.0
+    for g in range(G):
+        gm[len(sets) + g, g] = 1.0
+    u = rng.normal(scale=0.3, size=len(sm))
+
+    def ll(v):
+        return lin.loglik(np.exp(sm.T @ v), np.exp(gm.T @ v))
+
+    fd = np.array([(ll(u + 1e-5 * e) - ll(u - 1e-5 * e)) / 2e-5 for e in np.eye(len(u))])
+    value, g, info = lin.score(np.exp(sm.T @ u), np.exp(gm.T @ u), sm, gm)
+    assert np.isclose(value, ll(u), rtol=1e-12)
+    assert np.allclose(g, fd, rtol=1e-5, atol=1e-4 * np.abs(fd).max())
+    assert np.all(np.linalg.eigvalsh(info) > 0)
+    st = lin.statistics(np.exp(sm.T @ u), np.exp(gm.T @ u))  # Fisher's identity from the RTS smoother
+    g2 = [st.process[np.ix_(s, s)].sum() - len(s) * st.steps + (st.prior[s].sum() - len(s) if i == 2 else 0.0)
+          for i, s in enumerate(sets)] + list(st.sensor - st.count)
+    assert np.allclose(g2, fd, rtol=1e-5, atol=1e-4 * np.abs(fd).max())
+
+
+def test_tune_recovers_known_process_and_sensor_noise():
+    truth = known_noise()
+    robot = Robot.from_dict(truth)
+    sim = simulate(robot, duration=60.0, rate=20.0, seed=3, truth_motion="random_walk")
+    res = tune(wrong(truth), measurements(sim), params=("process", "sensors"))
+    true = Robot.from_dict(truth)
+    checked = 0
+    for pr in res.params:
+        p = pr.parameter
+        assert pr.status == "tuned", (p.name, pr.status, pr.note)
+        if p.kind == "process":
+            want = true.process_sigma[p.states[0]]
+            tol = 0.15
+        elif p.element == "encoders":
+            want, tol = true.joints[0].encoder_sigma, 0.10
+        else:
+            kind = "tendons" if "tendons" in p.name else "strings"
+            want, tol = getattr(true.segment(p.element), kind).sigmas[0], 0.10
+        assert abs(pr.after[0] / want - 1) < tol, (p.name, pr.after[0], want)
+        assert pr.std < tol  # and it says how well it knows
+        checked += 1
+    assert checked == 3 + 2 * 3 + 2 * 2 + 1
+    assert res.loglik_after > res.loglik_before
+    lo, hi = 0.9, 1.1
+    assert np.all((res.nis_after > lo) & (res.nis_after < hi)), res.nis_after
+    assert not np.all((res.nis_before > lo) & (res.nis_before < hi))
+
+
+def test_no_information_leaves_a_parameter_unchanged_and_says_so(iscr):
+    sim = simulate(iscr, duration=6.0, rate=10.0, seed=4)
+    strings_only = [m for m in measurements(sim) if m.kind == "strings"]  # no tendons, no encoders
+    res = tune(iscr, strings_only, params=("process", "sensors", "bias"))
+    by_name = {pr.parameter.name: pr for pr in res.params}
+    for name in ("seg1 tendons sigma", "seg2 tendons sigma", "encoders encoder_sigma", "j1 process_sigma"):
+        pr = by_name[name]
+        assert pr.status == "no information" and "no" in pr.note and pr.scale == 1.0
+        assert np.allclose(pr.after, pr.before)
+    assert by_name["seg1 strings sigma"].status in ("tuned", "bounded")
+    text = res.format()
+    assert "no information: no readings of seg1 tendons" in text
+    tuned = res.tuned_robot()
+    assert tuned.segment("seg1").tendons.sigmas.tolist() == iscr.segment("seg1").tendons.sigmas.tolist()
+    assert all(j.encoder_sigma == k.encoder_sigma for j, k in zip(tuned.joints, iscr.joints))
+    assert np.all(tuned.process_sigma > 0) and np.all(tuned.segment("seg2").strings.sigmas > 0)
+    # biases: without tendon_bias the bias_sigma is not a parameter of the estimator
+    single = Robot.from_yaml(iscr_fusion_robot("single_segment.yaml"))
+    sim = simulate(single, duration=4.0, rate=10.0, seed=0)
+    res = tune(single, measurements(sim), params=("bias",))
+    (pr,) = res.params
+    assert pr.status == "no information" and "tendon_bias" in pr.note and res.edits() == []
+
+
+def iscr_fusion_robot(name: str) -> str:
+    from helpers import ROBOTS
+    return str(ROBOTS / name)
+
+
+def test_sigmas_stay_positive_and_bounded_on_a_flat_likelihood(iscr):
+    """A recording that says nothing about the twist's process noise: the scale stays finite and positive."""
+    sim = simulate(iscr, duration=3.0, rate=10.0, seed=5)
+    res = tune(iscr, measurements(sim), params=("process",))
+    for pr in res.params:
+        assert np.all(pr.after > 0) and np.all(np.isfinite(pr.after))
+        assert 1e-3 <= pr.scale <= 1e3
