@@ -51,3 +51,17 @@ def prior_factor(layout: StateLayout, key: int, mean: Array | None = None, cov: 
     mean = mu0 if mean is None else np.asarray(mean, dtype=float)
     cov = P0 if cov is None else np.asarray(cov, dtype=float)
     return gtsam.PriorFactorVector(key, mean, _covariance_noise(cov))
+
+
+def direction_prior_factor(key: int, V: Array, sigma: Array) -> Any:
+    """Zero-mean prior on the components ``V^T x`` of a state along the columns of ``V``
+    (``sigma`` their standard deviations): error ``V^T x``, Jacobian ``V^T``."""
+    Vt = np.ascontiguousarray(np.asarray(V, dtype=float).T)
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list[Array] | None) -> Array:
+        if jacobians is not None:
+            jacobians[0] = Vt
+        out: Array = Vt @ values.atVector(key)
+        return out
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigma, dtype=float)), [key], error)

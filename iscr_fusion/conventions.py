@@ -41,3 +41,8 @@ MOTIONS = ("random_walk", "constant_velocity")
 
 STORAGES = ("mcap", "sqlite3", "ros1")
 """Bag storages that can be written."""
+
+DEFAULT_PROPAGATION = "unscented"
+"""How the estimators' outputs carry a state covariance to the tip and the backbone
+(``--propagation``): the unscented transform keeps the tip covariance honest where the shape is
+nonlinear in the state (measured: ``benchmarks/bench_tune.py``)."""

@@ -29,3 +29,8 @@ class ObservabilityError(IscrFusionError):
 
 class OutputError(IscrFusionError):
     """An output path cannot be used (exists, is an input, is not writable)."""
+
+
+class EstimationError(IscrFusionError):
+    """The recording does not determine the estimate (for example a marginal covariance of the
+    smoother cannot be computed); the message names the state."""

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..conventions import MOTIONS, POINTS_PER_SEGMENT, STORAGES
+from ..conventions import DEFAULT_PROPAGATION, MOTIONS, POINTS_PER_SEGMENT, STORAGES
 from ..resources import robot_file
 
 
@@ -29,6 +29,13 @@ def storage(p: argparse.ArgumentParser) -> None:
     p.add_argument("--storage", choices=list(STORAGES), default="mcap", help="output storage (default mcap)")
 
 
+def propagation(p: argparse.ArgumentParser) -> None:
+    """``--propagation linear|unscented``."""
+    p.add_argument("--propagation", choices=["linear", "unscented"], default=DEFAULT_PROPAGATION,
+                   help="state covariance to tip and backbone: first-order (linear) or by sigma points "
+                        f"(unscented; means unchanged); default {DEFAULT_PROPAGATION}")
+
+
 def estimator(p: argparse.ArgumentParser, bag_required: bool = True) -> None:
     """Input, output and model flags of ``track``, ``smooth`` and ``static``."""
     p.add_argument("bag", nargs=None if bag_required else "?", type=Path, metavar="BAG",
@@ -45,6 +52,7 @@ def estimator(p: argparse.ArgumentParser, bag_required: bool = True) -> None:
     p.add_argument("--tendon-bias", action="store_true", help="estimate a bias per tendon with bias_sigma")
     p.add_argument("--points-per-segment", type=int, default=POINTS_PER_SEGMENT,
                    help=f"backbone frames per segment in the output (default {POINTS_PER_SEGMENT})")
+    propagation(p)
     p.add_argument("--rrd", type=Path, default=None, metavar="FILE.rrd", help="write a rerun recording")
     p.add_argument("--spawn", action="store_true", help="also stream to a spawned rerun viewer")
     p.add_argument("--connect", default=None, metavar="URL", help="also stream to a running rerun viewer (gRPC URL)")

@@ -33,7 +33,9 @@ def read_input(args: argparse.Namespace, opts: OutputOptions) -> tuple[Robot, Re
 def finish(opts: OutputOptions, robot: Robot, rec: Recording, res: RunResult, log_viewer: bool = True) -> int:
     """Write the estimate bag (and the rerun recording when ``log_viewer``) and print the summary."""
     viewer = log_viewer and opts.viewer
-    ests = to_estimates(robot, res, opts.points_per_segment) if opts.out is not None or viewer else []
+    ests = to_estimates(robot, res, opts.points_per_segment, opts.propagation) if opts.out is not None or viewer else []
+    if ests:
+        res.info["tip and backbone covariance"] = f"{opts.propagation} propagation"
     if opts.out is not None:
         write_estimates(opts.out, ests, robot.base_frame, storage=opts.storage, force=opts.force)
     if viewer:

@@ -7,7 +7,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..conventions import POINTS_PER_SEGMENT
+from ..conventions import DEFAULT_PROPAGATION, POINTS_PER_SEGMENT
 from ..errors import OutputError
 
 
@@ -19,6 +19,7 @@ class OutputOptions:
     force : replace existing outputs.  rrd : rerun recording file.  spawn / connect : stream to a
     spawned / a running rerun viewer (gRPC URL).  sigma : n-sigma of the drawn ellipsoids.
     points_per_segment : backbone frames per segment.  quiet : no progress bar or summary.
+    propagation : how state covariances reach the tip and backbone (``linear`` or ``unscented``).
     """
 
     out: Path | None = None
@@ -29,6 +30,7 @@ class OutputOptions:
     connect: str | None = None
     sigma: float = 2.0
     points_per_segment: int = POINTS_PER_SEGMENT
+    propagation: str = DEFAULT_PROPAGATION
     quiet: bool = False
 
     @classmethod

@@ -29,12 +29,14 @@ import factors
 
 from .._typing import Array
 from ..conventions import SMOOTHER_MAX_ITERATIONS as MAX_ITERATIONS
+from ..errors import EstimationError
 from ..kinematics.robot import Robot
 from .models import SensorSuite, StateLayout
 from .optimizer import RELATIVE_TOL, optimize
 from .propagate import symmetrize
 from .replay import run_tracker
 from .types import Measurement, RunResult, nearest_index, strings_of
+from .weak import conditioning_directions, indeterminate_message
 
 PROGRESS_EVERY = 100
 """States between two progress callbacks of the fixed-lag smoother."""
@@ -67,6 +69,7 @@ class Smoother:
         self.tol = tol
         self.motion = motion
         self.tendon_bias = tendon_bias
+        self.conditioning: tuple[Array, Array] | None = None  # weak.conditioning_directions, set per recording
 
     # ------------------------------------------------------------------ graph
     def attach(self, measurements: Sequence[Measurement]) -> tuple[list[int], list[list[dict[str, float]]]]:
@@ -87,6 +90,9 @@ class Smoother:
         fs: list[Any] = [factors.prior_factor(self.layout, X(0)) if k == 0 else
                          factors.process_factor(self.layout, X(k - 1), X(k), (times[k] - times[k - 1]) * 1e-9)]
         dofs: list[int] = []
+        if self.conditioning is not None:
+            fs.append(factors.direction_prior_factor(X(k), *self.conditioning))
+            dofs.append(0)
         for r in readings:
             for model, names, z in self.suite.split(r).groups:
                 fs.append(factors.measurement_factor(model, X(k), names, z, self.robust))
@@ -98,13 +104,15 @@ class Smoother:
         """The whole-recording factor graph, the state times, and (factor index, dof) of every
         measurement factor."""
         times, attached = self.attach(measurements)
+        self.conditioning = conditioning_directions(self.layout, measurements)
         g = gtsam.NonlinearFactorGraph()
         meas: list[tuple[int, int]] = []
         for k, readings in enumerate(attached):
             fs, dofs = self.state_factors(k, times, readings)
             g.add(fs[0])
             for f, dof in zip(fs[1:], dofs):
-                meas.append((g.size(), dof))
+                if dof:  # not the conditioning prior
+                    meas.append((g.size(), dof))
                 g.add(f)
         return g, times, meas
 
@@ -119,10 +127,15 @@ class Smoother:
             v.insert(X(k), np.asarray(last, dtype=float))
         return v
 
-    def marginals(self, lin: gtsam.GaussianFactorGraph, values: gtsam.Values, n: int) -> list[Array]:
-        """Marginal covariance of every state (symmetrised) from the linearisation at ``values``."""
-        m = gtsam.Marginals(lin, values)
-        return [symmetrize(m.marginalCovariance(X(k))) for k in range(n)]
+    def marginals(self, lin: gtsam.GaussianFactorGraph, values: gtsam.Values, n: int,
+                  times: list[int] | None = None) -> list[Array]:
+        """Marginal covariance of every state (symmetrised) from the linearisation at ``values``;
+        ``EstimationError`` naming the state where gtsam finds the system indeterminate."""
+        try:
+            m = gtsam.Marginals(lin, values)
+            return [symmetrize(m.marginalCovariance(X(k))) for k in range(n)]
+        except RuntimeError as exc:
+            raise EstimationError(indeterminate_message(str(exc), times or [], self.motion)) from None
 
     def whitened_residuals(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                            meas: list[tuple[int, int]]) -> list[tuple[float, int]]:
@@ -150,7 +163,7 @@ class Smoother:
         opt = optimize(graph, values, keys, self.layout.size, robust=self.robust is not None,
                        max_iterations=self.max_iterations, tol=self.tol, progress=progress)
         t_opt = time.perf_counter() - t0 - t_build
-        covs = self.marginals(opt.linear, opt.values, n)
+        covs = self.marginals(opt.linear, opt.values, n, times)
         means = [opt.values.atVector(X(k)) for k in range(n)]
         res = RunResult("smoother", times, means, covs, self.layout.n_q, self.layout.names)
         res.nis = self.whitened_residuals(graph, opt.values, meas)

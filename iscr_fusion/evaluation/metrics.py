@@ -28,6 +28,7 @@ from scipy.stats import chi2
 from .._typing import Array
 from ..conventions import TRUTH_FRAMES_PER_SEGMENT
 from ..errors import IscrFusionError
+from ..estimation.propagate import backbone_with_covariance, backbone_with_covariance_unscented
 from ..estimation.types import EstimateTrack
 from ..kinematics.lie import so3_log
 from ..kinematics.robot import Robot
@@ -121,8 +122,10 @@ def _interp_truth(truth: Array, n_seg: int, fractions: Array) -> Array:
 
 
 def evaluate_track(track: EstimateTrack, truth_tip: dict[int, Array], truth_backbone: dict[int, Array],
-                   robot: Robot | None = None, n_segments: int | None = None) -> Evaluation:
-    """Metrics of estimates against truth poses at the same stamps."""
+                   robot: Robot | None = None, n_segments: int | None = None,
+                   propagation: str = "linear") -> Evaluation:
+    """Metrics of estimates against truth poses at the same stamps (``propagation``: how the
+    backbone covariances are recomputed from the state, ``linear`` or ``unscented``)."""
     idx = [i for i, t in enumerate(track.t_ns.tolist()) if t in truth_tip]
     if not idx:
         raise IscrFusionError("no estimate shares a stamp with the truth (is it the right truth bag?)")
@@ -162,11 +165,13 @@ def evaluate_track(track: EstimateTrack, truth_tip: dict[int, Array], truth_back
             inside = []
             n = robot.state_size
             for j, i in enumerate(have_bb):
-                F, Jp = robot.backbone_and_jacobians(track.mean[i][:n], per)
-                assert Jp is not None
                 P = track.cov[i][:n, :n]
+                if propagation == "unscented":
+                    F, Sb = backbone_with_covariance_unscented(robot, track.mean[i][:n], P, per)
+                else:
+                    F, Sb = backbone_with_covariance(robot, track.mean[i][:n], P, per)
                 for k in range(F.shape[0]):
-                    S = Jp[k] @ P @ Jp[k].T
+                    S = Sb[k]
                     d = tru[j, k] - est_bb[j, k, :3, 3]
                     if np.linalg.norm(d) == 0:
                         inside.append(True)

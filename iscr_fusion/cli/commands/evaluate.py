@@ -25,10 +25,13 @@ def register(sub: Any) -> None:
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.add_argument("--plots", type=Path, default=None, metavar="DIR", help="write PNG plots into DIR")
     p.add_argument("--name", default=None, help="label for the table and plot files")
+    p.add_argument("--propagation", choices=["linear", "unscented"], default="linear",
+                   help="how the backbone covariances are recomputed from the state (with --robot; default linear)")
     p.set_defaults(func=run)
 
 
-def evaluate_bags(est_bag: Path, truth_bag: Path | None = None, robot: Robot | None = None) -> Evaluation:
+def evaluate_bags(est_bag: Path, truth_bag: Path | None = None, robot: Robot | None = None,
+                  propagation: str = "linear") -> Evaluation:
     """Read an estimate bag (and a truth bag: else the estimate bag's own truth topics) and evaluate."""
     from ...evaluation.metrics import evaluate_track, guess_segments
     from ...io.bags import read_estimates, read_recording
@@ -43,13 +46,13 @@ def evaluate_bags(est_bag: Path, truth_bag: Path | None = None, robot: Robot | N
     n_seg = len(robot.segments) if robot is not None else None
     if n_seg is None and truth_bb and track.backbone:
         n_seg = guess_segments(next(iter(truth_bb.values())), track.backbone[0])
-    return evaluate_track(track, truth_tip, truth_bb, robot, n_seg)
+    return evaluate_track(track, truth_tip, truth_bb, robot, n_seg, propagation)
 
 
 def run(args: argparse.Namespace) -> int:
     from ...kinematics.robot import Robot
     robot = Robot.from_yaml(args.robot) if args.robot else None
-    ev = evaluate_bags(args.est_bag, args.truth, robot)
+    ev = evaluate_bags(args.est_bag, args.truth, robot, args.propagation)
     name = args.name or Path(args.est_bag).name
     print(ev.to_json() if args.json else ev.table(name))
     if args.plots is not None:

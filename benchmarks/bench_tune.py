@@ -1,0 +1,122 @@
+"""Noise tuning: its time, and the estimators' error and NEES with hand-set and tuned noise, in one run.
+
+``python benchmarks/bench_tune.py [--robot R.yaml] [--bag BAG] [--duration 60] [--rate 50] [--seed 0]
+[--methods] [--pin]``
+
+Without ``--bag``, simulates a Cosserat-truth recording of the robot (default: the shipped
+``iscr.yaml``, 60 s at 50 Hz, scenario ``unloaded_motion``).  Prints the tuning time and its
+summary, then per estimator (EKF, smoother) and noise (hand-set, tuned) the tip error (mean,
+RMS) and the tip NEES with linear and unscented propagation.  ``--methods`` also times Fisher
+scoring, L-BFGS-B and EM side by side on the same recording (evaluations, time, log-likelihood);
+``--pin`` adds the tuned description with its weakly observable directions pinned.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def evaluate(robot, res, truth_tip, propagation):
+    from iscr_fusion.estimation.propagate import propagate
+    n = res.n_q
+    err, nees = [], []
+    for t, x, P in zip(res.t_ns, res.means, res.covs):
+        if t not in truth_tip:
+            continue
+        T, C, _, _ = propagate(robot, x[:n], P[:n, :n], 2, propagation) if propagation != "linear" else (
+            *_linear_tip(robot, x[:n], P[:n, :n]), None, None)
+        e = truth_tip[t][:3, 3] - T[:3, 3]
+        err.append(np.linalg.norm(e))
+        nees.append(float(e @ np.linalg.solve(C[:3, :3], e)))
+    return 1e3 * float(np.mean(err)), 1e3 * float(np.sqrt(np.mean(np.square(err)))), float(np.mean(nees))
+
+
+def _linear_tip(robot, q, P):
+    from iscr_fusion.estimation.propagate import tip_with_covariance
+    return tip_with_covariance(robot, q, P)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--robot", type=Path, default=ROOT / "datasets" / "robots" / "iscr.yaml")
+    ap.add_argument("--bag", type=Path, default=None)
+    ap.add_argument("--scenario", default="unloaded_motion")
+    ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--rate", type=float, default=50.0)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--methods", action="store_true", help="also compare scoring, L-BFGS-B and EM")
+    ap.add_argument("--pin", action="store_true", help="also the tuned description with weak directions pinned")
+    ap.add_argument("--no-smoother", action="store_true")
+    a = ap.parse_args()
+    from iscr_fusion.estimation.replay import run_tracker
+    from iscr_fusion.estimation.smoother import Smoother
+    from iscr_fusion.estimation.tune import tune
+    from iscr_fusion.io.bags import read_for_robot, write_simulation
+    from iscr_fusion.kinematics.robot import Robot
+    from iscr_fusion.resources import scenario_file
+    from iscr_fusion.simulation.scenario import Scenario
+    from iscr_fusion.simulation.simulate import simulate
+    robot = Robot.from_yaml(a.robot)
+    with tempfile.TemporaryDirectory() as tmp:
+        bag = a.bag
+        if bag is None:
+            t0 = time.perf_counter()
+            sim = simulate(robot, duration=a.duration, rate=a.rate, seed=a.seed, truth="cosserat",
+                           scenario=Scenario.from_yaml(scenario_file(a.scenario)))
+            bag = Path(tmp) / "rec"
+            write_simulation(sim, bag)
+            print(f"simulated {a.duration:g} s at {a.rate:g} Hz of {robot.name} (Cosserat truth, {a.scenario}, "
+                  f"seed {a.seed}) in {time.perf_counter() - t0:.1f} s")
+        rec = read_for_robot(bag, robot)
+    ms = rec.measurements
+    print(f"{len(ms)} messages ({len(rec.strings)} strings)")
+    t0 = time.perf_counter()
+    res = tune(robot, ms)
+    t_tune = time.perf_counter() - t0
+    print(f"tune: {t_tune:.1f} s for {len(ms)} messages (aim < 30 s)")
+    print(res.format())
+    tuned = res.tuned_robot()
+    variants = [("hand-set", robot, str(robot.description.get("motion", "random_walk"))),
+                ("tuned", tuned, res.motion)]
+    if a.pin:
+        from iscr_fusion.estimation.weak import pin_weak_directions
+        from iscr_fusion.estimation.weak import mean_state
+        ekf0 = run_tracker(tuned, ms, motion=res.motion)
+        pinned, notes = pin_weak_directions(tuned, ms, mean_state(ekf0.means, ekf0.n_q))
+        print("pinned: " + "; ".join(notes))
+        variants.append(("tuned + pinned", pinned, res.motion))
+    rows = []
+    for label, rb, motion in variants:
+        t1 = time.perf_counter()
+        ekf = run_tracker(rb, ms, motion=motion)
+        rows.append((f"EKF, {label} ({motion})", ekf, rb, time.perf_counter() - t1))
+        if not a.no_smoother:
+            t1 = time.perf_counter()
+            sm = Smoother(rb, motion=motion).smooth(ms)
+            rows.append((f"smoother, {label} ({motion})", sm, rb, time.perf_counter() - t1))
+    print(f"\n{'estimator, noise':44s} {'tip mean':>9s} {'tip RMS':>8s} {'NEES lin':>9s} {'NEES UT':>8s} "
+          f"{'run [s]':>8s}   (tip error in mm; NEES 3 is consistent)")
+    for label, r, rb, dt in rows:
+        mean, rms, nees_l = evaluate(rb, r, rec.truth_tip, "linear")
+        _, _, nees_u = evaluate(rb, r, rec.truth_tip, "unscented")
+        print(f"{label:44s} {mean:9.2f} {rms:8.2f} {nees_l:9.2f} {nees_u:8.2f} {dt:8.1f}")
+    if a.methods:
+        print(f"\n{'method':10s} {'time [s]':>9s} {'linearised evals':>17s} {'EKF passes':>11s} {'log-likelihood':>15s}")
+        for method in ("scoring", "lbfgs", "em"):
+            t1 = time.perf_counter()
+            r = tune(robot, ms, method=method)
+            f = r.fits[r.motion]
+            print(f"{method:10s} {time.perf_counter() - t1:9.1f} {sum(x.evaluations for x in r.fits.values()):17d} "
+                  f"{sum(x.passes for x in r.fits.values()):11d} {r.loglik_after:15.1f}  ({r.motion}, {f.passes} passes)")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
