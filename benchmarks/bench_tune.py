@@ -87,8 +87,7 @@ def main() -> None:
     variants = [("hand-set", robot, str(robot.description.get("motion", "random_walk"))),
                 ("tuned", tuned, res.motion)]
     if a.pin:
-        from iscr_fusion.estimation.weak import pin_weak_directions
-        from iscr_fusion.estimation.weak import mean_state
+        from iscr_fusion.estimation.weak import mean_state, pin_weak_directions
         ekf0 = run_tracker(tuned, ms, motion=res.motion)
         pinned, notes = pin_weak_directions(tuned, ms, mean_state(ekf0.means, ekf0.n_q))
         print("pinned: " + "; ".join(notes))
@@ -109,13 +108,16 @@ def main() -> None:
         _, _, nees_u = evaluate(rb, r, rec.truth_tip, "unscented")
         print(f"{label:44s} {mean:9.2f} {rms:8.2f} {nees_l:9.2f} {nees_u:8.2f} {dt:8.1f}")
     if a.methods:
-        print(f"\n{'method':10s} {'time [s]':>9s} {'linearised evals':>17s} {'EKF passes':>11s} {'log-likelihood':>15s}")
+        print(f"\n{'method':10s} {'time [s]':>9s} {'linearised evals':>17s} {'EKF passes':>11s} "
+              f"{'log-likelihood':>15s}")
         for method in ("scoring", "lbfgs", "em"):
             t1 = time.perf_counter()
             r = tune(robot, ms, method=method)
             f = r.fits[r.motion]
-            print(f"{method:10s} {time.perf_counter() - t1:9.1f} {sum(x.evaluations for x in r.fits.values()):17d} "
-                  f"{sum(x.passes for x in r.fits.values()):11d} {r.loglik_after:15.1f}  ({r.motion}, {f.passes} passes)")
+            evals = sum(x.evaluations for x in r.fits.values())
+            passes = sum(x.passes for x in r.fits.values())
+            print(f"{method:10s} {time.perf_counter() - t1:9.1f} {evals:17d} {passes:11d} {r.loglik_after:15.1f}  "
+                  f"({r.motion}, {f.passes} passes)")
 
 
 if __name__ == "__main__":

@@ -12,5 +12,5 @@ from __future__ import annotations
 from .measurement import encoder_factor, measurement_factor, noise_model, string_factor, tendon_factor
 from .process import direction_prior_factor, prior_factor, process_factor
 
-__all__ = ["direction_prior_factor", "encoder_factor", "measurement_factor", "noise_model", "prior_factor", "process_factor",
-           "string_factor", "tendon_factor"]
+__all__ = ["direction_prior_factor", "encoder_factor", "measurement_factor", "noise_model", "prior_factor",
+           "process_factor", "string_factor", "tendon_factor"]
