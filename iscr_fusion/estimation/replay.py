@@ -74,10 +74,10 @@ class EstimateRecorder:
 
 def run_tracker(robot: Robot, measurements: Sequence[Measurement], motion: str = "random_walk",
                 gate: float | None = DEFAULT_GATE, iterations: int = 1, tendon_bias: bool = False,
-                progress: Callable[[int, int], None] | None = None) -> RunResult:
+                progress: Callable[[int, int], None] | None = None, adaptive: bool = False) -> RunResult:
     """Replay messages through a :class:`Tracker`; one estimate per strings message
     (see :class:`EstimateRecorder` for messages that share a stamp)."""
-    tr = Tracker(robot, motion=motion, tendon_bias=tendon_bias, gate=gate, iterations=iterations)
+    tr = Tracker(robot, motion=motion, tendon_bias=tendon_bias, gate=gate, iterations=iterations, adaptive=adaptive)
     out = RunResult("ekf", [], [], [], tr.layout.n_q, tr.layout.names)
     recorder = EstimateRecorder(out, tr)
     t0 = time.perf_counter()
@@ -92,6 +92,8 @@ def run_tracker(robot: Robot, measurements: Sequence[Measurement], motion: str =
     recorder.flush()
     out.elapsed_s = time.perf_counter() - t0
     out.counts = dict(tr.counts)
+    if tr.adaptive is not None:
+        out.info["adaptive process noise (last scales)"] = tr.adaptive.summary()
     return out
 
 

@@ -31,6 +31,7 @@ from scipy.stats import chi2
 from .._typing import Array
 from ..conventions import DEFAULT_GATE, POINTS_PER_SEGMENT
 from ..kinematics.robot import Robot
+from .adaptive import AdaptiveProcessNoise
 from .models import Evaluation, Model, SensorSuite, StateLayout
 from .propagate import backbone_with_covariance, symmetrize, tip_with_covariance
 from .types import Measurement
@@ -103,10 +104,12 @@ class Tracker:
     tendon_bias : estimate a bias per tendon that has ``bias_sigma``.
     gate : chi-square probability of the per-group gate (None: no gating).
     iterations : 1 for the EKF, more for the iterated EKF (large bends).
+    adaptive : adapt the process noise to the recent innovations
+        (:class:`~iscr_fusion.estimation.adaptive.AdaptiveProcessNoise`).
     """
 
     def __init__(self, robot: Robot, motion: str = "random_walk", tendon_bias: bool = False,
-                 gate: float | None = DEFAULT_GATE, iterations: int = 1) -> None:
+                 gate: float | None = DEFAULT_GATE, iterations: int = 1, adaptive: bool = False) -> None:
         self.robot = robot
         self.layout = StateLayout(robot, motion, tendon_bias)
         self.suite = SensorSuite(self.layout)
@@ -121,6 +124,7 @@ class Tracker:
         self.counts = {"updates": 0, "refused": 0, "skipped": 0, "rejected": 0, "unknown": 0, "readings": 0}
         self._thresholds: dict[int, float] = {}
         self._process: dict[int, tuple[Array, Array]] = {}
+        self.adaptive = AdaptiveProcessNoise(self.layout) if adaptive else None
 
     def reset(self, mean: Array | None = None, cov: Array | None = None) -> None:
         """Restart from the prior (or from ``mean``, ``cov``)."""
@@ -191,6 +195,8 @@ class Tracker:
                         self._process.clear()
                     FQ = self._process[t_ns - self.t_ns] = self.layout.process(dt)
                 F, Q = FQ
+                if self.adaptive is not None:
+                    Q = self.adaptive.process(Q)
                 self.ekf.F = F
                 self.ekf.Q = Q
                 self.ekf.predict()
@@ -220,6 +226,8 @@ class Tracker:
         x_prior = self.ekf.x.copy()
         P = self.ekf.P
         evs = [model.evaluate(x_prior, names) for model, names, _ in groups]
+        if self.adaptive is not None:
+            self.adaptive.observe(groups, evs, P)
         keeps = [np.ones(len(names), dtype=bool) for _, names, _ in groups]
         rejected: list[str] = []
         if self.gate is not None and groups:

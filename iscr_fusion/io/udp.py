@@ -136,6 +136,7 @@ class LiveReceiver:
     on_estimate: Callable[[TrackEstimate], None] | None = None
     on_status: Callable[[str], None] | None = None
     counts: dict[str, int] = field(default_factory=lambda: {"packets": 0, "malformed": 0})
+    adaptive: bool = False
 
     def __post_init__(self) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -146,7 +147,8 @@ class LiveReceiver:
             self.sock.close()
             raise IscrFusionError(f"cannot listen on {self.host}:{self.port} ({exc.strerror or exc})") from None
         self.port = self.sock.getsockname()[1]
-        self.tracker = Tracker(self.robot, self.motion, self.tendon_bias, self.gate, self.iterations)
+        self.tracker = Tracker(self.robot, self.motion, self.tendon_bias, self.gate, self.iterations,
+                               adaptive=self.adaptive)
         self.names = packet_names(self.robot)
         self.recording = Recording(Path(f"udp://{self.host}:{self.port}"))
 

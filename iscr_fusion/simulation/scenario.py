@@ -21,6 +21,11 @@ description's joint and tendon names; a key that matches nothing is ignored with
   (contact-like pushes).
 
 Vector channels (tip force and moment) take 3-vectors for ``value``, ``mean`` and ``amplitude``.
+
+``speedup: {at: 10.0, factor: 10.0}`` (optional) plays the whole motion ``factor`` times faster
+from ``at`` seconds on (every profile, and a modal truth's own trajectories, run on the warped
+time ``tau(t) = t`` before ``at`` and ``at + factor (t - at)`` after): a recording whose pace
+changes, for the adaptive tracker.
 """
 
 from __future__ import annotations
@@ -42,7 +47,8 @@ PROFILE_KEYS = {
     "pulse": {"type", "start", "end", "ramp", "value"},
     "pushes": {"type", "times", "duration", "value"},
 }
-TOP_KEYS = {"name", "description", "duration", "joints", "tendons", "tip_force", "tip_moment"}
+TOP_KEYS = {"name", "description", "duration", "joints", "tendons", "tip_force", "tip_moment", "speedup"}
+SPEEDUP_KEYS = {"at", "factor"}
 
 
 def _smoothstep(x: Array) -> Array:
@@ -129,6 +135,7 @@ class Scenario:
     tip_moment: list[dict[str, Any]] = field(default_factory=list)
     source: str = "<dict>"
     warnings: list[str] = field(default_factory=list)
+    speedup: tuple[float, float] | None = None
 
     @classmethod
     def from_dict(cls, d: Any, source: str = "<dict>") -> Scenario:
@@ -151,7 +158,7 @@ class Scenario:
                  float(dur) if dur is not None else None,
                  {k: _as_list(v) for k, v in d.get("joints", {}).items()},
                  {k: _as_list(v) for k, v in d.get("tendons", {}).items()},
-                 d.get("tip_force", []), d.get("tip_moment", []), source)
+                 d.get("tip_force", []), d.get("tip_moment", []), source, speedup=_speedup(d.get("speedup"), source))
         t = np.linspace(0, 1, 3)
         for key, chans, dim in (("joints", sc.joints, 1), ("tendons", sc.tendons, 1)):
             for name, profs in chans.items():
@@ -188,6 +195,15 @@ class Scenario:
             out[:, hit] += total[:, None]
         return out
 
+    def warp(self, t: Array) -> Array:
+        """The scenario time ``tau(t)`` at which the motion is played (``speedup``; else ``t``)."""
+        t = np.asarray(t, dtype=float)
+        if self.speedup is None:
+            return t
+        at, factor = self.speedup
+        out: Array = np.where(t < at, t, at + factor * (t - at))
+        return out
+
     def joints_at(self, names: list[str], t: Array) -> Array:
         """Joint angles (len(t), len(names)) [rad]."""
         return self._channel(self.joints, names, t, "joints")
@@ -203,6 +219,17 @@ class Scenario:
     def moment_at(self, t: Array) -> Array:
         """External tip moment (len(t), 3) [N m], base frame."""
         return sum((evaluate_profile(p, t, 3, "tip_moment") for p in self.tip_moment), np.zeros((len(t), 3)))
+
+
+def _speedup(v: Any, source: str) -> tuple[float, float] | None:
+    if v is None:
+        return None
+    if not isinstance(v, dict) or set(v) != SPEEDUP_KEYS or not all(
+            isinstance(v[k], (int, float)) and not isinstance(v[k], bool) and np.isfinite(v[k]) for k in SPEEDUP_KEYS):
+        raise ScenarioError(f"{source}: speedup: must be {{at: S, factor: F}} with numbers")
+    if v["at"] < 0 or v["factor"] <= 0:
+        raise ScenarioError(f"{source}: speedup: needs at >= 0 and factor > 0")
+    return float(v["at"]), float(v["factor"])
 
 
 def _as_list(v: Any) -> list[dict[str, Any]]:

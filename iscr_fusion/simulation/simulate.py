@@ -134,6 +134,7 @@ def simulate(robot: Robot, duration: float = 10.0, rate: float = 50.0, seed: int
     sim_warnings: list[str] = []
     if truth == "cosserat" and scenario is None:
         scenario = Scenario.from_yaml(scenario_file(DEFAULT_SCENARIO))
+    tau = scenario.warp(t_all) if scenario is not None else t_all  # the motion's own time (speedup)
 
     # ---------------------------------------------------------------- truth strains at nodes
     seg_u: list[Array] = []
@@ -145,9 +146,9 @@ def simulate(robot: Robot, duration: float = 10.0, rate: float = 50.0, seed: int
         if truth_motion == "random_walk":
             x = _random_walk_trajectory(robot, t_all, rng)
         else:
-            x = _smooth_trajectories(robot, t_all, rng, bend_deg)
+            x = _smooth_trajectories(robot, tau, rng, bend_deg)
             if scenario is not None and scenario.joints:
-                x[:, [robot.slices[n].start for n in joint_names]] = scenario.joints_at(joint_names, t_all)
+                x[:, [robot.slices[n].start for n in joint_names]] = scenario.joints_at(joint_names, tau)
         truth_state = x
         joints = x[:, [robot.slices[n].start for n in joint_names]] if joint_names else np.zeros((len(t_all), 0))
         for seg in robot.segments:
@@ -164,9 +165,9 @@ def simulate(robot: Robot, duration: float = 10.0, rate: float = 50.0, seed: int
     else:
         assert scenario is not None
         tendon_names = [p.name for seg in robot.segments for p in seg.tendons.paths]
-        joints = scenario.joints_at(joint_names, t_all) if joint_names else np.zeros((len(t_all), 0))
-        tens = scenario.tensions_at(tendon_names, t_all) if tendon_names else np.zeros((len(t_all), 0))
-        F, M = scenario.force_at(t_all), scenario.moment_at(t_all)
+        joints = scenario.joints_at(joint_names, tau) if joint_names else np.zeros((len(t_all), 0))
+        tens = scenario.tensions_at(tendon_names, tau) if tendon_names else np.zeros((len(t_all), 0))
+        F, M = scenario.force_at(tau), scenario.moment_at(tau)
         spacing = frames_per_segment - 1  # RK4 steps: a multiple of the truth-frame spacing
         steps = spacing * int(np.ceil(MIN_RK4_STEPS / spacing))
         rod = CosseratRobot(robot, steps=steps)

@@ -28,6 +28,8 @@ def register(sub: Any) -> None:
     p.add_argument("--max-packets", type=int, default=None, help="with --udp: stop after this many packets")
     p.add_argument("--idle-timeout", type=float, default=None, metavar="S",
                    help="with --udp: stop when no packet arrived for S seconds")
+    p.add_argument("--adaptive", action="store_true",
+                   help="adapt the process noise to the recent innovations (covariance matching, bounded)")
     add_tune_flag(p)
     p.set_defaults(func=run)
 
@@ -50,7 +52,8 @@ def run(args: argparse.Namespace) -> int:
         robot, args.motion, noise = tuned_for_estimator(args, robot, rec, _gate(args))
     with Progress("track", quiet=opts.quiet, unit="msg") as bar:
         res = run_tracker(robot, rec.measurements, motion=motion_of(args, robot), gate=_gate(args),
-                          iterations=args.iterations, tendon_bias=args.tendon_bias, progress=bar.callback)
+                          iterations=args.iterations, tendon_bias=args.tendon_bias, progress=bar.callback,
+                          adaptive=args.adaptive)
     res.info.update(noise)
     return finish(opts, robot, rec, res)
 
@@ -62,7 +65,7 @@ def run_live(args: argparse.Namespace, opts: OutputOptions) -> int:
     robot = Robot.from_yaml(args.robot)
     opts.check()
     if args.tune:
-        raise IscrFusionError("--tune needs a recording (tune it first with iscr-fusion tune, then track --udp)")
+        raise IscrFusionError("--tune needs a recording (tune with iscr-fusion tune, then track --udp)")
     args.motion = motion_of(args, robot)
     host, port = parse_host_port(args.udp)
     viewer = None
@@ -73,7 +76,8 @@ def run_live(args: argparse.Namespace, opts: OutputOptions) -> int:
     rx = LiveReceiver(robot, host, port, args.motion, _gate(args), args.iterations, args.tendon_bias,
                       on_estimate=viewer.log if viewer else None,
                       on_status=None if opts.quiet else lambda line: print(f"  live: {line}", file=sys.stderr,
-                                                                          flush=True))
+                                                                          flush=True),
+                      adaptive=args.adaptive)
     if not opts.quiet:
         sys.stderr.write(f"listening on {host}:{rx.port} (Ctrl-C to stop)\n")
         sys.stderr.flush()
