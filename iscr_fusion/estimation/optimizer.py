@@ -64,7 +64,11 @@ def optimize(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, keys: list
                 s = np.sqrt(lam) * np.eye(dim)
                 for key in keys:
                     lin.add(key, s, np.zeros(dim), unit)
-            delta = lin.optimize()
+            try:
+                delta = lin.optimize()
+            except RuntimeError:  # gtsam: indeterminate (or too ill-conditioned) without damping: damp more
+                lam = max(MIN_DAMPING, 10.0 * lam)
+                continue
             new = values.retract(delta)
             new_gfg = graph.linearize(new)
             new_cost = graph.error(new) if robust else new_gfg.error(zero)

@@ -73,6 +73,11 @@ maximum-likelihood value by the fraction ``1 / (1 + I)``: below 1% for any param
 recording determines to 10%; where the recording carries almost no information it keeps the
 optimiser from crawling along a flat likelihood to a bound (and the parameter is then reported
 as not determined and left at its hand-set value)."""
+ONE_SIDED_DROP = 0.5
+"""A parameter bounded from one side only is set where the likelihood is this much below its
+maximum (the one-sided 1-sigma limit)."""
+ONE_SIDED_STEPS = 8
+"""Bisection steps of that search (in a log-scale range of ``2 log(BOUND)``: to about 5%)."""
 LR_THRESHOLD = 1.92
 """Half the 95% chi-square quantile with 1 dof: a likelihood drop below it is not significant."""
 METHODS = ("scoring", "lbfgs", "em")
@@ -424,8 +429,10 @@ class _Objective:
     value, exact gradient and Fisher information (scoring), or the RTS-smoother statistics
     (EM, L-BFGS-B)."""
 
-    def __init__(self, lin: Linearization, layout: StateLayout, params: list[NoiseParameter]) -> None:
+    def __init__(self, lin: Linearization, layout: StateLayout, params: list[NoiseParameter],
+                 fixed: Sequence[tuple[NoiseParameter, float]] = ()) -> None:
         self.lin, self.layout, self.params = lin, layout, params
+        self.base = scales(layout, lin.n_groups, [p for p, _ in fixed], np.array([v for _, v in fixed]))
         self.masks = masks(layout, lin.n_groups, params)
         self.per = 1.0 / max(lin.readings, 1)
         self.evaluations = 0
@@ -433,7 +440,8 @@ class _Objective:
         self.w = 1.0 / PRIOR_LOG_STD**2
 
     def scales(self, u: Array) -> tuple[Array, Array]:
-        return scales(self.layout, self.lin.n_groups, self.params, u)
+        d, r = scales(self.layout, self.lin.n_groups, self.params, u)
+        return d * self.base[0], r * self.base[1]
 
     def score(self, u: Array) -> tuple[float, Array, Array]:
         self.evaluations += 1
@@ -547,6 +555,8 @@ class _Run:
     first: PassResult
     passes: int = 0
     held: list[NoiseParameter] = field(default_factory=list)
+    fixed: list[tuple[NoiseParameter, float]] = field(default_factory=list)
+    """Parameters set at their one-sided limit: no longer optimised, their log-scale applied."""
     evaluations: int = 0
 
 
@@ -564,25 +574,28 @@ def _fit(run: _Run, method: str, say: Callable[[str], None], coarse_start: bool 
         u = run.u
         if coarse_start and outer == 0 and len(run.lin.steps) > 2 * COARSE_STEPS:
             part = run.lin.windows(COARSE_WINDOWS, COARSE_STEPS // COARSE_WINDOWS)
-            coarse = _Objective(part, layout, run.params)
+            coarse = _Objective(part, layout, run.params, run.fixed)
             u = _maximise(coarse, u, method)
             run.evaluations += coarse.evaluations
-        obj = _Objective(run.lin, layout, run.params)
+        obj = _Objective(run.lin, layout, run.params, run.fixed)
         un = _maximise(obj, u, method)
         run.evaluations += obj.evaluations
         moved = float(np.max(np.abs(un - run.u)))
         if np.all(np.abs(un - run.u) < obj.tolerance()):
             break
         run.u = un
-        run.last = _pass(run.problem, run.params, un)
+        run.last = _pass(run.problem, run.params, un, run.fixed)
         run.passes += 1
         run.lin = Linearization(run.problem, run.last)
         say(f"  {layout.motion}: EKF pass {run.passes}: log-likelihood {run.last.loglik:.1f} "
             f"(scales moved {moved:.2g})")
 
 
-def _pass(problem: Problem, params: list[NoiseParameter], u: Array) -> PassResult:
-    return ekf_pass(problem, *scales(problem.layout, len(problem.group_names), params, u), record=True)
+def _pass(problem: Problem, params: list[NoiseParameter], u: Array,
+          fixed: Sequence[tuple[NoiseParameter, float]] = ()) -> PassResult:
+    every = list(params) + [p for p, _ in fixed]
+    uu = np.concatenate([u, [v for _, v in fixed]])
+    return ekf_pass(problem, *scales(problem.layout, len(problem.group_names), every, uu), record=True)
 
 
 def _start(robot: Robot, measurements: Sequence[Measurement], motion: str, tendon_bias: bool,
@@ -620,6 +633,7 @@ def gate_rejections(robot: Robot, measurements: Sequence[Measurement], motion: s
 def _with_scales(robot: Robot, run: _Run, motion: str) -> Robot:
     """``robot`` with the noise of ``run`` (for re-gating)."""
     results = [ParameterResult(p, float(np.exp(ui))) for p, ui in zip(run.params, run.u)]
+    results += [ParameterResult(p, float(np.exp(ui))) for p, ui in run.fixed]
     tr = TuneResult(robot, motion, motion, False, results, 0.0, 0.0, {}, [], np.zeros(0), np.zeros(0),
                     np.zeros(0, dtype=np.int64), 0, 0, "", 0.0, False)
     return tr.tuned_robot()
@@ -720,21 +734,27 @@ def tune(robot: Robot, measurements: Sequence[Measurement], params: Sequence[str
 
 
 def _finalise(run: _Run, method: str, say: Callable[[str], None]) -> list[ParameterResult]:
-    """The uncertainty of every scale; the undetermined ones back at their hand-set values and
-    the others refitted without them."""
-    results = _uncertainty(run, say)
-    if not any(pr.status == "not determined" for pr in results):
-        return results
-    keep = [i for i, pr in enumerate(results) if pr.status != "not determined"]
-    say(f"{run.problem.layout.motion}: refitting without the {len(results) - len(keep)} undetermined scale(s) ...")
-    fixed = [pr for pr in results if pr.status == "not determined"]
-    run.params = [run.params[i] for i in keep]
-    run.u = run.u[keep]
-    run.last = _pass(run.problem, run.params, run.u)
-    run.passes += 1
-    run.lin = Linearization(run.problem, run.last)
-    _fit(run, method, say, coarse_start=False)
-    return _uncertainty(run, say) + fixed
+    """The uncertainty of every scale; the undetermined ones back at their hand-set values, the
+    one-sided ones at their limits, and the others refitted with those held (repeated while the
+    refit finds more)."""
+    held: list[ParameterResult] = []
+    for _ in range(MAX_OUTER):
+        results = _uncertainty(run, say)
+        hold = [i for i, pr in enumerate(results) if pr.status in ("not determined", "bounded")]
+        if not hold:
+            return results + held
+        keep = [i for i in range(len(results)) if i not in hold]
+        say(f"{run.problem.layout.motion}: refitting with {len(hold)} scale(s) held "
+            "(not determined, or bounded from one side only) ...")
+        held += [results[i] for i in hold]
+        run.fixed += [(results[i].parameter, float(np.log(results[i].scale))) for i in hold]
+        run.params = [run.params[i] for i in keep]
+        run.u = run.u[keep]
+        run.last = _pass(run.problem, run.params, run.u, run.fixed)
+        run.passes += 1
+        run.lin = Linearization(run.problem, run.last)
+        _fit(run, method, say, coarse_start=False)
+    return _uncertainty(run, say) + held
 
 
 def _uncertainty(run: _Run, say: Callable[[str], None]) -> list[ParameterResult]:
@@ -748,7 +768,7 @@ def _uncertainty(run: _Run, say: Callable[[str], None]) -> list[ParameterResult]
     if not run.params:
         return results
     say("parameter uncertainty from the Fisher information ...")
-    obj = _Objective(run.lin, run.problem.layout, run.params)
+    obj = _Objective(run.lin, run.problem.layout, run.params, run.fixed)
     ll, _, info = run.lin.score(*obj.scales(run.u), *obj.masks)
     std = _std(info)
     lim = float(np.log(BOUND))
@@ -770,10 +790,33 @@ def _uncertainty(run: _Run, say: Callable[[str], None]) -> list[ParameterResult]
             pr.status = "at bound"
             pr.note = f"the recording asks for {'more' if run.u[i] > 0 else 'less'} than x{BOUND:g}"
         elif flat_sides:
+            up = flat_sides[0] < 0  # flat below: bounded from above
+            run.u[i] = _one_sided_limit(run, obj, i, ll, 1.0 if up else -1.0, lim)
+            pr.scale = float(np.exp(run.u[i]))
             pr.status = "bounded"
-            pr.note = (f"the recording bounds it from {'above' if flat_sides[0] < 0 else 'below'} only "
-                       f"(the likelihood is flat {'below' if flat_sides[0] < 0 else 'above'})")
+            pr.note = (f"the recording bounds it from {'above' if up else 'below'} only (the likelihood is flat "
+                       f"{'below' if up else 'above'}); set at its one-sided limit")
     return results
+
+
+def _one_sided_limit(run: _Run, obj: _Objective, i: int, ll: float, side: float, lim: float) -> float:
+    """Where the likelihood, moving ``u_i`` towards the side the recording bounds, has fallen by
+    ``ONE_SIDED_DROP`` (bisection on the linearisation): a value the recording does not reject, at
+    the edge of its flat region (deep inside it the value is arbitrary, and a vanishing process
+    noise makes the constant-velocity smoother's information matrix singular)."""
+    lo, hi = float(run.u[i]), float(np.clip(run.u[i] + side * lim, -lim, lim))
+    v = run.u.copy()
+    v[i] = hi
+    if ll - run.lin.loglik(*obj.scales(v)) < ONE_SIDED_DROP:
+        return hi
+    for _ in range(ONE_SIDED_STEPS):
+        mid = 0.5 * (lo + hi)
+        v[i] = mid
+        if ll - run.lin.loglik(*obj.scales(v)) < ONE_SIDED_DROP:
+            lo = mid
+        else:
+            hi = mid
+    return lo
 
 
 def _std(info: Array) -> Array:
