@@ -166,3 +166,36 @@ def test_sigmas_stay_positive_and_bounded_on_a_flat_likelihood(iscr):
     for pr in res.params:
         assert np.all(pr.after > 0) and np.all(np.isfinite(pr.after))
         assert 1e-3 <= pr.scale <= 1e3
+
+
+def test_tuned_smoother_beats_the_hand_set_noise_on_cosserat_truth(iscr):
+    """A real elastic rod (Cosserat truth: shear, extension, tendon tensions) for the modal
+    estimators: tuning on the recording itself (no truth) lowers the smoother's tip error and
+    keeps its tip covariance consistent (NEES of a 3D error: 3)."""
+    from helpers import SCENARIOS
+    from iscr_fusion.estimation.propagate import propagate
+    from iscr_fusion.estimation.smoother import Smoother
+    from iscr_fusion.simulation.scenario import Scenario
+
+    def tip_stats(robot, res, truth):
+        err, nees = [], []
+        n = robot.state_size
+        for x, P, T in zip(res.means, res.covs, truth):
+            Tq, C, _, _ = propagate(robot, x[:n], P[:n, :n], 2, "unscented")
+            e = T[:3, 3] - Tq[:3, 3]
+            err.append(np.linalg.norm(e))
+            nees.append(e @ np.linalg.solve(C[:3, :3], e))
+        return float(np.mean(err)), float(np.mean(nees))
+
+    sc = Scenario.from_yaml(SCENARIOS / "unloaded_motion.yaml")
+    for seed in range(3):
+        sim = simulate(iscr, duration=12.0, rate=10.0, seed=seed, truth="cosserat", scenario=sc)
+        ms = measurements(sim)
+        res = tune(iscr, ms)
+        tuned = res.tuned_robot()
+        e0, n0 = tip_stats(iscr, Smoother(iscr).smooth(ms), sim.truth_tip)
+        e1, n1 = tip_stats(tuned, Smoother(tuned, motion=res.motion).smooth(ms), sim.truth_tip)
+        print(f"seed {seed}: smoother tip error {1e3 * e0:.2f} mm hand-set -> {1e3 * e1:.2f} mm tuned "
+              f"(ratio {e1 / e0:.2f}), tip NEES {n0:.2f} -> {n1:.2f} ({res.motion})")
+        assert e1 < e0
+        assert 2.0 <= n1 <= 4.5
