@@ -66,9 +66,12 @@ def optimize(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, keys: list
                     lin.add(key, s, np.zeros(dim), unit)
             try:
                 delta = lin.optimize()
-            except RuntimeError:  # gtsam: indeterminate (or too ill-conditioned) without damping: damp more
-                lam = max(MIN_DAMPING, 10.0 * lam)
-                continue
+            except RuntimeError:  # Cholesky finds it indeterminate: QR, which does not square the condition
+                try:
+                    delta = lin.optimize(gtsam.EliminateQR)
+                except RuntimeError:  # truly indeterminate without damping: damp more
+                    lam = max(MIN_DAMPING, 10.0 * lam)
+                    continue
             new = values.retract(delta)
             new_gfg = graph.linearize(new)
             new_cost = graph.error(new) if robust else new_gfg.error(zero)

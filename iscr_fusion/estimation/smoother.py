@@ -36,6 +36,7 @@ from .optimizer import RELATIVE_TOL, optimize
 from .propagate import symmetrize
 from .replay import run_tracker
 from .types import Measurement, RunResult, nearest_index, strings_of
+from .chain import chain_marginals
 from .weak import conditioning_directions, indeterminate_message
 
 PROGRESS_EVERY = 100
@@ -70,6 +71,8 @@ class Smoother:
         self.motion = motion
         self.tendon_bias = tendon_bias
         self.conditioning: tuple[Array, Array] | None = None  # weak.conditioning_directions, set per recording
+        self._attached: list[list[dict[str, float]]] | None = None
+        self.marginals_by = "gtsam.Marginals"
 
     # ------------------------------------------------------------------ graph
     def attach(self, measurements: Sequence[Measurement]) -> tuple[list[int], list[list[dict[str, float]]]]:
@@ -104,6 +107,7 @@ class Smoother:
         """The whole-recording factor graph, the state times, and (factor index, dof) of every
         measurement factor."""
         times, attached = self.attach(measurements)
+        self._attached = attached
         self.conditioning = conditioning_directions(self.layout, measurements)
         g = gtsam.NonlinearFactorGraph()
         meas: list[tuple[int, int]] = []
@@ -135,6 +139,14 @@ class Smoother:
             m = gtsam.Marginals(lin, values)
             return [symmetrize(m.marginalCovariance(X(k))) for k in range(n)]
         except RuntimeError as exc:
+            if self.robust is None and self._attached is not None and self.conditioning is None and times:
+                try:  # the chain's RTS smoother in covariance form: well conditioned for a tiny Q
+                    out = chain_marginals(self.layout, times, self._attached,
+                                          [values.atVector(X(k)) for k in range(n)])
+                    self.marginals_by = "RTS in covariance form (gtsam's information form was ill-conditioned)"
+                    return out
+                except np.linalg.LinAlgError:
+                    pass
             raise EstimationError(indeterminate_message(str(exc), times or [], self.motion)) from None
 
     def whitened_residuals(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
@@ -179,6 +191,10 @@ class Smoother:
                             f"{res.elapsed_s - t_build - t_opt:.2f} s"}
         if self.robust:
             res.info["robust"] = self.robust
+        if self.conditioning is not None:
+            res.info["conditioning"] = (f"prior along {self.conditioning[0].shape[1] // 2} direction(s) the readings do "
+                                        "not see to first order, and their rates, at every state")
+        res.info["marginals"] = self.marginals_by
         res.counts = {"readings": dof}
         self._attach_readings(res, measurements)
         return res

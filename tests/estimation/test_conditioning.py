@@ -53,7 +53,7 @@ def test_constant_velocity_smoother_converges_with_an_unobserved_mode(iscr):
     ms = strings_only(iscr, 4.0)
     sm = Smoother(iscr, motion="constant_velocity")
     res = sm.smooth(ms)
-    assert res.info["iterations"].endswith("(converged)")
+    assert res.info["iterations"].endswith("(converged)") and "2 direction(s)" in res.info["conditioning"]
     assert all(np.all(np.linalg.eigvalsh(P) > 0) for P in res.covs)
     # the conditioning adds no readings: chi2/dof is over the measurement factors only
     assert res.counts["readings"] == sum(len(m.readings) for m in ms if m.kind == "strings") + \
@@ -73,3 +73,35 @@ def test_an_indeterminate_marginal_is_one_line_naming_the_state(iscr):
         v.insert(X(k), np.zeros(n))
     with pytest.raises(EstimationError, match=r"marginal covariance of state 2, t = 0\.200 s cannot be computed"):
         sm.marginals(g, v, 3, [0, 100_000_000, 200_000_000])
+
+
+@pytest.mark.parametrize("motion", ["random_walk", "constant_velocity"])
+def test_chain_marginals_equal_gtsams(iscr, motion):
+    from iscr_fusion.estimation.chain import chain_marginals
+    sim = simulate(iscr, duration=3.0, rate=20.0, seed=2)
+    ms = sorted_by_time([Measurement(t, "strings", d) for t, d in sim.strings]
+                        + [Measurement(t, "joints", d) for t, d in sim.joints])
+    sm = Smoother(iscr, motion=motion)
+    res = sm.smooth(ms)
+    times, attached = sm.attach(ms)
+    C = chain_marginals(sm.layout, times, attached, res.means)
+    assert max(np.abs(a - b).max() / np.abs(b).max() for a, b in zip(C, res.covs)) < 1e-9
+
+
+def test_a_mode_held_still_by_a_tiny_process_noise_still_gets_marginals(iscr):
+    """Tuning can find a process noise near zero (here the twist's, bounded from above only): gtsam's
+    information-form marginals then fail; the covariance-form RTS smoother of the chain does not."""
+    d = yaml.safe_load((ROBOTS / "iscr.yaml").read_text())
+    for e in d["chain"]:
+        if e["type"] == "continuum":
+            e["process_sigma"] = [0.7, 0.6, 0.005]
+        else:
+            e["process_sigma"] = 0.02
+    robot = Robot.from_dict(d)
+    sim = simulate(iscr, duration=20.0, rate=50.0, seed=0)
+    ms = sorted_by_time([Measurement(t, "strings", x) for t, x in sim.strings]
+                        + [Measurement(t, "joints", x) for t, x in sim.joints])
+    res = Smoother(robot, motion="constant_velocity").smooth(ms)
+    assert res.info["iterations"].endswith("(converged)")
+    assert res.info["marginals"].startswith("RTS in covariance form")
+    assert all(np.all(np.linalg.eigvalsh(P) > 0) for P in res.covs)
