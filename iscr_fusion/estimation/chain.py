@@ -27,7 +27,7 @@ def chain_marginals(layout: StateLayout, times: Sequence[int], attached: Sequenc
                     means: Sequence[Array]) -> list[Array]:
     """Marginal covariance of every state of the chain (see the module docstring)."""
     suite = SensorSuite(layout)
-    x0, P0 = layout.prior()
+    _, P0 = layout.prior()
     pred: list[tuple[Array, Array]] = []
     filt: list[Array] = []
     P = P0

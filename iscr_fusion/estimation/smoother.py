@@ -31,12 +31,12 @@ from .._typing import Array
 from ..conventions import SMOOTHER_MAX_ITERATIONS as MAX_ITERATIONS
 from ..errors import EstimationError
 from ..kinematics.robot import Robot
+from .chain import chain_marginals
 from .models import SensorSuite, StateLayout
 from .optimizer import RELATIVE_TOL, optimize
 from .propagate import symmetrize
 from .replay import run_tracker
 from .types import Measurement, RunResult, nearest_index, strings_of
-from .chain import chain_marginals
 from .weak import conditioning_directions, indeterminate_message
 
 PROGRESS_EVERY = 100
@@ -192,8 +192,8 @@ class Smoother:
         if self.robust:
             res.info["robust"] = self.robust
         if self.conditioning is not None:
-            res.info["conditioning"] = (f"prior along {self.conditioning[0].shape[1] // 2} direction(s) the readings do "
-                                        "not see to first order, and their rates, at every state")
+            res.info["conditioning"] = (f"prior along {self.conditioning[0].shape[1] // 2} direction(s) the readings "
+                                        "do not see to first order, and their rates, at every state")
         res.info["marginals"] = self.marginals_by
         res.counts = {"readings": dof}
         self._attach_readings(res, measurements)
