@@ -20,6 +20,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from ..conventions import DEFAULT_PROPAGATION
 from ..errors import IscrFusionError
 from ..estimation.propagate import to_estimates
 from ..estimation.replay import run_static, run_tracker
@@ -38,7 +39,26 @@ SCENARIO = "tip_load"
 LOAD_ON_S = (6.0, 14.0)
 """When the scenario's tip load is on [s] (shaded in the comparison plot)."""
 LABELS = {"smoother": "factor-graph smoother (gtsam)", "ekf": "EKF (filterpy)",
-          "static": "static solve per sample (seed)"}
+          "static": "static solve per sample (seed)",
+          "smoother_tuned": "factor-graph smoother, tuned noise", "ekf_tuned": "EKF, tuned noise"}
+
+
+tuned_robots: dict[str, Robot] = {}
+"""The tuned description each ``*_tuned`` run used (for its estimates)."""
+
+
+def tuned_runs(robot: Robot, msgs: list[Any], say: Callable[[str], None]) -> list[tuple[str, Callable[[], RunResult]]]:
+    """Tune the noise on the recording itself (no truth), then the EKF and the smoother with it."""
+    from ..estimation.tune import tune
+    t0 = time.perf_counter()
+    res = tune(robot, msgs)
+    tuned = res.tuned_robot()
+    say(f"      tuned the noise on the recording in {time.perf_counter() - t0:.1f} s: motion {res.motion}, "
+        f"innovation log-likelihood {res.loglik_before:.0f} -> {res.loglik_after:.0f}")
+    tuned_robots.clear()
+    tuned_robots.update(ekf_tuned=tuned, smoother_tuned=tuned)
+    return [("ekf_tuned", lambda: run_tracker(tuned, msgs, motion=res.motion)),
+            ("smoother_tuned", lambda: Smoother(tuned, motion=res.motion).smooth(msgs))]
 
 
 def summary_markdown(evs: dict[str, Evaluation], runtimes: dict[str, float], meta: dict[str, Any]) -> str:
@@ -57,11 +77,23 @@ def summary_markdown(evs: dict[str, Evaluation], runtimes: dict[str, float], met
         lines.append(f"| {i} | {LABELS[k]} | {ev.tip_position.rms:.2f} | {ev.tip_position.mean:.2f} | "
                      f"{ev.tip_position.max:.2f} | {ev.tip_orientation.rms:.2f} | {ev.nees_position:.2f} | "
                      f"{100 * ev.coverage_tip_2sigma:.0f}% | {runtimes[k]:.1f} |")
+    pairs = [(k, f"{k}_tuned") for k in ("smoother", "ekf") if k in evs and f"{k}_tuned" in evs]
+    if pairs:
+        lines += ["", "Hand-set against tuned noise (`iscr-fusion tune` on this recording, no truth):", "",
+                  "| method | tip RMS [mm] hand-set | tip RMS [mm] tuned | tip NEES hand-set | tip NEES tuned | "
+                  "2-sigma coverage hand-set | tuned |", "|---|---:|---:|---:|---:|---:|---:|"]
+        for k, kt in pairs:
+            a, b = evs[k], evs[kt]
+            lines.append(f"| {LABELS[k]} | {a.tip_position.rms:.2f} | {b.tip_position.rms:.2f} | "
+                         f"{a.nees_position:.2f} | {b.nees_position:.2f} | {100 * a.coverage_tip_2sigma:.0f}% | "
+                         f"{100 * b.coverage_tip_2sigma:.0f}% |")
     expected = 100 * evs[ranked[0]].expected_coverage_2sigma
     lines += ["", f"Expected 2-sigma coverage of a consistent 3D estimate: {expected:.1f}%; "
               "the NEES band of the mean is in each method's plot.", "",
               "The truth is a quasi-static Cosserat rod with shear and extension under tendon tensions and the tip "
               "load; the estimators use the modal (Chebyshev) model, so the errors include real model error.", "",
+              "Hand-set noise is the description's; tuned noise was learnt from the recording itself by `iscr-fusion "
+              "tune` (maximum innovation likelihood, no truth used). Tip covariances by unscented propagation.", "",
               "Files: `recording/` (input bag with truth), `<method>/` (estimate bags), `ekf.rrd`, `smoother.rrd` "
               "(open with `rerun FILE.rrd`), `plots/`.", "",
               "![tip error](plots/comparison_tip_error.png)", ""]
@@ -97,6 +129,7 @@ def run_demo(out: Path, robot_path: Path, duration: float, rate: float, seed: in
         runs: list[tuple[str, Callable[[], RunResult]]] = [
             ("ekf", lambda: run_tracker(robot, msgs)), ("smoother", lambda: Smoother(robot).smooth(msgs)),
             ("static", lambda: run_static(robot, msgs))]
+        runs += tuned_runs(robot, msgs, say)
         for name, fn in runs:
             t0 = time.perf_counter()
             results[name] = fn()
@@ -105,7 +138,7 @@ def run_demo(out: Path, robot_path: Path, duration: float, rate: float, seed: in
         say("[3/4] writing estimate bags and rerun recordings ...")
         evs: dict[str, Evaluation] = {}
         for name, res in results.items():
-            ests = to_estimates(robot, res)
+            ests = to_estimates(tuned_robots.get(name, robot), res, propagation=DEFAULT_PROPAGATION)
             write_estimates(tmp / name, ests, robot.base_frame)
             if name in ("ekf", "smoother"):
                 from ..viz.rerun_log import log_run

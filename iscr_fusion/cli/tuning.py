@@ -35,10 +35,32 @@ def add_tune_flag(p: argparse.ArgumentParser) -> None:
                    help=f"with --tune: what to tune (default {','.join(PARAMS)})")
 
 
-def yaml_edit(result: TuneResult) -> Any:
-    """The edit of the description document that writes the tuned values."""
+ELEMENT_KEYS = ("modes", "prior_sigma", "process_sigma", "encoder_sigma")
+SENSOR_KEYS = ("sigma", "bias_sigma")
+
+
+def description_edits(before: dict[str, Any], after: dict[str, Any]) -> list[tuple[tuple[str, str], Any]]:
+    """The values ``tune`` (and ``--pin``) may change that differ between two validated descriptions."""
+    out: list[tuple[tuple[str, str], Any]] = []
+    if before.get("motion") != after.get("motion"):
+        out.append((("", "motion"), after["motion"]))
+    for e0, e1 in zip(before["chain"], after["chain"]):
+        for key in ELEMENT_KEYS:
+            if key in e1 and e0.get(key) != e1[key]:
+                out.append(((e1["name"], key), e1[key]))
+        for kind in ("strings", "tendons"):
+            for p0, p1 in zip(e0.get(kind, []), e1.get(kind, [])):
+                for key in SENSOR_KEYS:
+                    if key in p1 and p0.get(key) != p1[key]:
+                        out.append(((p1["name"], key), p1[key]))
+    return out
+
+
+def yaml_edit(result: TuneResult, final: dict[str, Any] | None = None) -> Any:
+    """The edit of the description document that writes the tuned values (``final``: the whole
+    tuned description, e.g. pinned too; default the result's)."""
     from ..io.descriptions import element, flow_list, number, sensor
-    edits = result.edits()
+    edits = description_edits(result.robot.description, final if final is not None else result.description())
 
     def edit(doc: Any) -> None:
         for (name, key), value in edits:
@@ -46,6 +68,9 @@ def yaml_edit(result: TuneResult) -> Any:
                 doc[key] = value
             elif key in ("sigma", "bias_sigma"):
                 sensor(doc, name)[key] = number(value)
+            elif key == "modes":
+                seq = flow_list([int(v) for v in value])
+                element(doc, name)[key] = seq
             elif isinstance(value, list):
                 element(doc, name)[key] = flow_list(value)
             else:
@@ -117,3 +142,12 @@ def motion_of(args: argparse.Namespace, robot: Robot) -> str:
 def _fmt(v: Any) -> str:
     a = np.atleast_1d(np.asarray(v, dtype=float))
     return f"{a[0]:.4g}" if np.allclose(a, a[0]) else f"{a.min():.4g}..{a.max():.4g}"
+
+
+def weak_info(robot: Robot, measurements: Any, res: Any) -> dict[str, object]:
+    """The summary entry ``weakly observable`` of an estimator run (empty when there is none)."""
+    from ..estimation.weak import mean_state, weak_directions
+    if not res.means:
+        return {}
+    dirs = weak_directions(robot, measurements, mean_state(res.means, robot.state_size))
+    return {"weakly observable": "; ".join(d.describe() for d in dirs)} if dirs else {}

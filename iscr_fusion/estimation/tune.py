@@ -727,6 +727,10 @@ def tune(robot: Robot, measurements: Sequence[Measurement], params: Sequence[str
         notes.append(f"the gate rejected {n_rejected_hand} readings at the hand-set noise and "
                      f"{run.problem.rejected} at the tuned noise; both likelihoods are over the latter's readings")
     last = run.last
+    from .weak import mean_state, weak_directions
+    if last.means:
+        for wd in weak_directions(robot, measurements, mean_state(last.means, robot.state_size)):
+            notes.append(f"weakly observable: {wd.describe()} (pin it in the description: iscr-fusion tune --pin)")
     return TuneResult(robot, motion0, best, tendon_bias, results, hand.loglik, last.loglik, fits,
                       run.problem.group_names, hand.nis_per_dof(), last.nis_per_dof(), last.dof,
                       int(run.problem.counts.sum()), run.problem.rejected, method, time.perf_counter() - t0,

@@ -22,12 +22,15 @@ def test_demo_end_to_end_under_five_minutes(tmp_path):
               "smoother/metadata.yaml", "static/metadata.yaml", "plots/comparison_tip_error.png"]:
         assert (d / f).exists(), f
     rows = [ln for ln in (d / "summary.md").read_text().splitlines() if ln.startswith("| ") and ln[2].isdigit()]
-    assert len(rows) == 3
+    assert len(rows) == 5  # three methods with hand-set noise, the EKF and the smoother tuned
     rms = [float(r.split("|")[3]) for r in rows]
     assert rms == sorted(rms)  # ranked by measured error
     methods = [r.split("|")[2].strip() for r in rows]
     assert {m.split()[0] for m in methods} == {"factor-graph", "EKF", "static"}
     assert methods[-1].startswith("static")  # the seed's baseline is the one to beat
+    text = (d / "summary.md").read_text()
+    side = [ln for ln in text.splitlines() if ln.startswith("| factor-graph smoother (gtsam) |")]
+    assert side and float(side[0].split("|")[3]) < float(side[0].split("|")[2])  # tuned beats hand-set
     assert not (tmp_path / ".demo.partial").exists()
     other = tmp_path / "mine"
     other.mkdir()

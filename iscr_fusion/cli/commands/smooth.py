@@ -9,7 +9,7 @@ from ...conventions import DEFAULT_GATE, SMOOTHER_MAX_ITERATIONS
 from .. import arguments
 from ..common import finish, read_input
 from ..options import OutputOptions, positive
-from ..tuning import add_tune_flag, motion_of, tuned_for_estimator
+from ..tuning import add_tune_flag, motion_of, tuned_for_estimator, weak_info
 
 
 def register(sub: Any) -> None:
@@ -42,4 +42,5 @@ def run(args: argparse.Namespace) -> int:
         res = (sm.smooth_incremental(rec.measurements, args.window, bar.callback) if args.window
                else sm.smooth(rec.measurements, bar.callback))
     res.info.update(noise)
+    res.info.update(weak_info(robot, rec.measurements, res))
     return finish(opts, robot, rec, res)

@@ -11,7 +11,7 @@ from ...errors import IscrFusionError
 from .. import arguments
 from ..common import finish, read_input
 from ..options import OutputOptions, probability
-from ..tuning import add_tune_flag, motion_of, tuned_for_estimator
+from ..tuning import add_tune_flag, motion_of, tuned_for_estimator, weak_info
 
 
 def register(sub: Any) -> None:
@@ -55,6 +55,7 @@ def run(args: argparse.Namespace) -> int:
                           iterations=args.iterations, tendon_bias=args.tendon_bias, progress=bar.callback,
                           adaptive=args.adaptive)
     res.info.update(noise)
+    res.info.update(weak_info(robot, rec.measurements, res))
     return finish(opts, robot, rec, res)
 
 

@@ -35,6 +35,10 @@ def register(sub: Any) -> None:
     p.add_argument("--no-gating", action="store_true", help="use every reading")
     p.add_argument("--method", choices=list(METHODS), default="scoring",
                    help="optimiser (default scoring: Fisher scoring)")
+    p.add_argument("--pin", choices=["auto", "drop", "prior"], default=None,
+                   help="also pin the weakly observable directions in the tuned description (drop the mode "
+                        "that carries one, or tighten its prior and process noise; auto: drop where one mode "
+                        "carries it), then tune again on the pinned model")
     p.add_argument("--force", action="store_true", help="replace an existing --out")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress or summary")
@@ -54,7 +58,21 @@ def run(args: argparse.Namespace) -> int:
         raise BagError(f"{args.bag}: no sensor messages of {robot.name} (in the time window)")
     res = run_tune(robot, rec, args.params, args.motion, args.tendon_bias, None if args.no_gating else args.gate,
                    args.method, quiet=args.quiet or args.json)
-    write_edited(args.robot, args.out, yaml_edit(res), force=args.force, header=header(res, args.bag))
+    final = res.description()
+    pins: list[str] = []
+    if args.pin:
+        from ...estimation.replay import run_tracker
+        from ...estimation.weak import mean_state, pin_weak_directions
+        tuned = res.tuned_robot()
+        ekf = run_tracker(tuned, rec.measurements, motion=res.motion, tendon_bias=args.tendon_bias)
+        pinned, pins = pin_weak_directions(tuned, rec.measurements, mean_state(ekf.means, ekf.n_q), args.pin)
+        if pins and pinned.description != tuned.description:
+            again = run_tune(pinned, rec, [p for p in args.params if p != "motion"], res.motion, args.tendon_bias,
+                             None if args.no_gating else args.gate, args.method, quiet=args.quiet or args.json)
+            final = again.description()
+            res.notes += [f"pinned: {n}" for n in pins]
+            res.notes.append(f"tuned again on the pinned model: log-likelihood {again.loglik_after:.1f}")
+    write_edited(args.robot, args.out, yaml_edit(res, final), force=args.force, header=header(res, args.bag))
     if args.json:
         print(to_json(res))
     elif not args.quiet:
