@@ -35,6 +35,8 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_kinematics.py
 	$(PY) benchmarks/bench_tracker.py
 	$(PY) benchmarks/bench_smoother.py
+	$(PY) benchmarks/bench_tune.py
+	$(PY) benchmarks/bench_pin.py
 
 clean:
 	rm -rf $(VENV) demo_output .pytest_cache .mypy_cache .ruff_cache

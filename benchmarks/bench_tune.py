@@ -107,6 +107,15 @@ def main() -> None:
         mean, rms, nees_l = evaluate(rb, r, rec.truth_tip, "linear")
         _, _, nees_u = evaluate(rb, r, rec.truth_tip, "unscented")
         print(f"{label:44s} {mean:9.2f} {rms:8.2f} {nees_l:9.2f} {nees_u:8.2f} {dt:8.1f}")
+    from iscr_fusion.estimation.propagate import to_estimates
+    label, r, rb, _ = rows[-1]
+    times = {}
+    for prop in ("linear", "unscented"):
+        t1 = time.perf_counter()
+        to_estimates(rb, r, propagation=prop)
+        times[prop] = time.perf_counter() - t1
+    print(f"\ntip + backbone covariances of {len(r.t_ns)} estimates ({label}): linear {times['linear']:.1f} s, "
+          f"unscented {times['unscented']:.1f} s ({times['unscented'] / max(times['linear'], 1e-9):.1f}x)")
     if a.methods:
         print(f"\n{'method':10s} {'time [s]':>9s} {'linearised evals':>17s} {'EKF passes':>11s} "
               f"{'log-likelihood':>15s}")
