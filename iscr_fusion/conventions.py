@@ -42,7 +42,9 @@ MOTIONS = ("random_walk", "constant_velocity")
 STORAGES = ("mcap", "sqlite3", "ros1")
 """Bag storages that can be written."""
 
-DEFAULT_PROPAGATION = "unscented"
+DEFAULT_PROPAGATION = "linear"
 """How the estimators' outputs carry a state covariance to the tip and the backbone
-(``--propagation``): the unscented transform keeps the tip covariance honest where the shape is
-nonlinear in the state (measured: ``benchmarks/bench_tune.py``)."""
+(``--propagation``).  Measured (``benchmarks/bench_tune.py``, ``tests/estimation/test_tune.py``):
+on Cosserat-truth recordings the unscented transform lowers the tip NEES by 5-15% (it keeps the
+second-order shortening the linearisation drops) at 20-50 times the cost of the outputs; the
+default stays first order, ``--propagation unscented`` is the honest choice offline."""

@@ -93,7 +93,7 @@ def summary_markdown(evs: dict[str, Evaluation], runtimes: dict[str, float], met
               "The truth is a quasi-static Cosserat rod with shear and extension under tendon tensions and the tip "
               "load; the estimators use the modal (Chebyshev) model, so the errors include real model error.", "",
               "Hand-set noise is the description's; tuned noise was learnt from the recording itself by `iscr-fusion "
-              "tune` (maximum innovation likelihood, no truth used). Tip covariances by unscented propagation.", "",
+              "tune` (maximum innovation likelihood, no truth used). Tip covariances by first-order propagation.", "",
               "Files: `recording/` (input bag with truth), `<method>/` (estimate bags), `ekf.rrd`, `smoother.rrd` "
               "(open with `rerun FILE.rrd`), `plots/`.", "",
               "![tip error](plots/comparison_tip_error.png)", ""]

@@ -173,6 +173,7 @@ def test_tuned_smoother_beats_the_hand_set_noise_on_cosserat_truth(iscr):
     estimators: tuning on the recording itself (no truth) lowers the smoother's tip error and
     keeps its tip covariance consistent (NEES of a 3D error: 3)."""
     from helpers import SCENARIOS
+    from iscr_fusion.conventions import DEFAULT_PROPAGATION
     from iscr_fusion.estimation.propagate import propagate
     from iscr_fusion.estimation.smoother import Smoother
     from iscr_fusion.simulation.scenario import Scenario
@@ -181,7 +182,7 @@ def test_tuned_smoother_beats_the_hand_set_noise_on_cosserat_truth(iscr):
         err, nees = [], []
         n = robot.state_size
         for x, P, T in zip(res.means, res.covs, truth):
-            Tq, C, _, _ = propagate(robot, x[:n], P[:n, :n], 2, "unscented")
+            Tq, C, _, _ = propagate(robot, x[:n], P[:n, :n], 2, DEFAULT_PROPAGATION)
             e = T[:3, 3] - Tq[:3, 3]
             err.append(np.linalg.norm(e))
             nees.append(e @ np.linalg.solve(C[:3, :3], e))
