@@ -61,3 +61,24 @@ def test_estimators_tune_first_and_say_which_noise_they_used(bag, tmp_path, cmd,
     text = capsys.readouterr().out
     assert "noise: tuned on this recording" in text and "seg1 strings sigma:" in text
     assert out.exists()
+
+
+def test_pin_drops_a_twist_the_strings_cannot_see(tmp_path, capsys):
+    import yaml
+    d = yaml.safe_load((ROBOTS / "single_segment.yaml").read_text())
+    for p in d["chain"][0]["strings"]:
+        if p["routing"] == "helical":
+            p["routing"] = "parallel"
+            del p["turns"]
+    robot = tmp_path / "parallel.yaml"
+    robot.write_text(yaml.safe_dump(d))
+    bag = tmp_path / "rec"
+    assert main(["simulate", "--robot", str(robot), "--out", str(bag), "--duration", "3", "--rate", "10",
+                 "--quiet"]) == 0
+    out = tmp_path / "pinned.yaml"
+    assert main(["tune", str(bag), "--robot", str(robot), "--out", str(out), "--pin", "auto"]) == 0
+    text = capsys.readouterr().out
+    assert "weakly observable: seg1: twist u_z-dominated direction" in text and "pinned:" in text
+    assert Robot.from_yaml(out).segment("seg1").modes == (3, 3, 0)
+    assert main(["track", str(bag), "--robot", str(robot), "--out", str(tmp_path / "t")]) == 0
+    assert "weakly observable: seg1: twist u_z-dominated" in capsys.readouterr().out  # the estimators say so too
