@@ -45,6 +45,7 @@ STORAGES = ("mcap", "sqlite3", "ros1")
 DEFAULT_PROPAGATION = "linear"
 """How the estimators' outputs carry a state covariance to the tip and the backbone
 (``--propagation``).  Measured (``benchmarks/bench_tune.py``, ``tests/estimation/test_tune.py``):
-on Cosserat-truth recordings the unscented transform lowers the tip NEES by 5-15% (it keeps the
-second-order shortening the linearisation drops) at 20-50 times the cost of the outputs; the
-default stays first order, ``--propagation unscented`` is the honest choice offline."""
+on Cosserat-truth recordings the unscented transform lowers the tip NEES by 1-15% (it keeps the
+second-order shortening the linearisation drops) at about 8 times the cost of the outputs (49.9 s
+against 6.5 s for 3,001 smoothed estimates); the default stays first order, ``--propagation
+unscented`` is the honest choice offline."""
