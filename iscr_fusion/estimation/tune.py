@@ -22,15 +22,19 @@ value and reported.
 Method
 ------
 The objective is the EKF's innovation log-likelihood (:mod:`iscr_fusion.estimation.likelihood`).
-Readings that the EKF's gate rejects at the hand-set noise are left out of every evaluation (so
-that the objective is smooth).  The EKF is linearised along its own prior means; on that linear
-model the log-likelihood, and its exact gradient by Fisher's identity from one RTS smoother pass,
-cost no kinematics, so the optimiser (L-BFGS-B, or EM with the same smoother statistics) runs on
-it; the EKF is then re-run at the optimum and re-linearised until the scales move less than
-``SCALE_TOL``.  The parameter uncertainty is the inverse of the negative Hessian of the
-log-likelihood in ``u`` (forward differences of the exact gradient).  L-BFGS-B is the default:
-measured by ``benchmarks/bench_tune.py`` it reaches the EM optimum with several times fewer
-filter passes (EM's rate falls with the fraction of information the states hide).
+Readings that the EKF's gate rejects are left out of every evaluation (so that the objective is
+smooth): those rejected at the hand-set noise, then those rejected at the tuned noise.  The EKF is
+linearised along its own prior means; on that linear model the log-likelihood, its exact gradient
+and its Fisher information (carried along the filter), or the RTS smoother's statistics (the
+gradient by Fisher's identity, and the EM update), cost no kinematics, so the optimiser runs on it,
+starting on a few windows of the recording; the EKF is then re-run at the optimum and
+re-linearised until the scales move less than their tolerance.  The parameter uncertainty is the
+inverse Fisher information (the expected curvature of the log-likelihood) at the optimum.
+
+Fisher scoring is the default.  Measured side by side (``benchmarks/bench_tune.py --methods``,
+default robot, 10 s at 20 Hz, both motion models): scoring 2.8 s (40 linearised evaluations),
+L-BFGS-B with the smoother's exact gradient 9.6 s (147) to the same optimum, EM 21.1 s (813) and
+still 1.5 below it (EM's rate falls with the fraction of information the states hide).
 """
 
 from __future__ import annotations
