@@ -26,7 +26,7 @@ def test_demo_end_to_end_under_five_minutes(tmp_path):
     rms = [float(r.split("|")[3]) for r in rows]
     assert rms == sorted(rms)  # ranked by measured error
     methods = [r.split("|")[2].strip() for r in rows]
-    assert {m.split()[0] for m in methods} == {"factor-graph", "EKF", "static"}
+    assert {m.split()[0].rstrip(",") for m in methods} == {"factor-graph", "EKF", "static"}
     assert methods[-1].startswith("static")  # the seed's baseline is the one to beat
     text = (d / "summary.md").read_text()
     side = [ln for ln in text.splitlines() if ln.startswith("| factor-graph smoother (gtsam) |")]
