@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from .._typing import Array
+from .._typing import Array, IntArray
 from ..conventions import DEFAULT_TOPICS, POINTS_PER_SEGMENT
 from .description import (
     DEFAULT_JOINT_PRIOR_SIGMA,
@@ -26,7 +26,7 @@ from .description import (
     validate_description,
 )
 from .lie import hat, pose_from_xyzrpy, se3_adjoint
-from .magnus import stacked_tips
+from .magnus import frames_on_grid, stacked_tips
 from .routing import PathSpec, Routing
 from .segment import Segment, per_coefficient
 
@@ -56,13 +56,16 @@ class Revolute:
         self._K2 = self._K @ self._K
         self.body_jacobian = np.concatenate([self.axis, np.zeros(3)])[:, None]
 
-    def local(self, theta: float) -> Array:
-        """Transform from the previous element's end to this joint's output frame.
+    def local(self, theta: float | Array) -> Array:
+        """Transform from the previous element's end to this joint's output frame, (..., 4, 4)
+        for angles of shape (...).
 
         Rodrigues: ``exp(theta hat(a)) = I + sin(theta) K + (1 - cos(theta)) K^2`` for a unit axis.
         """
-        T = np.eye(4)
-        T[:3, :3] += np.sin(theta) * self._K + (1.0 - np.cos(theta)) * self._K2
+        th = np.asarray(theta, dtype=float)[..., None, None]
+        T = np.zeros(th.shape[:-2] + (4, 4))
+        T[..., :3, :3] = np.eye(3) + np.sin(th) * self._K + (1.0 - np.cos(th)) * self._K2
+        T[..., 3, 3] = 1.0
         out: Array = self.origin @ T
         return out
 
@@ -107,6 +110,8 @@ class Robot:
         self.joint_names = [j.name for j in self.joints]
         """Every revolute joint, in chain order."""
         self._stack = self._tip_stack()
+        self._chain_data = self._chain_arrays()
+        self._n_max = max((seg.n_coeffs for seg in self.segments), default=0)
 
     @property
     def sensor_names(self) -> set[str]:
@@ -127,6 +132,18 @@ class Robot:
             B[i, :, :, :, : s.n_coeffs] = g.nodes_basis[:K]
         h = np.stack([g.steps[:K] for g in grids])
         return B, h, n
+
+    def _chain_arrays(self) -> tuple[IntArray, Array, Array, IntArray, IntArray]:
+        """The chain for the compiled tip kernel: kind (0 revolute, 1 segment), origin, axis,
+        first state index and state count of every element."""
+        kinds = np.array([0 if isinstance(e, Revolute) else 1 for e in self.elements], dtype=np.int64)
+        origins = np.ascontiguousarray(np.stack([e.origin for e in self.elements]) if self.elements
+                                       else np.zeros((0, 4, 4)), dtype=float)
+        axes = np.array([e.axis if isinstance(e, Revolute) else np.zeros(3) for e in self.elements],
+                        dtype=float).reshape(-1, 3)
+        starts = np.array([self.slices[e.name].start for e in self.elements], dtype=np.int64)
+        sizes = np.array([self.slices[e.name].stop - self.slices[e.name].start for e in self.elements], dtype=np.int64)
+        return kinds, origins, axes, starts, sizes
 
     # ---------------------------------------------------------------- construction
     @classmethod
@@ -188,91 +205,96 @@ class Robot:
         return np.concatenate([np.atleast_1d(e.process_sigma) for e in self.elements])
 
     # ---------------------------------------------------------------- kinematics
-    def _segment_tips(self, x: Array, jacobian: bool) -> list[tuple[Array, Array | None]]:
-        """Every segment's tip frame (segment base frame) and body Jacobian (6, n_c)."""
+    # Every method takes one state ``x`` (n,) or a batch (..., n) and returns arrays with the same
+    # leading axes: the batch goes through the same numpy calls and one compiled Magnus kernel.
+    def _segment_tips(self, X: Array, jacobian: bool) -> tuple[Array, Array | None]:
+        """Every segment's tip frame in its base frame (B, S, 4, 4) and body Jacobian (B, S, 6, n_max)
+        (zero-padded) for states ``X`` (B, n)."""
+        S = len(self.segments)
         if self._stack is not None:
             B, h, n = self._stack
-            C = np.zeros((len(self.segments), n))
+            C = np.zeros((X.shape[0], S, n))
             for i, s in enumerate(self.segments):
-                C[i, : s.n_coeffs] = x[self.slices[s.name]]
-            tips, J = stacked_tips(B, h, C, jacobian)
-            return [(tips[i], J[i, :, : s.n_coeffs] if J is not None else None) for i, s in enumerate(self.segments)]
-        out = []
-        for s in self.segments:
-            c = x[self.slices[s.name]]
-            if jacobian:
-                F, J = s.frames_and_jacobians(c, [s.length])
-                out.append((F[0], J[0]))
-            else:
-                out.append((s.frames(c, [s.length])[0], None))
-        return out
+                C[:, i, : s.n_coeffs] = X[:, self.slices[s.name]]
+            return stacked_tips(B, h, C, jacobian)
+        T = np.empty((X.shape[0], S, 4, 4))
+        J = np.zeros((X.shape[0], S, 6, self._n_max)) if jacobian else None
+        for i, s in enumerate(self.segments):
+            F, Js = frames_on_grid(s.grid([s.length]), X[:, self.slices[s.name]], jacobian)
+            T[:, i] = F[:, 0]
+            if J is not None and Js is not None:
+                J[:, i, :, : s.n_coeffs] = Js[:, 0]
+        return T, J
 
-    def _chain(self, x: Array, jacobian: bool) -> tuple[list[Array], list[Array | None]]:
-        """World frame at each element's end and each element's body Jacobian (6, n_i)."""
+    def _tip(self, x: Array, jacobian: bool) -> tuple[Array, Array | None]:
+        from ._compiled import chain_tip
         x = np.asarray(x, dtype=float)
-        W = np.eye(4)
-        worlds, jacs = [], []
-        tips = iter(self._segment_tips(x, jacobian))
+        lead = x.shape[:-1]
+        X = x.reshape(-1, self.state_size)
+        seg_T, seg_J = self._segment_tips(X, jacobian)
+        T, J = chain_tip(X, *self._chain_data, seg_T, seg_J)
+        return T.reshape(lead + (4, 4)), (None if J is None else J.reshape(lead + (6, self.state_size)))
+
+    def _chain(self, x: Array) -> list[Array]:
+        """World frame at each element's end (..., 4, 4)."""
+        x = np.asarray(x, dtype=float)
+        lead = x.shape[:-1]
+        seg_T = self._segment_tips(x.reshape(-1, self.state_size), False)[0].reshape(lead + (-1, 4, 4))
+        W: Array = np.eye(4)
+        worlds = []
+        i = 0
         for e in self.elements:
             if isinstance(e, Revolute):
-                W = W @ e.local(float(x[self.slices[e.name].start]))
-                jacs.append(e.body_jacobian if jacobian else None)
+                W = W @ e.local(x[..., self.slices[e.name].start])
             else:
-                F, J = next(tips)
-                jacs.append(J)
-                W = W @ e.origin @ F
+                W = W @ e.origin @ seg_T[..., i, :, :]
+                i += 1
             worlds.append(W)
-        return worlds, jacs
+        return worlds
 
     def tip(self, x: Array) -> Array:
-        """Tip frame (end of the last element) in the base frame, 4x4."""
-        return self._chain(x, False)[0][-1]
+        """Tip frame (end of the last element) in the base frame, 4x4 (or (..., 4, 4) for a batch)."""
+        return self._tip(x, False)[0]
 
     def tip_and_jacobian(self, x: Array) -> tuple[Array, Array]:
-        """Tip frame (4x4) and :meth:`tip_jacobian` (6, n) in one pass.
+        """Tip frame (4x4) and :meth:`tip_jacobian` (6, n) in one pass (batches: (..., 4, 4), (..., 6, n)).
 
         An element ending at world frame ``(R, p)`` with body Jacobian ``[J_w; J_v]`` moves the
-        tip by ``dtheta = R J_w`` and ``dp = R J_v + (R J_w) x (p_tip - p)``.
+        tip by ``dtheta = R J_w`` and ``dp = R J_v + (R J_w) x (p_tip - p)`` (the compiled kernel
+        of :mod:`iscr_fusion.kinematics._compiled`).
         """
-        worlds, jacs = self._chain(x, True)
-        p_tip = worlds[-1][:3, 3]
-        J = np.empty((6, self.state_size))
-        for e, W, Jb in zip(self.elements, worlds, jacs):
-            assert Jb is not None
-            R = W[:3, :3]
-            sl = self.slices[e.name]
-            Rw = R @ Jb[:3]
-            d = p_tip - W[:3, 3]
-            J[3:, sl] = Rw
-            J[:3, sl] = R @ Jb[3:] - hat(d) @ Rw
-        return worlds[-1], J
+        T, J = self._tip(x, True)
+        assert J is not None
+        return T, J
 
     def tip_jacobian(self, x: Array) -> Array:
         """``[dp_tip/dx; dtheta/dx]`` (6, n), base frame, rotation perturbed on the left."""
         return self.tip_and_jacobian(x)[1]
 
     def backbone(self, x: Array, points_per_segment: int = POINTS_PER_SEGMENT) -> Array:
-        """Frames evenly spaced in arc length over every segment, base to tip, (N, 4, 4)."""
+        """Frames evenly spaced in arc length over every segment, base to tip, (N, 4, 4) (or (..., N, 4, 4))."""
         return self.backbone_and_jacobians(x, points_per_segment, jacobian=False)[0]
 
     def backbone_and_jacobians(self, x: Array, points_per_segment: int = POINTS_PER_SEGMENT,
                                jacobian: bool = True) -> tuple[Array, Array | None]:
-        """Backbone frames (N, 4, 4) and position Jacobians ``dp/dx`` (N, 3, n) in the base frame.
+        """Backbone frames (N, 4, 4) and position Jacobians ``dp/dx`` (N, 3, n) in the base frame
+        (a batch of states (..., n) gives (..., N, 4, 4) and (..., N, 3, n)).
 
         A point ``q`` in the frame ``W_i`` at an element's end moves, under that element's
         body perturbation ``[w; v]``, by ``R_i (v - hat(q) w)``; a point within a segment moves
         under the segment's own coefficients by ``R(s) J_v(s)`` with the body Jacobian ``J(s)``.
         """
         x = np.asarray(x, dtype=float)
-        W = np.eye(4)
+        lead = x.shape[:-1]
+        W: Array = np.eye(4)
         frames_all: list[Array] = []
         jac_all: list[Array] = []
-        upstream: list[tuple[Array, slice]] = []  # (world spatial Jacobian, slice)
+        upstream: list[tuple[Array, slice]] = []  # (world spatial Jacobian (..., 6, n_i), slice)
         for e in self.elements:
-            xi = x[self.slices[e.name]]
             sl = self.slices[e.name]
+            xi = x[..., sl]
             if isinstance(e, Revolute):
-                W = W @ e.local(float(xi[0]))
+                W = W @ e.local(xi[..., 0])
                 if jacobian:
                     upstream.append((se3_adjoint(W) @ e.body_jacobian, sl))
                 continue
@@ -283,33 +305,32 @@ class Robot:
                 F, Jb = e.frames_and_jacobians(xi, s)
             else:
                 F = e.frames(xi, s)
-            Wf = base @ F
+            Wf = base[..., None, :, :] @ F
             frames_all.append(Wf)
+            Wend = base @ F[..., -1, :, :]
             if Jb is not None:
-                Jp = np.zeros((len(s), 3, self.state_size))
-                p = Wf[:, :3, 3]
+                Jp = np.zeros(lead + (len(s), 3, self.state_size))
+                hp = hat(Wf[..., :3, 3])
                 for zeta, usl in upstream:  # spatial twists: dp = v_s + w_s x p
-                    Jp[:, :, usl] = zeta[None, 3:, :] - hat(p) @ zeta[None, :3, :]
-                Jp[:, :, sl] = Wf[:, :3, :3] @ Jb[:, 3:, :]
+                    z = zeta[..., None, :, :]
+                    Jp[..., usl] = z[..., 3:, :] - hp @ z[..., :3, :]
+                Jp[..., sl] = Wf[..., :3, :3] @ Jb[..., 3:, :]
                 jac_all.append(Jp)
-                Wend = base @ F[-1]
-                upstream.append((se3_adjoint(Wend) @ Jb[-1], sl))
-                W = Wend
-            else:
-                W = base @ F[-1]
-        frames = np.concatenate(frames_all) if frames_all else np.zeros((0, 4, 4))
+                upstream.append((se3_adjoint(Wend) @ Jb[..., -1, :, :], sl))
+            W = Wend
+        frames = np.concatenate(frames_all, axis=-3) if frames_all else np.zeros(lead + (0, 4, 4))
         if not jacobian:
             return frames, None
-        return frames, np.concatenate(jac_all) if jac_all else np.zeros((0, 3, self.state_size))
+        return frames, (np.concatenate(jac_all, axis=-3) if jac_all else np.zeros(lead + (0, 3, self.state_size)))
 
     def joint_frames(self, x: Array) -> list[tuple[str, Array]]:
         """``(name, world frame)`` of every revolute joint's output frame."""
-        worlds, _ = self._chain(x, False)
+        worlds = self._chain(x)
         return [(e.name, W) for e, W in zip(self.elements, worlds) if isinstance(e, Revolute)]
 
     def segment_bases(self, x: Array) -> list[Array]:
         """World frame at the base of every segment (after its origin)."""
-        worlds, _ = self._chain(x, False)
+        worlds = self._chain(x)
         out = []
         prev = np.eye(4)
         for e, W in zip(self.elements, worlds):

@@ -1,0 +1,424 @@
+"""Compiled (numba) kernels of the kinematics: Magnus steps, backbone frames, tip Jacobians.
+
+These are the one implementation of the product of exponentials along a segment, of its body
+Jacobian and of the robot's tip Jacobian; :mod:`iscr_fusion.kinematics.magnus` and
+:class:`~iscr_fusion.kinematics.robot.Robot` call them for one state or for a batch of states
+(a loop over the batch inside the kernel).  The maths is that of those modules' docstrings:
+
+* 4th-order Magnus step (two Gauss nodes, ``u = B(s) c``, ``k = sqrt(3)/12 h^2``):
+  ``omega = h/2 (u1 + u2) + k u1 x u2``, ``v = h e3 + k (u1 - u2) x e3``, and its exact
+  derivative in ``c`` (the 6th-order step is formed in numpy by
+  :func:`~iscr_fusion.kinematics.magnus.magnus_steps` and passed in).
+* ``exp(Omega)`` with ``Omega = [w; v]``, ``theta = |w|``, ``W = hat(w)``:
+  ``R = I + a W + b W^2``, ``V = J_l(w) = I + b W + c W^2``, ``p = V v`` with
+  ``a = sin t / t``, ``b = (1 - cos t) / t^2``, ``c = (t - sin t) / t^3`` (Taylor series below
+  1e-4 rad, as :mod:`iscr_fusion.kinematics.lie`).
+* Prefix products ``T_{k+1} = T_k exp(Omega_k)``; the spatial Jacobian
+  ``S_{k+1} = S_k + Ad(T_k) J_l(Omega_k) dOmega_k`` with the SE(3) left Jacobian
+  ``[[V, 0], [Q, V]]`` (Barfoot's ``Q``, Taylor series below 1e-2 rad as
+  :func:`~iscr_fusion.kinematics.lie.q_coefficients`); a query point off the uniform grid adds
+  one partial step; the body Jacobian of a frame ``(R, p)`` is ``[[R^T, 0], [-R^T hat(p), R^T]] S``.
+* Tip Jacobian of the chain: an element ending at world frame ``(R, p)`` with body Jacobian
+  ``[J_w; J_v]`` moves the tip by ``dtheta = R J_w`` and ``dp = R J_v + (R J_w) x (p_tip - p)``.
+
+The numba compile cache is kept on disk (``__pycache__`` beside this file, or
+``NUMBA_CACHE_DIR``): only the first run on a machine compiles (``benchmarks/`` shows the time).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any, cast
+
+import numba
+import numpy as np
+
+from .._typing import Array, IntArray
+
+SMALL = 1e-4
+"""Below this angle [rad] the exponential's coefficients use their Taylor series (as ``lie``)."""
+Q_SMALL = 1e-2
+"""Below this angle [rad] the coefficients of ``Q`` use their Taylor series (as ``lie.q_coefficients``)."""
+SQRT3_12 = math.sqrt(3.0) / 12.0
+
+
+def _jit(fn: Callable[..., Any]) -> Callable[..., Any]:
+    return cast(Callable[..., Any], numba.njit(cache=True, nogil=True)(fn))
+
+
+@_jit
+def _mul(A: Array, B: Array, out: Array) -> None:  # pragma: no cover - compiled
+    """``out = A @ B`` for a 3x3 ``A`` and a 3xm ``B`` (explicit loops, no BLAS call)."""
+    for i in range(3):
+        for c in range(B.shape[1]):
+            out[i, c] = A[i, 0] * B[0, c] + A[i, 1] * B[1, c] + A[i, 2] * B[2, c]
+
+
+@_jit
+def _mul4(A: Array, B: Array, out: Array) -> None:  # pragma: no cover - compiled
+    """``out = A @ B`` for 4x4 homogeneous transforms (explicit loops, no BLAS call)."""
+    for i in range(4):
+        for c in range(4):
+            out[i, c] = A[i, 0] * B[0, c] + A[i, 1] * B[1, c] + A[i, 2] * B[2, c] + A[i, 3] * B[3, c]
+
+
+@_jit
+def _hat(w0: float, w1: float, w2: float, out: Array) -> None:  # pragma: no cover - compiled
+    out[0, 0], out[0, 1], out[0, 2] = 0.0, -w2, w1
+    out[1, 0], out[1, 1], out[1, 2] = w2, 0.0, -w0
+    out[2, 0], out[2, 1], out[2, 2] = -w1, w0, 0.0
+
+
+@_jit
+def _step(o: Array, with_q: bool, R: Array, V: Array, p: Array, Q: Array,
+          work: Array) -> None:  # pragma: no cover - compiled
+    """``R = exp(W)``, ``V = J_l(w)``, ``p = V v`` and (``with_q``) ``Q(w, v)`` of one twist ``o``;
+    ``work`` is (9, 3, 3) scratch."""
+    w0, w1, w2, v0, v1, v2 = o[0], o[1], o[2], o[3], o[4], o[5]
+    t2 = w0 * w0 + w1 * w1 + w2 * w2
+    t = math.sqrt(t2)
+    if t < SMALL:
+        a = 1.0 - t2 / 6.0 + t2 * t2 / 120.0
+        b = 0.5 - t2 / 24.0 + t2 * t2 / 720.0
+        c = 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0
+    else:
+        st, ct = math.sin(t), math.cos(t)
+        a = st / t
+        b = (1.0 - ct) / (t * t)
+        c = (t - st) / (t * t * t)
+    W, W2 = work[0], work[1]
+    _hat(w0, w1, w2, W)
+    _mul(W, W, W2)
+    for i in range(3):
+        for j in range(3):
+            e = 1.0 if i == j else 0.0
+            R[i, j] = e + a * W[i, j] + b * W2[i, j]
+            V[i, j] = e + b * W[i, j] + c * W2[i, j]
+    for i in range(3):
+        p[i] = V[i, 0] * v0 + V[i, 1] * v1 + V[i, 2] * v2
+    if not with_q:
+        return
+    if t < Q_SMALL:
+        t4 = t2 * t2
+        c1 = 1.0 / 6.0 - t2 / 120.0 + t4 / 5040.0
+        c2 = 1.0 / 24.0 - t2 / 720.0 + t4 / 40320.0
+        c3 = 1.0 / 120.0 - t2 / 2520.0 + t4 / 120960.0
+    else:
+        st, ct = math.sin(t), math.cos(t)
+        c1 = (t - st) / t ** 3
+        c2 = (t * t + 2.0 * ct - 2.0) / (2.0 * t ** 4)
+        c3 = (2.0 * t - 3.0 * st + t * ct) / (2.0 * t ** 5)
+    Vh, WV, VW, WVW, WWV, VWW, WVWW = work[2], work[3], work[4], work[5], work[6], work[7], work[8]
+    _hat(v0, v1, v2, Vh)
+    _mul(W, Vh, WV)
+    _mul(Vh, W, VW)
+    _mul(WV, W, WVW)
+    _mul(W, WV, WWV)
+    _mul(VW, W, VWW)
+    _mul(WVW, W, WVWW)
+    _mul(W, WVW, W2)  # W W V W (W2 is free now)
+    for i in range(3):
+        for j in range(3):
+            Q[i, j] = (0.5 * Vh[i, j] + c1 * (WV[i, j] + VW[i, j] + WVW[i, j])
+                       + c2 * (WWV[i, j] + VWW[i, j] - 3.0 * WVW[i, j]) + c3 * (WVWW[i, j] + W2[i, j]))
+
+
+@_jit
+def _order4(nodes_basis: Array, h: Array, c: Array, jacobian: bool, omega: Array,
+            d_omega: Array) -> None:  # pragma: no cover - compiled
+    """4th-order Magnus steps of one segment: ``omega`` (K, 6) and ``d_omega`` (K, 6, n) for ``c`` (n,)."""
+    n = c.shape[0]
+    for k in range(h.shape[0]):
+        B1, B2 = nodes_basis[k, 0], nodes_basis[k, 1]
+        u1 = np.zeros(3)
+        u2 = np.zeros(3)
+        for i in range(3):
+            for m in range(n):
+                u1[i] += B1[i, m] * c[m]
+                u2[i] += B2[i, m] * c[m]
+        hk = h[k]
+        kk = SQRT3_12 * hk * hk
+        omega[k, 0] = 0.5 * hk * (u1[0] + u2[0]) + kk * (u1[1] * u2[2] - u1[2] * u2[1])
+        omega[k, 1] = 0.5 * hk * (u1[1] + u2[1]) + kk * (u1[2] * u2[0] - u1[0] * u2[2])
+        omega[k, 2] = 0.5 * hk * (u1[2] + u2[2]) + kk * (u1[0] * u2[1] - u1[1] * u2[0])
+        omega[k, 3] = kk * (u1[1] - u2[1])
+        omega[k, 4] = -kk * (u1[0] - u2[0])
+        omega[k, 5] = hk
+        if jacobian:
+            for m in range(n):
+                # d/dc of u1 x u2 = hat(u1) B2 - hat(u2) B1, column m
+                b1x, b1y, b1z = B1[0, m], B1[1, m], B1[2, m]
+                b2x, b2y, b2z = B2[0, m], B2[1, m], B2[2, m]
+                d_omega[k, 0, m] = 0.5 * hk * (b1x + b2x) + kk * (
+                    (u1[1] * b2z - u1[2] * b2y) - (u2[1] * b1z - u2[2] * b1y))
+                d_omega[k, 1, m] = 0.5 * hk * (b1y + b2y) + kk * (
+                    (u1[2] * b2x - u1[0] * b2z) - (u2[2] * b1x - u2[0] * b1z))
+                d_omega[k, 2, m] = 0.5 * hk * (b1z + b2z) + kk * (
+                    (u1[0] * b2y - u1[1] * b2x) - (u2[0] * b1y - u2[1] * b1x))
+                d_omega[k, 3, m] = kk * (b1y - b2y)
+                d_omega[k, 4, m] = -kk * (b1x - b2x)
+                d_omega[k, 5, m] = 0.0
+
+
+@_jit
+def _frames_one(omega: Array, d_omega: Array, step_start: IntArray, K: int, query_edge: IntArray,
+                query_branch: IntArray, jacobian: bool, frames: Array, J: Array) -> None:  # pragma: no cover
+    """Frames (n_q, 4, 4) and body Jacobians (n_q, 6, n) of one state from its steps (see the module)."""
+    n_steps = omega.shape[0]
+    n = J.shape[2]
+    Rs = np.empty((n_steps, 3, 3))
+    Vs = np.empty((n_steps, 3, 3))
+    ps = np.empty((n_steps, 3))
+    Qs = np.empty((n_steps, 3, 3))
+    work = np.empty((9, 3, 3))
+    TR = np.empty((K + 1, 3, 3))
+    Tp = np.empty((K + 1, 3))
+    for j in range(n_steps):
+        _step(omega[j], jacobian, Rs[j], Vs[j], ps[j], Qs[j], work)
+    TR[0] = 0.0
+    TR[0, 0, 0] = TR[0, 1, 1] = TR[0, 2, 2] = 1.0
+    Tp[0] = 0.0
+    for k in range(K):  # T_{k+1} = T_k exp(Omega_k)
+        _mul(TR[k], Rs[k], TR[k + 1])
+        for i in range(3):
+            Tp[k + 1, i] = TR[k, i, 0] * ps[k, 0] + TR[k, i, 1] * ps[k, 1] + TR[k, i, 2] * ps[k, 2] + Tp[k, i]
+    contrib = np.empty((n_steps, 6, n))
+    S = np.empty((K + 1, 6, n))
+    if jacobian:
+        top = np.empty((3, n))
+        bot = np.empty((3, n))
+        tmp = np.empty((3, n))
+        st = np.empty((3, n))
+        for j in range(n_steps):  # Ad(T_s) J_l(Omega_j) dOmega_j, T_s the frame where step j starts
+            s = step_start[j]
+            _mul(Vs[j], d_omega[j, :3], top)
+            _mul(Qs[j], d_omega[j, :3], bot)
+            _mul(Vs[j], d_omega[j, 3:], tmp)
+            for i in range(3):
+                for c in range(n):
+                    bot[i, c] += tmp[i, c]
+            _mul(TR[s], top, st)
+            _mul(TR[s], bot, tmp)
+            px, py, pz = Tp[s, 0], Tp[s, 1], Tp[s, 2]
+            for c in range(n):
+                contrib[j, 0, c] = st[0, c]
+                contrib[j, 1, c] = st[1, c]
+                contrib[j, 2, c] = st[2, c]
+                contrib[j, 3, c] = py * st[2, c] - pz * st[1, c] + tmp[0, c]
+                contrib[j, 4, c] = pz * st[0, c] - px * st[2, c] + tmp[1, c]
+                contrib[j, 5, c] = px * st[1, c] - py * st[0, c] + tmp[2, c]
+        S[0] = 0.0
+        for k in range(K):
+            for i in range(6):
+                for c in range(n):
+                    S[k + 1, i, c] = S[k, i, c] + contrib[k, i, c]
+    FR = np.empty((3, 3))
+    Fp = np.empty(3)
+    Rt = np.empty((3, 3))
+    Sq = np.empty((6, n))
+    a = np.empty((3, n))
+    b = np.empty((3, n))
+    for q in range(query_edge.shape[0]):
+        e = query_edge[q]
+        br = query_branch[q]
+        if br >= 0:
+            _mul(TR[e], Rs[br], FR)
+            for i in range(3):
+                Fp[i] = TR[e, i, 0] * ps[br, 0] + TR[e, i, 1] * ps[br, 1] + TR[e, i, 2] * ps[br, 2] + Tp[e, i]
+        else:
+            FR[:, :] = TR[e]
+            Fp[:] = Tp[e]
+        frames[q, :3, :3] = FR
+        frames[q, :3, 3] = Fp
+        frames[q, 3, :3] = 0.0
+        frames[q, 3, 3] = 1.0
+        if not jacobian:
+            continue
+        for i in range(6):
+            for c in range(n):
+                Sq[i, c] = S[e, i, c] + (contrib[br, i, c] if br >= 0 else 0.0)
+        for i in range(3):
+            for j in range(3):
+                Rt[i, j] = FR[j, i]
+        _mul(Rt, Sq[:3], a)
+        for c in range(n):
+            a0, a1, a2 = Sq[0, c], Sq[1, c], Sq[2, c]
+            b[0, c] = Sq[3, c] - (Fp[1] * a2 - Fp[2] * a1)
+            b[1, c] = Sq[4, c] - (Fp[2] * a0 - Fp[0] * a2)
+            b[2, c] = Sq[5, c] - (Fp[0] * a1 - Fp[1] * a0)
+        J[q, :3] = a
+        _mul(Rt, b, a)
+        J[q, 3:] = a
+
+
+@_jit
+def _frames_batch(omega: Array, d_omega: Array, step_start: IntArray, K: int, query_edge: IntArray,
+                  query_branch: IntArray, jacobian: bool) -> tuple[Array, Array]:  # pragma: no cover
+    n_batch = omega.shape[0]
+    n = d_omega.shape[3] if jacobian else 0
+    frames = np.empty((n_batch, query_edge.shape[0], 4, 4))
+    J = np.zeros((n_batch, query_edge.shape[0], 6, n))
+    for bi in range(n_batch):
+        _frames_one(omega[bi], d_omega[bi] if jacobian else d_omega[0], step_start, K, query_edge, query_branch,
+                    jacobian, frames[bi], J[bi])
+    return frames, J
+
+
+@_jit
+def _frames4_batch(nodes_basis: Array, h: Array, C: Array, step_start: IntArray, K: int, query_edge: IntArray,
+                   query_branch: IntArray, jacobian: bool) -> tuple[Array, Array]:  # pragma: no cover
+    n_batch, n = C.shape
+    n_steps = h.shape[0]
+    frames = np.empty((n_batch, query_edge.shape[0], 4, 4))
+    J = np.zeros((n_batch, query_edge.shape[0], 6, n if jacobian else 0))
+    omega = np.empty((n_steps, 6))
+    d_omega = np.empty((n_steps, 6, n))
+    for bi in range(n_batch):
+        _order4(nodes_basis, h, C[bi], jacobian, omega, d_omega)
+        _frames_one(omega, d_omega, step_start, K, query_edge, query_branch, jacobian, frames[bi], J[bi])
+    return frames, J
+
+
+@_jit
+def _omega4_batch(nodes_basis: Array, h: Array, C: Array, jacobian: bool) -> tuple[Array, Array]:  # pragma: no cover
+    n_batch, n = C.shape
+    omega = np.empty((n_batch, h.shape[0], 6))
+    d_omega = np.zeros((n_batch, h.shape[0], 6, n if jacobian else 0))
+    scratch = np.empty((h.shape[0], 6, n))
+    for bi in range(n_batch):
+        _order4(nodes_basis, h, C[bi], jacobian, omega[bi], scratch)
+        if jacobian:
+            d_omega[bi] = scratch
+    return omega, d_omega
+
+
+@_jit
+def _tips4_batch(nodes_basis: Array, h: Array, C: Array, jacobian: bool) -> tuple[Array, Array]:  # pragma: no cover
+    """Tips (B, S, 4, 4) and body Jacobians (B, S, 6, n) of S stacked order-4 segments (K uniform steps)."""
+    n_batch, n_seg, n = C.shape
+    K = h.shape[1]
+    start = np.arange(K)
+    edge = np.full(1, K)
+    branch = np.full(1, -1)
+    frames = np.empty((n_batch, n_seg, 1, 4, 4))
+    J = np.zeros((n_batch, n_seg, 1, 6, n if jacobian else 0))
+    omega = np.empty((K, 6))
+    d_omega = np.empty((K, 6, n))
+    for bi in range(n_batch):
+        for si in range(n_seg):
+            _order4(nodes_basis[si], h[si], C[bi, si], jacobian, omega, d_omega)
+            _frames_one(omega, d_omega, start, K, edge, branch, jacobian, frames[bi, si], J[bi, si])
+    return frames[:, :, 0], J[:, :, 0]
+
+
+@_jit
+def _chain_tip(X: Array, kinds: IntArray, origins: Array, axes: Array, starts: IntArray, sizes: IntArray,
+               seg_T: Array, seg_J: Array, jacobian: bool) -> tuple[Array, Array]:  # pragma: no cover
+    """Tip frames (B, 4, 4) and tip Jacobians (B, 6, n) of a chain: ``kinds`` 0 revolute, 1 segment;
+    ``seg_T`` (B, S, 4, 4) and ``seg_J`` (B, S, 6, n_max) the segments' tips in their base frames."""
+    n_batch, n = X.shape
+    n_el = kinds.shape[0]
+    T = np.empty((n_batch, 4, 4))
+    J = np.zeros((n_batch, 6, n if jacobian else 0))
+    worlds = np.empty((n_el, 4, 4))
+    local = np.empty((4, 4))
+    tmp = np.empty((4, 4))
+    W = np.empty((4, 4))
+    Kx = np.empty((3, 3))
+    K2 = np.empty((3, 3))
+    for bi in range(n_batch):
+        W[:, :] = 0.0
+        W[0, 0] = W[1, 1] = W[2, 2] = W[3, 3] = 1.0
+        si = 0
+        for e in range(n_el):
+            if kinds[e] == 0:
+                th = X[bi, starts[e]]
+                _hat(axes[e, 0], axes[e, 1], axes[e, 2], Kx)
+                _mul(Kx, Kx, K2)
+                s, c1 = math.sin(th), 1.0 - math.cos(th)
+                local[:, :] = 0.0
+                for i in range(3):
+                    for j in range(3):
+                        local[i, j] = (1.0 if i == j else 0.0) + s * Kx[i, j] + c1 * K2[i, j]
+                local[3, 3] = 1.0
+            else:
+                local[:, :] = seg_T[bi, si]
+                si += 1
+            _mul4(origins[e], local, tmp)
+            _mul4(W, tmp, worlds[e])
+            W[:, :] = worlds[e]
+        T[bi] = W
+        if not jacobian:
+            continue
+        pt = W[:3, 3]
+        si = 0
+        for e in range(n_el):
+            R = worlds[e, :3, :3]
+            d0, d1, d2 = pt[0] - worlds[e, 0, 3], pt[1] - worlds[e, 1, 3], pt[2] - worlds[e, 2, 3]
+            m = sizes[e]
+            col0 = starts[e]
+            for cc in range(m):
+                if kinds[e] == 0:
+                    jw0, jw1, jw2 = axes[e, 0], axes[e, 1], axes[e, 2]
+                    jv0 = jv1 = jv2 = 0.0
+                else:
+                    jw0, jw1, jw2 = seg_J[bi, si, 0, cc], seg_J[bi, si, 1, cc], seg_J[bi, si, 2, cc]
+                    jv0, jv1, jv2 = seg_J[bi, si, 3, cc], seg_J[bi, si, 4, cc], seg_J[bi, si, 5, cc]
+                r0 = R[0, 0] * jw0 + R[0, 1] * jw1 + R[0, 2] * jw2
+                r1 = R[1, 0] * jw0 + R[1, 1] * jw1 + R[1, 2] * jw2
+                r2 = R[2, 0] * jw0 + R[2, 1] * jw1 + R[2, 2] * jw2
+                col = col0 + cc
+                J[bi, 3, col], J[bi, 4, col], J[bi, 5, col] = r0, r1, r2
+                # dp = R J_v - hat(d) (R J_w) = R J_v + (R J_w) x d
+                J[bi, 0, col] = R[0, 0] * jv0 + R[0, 1] * jv1 + R[0, 2] * jv2 + (r1 * d2 - r2 * d1)
+                J[bi, 1, col] = R[1, 0] * jv0 + R[1, 1] * jv1 + R[1, 2] * jv2 + (r2 * d0 - r0 * d2)
+                J[bi, 2, col] = R[2, 0] * jv0 + R[2, 1] * jv1 + R[2, 2] * jv2 + (r0 * d1 - r1 * d0)
+            if kinds[e] == 1:
+                si += 1
+    return T, J
+
+
+# ----------------------------------------------------------------------------- typed entry points
+
+
+def frames_from_steps(omega: Array, d_omega: Array | None, step_start: IntArray, n_uniform: int,
+                      query_edge: IntArray, query_branch: IntArray) -> tuple[Array, Array | None]:
+    """Frames (B, n_q, 4, 4) and, when ``d_omega`` is given, body Jacobians (B, n_q, 6, n) from the
+    step twists ``omega`` (B, n_steps, 6) and ``d_omega`` (B, n_steps, 6, n): uniform steps first,
+    then the partial ones (see :class:`~iscr_fusion.kinematics.magnus.MagnusGrid`)."""
+    jac = d_omega is not None
+    dO = np.ascontiguousarray(d_omega, dtype=float) if d_omega is not None else np.zeros((1, 1, 6, 0))
+    frames, J = _frames_batch(np.ascontiguousarray(omega, dtype=float), dO, step_start, int(n_uniform),
+                              query_edge, query_branch, jac)
+    return frames, (J if jac else None)
+
+
+def frames_order4(nodes_basis: Array, h: Array, C: Array, step_start: IntArray, n_uniform: int,
+                  query_edge: IntArray, query_branch: IntArray, jacobian: bool) -> tuple[Array, Array | None]:
+    """:func:`frames_from_steps` with the 4th-order steps formed in the kernel, for coefficients ``C`` (B, n)."""
+    frames, J = _frames4_batch(nodes_basis, h, np.ascontiguousarray(C, dtype=float), step_start, int(n_uniform),
+                               query_edge, query_branch, jacobian)
+    return frames, (J if jacobian else None)
+
+
+def steps_order4(nodes_basis: Array, h: Array, C: Array, jacobian: bool) -> tuple[Array, Array | None]:
+    """4th-order Magnus steps ``Omega`` (B, K, 6) and ``dOmega/dc`` (B, K, 6, n) for ``C`` (B, n)."""
+    omega, dO = _omega4_batch(nodes_basis, h, np.ascontiguousarray(C, dtype=float), jacobian)
+    return omega, (dO if jacobian else None)
+
+
+def tips_order4(nodes_basis: Array, h: Array, C: Array, jacobian: bool) -> tuple[Array, Array | None]:
+    """Tips (B, S, 4, 4) and body Jacobians (B, S, 6, n) of stacked order-4 segments, ``C`` (B, S, n)."""
+    T, J = _tips4_batch(nodes_basis, h, np.ascontiguousarray(C, dtype=float), jacobian)
+    return T, (J if jacobian else None)
+
+
+def chain_tip(X: Array, kinds: IntArray, origins: Array, axes: Array, starts: IntArray, sizes: IntArray,
+              seg_T: Array, seg_J: Array | None) -> tuple[Array, Array | None]:
+    """Tip frames (B, 4, 4) and, when ``seg_J`` is given, tip Jacobians (B, 6, n) of a chain."""
+    jac = seg_J is not None
+    sJ = np.ascontiguousarray(seg_J, dtype=float) if seg_J is not None else np.zeros((1, 1, 6, 0))
+    T, J = _chain_tip(np.ascontiguousarray(X, dtype=float), kinds, origins, axes, starts, sizes,
+                      np.ascontiguousarray(seg_T, dtype=float), sJ, jac)
+    return T, (J if jac else None)
