@@ -2,7 +2,10 @@
 
 Reading: ROS 1 ``.bag`` files and ROS 2 bag folders (sqlite3 or mcap) through ``AnyReader``.
 Messages of the strings and joints topics become :class:`Measurement` s (integer-ns stamps
-from ``header.stamp``, the receive time where the stamp is zero), merged in time order.
+from ``header.stamp``, the receive time where the stamp is zero), merged in time order.  Only
+the topics a caller asks for are read, and their messages are decoded from their bytes in
+numpy (:mod:`iscr_fusion.io.wire`: a pose array is one ``frombuffer``); :func:`read_recording`
+holds a recording, :class:`MeasurementStream` streams one in constant memory.
 
 Writing: every bag is written to a temporary path beside the target and moved into place
 only when complete; an existing output is refused unless ``force``; a failed run leaves no
@@ -11,11 +14,13 @@ partial file.  The input is only ever opened for reading.
 
 from __future__ import annotations
 
+import heapq
+import itertools
 import os
 import shutil
 import uuid
 from collections.abc import Iterable, Iterator
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
@@ -36,8 +41,9 @@ from ..conventions import (
 )
 from ..errors import BagError
 from ..estimation.types import Estimate, EstimateTrack, Measurement, strings_of
-from ..kinematics.lie import quaternion_xyzw, rotation_from_quaternion
+from ..kinematics.lie import quaternion_xyzw
 from ..kinematics.robot import Robot
+from . import wire
 
 ROS2_BAG_VERSION: Literal[9] = 9
 """rosbag2 metadata version written."""
@@ -67,19 +73,15 @@ class Recording:
         """The strings messages only."""
         return strings_of(self.measurements)
 
+    @property
+    def n_messages(self) -> int:
+        """Number of sensor messages."""
+        return len(self.measurements)
 
-def _stamp_ns(msg: Any, t_bag: int) -> int:
-    st = msg.header.stamp
-    t = int(st.sec) * 1_000_000_000 + int(st.nanosec)
-    return t if t != 0 else int(t_bag)
-
-
-def _pose_matrix(p: Any) -> Array:
-    T = np.eye(4)
-    q = p.orientation
-    T[:3, :3] = rotation_from_quaternion(np.array([q.x, q.y, q.z, q.w]))
-    T[:3, 3] = [p.position.x, p.position.y, p.position.z]
-    return T
+    @property
+    def n_strings(self) -> int:
+        """Number of strings messages."""
+        return sum(1 for m in self.measurements if m.kind == "strings")
 
 
 @dataclass(frozen=True)
@@ -146,11 +148,118 @@ def _reading(path: Path, custom: CustomStrings | None = None) -> Iterator[Any]:
         raise BagError(f"{path}: cannot read bag ({type(exc).__name__}: {text[0] if text else 'damaged'})") from None
 
 
+SENSOR_KINDS = ("strings", "joints")
+REORDER_WINDOW = 4096
+"""A streamed bag is put in stamp order within this many messages (a message later than that
+behind its successors is passed on out of order; the tracker refuses it, and counts it)."""
+
+
+@dataclass
+class _Source:
+    """What turns the raw messages of one open bag into :class:`Measurement` s and truth arrays:
+    the one place where a bag message is decoded (:meth:`decode`)."""
+
+    path: Path
+    reader: Any
+    sensor_names: set[str]
+    custom: CustomStrings | None
+    string_order: list[str]
+    unknown_names: dict[str, int]
+
+    @property
+    def ros1(self) -> bool:
+        return not bool(self.reader.is2)
+
+    def decode(self, kind: str, conn: Any, t_bag: int, raw: bytes) -> tuple[int, Any]:
+        """``(stamp [ns], payload)``: a :class:`Measurement` for the sensor kinds, a 4x4 pose for
+        ``tip``, an (N, 4, 4) array for ``backbone``.  The stamp is ``header.stamp``, the receive
+        time where it is zero."""
+        m: Measurement | Array
+        try:
+            if kind in SENSOR_KINDS:
+                t, m = self._sensor(kind, conn, raw)
+            elif kind == "tip":
+                t, m = wire.decode_pose_stamped(raw, self.ros1)
+            else:
+                t, m = wire.decode_pose_array(raw, self.ros1)
+        except wire.WireError as exc:
+            raise BagError(f"{self.path}: a {conn.topic} message cannot be read ({exc})") from None
+        if t == 0:
+            t = int(t_bag)
+            if isinstance(m, Measurement):
+                m.t_ns = t
+        return t, m
+
+    def _sensor(self, kind: str, conn: Any, raw: bytes) -> tuple[int, Measurement]:
+        custom = self.custom
+        if kind == "strings" and custom is not None and conn.msgtype == custom.msgtype:
+            msg = self.reader.deserialize(raw, conn.msgtype)
+            st = msg.header.stamp
+            t = int(st.sec) * 1_000_000_000 + int(st.nanosec)
+            pos = np.asarray(getattr(msg, custom.values_field), dtype=float).ravel()
+            names = list(getattr(msg, custom.names_field)) if custom.names_field else self.string_order[: len(pos)]
+        elif conn.msgtype == wire.JOINT_STATE:
+            d = wire.decode_joint_state(raw, self.ros1)
+            t, names, pos = d.stamp_ns, d.names, d.position
+        else:
+            raise BagError(f"{self.path}: {conn.topic} has type {conn.msgtype}, expected {wire.JOINT_STATE}")
+        if len(pos) != len(names):
+            raise BagError(f"{self.path}: a {conn.topic} message has {len(names)} names but {len(pos)} positions")
+        readings = {}
+        known = self.sensor_names
+        for n, v in zip(names, pos.tolist()):
+            if n in known:
+                readings[n] = v
+            else:
+                self.unknown_names[n] = self.unknown_names.get(n, 0) + 1
+        return t, Measurement(t, kind, readings)
+
+
+def _open_source(reader: Any, path: Path, wanted: dict[str, str], sensor_names: set[str],
+                 custom: CustomStrings | None, string_order: list[str] | None, require_sensors: bool,
+                 start_ns: int | None, end_ns: int | None, relative_window: bool,
+                 unknown: dict[str, int]) -> tuple[_Source, list[Any], dict[str, str], int | None, int | None]:
+    """Check the topics and build the decoder; returns it, the connections to read (only the
+    ``wanted`` topics: nothing else is ever decoded), every topic's type and the absolute window."""
+    topics = {c.topic: c.msgtype for c in reader.connections}
+    conns = [c for c in reader.connections if c.topic in wanted]
+    if require_sensors and not any(wanted[c.topic] in SENSOR_KINDS for c in conns):
+        sensors = [t for t, k in wanted.items() if k in SENSOR_KINDS]
+        raise BagError(f"{path}: has neither {' nor '.join(sensors)} "
+                       f"(topics: {', '.join(sorted(topics)) or 'none'})")
+    t_first = reader.start_time
+    lo = hi = None
+    if start_ns is not None:
+        lo = t_first + start_ns if relative_window else start_ns
+    if end_ns is not None:
+        hi = t_first + end_ns if relative_window else end_ns
+    src = _Source(path, reader, sensor_names, custom, list(string_order or []), unknown)
+    return src, conns, topics, lo, hi
+
+
+def _decoded(src: _Source, conns: list[Any], wanted: dict[str, str], lo: int | None,
+             hi: int | None) -> Iterator[tuple[str, int, Any]]:
+    """``(kind, stamp, payload)`` of every message of ``conns`` inside the window, in bag order."""
+    for conn, t_bag, raw in src.reader.messages(connections=conns):
+        kind = wanted[conn.topic]
+        t, payload = src.decode(kind, conn, t_bag, raw)
+        if (lo is not None and t < lo) or (hi is not None and t > hi):
+            continue
+        yield kind, t, payload
+
+
+def _wanted(strings_topic: str, joints_topic: str, truth: bool) -> dict[str, str]:
+    wanted = {strings_topic: "strings", joints_topic: "joints"}
+    if truth:
+        wanted |= {TRUTH_TIP: "tip", TRUTH_BACKBONE: "backbone"}
+    return wanted
+
+
 def read_recording(path: str | Path, sensor_names: set[str], strings_topic: str = DEFAULT_TOPICS["strings"],
                    joints_topic: str = DEFAULT_TOPICS["joints"], start_ns: int | None = None,
                    end_ns: int | None = None, relative_window: bool = True,
                    custom: CustomStrings | None = None, string_order: list[str] | None = None,
-                   require_sensors: bool = True) -> Recording:
+                   require_sensors: bool = True, truth: bool = True, sensors: bool = True) -> Recording:
     """Read the sensor and truth messages of a bag.
 
     Parameters
@@ -162,6 +271,8 @@ def read_recording(path: str | Path, sensor_names: set[str], strings_topic: str 
     custom : a user-defined strings message (its type on the strings topic); ``string_order`` are
         the string names in description order, for messages without a names field.
     require_sensors : refuse a bag with neither sensor topic (off to read truth topics only).
+    truth, sensors : read the truth topics / the sensor topics (topics not read are never
+        deserialised: ``track`` and ``smooth`` read no truth unless they draw it).
 
     Raises
     ------
@@ -170,50 +281,91 @@ def read_recording(path: str | Path, sensor_names: set[str], strings_topic: str 
     """
     path = Path(path)
     rec = Recording(path)
-    wanted = {strings_topic: "strings", joints_topic: "joints", TRUTH_TIP: "tip", TRUTH_BACKBONE: "backbone"}
+    wanted = _wanted(strings_topic, joints_topic, truth)
+    if not sensors:
+        wanted = {t: k for t, k in wanted.items() if k not in SENSOR_KINDS}
     with _reading(path, custom) as reader:
-        rec.topics = {c.topic: c.msgtype for c in reader.connections}
-        conns = [c for c in reader.connections if c.topic in wanted]
-        if require_sensors and not any(wanted[c.topic] in ("strings", "joints") for c in conns):
-            raise BagError(f"{path}: has neither {strings_topic} nor {joints_topic} "
-                           f"(topics: {', '.join(sorted(rec.topics)) or 'none'})")
-        t_first = reader.start_time
-        lo = hi = None
-        if start_ns is not None:
-            lo = t_first + start_ns if relative_window else start_ns
-        if end_ns is not None:
-            hi = t_first + end_ns if relative_window else end_ns
-        for conn, t_bag, raw in reader.messages(connections=conns):
-            kind = wanted[conn.topic]
-            msg = reader.deserialize(raw, conn.msgtype)
-            t = _stamp_ns(msg, t_bag)
-            if (lo is not None and t < lo) or (hi is not None and t > hi):
-                continue
-            if kind in ("strings", "joints"):
-                if kind == "strings" and custom is not None and conn.msgtype == custom.msgtype:
-                    pos = np.asarray(getattr(msg, custom.values_field), dtype=float).ravel()
-                    names = list(getattr(msg, custom.names_field)) if custom.names_field else \
-                        list(string_order or [])[: len(pos)]
-                else:
-                    names = list(msg.name)
-                    pos = np.asarray(msg.position, dtype=float)
-                if len(pos) != len(names):
-                    raise BagError(f"{path}: a {conn.topic} message has {len(names)} names but "
-                                   f"{len(pos)} positions")
-                readings = {}
-                for n, v in zip(names, pos.tolist()):
-                    if n in sensor_names:
-                        readings[n] = v
-                    else:
-                        rec.unknown_names[n] = rec.unknown_names.get(n, 0) + 1
-                rec.measurements.append(Measurement(t, kind, readings))
-            elif kind == "tip":
-                rec.truth_tip[t] = _pose_matrix(msg.pose)
+        src, conns, rec.topics, lo, hi = _open_source(reader, path, wanted, sensor_names, custom, string_order,
+                                                     require_sensors and sensors, start_ns, end_ns,
+                                                     relative_window, rec.unknown_names)
+        for kind, t, payload in _decoded(src, conns, wanted, lo, hi):
+            if kind == "tip":
+                rec.truth_tip[t] = payload
+            elif kind == "backbone":
+                rec.truth_backbone[t] = payload
             else:
-                rec.truth_backbone[t] = np.stack([_pose_matrix(p) for p in msg.poses]) if msg.poses else \
-                    np.zeros((0, 4, 4))
+                rec.measurements.append(payload)
     rec.measurements.sort(key=lambda m: m.t_ns)
     return rec
+
+
+class MeasurementStream:
+    """The sensor messages of a bag as :class:`Measurement` s in stamp order, read in one pass.
+
+    Use as a context manager (opening checks the bag and its topics), then iterate once.  Memory
+    does not grow with the recording: messages are put in stamp order within
+    :data:`REORDER_WINDOW` messages (a heap, stable for equal stamps), and only counts are kept
+    (``n_messages``, ``n_strings``, ``unknown_names``).  Truth topics are not read.
+    """
+
+    def __init__(self, path: str | Path, sensor_names: set[str], strings_topic: str = DEFAULT_TOPICS["strings"],
+                 joints_topic: str = DEFAULT_TOPICS["joints"], start_ns: int | None = None,
+                 end_ns: int | None = None, custom: CustomStrings | None = None,
+                 string_order: list[str] | None = None, reorder: int = REORDER_WINDOW) -> None:
+        self.path = Path(path)
+        self.unknown_names: dict[str, int] = {}
+        self.n_messages = 0
+        self.n_strings = 0
+        self.topics: dict[str, str] = {}
+        self._args = (sensor_names, strings_topic, joints_topic, start_ns, end_ns, custom, string_order)
+        self._reorder = max(1, int(reorder))
+        self._stack: ExitStack | None = None
+        self._items: Iterator[tuple[str, int, Any]] | None = None
+
+    def __enter__(self) -> MeasurementStream:
+        names, strings_topic, joints_topic, start_ns, end_ns, custom, order = self._args
+        self._stack = ExitStack()
+        try:
+            reader = self._stack.enter_context(_reading(self.path, custom))
+            wanted = _wanted(strings_topic, joints_topic, truth=False)
+            src, conns, self.topics, lo, hi = _open_source(reader, self.path, wanted, names, custom, order, True,
+                                                           start_ns, end_ns, True, self.unknown_names)
+            self._items = _guarded(self.path, _decoded(src, conns, wanted, lo, hi))
+        except BaseException:
+            self._stack.close()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._stack is not None:
+            self._stack.close()
+
+    def __iter__(self) -> Iterator[Measurement]:
+        if self._items is None:
+            raise RuntimeError("open the stream with `with` before iterating it")
+        heap: list[tuple[int, int, Measurement]] = []
+        for seq, (_, t, m) in enumerate(self._items):
+            heapq.heappush(heap, (t, seq, m))
+            if len(heap) > self._reorder:
+                yield self._count(heapq.heappop(heap)[2])
+        while heap:
+            yield self._count(heapq.heappop(heap)[2])
+
+    def _count(self, m: Measurement) -> Measurement:
+        self.n_messages += 1
+        self.n_strings += m.kind == "strings"
+        return m
+
+
+def _guarded(path: Path, items: Iterator[tuple[str, int, Any]]) -> Iterator[tuple[str, int, Any]]:
+    """``items`` with the reader's errors (a bag damaged past its start) turned into one :class:`BagError`."""
+    try:
+        yield from items
+    except BagError:
+        raise
+    except _reader_errors() as exc:
+        text = str(exc).strip().splitlines()
+        raise BagError(f"{path}: cannot read bag ({type(exc).__name__}: {text[0] if text else 'damaged'})") from None
 
 
 # ----------------------------------------------------------------------------- writing
@@ -300,6 +452,26 @@ class BagWriter:
             self._tmp.unlink()
 
     # ------------------------------------------------------------ messages
+    @property
+    def ros1(self) -> bool:
+        """Whether messages are serialised for ROS 1 (else CDR)."""
+        return self.storage == "ros1"
+
+    def next_seq(self) -> int:
+        """The ``seq`` of the next ROS 1 header (0 for ROS 2, whose headers have none)."""
+        if not self.ros1:
+            return 0
+        self._seq += 1
+        return self._seq
+
+    def write_raw(self, topic: str, msgtype: str, data: bytes, t_ns: int) -> None:
+        """Write an already serialised message (:mod:`iscr_fusion.io.wire`) on ``topic``."""
+        conn = self._conns.get(topic)
+        if conn is None:
+            conn = self._writer.add_connection(topic, msgtype, typestore=self.ts)
+            self._conns[topic] = conn
+        self._writer.write(conn, int(t_ns), data)
+
     def write(self, topic: str, msg: Any, t_ns: int) -> None:
         """Serialise and write ``msg`` on ``topic`` with receive time ``t_ns``."""
         conn = self._conns.get(topic)
@@ -337,9 +509,15 @@ class BagWriter:
         return self.T["geometry_msgs/msg/PoseStamped"](header=self.header(t_ns, frame_id), pose=self.pose(T))
 
     def pose_array(self, t_ns: int, frame_id: str, frames: Array) -> Any:
-        """A ``geometry_msgs/msg/PoseArray`` of frames (N, 4, 4)."""
-        return self.T["geometry_msgs/msg/PoseArray"](header=self.header(t_ns, frame_id),
-                                                     poses=[self.pose(F) for F in frames])
+        """A ``geometry_msgs/msg/PoseArray`` of frames (N, 4, 4) (the bag writers below write
+        pose arrays as bytes, :func:`iscr_fusion.io.wire.encode_pose_array`, without message objects)."""
+        P, Pt, Qt = self.T["geometry_msgs/msg/Pose"], self.T["geometry_msgs/msg/Point"], \
+            self.T["geometry_msgs/msg/Quaternion"]
+        rows = wire.matrices_to_poses(np.asarray(frames, dtype=float).reshape(-1, 4, 4)).tolist()
+        return self.T["geometry_msgs/msg/PoseArray"](
+            header=self.header(t_ns, frame_id),
+            poses=[P(position=Pt(x=r[0], y=r[1], z=r[2]), orientation=Qt(x=r[3], y=r[4], z=r[5], w=r[6]))
+                   for r in rows])
 
     def pose_with_covariance(self, t_ns: int, frame_id: str, T: Array, cov: Array) -> Any:
         """A ``geometry_msgs/msg/PoseWithCovarianceStamped`` (covariance 6x6 row-major)."""
@@ -357,18 +535,43 @@ class BagWriter:
             data=np.asarray(data, dtype=float))
 
 
+WRITE_CHUNK = 256
+"""Estimates (or simulated samples) converted to pose rows in one vectorised call."""
+
+
+def _chunks(items: Iterable[Any], n: int) -> Iterator[list[Any]]:
+    it = iter(items)
+    while chunk := list(itertools.islice(it, n)):
+        yield chunk
+
+
 def write_estimates(path: str | Path, estimates: Iterable[Estimate], base_frame: str,
                     storage: str = "mcap", force: bool = False) -> int:
-    """Write estimates as in ``datasets/README.md`` section 4; returns the number written."""
+    """Write estimates as in ``datasets/README.md`` section 4; returns the number written.
+
+    ``estimates`` may be a generator: it is consumed in chunks of :data:`WRITE_CHUNK` (the tip
+    and backbone poses of a chunk become pose rows in one vectorised call) and nothing else is
+    kept, so a stream of any length is written in constant memory.
+    """
     n = 0
     with BagWriter(path, storage, force) as w:
-        for est in estimates:
-            w.write(EST_TIP, w.pose_with_covariance(est.t_ns, base_frame, est.tip, est.tip_cov), est.t_ns)
-            w.write(EST_BACKBONE, w.pose_array(est.t_ns, base_frame, est.backbone), est.t_ns)
-            k = len(est.mean)
-            w.write(EST_STATE, w.float_array([("state", k), ("covariance", k * k)],
-                                             np.concatenate([est.mean, np.asarray(est.cov).ravel()])), est.t_ns)
-            n += 1
+        ros1 = w.ros1
+        for chunk in _chunks(estimates, WRITE_CHUNK):
+            counts = [len(e.backbone) for e in chunk]
+            frames = np.concatenate([np.stack([e.tip for e in chunk])] + [e.backbone for e in chunk if len(e.backbone)])
+            rows = wire.matrices_to_poses(frames)
+            tips, bbs = rows[: len(chunk)], np.split(rows[len(chunk):], np.cumsum(counts)[:-1])
+            for est, tip, bb in zip(chunk, tips, bbs):
+                t = int(est.t_ns)
+                w.write_raw(EST_TIP, wire.POSE_WITH_COVARIANCE,
+                            wire.encode_pose_with_covariance(t, base_frame, tip, est.tip_cov, ros1, w.next_seq()), t)
+                w.write_raw(EST_BACKBONE, wire.POSE_ARRAY,
+                            wire.encode_pose_array(t, base_frame, bb, ros1, w.next_seq()), t)
+                k = len(est.mean)
+                w.write_raw(EST_STATE, wire.FLOAT64_ARRAY, wire.encode_float64_array(
+                    [("state", k), ("covariance", k * k)], np.concatenate([est.mean, np.asarray(est.cov).ravel()]),
+                    ros1), t)
+                n += 1
     return n
 
 
@@ -392,21 +595,30 @@ def read_estimates(path: str | Path) -> EstimateBag:
         topics = {c.topic for c in reader.connections}
         if EST_TIP not in topics:
             raise BagError(f"{path}: no {EST_TIP} topic (is it an estimate bag?)")
-        for conn, t_bag, raw in reader.messages():
-            msg = reader.deserialize(raw, conn.msgtype)
-            if conn.topic == EST_TIP:
-                tips[_stamp_ns(msg, t_bag)] = (_pose_matrix(msg.pose.pose),
-                                               np.asarray(msg.pose.covariance, dtype=float).reshape(6, 6))
-            elif conn.topic == EST_BACKBONE:
-                bbs[_stamp_ns(msg, t_bag)] = np.stack([_pose_matrix(p) for p in msg.poses])
-            elif conn.topic == EST_STATE:
-                d = np.asarray(msg.data, dtype=float)
-                k = int(msg.layout.dim[0].size)
-                states[int(t_bag)] = (d[:k], d[k:].reshape(k, k))
-            elif conn.topic == TRUTH_TIP:
-                truth_tip[_stamp_ns(msg, t_bag)] = _pose_matrix(msg.pose)
-            elif conn.topic == TRUTH_BACKBONE:
-                truth_bb[_stamp_ns(msg, t_bag)] = np.stack([_pose_matrix(p) for p in msg.poses])
+        ros1 = not reader.is2
+        read = {EST_TIP, EST_BACKBONE, EST_STATE, TRUTH_TIP, TRUTH_BACKBONE}
+        conns = [c for c in reader.connections if c.topic in read]
+        try:
+            for conn, t_bag, raw in reader.messages(connections=conns):
+                topic = conn.topic
+                if topic == EST_TIP:
+                    t, T, C = wire.decode_pose_with_covariance(raw, ros1)
+                    tips[t or int(t_bag)] = (T, C)
+                elif topic == EST_BACKBONE:
+                    t, F = wire.decode_pose_array(raw, ros1)
+                    bbs[t or int(t_bag)] = F
+                elif topic == EST_STATE:
+                    dims, d = wire.decode_float64_array(raw, ros1)
+                    k = int(dims[0][1]) if dims else 0
+                    states[int(t_bag)] = (d[:k], d[k:].reshape(k, k))
+                elif topic == TRUTH_TIP:
+                    t, T = wire.decode_pose_stamped(raw, ros1)
+                    truth_tip[t or int(t_bag)] = T
+                else:
+                    t, F = wire.decode_pose_array(raw, ros1)
+                    truth_bb[t or int(t_bag)] = F
+        except wire.WireError as exc:
+            raise BagError(f"{path}: a message cannot be read ({exc})") from None
     ts = np.array(sorted(tips), dtype=np.int64)
     st = [states[t] for t in sorted(states)]
     return EstimateBag(ts, np.stack([tips[t][0] for t in ts]) if len(ts) else np.zeros((0, 4, 4)),
@@ -415,13 +627,23 @@ def read_estimates(path: str | Path) -> EstimateBag:
                          truth_tip, truth_bb)
 
 
+def _ns(seconds: float | None) -> int | None:
+    return None if seconds is None else int(round(seconds * 1e9))
+
+
 def read_for_robot(path: str | Path, robot: Robot, start_s: float | None = None,
-                   end_s: float | None = None, custom: CustomStrings | None = None) -> Recording:
-    """:func:`read_recording` with the robot's topics and names; window in seconds from the bag start."""
+                   end_s: float | None = None, custom: CustomStrings | None = None, truth: bool = True) -> Recording:
+    """:func:`read_recording` with the robot's topics and names; window in seconds from the bag start
+    (``truth=False``: the truth topics are not read)."""
     return read_recording(path, robot.sensor_names, robot.topics["strings"], robot.topics["joints"],
-                          None if start_s is None else int(round(start_s * 1e9)),
-                          None if end_s is None else int(round(end_s * 1e9)), custom=custom,
-                          string_order=robot.string_names)
+                          _ns(start_s), _ns(end_s), custom=custom, string_order=robot.string_names, truth=truth)
+
+
+def stream_for_robot(path: str | Path, robot: Robot, start_s: float | None = None, end_s: float | None = None,
+                     custom: CustomStrings | None = None) -> MeasurementStream:
+    """A :class:`MeasurementStream` with the robot's topics and names (open it with ``with``)."""
+    return MeasurementStream(path, robot.sensor_names, robot.topics["strings"], robot.topics["joints"],
+                             _ns(start_s), _ns(end_s), custom, robot.string_names)
 
 
 class SimulatedRecording(Protocol):
@@ -444,21 +666,32 @@ SIMULATED_LATENCY_NS = 1_000_000
 def write_simulation(sim: SimulatedRecording, path: str | Path, storage: str = "mcap", force: bool = False) -> None:
     """Write a simulated recording as a bag (``datasets/README.md`` section 3), atomically: the
     sensor topics in stamp order (strings before joints at equal stamps) and, with every strings
-    message, the truth tip, backbone and (modal truth) state."""
+    message, the truth tip, backbone and (modal truth) state (poses converted a chunk at a time)."""
     robot = sim.robot
     frame = robot.base_frame
     events: list[tuple[int, int, dict[str, float]]] = [(t, 0, d) for t, d in sim.strings]
     events += [(t, 1, d) for t, d in sim.joints]
     events.sort(key=lambda e: (e[0], e[1]))
     truth_at = {int(t): k for k, t in enumerate(sim.string_times)}
+    topics = (robot.topics["strings"], robot.topics["joints"])
     with BagWriter(path, storage, force) as w:
-        for t, kind, d in events:
-            t_rx = t + SIMULATED_LATENCY_NS
-            topic = robot.topics["strings"] if kind == 0 else robot.topics["joints"]
-            w.write(topic, w.joint_state(t, list(d), np.array(list(d.values())), frame), t_rx)
-            if kind == 0:
-                k = truth_at[t]
-                w.write(TRUTH_TIP, w.pose_stamped(t, frame, sim.truth_tip[k]), t_rx)
-                w.write(TRUTH_BACKBONE, w.pose_array(t, frame, sim.truth_backbone[k]), t_rx)
-                if sim.truth_state is not None:
-                    w.write(TRUTH_STATE, w.float_array([("state", robot.state_size)], sim.truth_state[k]), t_rx)
+        ros1 = w.ros1
+        for chunk in _chunks(events, WRITE_CHUNK):
+            ks = [truth_at[t] for t, kind, _ in chunk if kind == 0]
+            tip_rows = wire.matrices_to_poses(sim.truth_tip[ks]) if ks else np.zeros((0, 7))
+            bb_rows = wire.matrices_to_poses(sim.truth_backbone[ks]) if ks else np.zeros((0, 0, 7))
+            i = 0
+            for t, kind, d in chunk:
+                t_rx = t + SIMULATED_LATENCY_NS
+                w.write_raw(topics[kind], wire.JOINT_STATE,
+                            wire.encode_joint_state(t, frame, list(d), np.fromiter(d.values(), float, len(d)), ros1,
+                                                    w.next_seq()), t_rx)
+                if kind == 0:
+                    w.write_raw(TRUTH_TIP, wire.POSE_STAMPED,
+                                wire.encode_pose_stamped(t, frame, tip_rows[i], ros1, w.next_seq()), t_rx)
+                    w.write_raw(TRUTH_BACKBONE, wire.POSE_ARRAY,
+                                wire.encode_pose_array(t, frame, bb_rows[i], ros1, w.next_seq()), t_rx)
+                    if sim.truth_state is not None:
+                        w.write_raw(TRUTH_STATE, wire.FLOAT64_ARRAY, wire.encode_float64_array(
+                            [("state", robot.state_size)], sim.truth_state[ks[i]], ros1), t_rx)
+                    i += 1

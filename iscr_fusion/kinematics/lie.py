@@ -308,28 +308,31 @@ def pose_from_xyzrpy(origin: Array) -> Array:
 
 
 def quaternion_xyzw(R: Array) -> Array:
-    """Unit quaternion ``[x, y, z, w]`` (``w >= 0``) of rotation matrices, shape (..., 4)."""
+    """Unit quaternion ``[x, y, z, w]`` (``w >= 0``) of rotation matrices, shape (..., 4).
+
+    Shepperd's method, vectorised: the branch of each matrix is chosen by its trace and
+    diagonal (``tr > 0``; else the largest diagonal element), so the division is by the
+    largest of ``4 w, 4 x, 4 y, 4 z``.
+    """
     R = np.asarray(R, dtype=float)
-    single = R.ndim == 2
-    Rb = R.reshape(-1, 3, 3)
-    out = np.empty((Rb.shape[0], 4))
-    for i, m in enumerate(Rb):
-        tr = np.trace(m)
-        if tr > 0:
-            s = 2.0 * np.sqrt(tr + 1.0)
-            q = np.array([(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s])
-        elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-            s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-            q = np.array([0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s])
-        elif m[1, 1] > m[2, 2]:
-            s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-            q = np.array([(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s])
-        else:
-            s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-            q = np.array([(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s])
-        q /= np.linalg.norm(q)
-        out[i] = -q if q[3] < 0 else q
-    return out[0] if single else out.reshape(R.shape[:-2] + (4,))
+    m = R.reshape(-1, 3, 3)
+    m00, m11, m22 = m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]
+    tr = m00 + m11 + m22
+    case = np.where(tr > 0, 0, np.where((m00 > m11) & (m00 > m22), 1, np.where(m11 > m22, 2, 3)))
+    d = np.stack([tr + 1.0, 1.0 + m00 - m11 - m22, 1.0 + m11 - m00 - m22, 1.0 + m22 - m00 - m11], axis=-1)
+    s = 2.0 * np.sqrt(np.maximum(np.take_along_axis(d, case[:, None], axis=1)[:, 0], 1e-300))
+    a21, a12 = m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0]
+    a10 = m[:, 1, 0] - m[:, 0, 1]
+    b01, b02, b12 = m[:, 0, 1] + m[:, 1, 0], m[:, 0, 2] + m[:, 2, 0], m[:, 1, 2] + m[:, 2, 1]
+    q = np.empty((len(m), 4))
+    c = case[:, None]
+    q[:] = np.where(c == 0, np.stack([a21 / s, a12 / s, a10 / s, 0.25 * s], axis=-1),
+                    np.where(c == 1, np.stack([0.25 * s, b01 / s, b02 / s, a21 / s], axis=-1),
+                             np.where(c == 2, np.stack([b01 / s, 0.25 * s, b12 / s, a12 / s], axis=-1),
+                                      np.stack([b02 / s, b12 / s, 0.25 * s, a10 / s], axis=-1))))
+    q /= np.sqrt(q[:, None, :] @ q[:, :, None])[:, 0]  # the inner product np.linalg.norm takes of one q
+    q[q[:, 3] < 0] *= -1.0
+    return q[0] if R.ndim == 2 else q.reshape(R.shape[:-2] + (4,))
 
 
 def rotation_from_quaternion(q: Array) -> Array:

@@ -1,0 +1,318 @@
+"""The wire formats of the messages iscr-fusion reads and writes, decoded and encoded in numpy.
+
+ROS 2 bags hold CDR (little-endian XCDR1: a 4-byte encapsulation header, then every primitive
+aligned to its size from the end of that header; strings as ``uint32`` length with the NUL,
+sequences as ``uint32`` count then the elements, aligned only when there are any); ROS 1
+bags hold the ROS 1 serialisation (packed, strings without NUL, ``Header`` with ``seq``).
+Poses are seven ``float64`` in a row (position x y z, quaternion x y z w), so a pose array is
+one ``numpy.frombuffer`` and one ``tobytes`` however many poses it holds: no per-pose Python
+objects.  The bytes written are those rosbags' serialisers write (tested), and what is read
+equals rosbags' deserialisers (tested); any other message type goes through rosbags.
+
+Types: ``sensor_msgs/msg/JointState``, ``geometry_msgs/msg/PoseStamped``,
+``geometry_msgs/msg/PoseArray``, ``geometry_msgs/msg/PoseWithCovarianceStamped``,
+``std_msgs/msg/Float64MultiArray``.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+
+import numpy as np
+
+from .._typing import Array
+from ..kinematics.lie import quaternion_xyzw, rotation_from_quaternion
+
+JOINT_STATE = "sensor_msgs/msg/JointState"
+POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
+POSE_ARRAY = "geometry_msgs/msg/PoseArray"
+POSE_WITH_COVARIANCE = "geometry_msgs/msg/PoseWithCovarianceStamped"
+FLOAT64_ARRAY = "std_msgs/msg/Float64MultiArray"
+CDR_LE = b"\x00\x01\x00\x00"
+"""Encapsulation header of little-endian CDR (written; big-endian CDR, ``00 00``, is read too)."""
+CDR_BE = b"\x00\x00\x00\x00"
+
+_U32 = {"<": struct.Struct("<I"), ">": struct.Struct(">I")}
+_TIME1 = struct.Struct("<III")  # ROS 1 header: seq, sec, nsec
+_TIME2 = {"<": struct.Struct("<iI"), ">": struct.Struct(">iI")}  # ROS 2 stamp: sec, nanosec
+
+
+class WireError(ValueError):
+    """A message that does not parse as its type."""
+
+
+class _In:
+    """A read cursor over one serialised message."""
+
+    __slots__ = ("buf", "end", "pos", "ros1")
+
+    def __init__(self, raw: bytes | memoryview, ros1: bool) -> None:
+        self.buf = raw
+        self.ros1 = ros1
+        self.pos = 0 if ros1 else 4
+        self.end = "<"
+        if not ros1:
+            head = bytes(raw[:4])
+            if head == CDR_BE:
+                self.end = ">"
+            elif head != CDR_LE:
+                raise WireError(f"unsupported CDR encapsulation {head.hex()}")
+
+    def align(self, n: int) -> None:
+        if not self.ros1:
+            self.pos = 4 + (self.pos - 4 + n - 1) // n * n
+
+    def u32(self) -> int:
+        self.align(4)
+        (v,) = _U32[self.end].unpack_from(self.buf, self.pos)
+        self.pos += 4
+        return int(v)
+
+    def string(self) -> str:
+        n = self.u32()
+        end = self.pos + n
+        if end > len(self.buf):
+            raise WireError("string runs past the end")
+        s = bytes(self.buf[self.pos:end if self.ros1 else end - 1]).decode()
+        self.pos = end
+        return s
+
+    def f64(self, count: int) -> Array:
+        if count == 0:
+            return np.zeros(0)
+        self.align(8)
+        if self.pos + 8 * count > len(self.buf):
+            raise WireError("array runs past the end")
+        out = np.frombuffer(self.buf, dtype=self.end + "f8", count=count, offset=self.pos)
+        self.pos += 8 * count
+        return out if self.end == "<" else out.astype(float)
+
+    def header(self) -> tuple[int, str]:
+        """``std_msgs/Header``: (stamp [ns], frame_id)."""
+        if self.ros1:
+            _seq, sec, nsec = _TIME1.unpack_from(self.buf, self.pos)
+            self.pos += 12
+        else:
+            sec, nsec = _TIME2[self.end].unpack_from(self.buf, self.pos)
+            self.pos += 8
+        return int(sec) * 1_000_000_000 + int(nsec), self.string()
+
+
+class _Out:
+    """A write cursor building one serialised message."""
+
+    __slots__ = ("buf", "ros1")
+
+    def __init__(self, ros1: bool) -> None:
+        self.ros1 = ros1
+        self.buf = bytearray() if ros1 else bytearray(CDR_LE)
+
+    def align(self, n: int) -> None:
+        if not self.ros1:
+            pad = (-(len(self.buf) - 4)) % n
+            if pad:
+                self.buf += bytes(pad)
+
+    def u32(self, v: int) -> None:
+        self.align(4)
+        self.buf += _U32["<"].pack(v)
+
+    def string(self, s: str) -> None:
+        b = s.encode()
+        if self.ros1:
+            self.u32(len(b))
+            self.buf += b
+        else:
+            self.u32(len(b) + 1)
+            self.buf += b + b"\x00"
+
+    def f64(self, values: Array, counted: bool = True) -> None:
+        v = np.ascontiguousarray(values, dtype="<f8").ravel()
+        if counted:
+            self.u32(len(v))
+        if len(v):
+            self.align(8)
+            self.buf += v.tobytes()
+
+    def header(self, t_ns: int, frame_id: str, seq: int = 0) -> None:
+        sec, nsec = divmod(int(t_ns), 1_000_000_000)
+        if self.ros1:
+            self.buf += _TIME1.pack(seq & 0xFFFFFFFF, sec, nsec)
+        else:
+            self.buf += _TIME2["<"].pack(sec, nsec)
+        self.string(frame_id)
+
+
+# ----------------------------------------------------------------------------- poses <-> matrices
+
+
+def poses_to_matrices(poses: Array) -> Array:
+    """(N, 7) rows ``[x y z qx qy qz qw]`` -> (N, 4, 4) transforms (quaternions normalised)."""
+    poses = np.asarray(poses, dtype=float).reshape(-1, 7)
+    T = np.zeros((len(poses), 4, 4))
+    T[:, :3, :3] = rotation_from_quaternion(poses[:, 3:]) if len(poses) else np.zeros((0, 3, 3))
+    T[:, :3, 3] = poses[:, :3]
+    T[:, 3, 3] = 1.0
+    return T
+
+
+def matrices_to_poses(T: Array) -> Array:
+    """(..., 4, 4) transforms -> (..., 7) rows ``[x y z qx qy qz qw]`` (``w >= 0``)."""
+    T = np.asarray(T, dtype=float)
+    out = np.empty(T.shape[:-2] + (7,))
+    out[..., :3] = T[..., :3, 3]
+    out[..., 3:] = quaternion_xyzw(T[..., :3, :3]) if T.size else np.zeros(T.shape[:-2] + (4,))
+    return out
+
+
+# ----------------------------------------------------------------------------- decoding
+
+
+@dataclass(frozen=True)
+class JointStateData:
+    """A decoded ``sensor_msgs/JointState``: stamp [ns], names and positions (velocity, effort skipped)."""
+
+    stamp_ns: int
+    frame_id: str
+    names: list[str]
+    position: Array
+
+
+_NAMES_CACHE: dict[bytes, list[str]] = {}
+NAMES_CACHE_SIZE = 1024
+"""Distinct name lists (as raw bytes) a process keeps decoded: a topic repeats the same names."""
+
+
+def decode_joint_state(raw: bytes | memoryview, ros1: bool) -> JointStateData:
+    """Decode a ``sensor_msgs/msg/JointState`` (names, positions; velocity and effort are not read)."""
+    r = _In(raw, ros1)
+    try:
+        t, frame = r.header()
+        count = r.u32()
+        start = r.pos
+        buf, pos, unpack = r.buf, start, _U32[r.end].unpack_from
+        for _ in range(count):  # skip over the names: their bytes are the cache key
+            if not ros1:
+                pos = 4 + (pos - 4 + 3) // 4 * 4
+            pos += 4 + unpack(buf, pos)[0]
+        if pos > len(buf):
+            raise WireError("names run past the end")
+        key = bytes(buf[start:pos])
+        names = _NAMES_CACHE.get(key)
+        if names is None:
+            names = [r.string() for _ in range(count)]
+            if len(_NAMES_CACHE) >= NAMES_CACHE_SIZE:
+                _NAMES_CACHE.clear()
+            _NAMES_CACHE[key] = names
+        r.pos = pos
+        pos_values = r.f64(r.u32())
+    except (struct.error, UnicodeDecodeError) as exc:
+        raise WireError(f"damaged JointState ({exc})") from None
+    return JointStateData(t, frame, list(names), pos_values)
+
+
+def decode_pose_stamped(raw: bytes | memoryview, ros1: bool) -> tuple[int, Array]:
+    """``geometry_msgs/msg/PoseStamped`` -> (stamp [ns], 4x4 pose)."""
+    r = _In(raw, ros1)
+    try:
+        t, _ = r.header()
+        return t, poses_to_matrices(r.f64(7))[0]
+    except (struct.error, UnicodeDecodeError, ValueError) as exc:
+        raise WireError(f"damaged PoseStamped ({exc})") from None
+
+
+def decode_pose_array(raw: bytes | memoryview, ros1: bool) -> tuple[int, Array]:
+    """``geometry_msgs/msg/PoseArray`` -> (stamp [ns], (N, 4, 4) poses), in one vectorised conversion."""
+    r = _In(raw, ros1)
+    try:
+        t, _ = r.header()
+        n = r.u32()
+        return t, poses_to_matrices(r.f64(7 * n))
+    except (struct.error, UnicodeDecodeError, ValueError) as exc:
+        raise WireError(f"damaged PoseArray ({exc})") from None
+
+
+def decode_pose_with_covariance(raw: bytes | memoryview, ros1: bool) -> tuple[int, Array, Array]:
+    """``geometry_msgs/msg/PoseWithCovarianceStamped`` -> (stamp [ns], 4x4 pose, 6x6 covariance)."""
+    r = _In(raw, ros1)
+    try:
+        t, _ = r.header()
+        pose = poses_to_matrices(r.f64(7))[0]
+        return t, pose, r.f64(36).reshape(6, 6).copy()
+    except (struct.error, UnicodeDecodeError, ValueError) as exc:
+        raise WireError(f"damaged PoseWithCovarianceStamped ({exc})") from None
+
+
+def decode_float64_array(raw: bytes | memoryview, ros1: bool) -> tuple[list[tuple[str, int]], Array]:
+    """``std_msgs/msg/Float64MultiArray`` -> ([(label, size)], data)."""
+    r = _In(raw, ros1)
+    try:
+        dims = []
+        for _ in range(r.u32()):
+            label = r.string()
+            size = r.u32()
+            r.u32()  # stride
+            dims.append((label, size))
+        r.u32()  # data_offset
+        return dims, r.f64(r.u32()).copy()
+    except (struct.error, UnicodeDecodeError, ValueError) as exc:
+        raise WireError(f"damaged Float64MultiArray ({exc})") from None
+
+
+# ----------------------------------------------------------------------------- encoding
+
+
+def encode_joint_state(t_ns: int, frame_id: str, names: list[str], position: Array, ros1: bool,
+                       seq: int = 0) -> bytes:
+    """A ``sensor_msgs/msg/JointState`` with positions only (empty velocity and effort)."""
+    w = _Out(ros1)
+    w.header(t_ns, frame_id, seq)
+    w.u32(len(names))
+    for n in names:
+        w.string(n)
+    w.f64(position)
+    w.u32(0)
+    w.u32(0)
+    return bytes(w.buf)
+
+
+def encode_pose_stamped(t_ns: int, frame_id: str, pose: Array, ros1: bool, seq: int = 0) -> bytes:
+    """A ``geometry_msgs/msg/PoseStamped`` from a 7-vector ``[x y z qx qy qz qw]``."""
+    w = _Out(ros1)
+    w.header(t_ns, frame_id, seq)
+    w.f64(pose, counted=False)
+    return bytes(w.buf)
+
+
+def encode_pose_array(t_ns: int, frame_id: str, poses: Array, ros1: bool, seq: int = 0) -> bytes:
+    """A ``geometry_msgs/msg/PoseArray`` from (N, 7) pose rows, in one ``tobytes``."""
+    w = _Out(ros1)
+    w.header(t_ns, frame_id, seq)
+    p = np.asarray(poses, dtype=float).reshape(-1, 7)
+    w.u32(len(p))
+    w.f64(p, counted=False)
+    return bytes(w.buf)
+
+
+def encode_pose_with_covariance(t_ns: int, frame_id: str, pose: Array, cov: Array, ros1: bool,
+                                seq: int = 0) -> bytes:
+    """A ``geometry_msgs/msg/PoseWithCovarianceStamped`` (covariance 6x6, row-major)."""
+    w = _Out(ros1)
+    w.header(t_ns, frame_id, seq)
+    w.f64(pose, counted=False)
+    w.f64(np.asarray(cov, dtype=float).reshape(36), counted=False)
+    return bytes(w.buf)
+
+
+def encode_float64_array(labels_sizes: list[tuple[str, int]], data: Array, ros1: bool) -> bytes:
+    """A ``std_msgs/msg/Float64MultiArray`` with one dimension per ``(label, size)`` (stride = size)."""
+    w = _Out(ros1)
+    w.u32(len(labels_sizes))
+    for label, n in labels_sizes:
+        w.string(label)
+        w.u32(int(n))
+        w.u32(int(n))
+    w.u32(0)  # data_offset
+    w.f64(data)
+    return bytes(w.buf)
