@@ -31,11 +31,13 @@ def storage(p: argparse.ArgumentParser) -> None:
 
 def estimator(p: argparse.ArgumentParser, bag_required: bool = True) -> None:
     """Input, output and model flags of ``track``, ``smooth`` and ``static``."""
-    p.add_argument("bag", nargs=None if bag_required else "?", type=Path, metavar="BAG",
-                   help="input recording: ROS 1 .bag or ROS 2 folder (sqlite3 or mcap)")
+    from .batch import add_arguments
+    p.add_argument("bags", nargs="+" if bag_required else "*", type=Path, metavar="BAG",
+                   help="input recording: ROS 1 .bag or ROS 2 folder (sqlite3 or mcap); several with --out-dir")
     robot(p)
     p.add_argument("--out", type=Path, default=None, metavar="OUT_BAG",
                    help="estimate bag (datasets/README.md section 4)")
+    add_arguments(p)
     storage(p)
     p.add_argument("--force", action="store_true", help="replace an existing output")
     p.add_argument("--start", type=float, default=None, metavar="S", help="skip messages before S seconds into the bag")

@@ -4,16 +4,16 @@ from __future__ import annotations
 
 from ..estimation.types import RunResult
 from ..evaluation.consistency import nis_statistics
-from ..io.bags import Recording
+from ..io.bags import SensorCounts
 
 
-def summary_text(res: RunResult, rec: Recording, extra: list[str] | None = None) -> str:
+def summary_text(res: RunResult, rec: SensorCounts, extra: list[str] | None = None) -> str:
     """Estimates, messages, rate, the estimator's info, NIS against its band, reading counts."""
-    st = nis_statistics(res.nis)
+    st = nis_statistics(res.nis_tally if res.nis_tally is not None else res.nis)
     c = res.counts
-    n_msgs = len(rec.measurements)
-    lines = [f"{res.method}: {len(res.t_ns)} estimates from {n_msgs} messages "
-             f"({len(rec.strings)} strings) in {res.elapsed_s:.2f} s "
+    n_msgs = rec.n_messages
+    lines = [f"{res.method}: {res.estimate_count} estimates from {n_msgs} messages "
+             f"({rec.n_strings} strings) in {res.elapsed_s:.2f} s "
              f"({n_msgs / max(res.elapsed_s, 1e-9):.0f} messages/s)",
              f"  state size {len(res.state_names)}"]
     for k, v in res.info.items():

@@ -39,6 +39,7 @@ import numpy as np
 from .._typing import Array, IntArray
 from ..conventions import MOTIONS
 from ..kinematics.robot import Robot
+from ..kinematics.routing import path_readings
 from ..kinematics.segment import Segment
 
 BIAS_PRIOR_FACTOR = 10.0
@@ -155,22 +156,27 @@ class _PathModel(_NamedSensors):
         self.cols = layout.robot.slices[segment.name]
         self._lookup = {n: i for i, n in enumerate(self.names)}
         self.bias_cols = np.array([layout.bias_index.get(n, -1) for n in self.names], dtype=int)
+        self._bias_rows = np.flatnonzero(self.bias_cols >= 0)
 
     def evaluate(self, x: Array, names: list[str] | None = None) -> Evaluation:
         """``h(x)`` and ``H(x)`` for the sensors ``names`` (all when None)."""
         idx = self.indices(names)
+        h, H = self.evaluate_all(x)
+        return Evaluation([self.names[i] for i in idx], h[idx], H[idx], self.sigma[idx])
+
+    def evaluate_all(self, x: Array) -> tuple[Array, Array]:
+        """``h(x)`` (..., m) and ``H(x)`` (..., m, n) of every sensor, for a state (n,) or a batch of
+        states (..., n) in the same numpy calls (the smoother linearises every state at once)."""
         x = np.asarray(x, dtype=float)
-        z, Jc = self.paths.readings_and_jacobian(x[self.cols])
-        H = np.zeros((len(idx), self.layout.size))
-        H[:, self.cols] = Jc[idx]
-        h = z[idx]
-        b = self.bias_cols[idx]
-        has_b = b >= 0
-        if has_b.any():
-            h = h.copy()
-            h[has_b] += x[b[has_b]]
-            H[np.flatnonzero(has_b), b[has_b]] = 1.0
-        return Evaluation([self.names[i] for i in idx], h, H, self.sigma[idx])
+        z, Jc = self.paths.readings_and_jacobian(x[..., self.cols])
+        H = np.zeros(x.shape[:-1] + (len(self.names), self.layout.size))
+        H[..., self.cols] = Jc
+        rows = self._bias_rows
+        if len(rows):
+            b = self.bias_cols[rows]
+            z[..., rows] += x[..., b]
+            H[..., rows, b] = 1.0
+        return z, H
 
 
 class StringModel(_PathModel):
@@ -211,8 +217,90 @@ class EncoderModel(_NamedSensors):
         H[np.arange(len(idx)), self.cols[idx]] = 1.0
         return Evaluation([self.names[i] for i in idx], np.asarray(x, dtype=float)[self.cols[idx]], H, self.sigma[idx])
 
+    def evaluate_all(self, x: Array) -> tuple[Array, Array]:
+        """``h(x)`` (..., m) and ``H`` (..., m, n) of every encoder, for a state or a batch of states."""
+        x = np.asarray(x, dtype=float)
+        H = np.zeros(x.shape[:-1] + (len(self.names), self.layout.size))
+        H[..., np.arange(len(self.names)), self.cols] = 1.0
+        return x[..., self.cols], H
+
 
 Model = StringModel | TendonModel | EncoderModel
+
+
+STACK_CACHE_SIZE = 256
+"""Distinct sets of readings (by model and name) whose stacked arrays a suite keeps."""
+
+
+class StackedSensors:
+    """The sensors of several model groups stacked into one evaluation (one message's readings).
+
+    Every string and tendon path of the groups goes through one call of
+    :func:`~iscr_fusion.kinematics.routing.path_readings` with its quadrature arrays mapped into
+    the columns of the estimation state (so the Jacobian rows come out as rows of ``H``), the
+    encoders by index; rows are in group order, as stacking every model's :meth:`evaluate` gives
+    (tested).  Built once per distinct set of names (:meth:`SensorSuite.stacked`).
+    """
+
+    def __init__(self, layout: StateLayout, groups: list[tuple[Model, list[str]]]) -> None:
+        n = layout.size
+        self.names = [nm for _, names in groups for nm in names]
+        self.sizes = [len(names) for _, names in groups]
+        self.sigma = np.concatenate([m.sigma[m.indices(names)] for m, names in groups]) if groups else np.zeros(0)
+        path_rows: list[tuple[int, Array, Array, Array, float, int]] = []  # row, W0, G, weights, l0, bias col
+        enc_rows: list[tuple[int, int]] = []  # row, state column
+        row = 0
+        for m, names in groups:
+            idx = m.indices(names)
+            if isinstance(m, EncoderModel):
+                enc_rows += [(row + i, int(m.cols[j])) for i, j in enumerate(idx)]
+            else:
+                W0, G, w, l0 = m.paths.quadrature
+                for i, j in enumerate(idx):
+                    Gs = np.zeros((G.shape[1], n))
+                    Gs[:, m.cols] = G[j]
+                    path_rows.append((row + i, W0[j], Gs, w[j], float(l0[j]), int(m.bias_cols[j])))
+            row += len(idx)
+        self.m = row
+        nq = max((r[3].shape[0] for r in path_rows), default=0)
+        P = len(path_rows)
+        self._W0 = np.zeros((P, nq, 3))
+        self._W0[..., 2] = 1.0
+        self._G = np.zeros((P, nq * 3, n))
+        self._w = np.zeros((P, nq))
+        self._l0 = np.array([r[4] for r in path_rows])
+        for p, (_, W0, Gs, w, _, _) in enumerate(path_rows):
+            k = w.shape[0]
+            self._W0[p, :k] = W0
+            self._G[p, : 3 * k] = Gs
+            self._w[p, :k] = w
+        self._path_rows = np.array([r[0] for r in path_rows], dtype=int)
+        bias = [(p, r[5]) for p, r in enumerate(path_rows) if r[5] >= 0]
+        self._bias_paths = np.array([b[0] for b in bias], dtype=int)
+        self._bias_cols = np.array([b[1] for b in bias], dtype=int)
+        self._enc_rows = np.array([e[0] for e in enc_rows], dtype=int)
+        self._enc_cols = np.array([e[1] for e in enc_rows], dtype=int)
+        self._direct = P == self.m and bool(np.array_equal(self._path_rows, np.arange(P)))  # paths in row order
+        self._n = n
+
+    def evaluate(self, x: Array) -> tuple[Array, Array]:
+        """``h(x)`` (m,) and ``H(x)`` (m, n) of the stacked sensors."""
+        if len(self._path_rows):
+            z, J = path_readings(self._W0, self._G, self._w, self._l0, x)
+            if len(self._bias_paths):
+                z[self._bias_paths] += x[self._bias_cols]
+                J[self._bias_paths, self._bias_cols] = 1.0
+            if self._direct:
+                return z, J
+        h = np.empty(self.m)
+        H = np.zeros((self.m, self._n))
+        if len(self._path_rows):
+            h[self._path_rows] = z
+            H[self._path_rows] = J
+        if len(self._enc_rows):
+            h[self._enc_rows] = x[self._enc_cols]
+            H[self._enc_rows, self._enc_cols] = 1.0
+        return h, H
 
 
 class SplitReadings(NamedTuple):
@@ -249,6 +337,17 @@ class SensorSuite:
                 self.models.append(EncoderModel(self.layout))
         self.owner: dict[str, Model] = {n: m for m in self.models for n in m.names}
         self._order = {id(m): i for i, m in enumerate(self.models)}
+        self._stacks: dict[tuple[tuple[int, tuple[str, ...]], ...], StackedSensors] = {}
+
+    def stacked(self, groups: list[tuple[Model, list[str], Array]]) -> StackedSensors:
+        """The :class:`StackedSensors` of ``split`` groups (cached per models and names)."""
+        key = tuple((self._order[id(m)], tuple(names)) for m, names, _ in groups)
+        st = self._stacks.get(key)
+        if st is None:
+            if len(self._stacks) >= STACK_CACHE_SIZE:
+                self._stacks.clear()
+            st = self._stacks[key] = StackedSensors(self.layout, [(m, names) for m, names, _ in groups])
+        return st
 
     @property
     def names(self) -> list[str]:

@@ -7,6 +7,10 @@ covariance.  A backbone point's 3x3 position covariance is ``J_p P_q J_p^T`` wit
 
 from __future__ import annotations
 
+import itertools
+from collections.abc import Iterable, Iterator, Sequence
+from typing import Any
+
 import numpy as np
 
 from .._typing import Array
@@ -35,12 +39,41 @@ def backbone_with_covariance(robot: Robot, q: Array, P_q: Array,
     return F, symmetrize(Jp @ P_q @ np.swapaxes(Jp, -1, -2))
 
 
+PROPAGATE_CHUNK = 256
+"""States propagated to the tip and the backbone in one batched kinematics call."""
+
+
+def propagate(robot: Robot, t_ns: Sequence[int], means: Sequence[Array] | Array, covs: Sequence[Array] | Array,
+              n_q: int, points_per_segment: int = POINTS_PER_SEGMENT) -> list[Estimate]:
+    """Tip pose and covariance, backbone frames and covariances of a batch of estimates, in one
+    batched kinematics call (``J P_q J^T`` for all of them at once)."""
+    if not len(t_ns):
+        return []
+    X = np.asarray(means, dtype=float)
+    P = np.asarray(covs, dtype=float)
+    q, Pq = X[:, :n_q], P[:, :n_q, :n_q]
+    T, J = robot.tip_and_jacobian(q)
+    C = symmetrize(J @ Pq @ np.swapaxes(J, -1, -2))
+    F, Jp = robot.backbone_and_jacobians(q, points_per_segment)
+    assert Jp is not None
+    Fc = symmetrize(Jp @ Pq[:, None] @ np.swapaxes(Jp, -1, -2))
+    return [Estimate(int(t), X[k], P[k], T[k], C[k], F[k], Fc[k]) for k, t in enumerate(t_ns)]
+
+
+def propagate_stream(robot: Robot, estimates: Iterable[Any], n_q: int,
+                     points_per_segment: int = POINTS_PER_SEGMENT, chunk: int = PROPAGATE_CHUNK) -> Iterator[Estimate]:
+    """:func:`propagate` over a stream of estimates (anything with ``t_ns``, ``mean`` and ``cov``,
+    e.g. :class:`~iscr_fusion.estimation.tracker.TrackEstimate`), ``chunk`` at a time: constant memory."""
+    it = iter(estimates)
+    while batch := list(itertools.islice(it, chunk)):
+        yield from propagate(robot, [e.t_ns for e in batch], [e.mean for e in batch], [e.cov for e in batch], n_q,
+                             points_per_segment)
+
+
 def to_estimates(robot: Robot, res: RunResult, points_per_segment: int = POINTS_PER_SEGMENT) -> list[Estimate]:
     """Tip pose and covariance, backbone frames and covariances for every estimate of a run."""
-    out = []
-    n = res.n_q
-    for t, x, P in zip(res.t_ns, res.means, res.covs):
-        T, C = tip_with_covariance(robot, x[:n], P[:n, :n])
-        F, Fc = backbone_with_covariance(robot, x[:n], P[:n, :n], points_per_segment)
-        out.append(Estimate(t, x, P, T, C, F, Fc))
+    out: list[Estimate] = []
+    for k in range(0, len(res.t_ns), PROPAGATE_CHUNK):
+        sl = slice(k, k + PROPAGATE_CHUNK)
+        out += propagate(robot, res.t_ns[sl], res.means[sl], res.covs[sl], res.n_q, points_per_segment)
     return out

@@ -3,14 +3,15 @@
 :func:`run_tracker` replays messages through the EKF (:class:`~iscr_fusion.estimation.tracker.Tracker`)
 and :func:`run_static` solves every strings message on its own (the seed's baseline); both give
 a :class:`~iscr_fusion.estimation.types.RunResult` with one estimate per strings message.  Bag
-replay, live UDP input and the ROS node record estimates with the same :class:`EstimateRecorder`.
+replay, live UDP input and the ROS node record estimates with the same :class:`EstimateRecorder`;
+:func:`track_stream` is the EKF replay as a generator (one pass, nothing held).
 """
 
 from __future__ import annotations
 
 import time
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
@@ -20,7 +21,7 @@ from ..kinematics.robot import Robot
 from .models import StateLayout
 from .static import solve_shape
 from .tracker import Tracker, TrackEstimate
-from .types import Measurement, RunResult, nearest_index, strings_of
+from .types import Measurement, NisTally, RunResult, nearest_index, strings_of
 
 PROGRESS_EVERY = 200
 """Messages between two progress callbacks."""
@@ -32,23 +33,34 @@ class EstimateRecorder:
     The estimate recorded for a strings message at time ``t`` is the tracker's state after every
     message stamped ``t`` (e.g. a joints message with the same stamp), so it is taken when the
     next message with another stamp arrives, or at :meth:`flush`.  Bag replay, live UDP input and
-    the ROS node use this same rule.
+    the ROS node use this same rule.  With ``keep=False`` nothing is held: :meth:`before` and
+    :meth:`flush` return each estimate as it becomes final, ``out`` keeps only counts and a
+    :class:`~iscr_fusion.estimation.types.NisTally` (a stream of any length in constant memory).
     """
 
-    def __init__(self, out: RunResult, tracker: Tracker) -> None:
+    def __init__(self, out: RunResult, tracker: Tracker, keep: bool = True) -> None:
         self.out = out
         self.tracker = tracker
+        self.keep = keep
         self.pending: tuple[Measurement, TrackEstimate] | None = None
+        if not keep:
+            out.nis_tally = out.nis_tally or NisTally()
+            out.n_estimates = out.n_estimates or 0
 
-    def before(self, t_ns: int) -> None:
-        """Call before fusing a message stamped ``t_ns``."""
+    def before(self, t_ns: int) -> TrackEstimate | None:
+        """Call before fusing a message stamped ``t_ns``; returns the estimate this made final, if any."""
         if self.pending is not None and t_ns != self.pending[0].t_ns:
-            self.flush()
+            return self.flush()
+        return None
 
     def after(self, m: Measurement, est: TrackEstimate) -> None:
         """Call after fusing message ``m`` (its estimate ``est``)."""
         if est.nis is not None:
-            self.out.nis.append((est.nis, est.nis_dof))
+            if self.keep:
+                self.out.nis.append((est.nis, est.nis_dof))
+            else:
+                assert self.out.nis_tally is not None
+                self.out.nis_tally.add(est.nis, est.nis_dof)
         if m.kind == "strings" and not est.refused:
             self.pending = (m, est)
 
@@ -60,16 +72,49 @@ class EstimateRecorder:
         o = self.out
         mean: Array = np.array(self.tracker.ekf.x, dtype=float)
         cov: Array = np.array(self.tracker.ekf.P, dtype=float)
-        o.t_ns.append(ms.t_ns)
-        o.means.append(mean)
-        o.covs.append(cov)
-        o.rejected.append(es.rejected)
-        o.innovations.append(es.innovations)
-        o.predicted.append(es.predicted)
-        o.measured.append({k: v for k, v in ms.readings.items() if np.isfinite(v)})
+        if self.keep:
+            o.t_ns.append(ms.t_ns)
+            o.means.append(mean)
+            o.covs.append(cov)
+            o.rejected.append(es.rejected)
+            o.innovations.append(es.innovations)
+            o.predicted.append(es.predicted)
+            o.measured.append({k: v for k, v in ms.readings.items() if np.isfinite(v)})
+        else:
+            o.n_estimates = (o.n_estimates or 0) + 1
         self.pending = None
         return TrackEstimate(ms.t_ns, mean, cov, es.robot, es.n_q, es.nis, es.nis_dof, es.rejected, es.skipped,
                              False, es.innovations, es.predicted)
+
+
+def track_stream(tracker: Tracker, measurements: Iterable[Measurement], out: RunResult,
+                 progress: Callable[[int, int], None] | None = None, total: int = 0) -> Iterator[TrackEstimate]:
+    """Replay messages through ``tracker`` lazily: one :class:`TrackEstimate` per strings message
+    (the :class:`EstimateRecorder` rule), yielded as soon as it is final, nothing held.
+
+    ``out`` receives the counts, a :class:`~iscr_fusion.estimation.types.NisTally` and, in
+    ``elapsed_s``, the time spent in the tracker alone (reading and writing around it excluded).
+    ``progress(done, total)`` is called every :data:`PROGRESS_EVERY` messages.
+    """
+    recorder = EstimateRecorder(out, tracker, keep=False)
+    clock = time.perf_counter
+    busy = 0.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        for i, m in enumerate(measurements):
+            t0 = clock()
+            done = recorder.before(m.t_ns)
+            recorder.after(m, tracker.fuse(m))
+            busy += clock() - t0
+            if done is not None:
+                yield done
+            if progress and i % PROGRESS_EVERY == 0:
+                progress(i + 1, max(total, i + 1))
+            out.elapsed_s = busy
+    done = recorder.flush()
+    out.counts = dict(tracker.counts)
+    if done is not None:
+        yield done
 
 
 def run_tracker(robot: Robot, measurements: Sequence[Measurement], motion: str = "random_walk",

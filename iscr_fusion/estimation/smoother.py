@@ -5,21 +5,28 @@ per strings message; a prior on ``X(0)``; a process factor between consecutive s
 scaled by their time step); per strings message one string factor per segment; each joints
 message attached to the *nearest* state in time
 (:func:`~iscr_fusion.estimation.types.nearest_index`) as one tendon factor per segment and one
-encoder factor.  All measurement factors come from :mod:`factors` and share the EKF's models.
+encoder factor.  All measurement factors share the EKF's models.
 
-Optimisation is Gauss–Newton with Levenberg–Marquardt damping driven from Python
-(:mod:`iscr_fusion.estimation.optimizer`); the initial values are an EKF pass over the same
-messages; marginal covariances come from ``gtsam.Marginals``.
+The batch smoother (:meth:`Smoother.smooth`) linearises every state in one vectorised model call
+per iteration (:mod:`iscr_fusion.estimation.batch_graph`) and hands gtsam the linear system
+(a ``GaussianFactorGraph`` of one ``JacobianFactor`` per state and per process link), which
+gtsam solves and whose marginal covariances it gives; Gauss–Newton with Levenberg–Marquardt
+damping is driven from Python (:mod:`iscr_fusion.estimation.optimizer`); the initial values
+are an EKF pass over the same messages.  The same graph built of :mod:`factors`
+(``gtsam.CustomFactor`` s, :meth:`Smoother.build_graph`) gives the same answer (tested).
 
 For recordings too long for one batch, ``window_s`` selects gtsam's
-``IncrementalFixedLagSmoother``: each state's estimate is taken when it is about to leave the
-window (a fixed-lag smoothed estimate), and the rest at the end.
+``IncrementalFixedLagSmoother`` over those factors: each state's estimate is taken when it is
+about to leave the window (a fixed-lag smoothed estimate), and the rest at the end;
+:meth:`Smoother.smooth_stream` does it in one pass over a stream of messages.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+import warnings
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import gtsam
@@ -30,10 +37,13 @@ import factors
 from .._typing import Array
 from ..conventions import SMOOTHER_MAX_ITERATIONS as MAX_ITERATIONS
 from ..kinematics.robot import Robot
+from .batch_graph import BatchProblem, MeasurementRows
+from .batch_graph import X as X
 from .models import SensorSuite, StateLayout
-from .optimizer import RELATIVE_TOL, optimize
+from .optimizer import RELATIVE_TOL, levenberg_marquardt
 from .propagate import symmetrize
-from .replay import run_tracker
+from .replay import EstimateRecorder, track_stream
+from .tracker import Tracker
 from .types import Measurement, RunResult, nearest_index, strings_of
 
 PROGRESS_EVERY = 100
@@ -42,9 +52,13 @@ RELINEARIZE_THRESHOLD = 1e-3
 """ISAM2 relinearisation threshold of the fixed-lag smoother [state units]."""
 
 
-def X(k: int) -> int:
-    """gtsam key of state ``k``."""
-    return int(gtsam.symbol("x", k))
+@dataclass
+class SmoothedState:
+    """One fixed-lag estimate: ``t_ns``, ``mean``, ``cov`` (what the estimate writers take)."""
+
+    t_ns: int
+    mean: Array
+    cov: Array
 
 
 class Smoother:
@@ -95,8 +109,8 @@ class Smoother:
 
     def build_graph(self, measurements: Sequence[Measurement]
                     ) -> tuple[gtsam.NonlinearFactorGraph, list[int], list[tuple[int, int]]]:
-        """The whole-recording factor graph, the state times, and (factor index, dof) of every
-        measurement factor."""
+        """The whole-recording factor graph of gtsam ``CustomFactor`` s (the per-factor form of the
+        batched problem), the state times, and (factor index, dof) of every measurement factor."""
         times, attached = self.attach(measurements)
         g = gtsam.NonlinearFactorGraph()
         meas: list[tuple[int, int]] = []
@@ -108,25 +122,39 @@ class Smoother:
                 g.add(f)
         return g, times, meas
 
-    def initial_values(self, measurements: Sequence[Measurement], times: list[int]) -> gtsam.Values:
-        """EKF means at the state times (the gated EKF runs causally over the same messages)."""
-        res = run_tracker(self.robot, measurements, motion=self.motion, tendon_bias=self.tendon_bias)
-        by_t = dict(zip(res.t_ns, res.means))
-        v = gtsam.Values()
+    def batch_problem(self, measurements: Sequence[Measurement]) -> tuple[BatchProblem, list[int]]:
+        """The batched form of :meth:`build_graph` (its rows built once) and the state times."""
+        times, attached = self.attach(measurements)
+        return BatchProblem(self.layout, self.suite, MeasurementRows.build(self.suite, attached), times,
+                            self.robust), times
+
+    def initial_means(self, measurements: Iterable[Measurement], times: Sequence[int]) -> Array:
+        """EKF means at the state times (T, n): the gated EKF runs causally over the same messages."""
+        tr = Tracker(self.robot, self.motion, self.tendon_bias)
+        out = RunResult("ekf", [], [], [], tr.layout.n_q, tr.layout.names)
+        by_t = {e.t_ns: e.mean for e in track_stream(tr, measurements, out)}
         last, _ = self.layout.prior()
+        X0 = np.empty((len(times), self.layout.size))
         for k, t in enumerate(times):
             last = by_t.get(t, last)
-            v.insert(X(k), np.asarray(last, dtype=float))
+            X0[k] = last
+        return X0
+
+    def initial_values(self, measurements: Sequence[Measurement], times: list[int]) -> gtsam.Values:
+        """:meth:`initial_means` as gtsam ``Values``."""
+        v = gtsam.Values()
+        for k, x in enumerate(self.initial_means(measurements, times)):
+            v.insert(X(k), x)
         return v
 
     def marginals(self, lin: gtsam.GaussianFactorGraph, values: gtsam.Values, n: int) -> list[Array]:
-        """Marginal covariance of every state (symmetrised) from the linearisation at ``values``."""
+        """Marginal covariance of every state (symmetrised) from a linearisation of the per-factor graph."""
         m = gtsam.Marginals(lin, values)
         return [symmetrize(m.marginalCovariance(X(k))) for k in range(n)]
 
     def whitened_residuals(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                            meas: list[tuple[int, int]]) -> list[tuple[float, int]]:
-        """Per measurement factor: (sum of squared whitened residuals, dof) at the solution."""
+        """Per measurement factor of the per-factor graph: (sum of squared whitened residuals, dof)."""
         out = []
         for idx, dof in meas:
             f: Any = graph.at(idx)  # a NoiseModelFactor (the stubs type it as its base)
@@ -141,23 +169,20 @@ class Smoother:
                progress: Callable[[int, int], None] | None = None) -> RunResult:
         """Batch smoothing of a whole recording: means and marginal covariances at every strings message."""
         t0 = time.perf_counter()
-        graph, times, meas = self.build_graph(measurements)
+        problem, times = self.batch_problem(measurements)
         n = len(times)
-        keys = [X(k) for k in range(n)]
-        values = self.initial_values(measurements, times)
-        cost0 = graph.error(values)
+        X0 = self.initial_means(measurements, times)
+        cost0 = problem.linearize(X0)[1]
         t_build = time.perf_counter() - t0
-        opt = optimize(graph, values, keys, self.layout.size, robust=self.robust is not None,
-                       max_iterations=self.max_iterations, tol=self.tol, progress=progress)
+        opt = levenberg_marquardt(problem, X0, self.max_iterations, self.tol, progress)
         t_opt = time.perf_counter() - t0 - t_build
-        covs = self.marginals(opt.linear, opt.values, n)
-        means = [opt.values.atVector(X(k)) for k in range(n)]
-        res = RunResult("smoother", times, means, covs, self.layout.n_q, self.layout.names)
-        res.nis = self.whitened_residuals(graph, opt.values, meas)
+        covs = problem.marginals(opt.linear)
+        res = RunResult("smoother", times, list(opt.values), covs, self.layout.n_q, self.layout.names)
+        res.nis = problem.whitened_residuals(opt.linear)
         res.elapsed_s = time.perf_counter() - t0
         dof = sum(d for _, d in res.nis)
         chi = sum(v for v, _ in res.nis)
-        res.info = {"states": n, "factors": graph.size(),
+        res.info = {"states": n, "factors": problem.n_factors,
                     "iterations": f"{opt.iterations} ({'converged' if opt.converged else 'not converged'})",
                     "cost": f"{cost0:.6g} -> {opt.cost:.6g}",
                     "whitened residuals": f"chi2/dof {chi / max(dof, 1):.3f} over {dof} readings, "
@@ -171,55 +196,142 @@ class Smoother:
         return res
 
     def _attach_readings(self, res: RunResult, measurements: Sequence[Measurement]) -> None:
-        """Measured and predicted string readings at every state (for plots)."""
+        """Measured and predicted string readings at every state (for plots), the string models
+        evaluated for all states at once."""
         string_models = [m for m in self.suite.models if m.kind == "strings"]
-        for m, x in zip(strings_of(measurements), res.means):
+        strings = strings_of(measurements)
+        X_all = np.asarray(res.means, dtype=float).reshape(len(res.means), -1)
+        preds = [(model.names, model.evaluate_all(X_all)[0].tolist()) for model in string_models] if len(X_all) \
+            else []
+        for k, m in enumerate(strings[: len(X_all)]):
             pred: dict[str, float] = {}
-            for model in string_models:
-                names = [nm for nm in model.names if nm in m.readings]
-                if names:
-                    pred.update(zip(names, model.evaluate(x, names).h.tolist()))
+            for names, h in preds:
+                hk = h[k]
+                pred.update((nm, hk[i]) for i, nm in enumerate(names) if nm in m.readings)
             res.measured.append(dict(m.readings))
             res.predicted.append(pred)
-            res.innovations.append({k: m.readings[k] - v for k, v in pred.items()})
+            res.innovations.append({k2: m.readings[k2] - v for k2, v in pred.items()})
             res.rejected.append([])
 
     def smooth_incremental(self, measurements: Sequence[Measurement], window_s: float,
                            progress: Callable[[int, int], None] | None = None) -> RunResult:
         """Fixed-lag smoothing (gtsam ``IncrementalFixedLagSmoother``) with a ``window_s`` lag."""
         t0 = time.perf_counter()
-        times, attached = self.attach(measurements)
-        n = len(times)
-        init = self.initial_values(measurements, times)
+        res = RunResult(f"fixed-lag smoother ({window_s:g} s)", [], [], [], self.layout.n_q, self.layout.names)
+        for s in self.smooth_stream(measurements, window_s, res, progress):
+            res.t_ns.append(s.t_ns)
+            res.means.append(s.mean)
+            res.covs.append(s.cov)
+        res.n_estimates = None
+        res.elapsed_s = time.perf_counter() - t0
+        self._attach_readings(res, measurements)
+        return res
+
+    def smooth_stream(self, measurements: Iterable[Measurement], window_s: float, out: RunResult,
+                      progress: Callable[[int, int], None] | None = None) -> Iterator[SmoothedState]:
+        """Fixed-lag smoothing in one pass over a stream of messages in stamp order.
+
+        The EKF runs alongside for the initial values; a state gets its factors once the next
+        strings message with a later stamp arrives (the joints messages between are then attached
+        to the nearer state, as :meth:`attach` does), and its fixed-lag estimate is yielded when it
+        is about to leave the window.  Memory is bounded by the window.  ``out`` gets ``info``,
+        ``n_estimates`` and, in ``elapsed_s``, the time spent smoothing.
+        """
         prm = gtsam.ISAM2Params()
         prm.setRelinearizeThreshold(RELINEARIZE_THRESHOLD)
         prm.relinearizeSkip = 1
         fls = gtsam.IncrementalFixedLagSmoother(float(window_s), prm)
-        means: list[Array | None] = [None] * n
-        covs: list[Array | None] = [None] * n
-        tsec = [(t - times[0]) * 1e-9 for t in times]
+        tracker = Tracker(self.robot, self.motion, self.tendon_bias)
+        ekf = EstimateRecorder(RunResult("ekf", [], [], [], tracker.layout.n_q, tracker.layout.names), tracker,
+                               keep=False)
+        ekf_mean: dict[int, Array] = {}
+        last_mean, _ = self.layout.prior()
+        times: list[int] = []  # the times of every state added (ints: small)
+        pending: list[tuple[int, list[dict[str, float]]]] = []  # (state index, readings) not yet added
+        joints: list[Measurement] = []  # joints messages not yet attached
         live: list[int] = []
-        for k in range(n):
-            # states about to leave the window: take their fixed-lag estimate now
-            while live and tsec[live[0]] < tsec[k] - window_s:
-                j = live.pop(0)
-                means[j] = fls.calculateEstimateVector(X(j))
-                covs[j] = symmetrize(fls.marginalCovariance(X(j)))
-            g = gtsam.NonlinearFactorGraph()
-            for f in self.state_factors(k, times, attached[k])[0]:
-                g.add(f)
-            v = gtsam.Values()
-            v.insert(X(k), init.atVector(X(k)))
-            fls.update(g, v, {X(k): tsec[k]})
-            live.append(k)
-            if progress and (k % PROGRESS_EVERY == 0 or k == n - 1):
-                progress(k + 1, n)
-        for j in live:
-            means[j] = fls.calculateEstimateVector(X(j))
-            covs[j] = symmetrize(fls.marginalCovariance(X(j)))
-        res = RunResult(f"fixed-lag smoother ({window_s:g} s)", times, [np.asarray(m) for m in means],
-                        [np.asarray(c) for c in covs], self.layout.n_q, self.layout.names)
-        res.elapsed_s = time.perf_counter() - t0
-        res.info = {"states": n, "window": f"{window_s:g} s"}
-        self._attach_readings(res, measurements)
-        return res
+        t_first: int | None = None
+        out.n_estimates = 0
+        busy = 0.0
+
+        def take(j: int) -> SmoothedState:
+            out.n_estimates = (out.n_estimates or 0) + 1
+            return SmoothedState(times[j], np.asarray(fls.calculateEstimateVector(X(j))),
+                                 symmetrize(fls.marginalCovariance(X(j))))
+
+        def attach_joints() -> None:
+            if not pending:
+                return
+            tp = np.array([times[k] for k, _ in pending], dtype=np.int64)
+            for m in joints:
+                pending[nearest_index(tp, m.t_ns)][1].append(m.readings)
+            joints.clear()
+
+        def add_pending() -> Iterator[SmoothedState]:
+            nonlocal last_mean
+            for k, readings in pending:
+                tk = (times[k] - (t_first or 0)) * 1e-9
+                while live and (times[live[0]] - (t_first or 0)) * 1e-9 < tk - window_s:
+                    yield take(live.pop(0))
+                g = gtsam.NonlinearFactorGraph()
+                for f in self.state_factors(k, times, readings)[0]:
+                    g.add(f)
+                last_mean = ekf_mean.pop(times[k], last_mean)
+                v = gtsam.Values()
+                v.insert(X(k), np.asarray(last_mean, dtype=float))
+                fls.update(g, v, {X(k): tk})
+                live.append(k)
+                if progress and (k % PROGRESS_EVERY == 0):
+                    progress(k + 1, k + 1)
+            pending.clear()
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            for m in measurements:
+                c0 = time.perf_counter()
+                done = ekf.before(m.t_ns)
+                if done is not None:
+                    ekf_mean[done.t_ns] = done.mean
+                ekf.after(m, tracker.fuse(m))
+                ready: list[SmoothedState] = []
+                if m.kind == "joints":
+                    joints.append(m)
+                else:
+                    if t_first is None:
+                        t_first = m.t_ns
+                    if pending and m.t_ns > times[pending[-1][0]]:
+                        times.append(m.t_ns)
+                        pending.append((len(times) - 1, [m.readings]))
+                        new = pending.pop()
+                        attach_joints_with(pending, new, joints, times)
+                        ready = list(add_pending())
+                        pending.append(new)
+                    else:
+                        times.append(m.t_ns)
+                        pending.append((len(times) - 1, [m.readings]))
+                        if len(pending) == 1 and joints:
+                            attach_joints()  # joints before the first strings message: the first state
+                busy += time.perf_counter() - c0
+                yield from ready
+            c0 = time.perf_counter()
+            done = ekf.flush()
+            if done is not None:
+                ekf_mean[done.t_ns] = done.mean
+            attach_joints()
+            rest = list(add_pending())
+            rest += [take(j) for j in live]
+            busy += time.perf_counter() - c0
+            yield from rest
+        out.elapsed_s = busy
+        out.info = {"states": len(times), "window": f"{window_s:g} s"}
+
+
+def attach_joints_with(pending: list[tuple[int, list[dict[str, float]]]], new: tuple[int, list[dict[str, float]]],
+                       joints: list[Measurement], times: list[int]) -> None:
+    """Attach the buffered ``joints`` messages to the nearer of the ``pending`` states and the ``new``
+    one (the rule of :func:`~iscr_fusion.estimation.types.nearest_index`), then clear them."""
+    states = pending + [new]
+    tp = np.array([times[k] for k, _ in states], dtype=np.int64)
+    for m in joints:
+        states[nearest_index(tp, m.t_ns)][1].append(m.readings)
+    joints.clear()

@@ -2,8 +2,15 @@
 
 Each call of :meth:`Tracker.update` predicts the state to the message time with the process
 model (random walk or constant velocity, :class:`~iscr_fusion.models.StateLayout`), then updates
-it with the readings the message carries (asynchronous sensors), through filterpy's
-``ExtendedKalmanFilter`` (Joseph-form covariance update, symmetrised afterwards).
+it with the readings the message carries (asynchronous sensors).  The filter is filterpy's
+``ExtendedKalmanFilter``: ``tracker.ekf.x`` and ``tracker.ekf.P`` are the state and its
+covariance, its ``predict`` propagates them; the update is filterpy's Joseph-form arithmetic
+written out here (:func:`joseph_update`: one solve gives the gain and the NIS, where filterpy
+inverts ``S`` with scipy and builds its callbacks; measured to be the largest cost of an update),
+and it leaves ``ekf.x``, ``ekf.P``, ``ekf.y``, ``ekf.S``, ``ekf.x_post``, ``ekf.P_post`` as
+filterpy's update does.  All readings of a message are evaluated in one stacked call
+(:meth:`~iscr_fusion.estimation.models.SensorSuite.stacked`), and ``S = H P H^T + R`` once: the
+gate takes its diagonal blocks.
 
 Faults:
 * *Gating.* Per sensor group (a segment's strings, its tendons, the encoders), the normalised
@@ -20,6 +27,7 @@ iterate (an IEKF): ``x_{i+1} = x^- + K_i (z - h(x_i) - H_i (x^- - x_i))``.
 
 from __future__ import annotations
 
+import itertools
 import warnings
 from dataclasses import dataclass, field
 
@@ -28,10 +36,10 @@ from filterpy.kalman import ExtendedKalmanFilter
 from numpy.typing import NDArray
 from scipy.stats import chi2
 
-from .._typing import Array
+from .._typing import Array, IntArray
 from ..conventions import DEFAULT_GATE, POINTS_PER_SEGMENT
 from ..kinematics.robot import Robot
-from .models import Evaluation, Model, SensorSuite, StateLayout
+from .models import SensorSuite, StackedSensors, StateLayout
 from .propagate import backbone_with_covariance, symmetrize, tip_with_covariance
 from .types import Measurement
 
@@ -121,6 +129,7 @@ class Tracker:
         self.counts = {"updates": 0, "refused": 0, "skipped": 0, "rejected": 0, "unknown": 0, "readings": 0}
         self._thresholds: dict[int, float] = {}
         self._process: dict[int, tuple[Array, Array]] = {}
+        self._blocks: dict[tuple[int, ...], tuple[IntArray, NDArray[np.bool_], Array]] = {}
 
     def reset(self, mean: Array | None = None, cov: Array | None = None) -> None:
         """Restart from the prior (or from ``mean``, ``cov``)."""
@@ -143,42 +152,63 @@ class Tracker:
                              self.layout.n_q, nis, nis_dof, rejected or [], skipped, refused, innovations or {},
                              predicted or {})
 
-    def _gate(self, groups: list[tuple[Model, list[str], Array]], evs: list[Evaluation],
-              keeps: list[NDArray[np.bool_]], P: Array) -> list[str]:
-        """Chi-square gate per group, all groups in one batched solve per round; updates ``keeps``.
+    def _gate(self, sizes: list[int], names: list[list[str]], S: Array, y: Array) -> tuple[NDArray[np.bool_] | None,
+                                                                                          list[str]]:
+        """Chi-square gate per group, every group in one batched solve per round.
 
-        ``S_g = H_g P H_g^T + R_g``; a failing group loses its reading with the largest
-        ``|y_i| / sqrt(S_ii)`` and is tested again in the next round.
+        ``S = H P H^T + R`` of all the readings (its diagonal blocks are the groups'
+        ``S_g = H_g P H_g^T + R_g``), ``y`` their innovations.  A failing group loses its reading
+        with the largest ``|y_i| / sqrt(S_ii)`` and is tested again in the next round.  Returns the
+        mask of the kept rows (None when all are kept) and the rejected names.
         """
         rejected: list[str] = []
-        counts = [len(k) for k in keeps]
-        ys = [z - ev.h for (_, _, z), ev in zip(groups, evs)]
+        blocks = self._blocks.get(tuple(sizes))
+        if blocks is None:
+            rows, pad = gate_blocks(sizes)
+            blocks = self._blocks[tuple(sizes)] = (rows, pad, np.array([self._threshold(c) for c in sizes]))
+        rows, pad, thresholds = blocks
+        Sb = np.where(pad, np.eye(rows.shape[1]), S[rows[:, :, None], rows[:, None, :]])
+        Y = np.where(pad[:, 0], 0.0, y[rows])
+        d2 = np.einsum("ai,ai->a", Y, np.linalg.solve(Sb, Y[..., None])[..., 0])
+        if np.all(d2 <= thresholds):  # the usual case: every group passes the first round
+            return None, rejected
+        starts = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+        keeps = [np.arange(a, b) for a, b in itertools.pairwise(starts)]
+        changed = False
         while True:
-            active = [g for g, c in enumerate(counts) if c]
+            active = [g for g, k in enumerate(keeps) if len(k)]
             if not active:
-                return rejected
-            m = max(counts[g] for g in active)
-            S = np.tile(np.eye(m), (len(active), 1, 1))
+                break
+            m = max(len(keeps[g]) for g in active)
+            Sb = np.empty((len(active), m, m))
             Y = np.zeros((len(active), m))
             for a, g in enumerate(active):
-                c, k, ev = counts[g], keeps[g], evs[g]
-                full = c == len(k)
-                Hk = ev.H if full else ev.H[k]
-                S[a, :c, :c] = Hk @ P @ Hk.T + np.diag((ev.sigma if full else ev.sigma[k]) ** 2)
-                Y[a, :c] = ys[g] if full else ys[g][k]
-            d2 = np.einsum("ai,ai->a", Y, np.linalg.solve(S, Y[..., None])[..., 0])
+                k = keeps[g]
+                c = len(k)
+                if c == m:
+                    Sb[a] = S[k[0]:k[0] + c, k[0]:k[0] + c] if k[-1] - k[0] == c - 1 else S[np.ix_(k, k)]
+                else:
+                    Sb[a] = np.eye(m)
+                    Sb[a, :c, :c] = S[np.ix_(k, k)]
+                Y[a, :c] = y[k]
+            d2 = np.einsum("ai,ai->a", Y, np.linalg.solve(Sb, Y[..., None])[..., 0])
             failed = False
             for a, g in enumerate(active):
-                c = counts[g]
-                if d2[a] > self._threshold(c):
-                    score = np.abs(Y[a, :c]) / np.sqrt(np.diag(S[a])[:c])
-                    worst = np.flatnonzero(keeps[g])[int(np.argmax(score))]
-                    keeps[g][worst] = False
-                    counts[g] -= 1
-                    rejected.append(groups[g][1][worst])
-                    failed = True
+                k = keeps[g]
+                if d2[a] > self._threshold(len(k)):
+                    score = np.abs(y[k]) / np.sqrt(np.diag(S)[k])
+                    worst = int(np.argmax(score))
+                    rejected.append(names[g][int(k[worst] - starts[g])])
+                    keeps[g] = np.delete(k, worst)
+                    failed = changed = True
             if not failed:
-                return rejected
+                break
+        if not changed:
+            return None, rejected
+        mask = np.zeros(int(starts[-1]), dtype=bool)
+        for k in keeps:
+            mask[k] = True
+        return mask, rejected
 
     def predict(self, t_ns: int) -> None:
         """Propagate to ``t_ns`` with the process model (no-op for the first message)."""
@@ -212,62 +242,105 @@ class Tracker:
             warnings.warn(f"message at t = {t_ns} ns is older than the last one ({self.t_ns} ns): refused",
                           RuntimeWarning, stacklevel=2)
             return self._estimate(self.t_ns, refused=True)
-        readings = {**(strings or {}), **(joints or {})}
+        readings = {**strings, **joints} if strings and joints else (strings or joints or {})
         self.predict(t_ns)
         groups, unknown, skipped = self.suite.split(readings)
         self.counts["skipped"] += skipped
         self.counts["unknown"] += len(unknown)
-        x_prior = self.ekf.x.copy()
+        if not groups:
+            return self._estimate(t_ns, skipped=skipped)
+        x_prior = np.array(self.ekf.x, dtype=float)
         P = self.ekf.P
-        evs = [model.evaluate(x_prior, names) for model, names, _ in groups]
-        keeps = [np.ones(len(names), dtype=bool) for _, names, _ in groups]
+        stack = self.suite.stacked(groups)
+        h0, H0 = stack.evaluate(x_prior)
+        names = [g[1] for g in groups]
+        z = np.concatenate([g[2] for g in groups]) if len(groups) > 1 else groups[0][2]
+        r = stack.sigma ** 2
+        PHt = P @ H0.T
+        S0 = H0 @ PHt
+        S0.flat[:: len(r) + 1] += r
+        y0 = z - h0
         rejected: list[str] = []
-        if self.gate is not None and groups:
-            rejected = self._gate(groups, evs, keeps, P)
-        accepted_z: list[Array] = []
-        accepted_names: list[str] = []
-        kept: list[tuple[Model, list[str], Evaluation, NDArray[np.bool_]]] = []
-        for (model, names, z), ev, k in zip(groups, evs, keeps):
-            if k.all():
-                accepted_z.append(z)
-                accepted_names += names
-                kept.append((model, names, ev, k))
-            elif k.any():
-                accepted_z.append(z[k])
-                sub = [n for n, kk in zip(names, k) if kk]
-                accepted_names += sub
-                kept.append((model, sub, ev, k))
-        self.counts["rejected"] += len(rejected)
-        if not accepted_names:
-            return self._estimate(t_ns, rejected=rejected, skipped=skipped)
-        z = np.concatenate(accepted_z)
-        sel = [(ev.h, ev.H, ev.sigma) if k.all() else (ev.h[k], ev.H[k], ev.sigma[k]) for _, _, ev, k in kept]
-        h0 = np.concatenate([a for a, _, _ in sel])
-        H0 = np.vstack([b for _, b, _ in sel])
-        sig = np.concatenate([c for _, _, c in sel])
-        R = np.diag(sig**2)
+        if self.gate is not None:
+            keep, rejected = self._gate(stack.sizes, names, S0, y0)
+            if keep is not None:
+                self.counts["rejected"] += len(rejected)
+                if not keep.any():
+                    return self._estimate(t_ns, rejected=rejected, skipped=skipped)
+                z, h0, H0, r, y0, PHt = z[keep], h0[keep], H0[keep], r[keep], y0[keep], PHt[:, keep]
+                S0 = S0[np.ix_(keep, keep)]
+                flat = [n for nm in names for n in nm]
+                accepted = [n for n, k in zip(flat, keep) if k]
+            else:
+                accepted = [n for nm in names for n in nm]
+        else:
+            accepted = [n for nm in names for n in nm]
+        if self.iterations == 1:
+            x, Pn, nis = joseph_update(x_prior, P, H0, PHt, S0, y0, r)
+        else:
+            x, Pn, nis = self._iterated(x_prior, P, stack, keep if self.gate is not None else None, z, h0, H0, r,
+                                        S0, y0)
+        self.ekf.x = x
+        self.ekf.P = Pn
+        self.ekf.y = y0
+        self.ekf.S = S0
+        self.ekf.x_post = x.copy()
+        self.ekf.P_post = Pn.copy()
+        self.counts["updates"] += 1
+        self.counts["readings"] += len(accepted)
+        return self._estimate(t_ns, nis=nis, nis_dof=len(accepted), rejected=rejected, skipped=skipped,
+                              innovations=dict(zip(accepted, y0.tolist())),
+                              predicted=dict(zip(accepted, h0.tolist())))
+
+    def _iterated(self, x_prior: Array, P: Array, stack: StackedSensors, keep: NDArray[np.bool_] | None, z: Array,
+                  h0: Array, H0: Array, r: Array, S0: Array, y0: Array) -> tuple[Array, Array, float]:
+        """The iterated update: relinearise at ``x_i`` until no state moves more than
+        :data:`IEKF_STEP_TOL`, then the Joseph update with ``H(x_i)`` and the prediction
+        linearised at ``x_i`` evaluated at ``x^-``; NIS with the prior ``S``."""
+        R = np.diag(r)
         h, H = h0, H0
         xi = x_prior
-        for _ in range(self.iterations - 1):  # IEKF iterates
+        for _ in range(self.iterations - 1):
             S = H @ P @ H.T + R
             K = np.linalg.solve(S, H @ P).T
             xn = x_prior + K @ (z - h - H @ (x_prior - xi))
             if np.max(np.abs(xn - xi)) < IEKF_STEP_TOL:
                 break  # h, H stay those at xi: the update below then lands on xn
             xi = xn
-            parts = [m.evaluate(xi, nm) for m, nm, _, _ in kept]
-            h = np.concatenate([p.h for p in parts])
-            H = np.vstack([p.H for p in parts])
-        y0 = z - h0
-        # NIS with the prior innovation covariance S = H P^- H^T + R: filterpy's documented ``S``
-        # (set by every version's update) when H is the prior's, else computed here
-        S0 = None if self.iterations == 1 else H0 @ P @ H0.T + R
+            h, H = stack.evaluate(xi)
+            if keep is not None:
+                h, H = h[keep], H[keep]
         lin = h + H @ (x_prior - xi)  # prediction linearised at xi, evaluated at x^-
-        self.ekf.update(z, HJacobian=lambda _x: H, Hx=lambda _x: lin, R=R)
-        nis = float(y0 @ np.linalg.solve(self.ekf.S if S0 is None else S0, y0))
-        self.ekf.P = symmetrize(self.ekf.P)
-        self.counts["updates"] += 1
-        self.counts["readings"] += len(accepted_names)
-        return self._estimate(t_ns, nis=nis, nis_dof=len(accepted_names), rejected=rejected, skipped=skipped,
-                              innovations=dict(zip(accepted_names, y0.tolist())),
-                              predicted=dict(zip(accepted_names, h0.tolist())))
+        PHt = P @ H.T
+        S = H @ PHt + R
+        x, Pn, _ = joseph_update(x_prior, P, H, PHt, S, z - lin, r)
+        nis = float(y0 @ np.linalg.solve(S0, y0))
+        return x, Pn, nis
+
+
+def gate_blocks(sizes: list[int]) -> tuple[IntArray, NDArray[np.bool_]]:
+    """Index arrays that cut the groups' diagonal blocks out of ``S`` in one go: ``rows`` (G, m)
+    (padded with row 0) and the padding mask (G, m, m) (identity there)."""
+    m = max(sizes)
+    rows = np.zeros((len(sizes), m), dtype=np.int64)
+    pad = np.ones((len(sizes), m, m), dtype=bool)
+    start = 0
+    for g, c in enumerate(sizes):
+        rows[g, :c] = np.arange(start, start + c)
+        pad[g, :c, :c] = False
+        start += c
+    return rows, pad
+
+
+def joseph_update(x: Array, P: Array, H: Array, PHt: Array, S: Array, y: Array, r: Array) -> tuple[Array, Array, float]:
+    """The EKF update in Joseph form (the arithmetic of filterpy's ``ExtendedKalmanFilter.update``):
+
+    ``K = P H^T S^-1``, ``x+ = x + K y``, ``P+ = (I - K H) P (I - K H)^T + K R K^T`` (symmetrised),
+    with ``S = H P H^T + R``, ``R = diag(r)``; one solve gives ``K`` and the NIS ``y^T S^-1 y``.
+    """
+    n = len(x)
+    Z = np.linalg.solve(S, np.concatenate([PHt.T, y[:, None]], axis=1))
+    K = Z[:, :n].T
+    I_KH = np.eye(n) - K @ H
+    Pn = I_KH @ P @ I_KH.T + (K * r) @ K.T
+    return x + K @ y, symmetrize(Pn), float(y @ Z[:, n])

@@ -79,11 +79,39 @@ class EstimateTrack:
 
 
 @dataclass
+class NisTally:
+    """Running NIS statistics of a streamed run (constant memory, instead of a list of every NIS).
+
+    ``count`` updates, ``nis_sum`` their NIS, ``dof_sum`` their degrees of freedom and ``above``
+    the number above the 97.5% chi-square quantile of their own dof.
+    """
+
+    count: int = 0
+    nis_sum: float = 0.0
+    dof_sum: int = 0
+    above: int = 0
+    _quantiles: dict[int, float] = field(default_factory=dict, repr=False)
+
+    def add(self, nis: float, dof: int) -> None:
+        """Count one update's NIS with its ``dof``."""
+        q = self._quantiles.get(dof)
+        if q is None:
+            from scipy.stats import chi2
+            q = self._quantiles[dof] = float(chi2.ppf(0.975, dof))
+        self.count += 1
+        self.nis_sum += nis
+        self.dof_sum += dof
+        self.above += nis > q
+
+
+@dataclass
 class RunResult:
     """Estimates at every strings message, with diagnostics for the summary.
 
     ``nis`` holds (nis, dof) per update (EKF) or per whitened-residual factor group (smoother).
     ``rejected``, ``innovations``, ``predicted`` and ``measured`` are per estimate (for plots).
+    A streamed run (:func:`~iscr_fusion.estimation.replay.track_stream`) keeps none of these
+    lists, only ``nis_tally``, ``n_estimates`` and the counts.
     """
 
     method: str
@@ -100,6 +128,15 @@ class RunResult:
     innovations: list[dict[str, float]] = field(default_factory=list)
     predicted: list[dict[str, float]] = field(default_factory=list)
     measured: list[dict[str, float]] = field(default_factory=list)
+    nis_tally: NisTally | None = None
+    """Streamed runs keep their NIS here (and no per-estimate lists)."""
+    n_estimates: int | None = None
+    """Streamed runs: the number of estimates (the lists above stay empty)."""
+
+    @property
+    def estimate_count(self) -> int:
+        """Number of estimates of the run (streamed or held)."""
+        return len(self.t_ns) if self.n_estimates is None else self.n_estimates
 
 
 def sorted_by_time(measurements: Sequence[Measurement]) -> list[Measurement]:

@@ -49,6 +49,21 @@ ROS2_BAG_VERSION: Literal[9] = 9
 """rosbag2 metadata version written."""
 
 
+class SensorCounts(Protocol):
+    """What a summary needs of an input: where it is, how many sensor messages (and strings
+    messages) it had and the reading names the description did not know
+    (:class:`Recording`, :class:`MeasurementStream` and a live session's counts have it)."""
+
+    path: Path
+    unknown_names: dict[str, int]
+
+    @property
+    def n_messages(self) -> int: ...
+
+    @property
+    def n_strings(self) -> int: ...
+
+
 @dataclass
 class Recording:
     """Everything read from a bag.
@@ -316,6 +331,8 @@ class MeasurementStream:
         self.unknown_names: dict[str, int] = {}
         self.n_messages = 0
         self.n_strings = 0
+        self.total = 0
+        """Messages on the sensor topics (before the time window): a progress bar's total."""
         self.topics: dict[str, str] = {}
         self._args = (sensor_names, strings_topic, joints_topic, start_ns, end_ns, custom, string_order)
         self._reorder = max(1, int(reorder))
@@ -330,6 +347,7 @@ class MeasurementStream:
             wanted = _wanted(strings_topic, joints_topic, truth=False)
             src, conns, self.topics, lo, hi = _open_source(reader, self.path, wanted, names, custom, order, True,
                                                            start_ns, end_ns, True, self.unknown_names)
+            self.total = sum(int(getattr(c, "msgcount", 0) or 0) for c in conns)
             self._items = _guarded(self.path, _decoded(src, conns, wanted, lo, hi))
         except BaseException:
             self._stack.close()

@@ -20,13 +20,14 @@ magic, version, kind, count or CRC wrong) are dropped and counted.
 
 from __future__ import annotations
 
+import signal
 import socket
 import struct
 import sys
 import time
 import warnings
 import zlib
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -118,6 +119,42 @@ def send_packets(packets: Iterable[bytes], host: str, port: int, pause_s: float 
 
 
 @dataclass
+class LiveCounts:
+    """What a live session keeps of its input: counts, not the messages (constant memory)."""
+
+    path: Path
+    n_messages: int = 0
+    n_strings: int = 0
+    unknown_names: dict[str, int] = field(default_factory=dict)
+
+    def add(self, m: Measurement) -> None:
+        """Count one message."""
+        self.n_messages += 1
+        self.n_strings += m.kind == "strings"
+
+
+class _InterruptFlag:
+    """While active (``with``), SIGINT sets ``raised`` instead of raising (in the main thread only)."""
+
+    def __init__(self) -> None:
+        self.raised = False
+        self._old: object = None
+
+    def __enter__(self) -> _InterruptFlag:
+        import threading
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: object) -> None:
+        self.raised = True
+
+    def __exit__(self, *exc: object) -> None:
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)  # type: ignore[arg-type]
+
+
+@dataclass
 class LiveReceiver:
     """Listen on ``host:port`` and run a :class:`Tracker` on every valid packet.
 
@@ -148,25 +185,24 @@ class LiveReceiver:
         self.port = self.sock.getsockname()[1]
         self.tracker = Tracker(self.robot, self.motion, self.tendon_bias, self.gate, self.iterations)
         self.names = packet_names(self.robot)
-        self.recording = Recording(Path(f"udp://{self.host}:{self.port}"))
+        self.recording = LiveCounts(Path(f"udp://{self.host}:{self.port}"))
+        self._estimates = 0
 
-    def run(self, max_packets: int | None = None, idle_timeout: float | None = None) -> RunResult:
-        """Receive until a stop condition; see the class docstring."""
-        tr = self.tracker
-        res = RunResult("ekf (live udp)", [], [], [], tr.layout.n_q, tr.layout.names)
-        recorder = EstimateRecorder(res, tr)
-        t0 = time.perf_counter()
+    def measurements(self, max_packets: int | None = None, idle_timeout: float | None = None) -> Iterator[Measurement]:
+        """The valid packets as :class:`Measurement` s, as they arrive, until a stop condition
+        (``max_packets`` datagrams, ``idle_timeout`` s without one, or Ctrl-C: SIGINT ends the
+        stream at the next poll, so what was received is complete); nothing is kept but counts."""
         last = time.monotonic()
         reported = (0, 0.0)  # (packets, when)
         self.sock.settimeout(POLL_S)
+        stop = _InterruptFlag()
         try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)
-                while max_packets is None or self.counts["packets"] < max_packets:
+            with stop:
+                while (max_packets is None or self.counts["packets"] < max_packets) and not stop.raised:
                     now = time.monotonic()
                     if self.on_status is not None and self.counts["packets"] != reported[0] and \
                             now - reported[1] >= STATUS_EVERY_S:
-                        self.on_status(self.status(len(res.t_ns)))
+                        self.on_status(self.status(self._estimates))
                         reported = (self.counts["packets"], now)
                     try:
                         data, _ = self.sock.recvfrom(65536)
@@ -181,17 +217,31 @@ class LiveReceiver:
                     except PacketError:
                         self.counts["malformed"] += 1
                         continue
-                    self.recording.measurements.append(m)
-                    recorder.before(m.t_ns)
-                    est = tr.fuse(m)
-                    recorder.after(m, est)
-                    if m.kind == "strings" and not est.refused and self.on_estimate is not None:
-                        self.on_estimate(est)
-        except KeyboardInterrupt:
-            sys.stderr.write("iscr-fusion track: interrupted; writing outputs\n")
+                    self.recording.add(m)
+                    self._estimates += m.kind == "strings"
+                    yield m
+        except KeyboardInterrupt:  # Ctrl-C outside the main thread's handler
+            stop.raised = True
         finally:
             self.sock.close()
-            recorder.flush()
+            if stop.raised:
+                sys.stderr.write("iscr-fusion track: interrupted; writing outputs\n")
+
+    def run(self, max_packets: int | None = None, idle_timeout: float | None = None) -> RunResult:
+        """Receive until a stop condition and track every packet; see the class docstring."""
+        tr = self.tracker
+        res = RunResult("ekf (live udp)", [], [], [], tr.layout.n_q, tr.layout.names)
+        recorder = EstimateRecorder(res, tr)
+        t0 = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            for m in self.measurements(max_packets, idle_timeout):
+                recorder.before(m.t_ns)
+                est = tr.fuse(m)
+                recorder.after(m, est)
+                if m.kind == "strings" and not est.refused and self.on_estimate is not None:
+                    self.on_estimate(est)
+        recorder.flush()
         res.elapsed_s = time.perf_counter() - t0
         res.counts = dict(tr.counts) | {"packets": self.counts["packets"], "malformed": self.counts["malformed"]}
         return res

@@ -20,9 +20,9 @@ Continuum Robot* (the equations numbered there).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from .._typing import Array
 from .basis import curvature_basis
@@ -51,12 +51,13 @@ class Routing:
     table_s: tuple[float, ...] = ()
     table_rx: tuple[float, ...] = ()
     table_ry: tuple[float, ...] = ()
-    _splines: tuple[CubicSpline, ...] = field(default=(), compare=False, repr=False)
+    _splines: tuple[Any, ...] = field(default=(), compare=False, repr=False)  # scipy CubicSplines (table)
 
     def __post_init__(self) -> None:
         if self.kind not in ROUTING_KINDS:
             raise ValueError(f"unknown routing {self.kind!r} (expected one of {', '.join(ROUTING_KINDS)})")
         if self.kind == "table":
+            from scipy.interpolate import CubicSpline  # only tabulated routing needs scipy
             s = np.asarray(self.table_s, dtype=float)
             object.__setattr__(self, "_splines", (CubicSpline(s, np.asarray(self.table_rx)),
                                                   CubicSpline(s, np.asarray(self.table_ry))))
@@ -110,6 +111,26 @@ class PathSpec:
     bias_sigma: float | None = None
 
 
+def path_readings(W0: Array, G: Array, weights: Array, lengths0: Array, c: Array) -> tuple[Array, Array]:
+    """Readings ``z = l(c) - l(0)`` (..., m) and ``dz/dc`` (..., m, n) of paths whose length integrand
+    at the quadrature nodes is affine in ``c`` (seed eqs. 4 and 6)::
+
+        w = W0 + G c,   l = sum_q weights_q |w_q|,   dl/dc = sum_q weights_q (w_q / |w_q|)^T G_q
+
+    ``W0`` (m, n_q, 3), ``G`` (m, n_q * 3, n), ``weights`` (m, n_q), ``c`` (n,) or (..., n).
+    The one implementation of the reading model: a segment's :class:`PathSet` calls it with its
+    coefficients, the EKF with every path of a message stacked over the state (``G`` in state
+    columns).
+    """
+    m, n_q = weights.shape
+    w = W0 + (G @ c[..., None, :, None])[..., 0].reshape(c.shape[:-1] + (m, n_q, 3))
+    norm = np.sqrt(np.einsum("...qi,...qi->...q", w, w))
+    z = (norm * weights).sum(axis=-1) - lengths0
+    a = w * (weights / norm)[..., None]
+    J = np.matmul(a.reshape(a.shape[:-2] + (1, -1)), G)[..., 0, :]
+    return z, J
+
+
 class PathSet:
     """The routing paths of one kind (strings or tendons) of one segment, ready to evaluate.
 
@@ -161,27 +182,29 @@ class PathSet:
 
     def _integrand(self, c: Array) -> Array:
         m, n_q = self._weights.shape
-        return self._W0 + (self._G_all @ c).reshape(m, n_q, 3)
+        return self._W0 + (c @ self._G_all.T).reshape(c.shape[:-1] + (m, n_q, 3))
 
     def lengths(self, c: Array) -> Array:
-        """Absolute path lengths ``l(c)`` [m], shape (m,)."""
+        """Absolute path lengths ``l(c)`` [m], shape (m,) (or (..., m) for coefficients (..., n_c))."""
         w = self._integrand(np.asarray(c, dtype=float))
-        out: Array = (np.sqrt(np.einsum("mqi,mqi->mq", w, w)) * self._weights).sum(axis=1)
+        out: Array = (np.sqrt(np.einsum("...qi,...qi->...q", w, w)) * self._weights).sum(axis=-1)
         return out
 
     def readings(self, c: Array) -> Array:
-        """Readings ``z = l(c) - l(0)`` [m], shape (m,)."""
+        """Readings ``z = l(c) - l(0)`` [m], shape (m,) (or (..., m))."""
         return self.lengths(c) - self.lengths0
 
     def readings_and_jacobian(self, c: Array) -> tuple[Array, Array]:
-        """Readings (m,) [m] and their Jacobian ``dz/dc`` (m, n_c) [m per 1/m] in one pass."""
-        w = self._integrand(np.asarray(c, dtype=float))
-        norm = np.sqrt(np.einsum("mqi,mqi->mq", w, w))
-        z = (norm * self._weights).sum(axis=1) - self.lengths0
-        a = w * (self._weights / norm)[..., None]
-        m = a.shape[0]
-        J = np.matmul(a.reshape(m, 1, -1), self._G_flat)[:, 0, :]
-        return z, J
+        """Readings (m,) [m] and their Jacobian ``dz/dc`` (m, n_c) [m per 1/m] in one pass; for a
+        batch of coefficients (..., n_c): (..., m) and (..., m, n_c), in the same numpy calls."""
+        return path_readings(self._W0, self._G_flat, self._weights, self.lengths0, np.asarray(c, dtype=float))
+
+    @property
+    def quadrature(self) -> tuple[Array, Array, Array, Array]:
+        """``(W0, G, weights, lengths0)`` of :func:`path_readings`: the integrand ``w = W0 + G c``
+        (m, n_q, 3) at the quadrature nodes, with ``G`` as (m, n_q * 3, n_c), the weights (m, n_q)
+        (zero on padding nodes) and the lengths at ``c = 0``."""
+        return self._W0, self._G_flat, self._weights, self.lengths0
 
     def jacobian(self, c: Array) -> Array:
         """Reading Jacobian ``dz/dc`` (m, n_c)."""

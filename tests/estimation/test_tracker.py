@@ -134,3 +134,45 @@ def test_tendon_bias_states_absorb_a_drifting_bias(single):
     sd = np.sqrt(np.diag(est.cov)[idx])
     assert np.all(np.abs(err) < 4 * sd), (err, sd)
     assert np.abs(true_b).max() > 3 * sd.max()  # the bias was really there to find
+
+
+def test_joseph_update_is_filterpys(tame, rng):
+    """The update arithmetic written out in the tracker equals filterpy's ExtendedKalmanFilter.update."""
+    from filterpy.kalman import ExtendedKalmanFilter
+
+    from iscr_fusion.estimation.models import SensorSuite, StateLayout
+    from iscr_fusion.estimation.tracker import joseph_update
+    layout = StateLayout(tame, tendon_bias=True)
+    suite = SensorSuite(layout)
+    n = layout.size
+    for _ in range(5):
+        x = rng.normal(scale=0.5, size=n)
+        A = rng.normal(size=(n, n))
+        P = A @ A.T * 0.1 + np.eye(n) * 1e-3
+        z, ev = suite.evaluate(x, {k: v + 1e-3 * rng.normal() for k, v in suite.predict(x).items()})
+        ekf = ExtendedKalmanFilter(dim_x=n, dim_z=len(z))
+        ekf.x, ekf.P = x.copy(), P.copy()
+        ekf.update(z, HJacobian=lambda _x: ev.H, Hx=lambda _x: ev.h, R=ev.R)
+        PHt = P @ ev.H.T
+        S = ev.H @ PHt + ev.R
+        xn, Pn, nis = joseph_update(x, P, ev.H, PHt, S, z - ev.h, ev.sigma**2)
+        assert np.allclose(xn, ekf.x, rtol=0, atol=1e-12 * np.abs(x).max())
+        assert np.allclose(Pn, 0.5 * (ekf.P + ekf.P.T), rtol=1e-9, atol=1e-12 * np.abs(P).max())
+        assert np.isclose(nis, ekf.y @ np.linalg.solve(ekf.S, ekf.y), rtol=1e-10)
+
+
+def test_stacked_sensors_equal_every_model_stacked(iscr, rng):
+    """One stacked evaluation of a message's readings equals each model's evaluate, stacked."""
+    from iscr_fusion.estimation.models import SensorSuite, StateLayout
+    for bias in (False, True):
+        layout = StateLayout(iscr, tendon_bias=bias)
+        suite = SensorSuite(layout)
+        x = rng.normal(scale=2.0, size=layout.size)
+        z = suite.predict(x)
+        for names in (list(z), [n for n in z if "s" in n.split("/")[-1]], ["j2", "seg2/t1", "seg1/s3", "j1"]):
+            groups = suite.split({n: z[n] for n in names}).groups
+            h, H = suite.stacked(groups).evaluate(x)
+            evs = [m.evaluate(x, nm) for m, nm, _ in groups]
+            assert np.allclose(h, np.concatenate([e.h for e in evs]), rtol=0, atol=1e-15)
+            assert np.allclose(H, np.vstack([e.H for e in evs]), rtol=0, atol=1e-14)
+            assert suite.stacked(groups).names == [n for e in evs for n in e.names]

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import argparse
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .. import arguments
-from ..common import finish, read_input
 from ..options import OutputOptions
+
+if TYPE_CHECKING:
+    from ..common import RunReport
 
 
 def register(sub: Any) -> None:
@@ -19,10 +21,23 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..batch import run_batch
+    return run_batch("static", args, run_one)
+
+
+def run_one(args: argparse.Namespace) -> RunReport:
+    """Solve one recording (``args.bag``) into ``args.out``."""
     from ...estimation.replay import run_static
+    from ..common import finish_report, read_input
     from ..progress import Progress
     opts = OutputOptions.from_args(args)
     robot, rec = read_input(args, opts)
     with Progress("static", quiet=opts.quiet, unit="msg") as bar:
         res = run_static(robot, rec.measurements, progress=bar.callback)
-    return finish(opts, robot, rec, res)
+    return finish_report(opts, robot, rec, res)
+
+
+def summary_row(report: RunReport) -> dict[str, str]:
+    """This command's row of the multi-recording table."""
+    from ..batch import estimator_row
+    return estimator_row(report)

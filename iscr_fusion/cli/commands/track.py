@@ -1,23 +1,32 @@
-"""``iscr-fusion track``: the online EKF over a recording, or over live UDP sensor packets."""
+"""``iscr-fusion track``: the online EKF over a recording, or over live UDP sensor packets.
+
+A recording is read, tracked, propagated and written in one pass (memory independent of its
+length); with a rerun output (``--rrd``, ``--spawn``, ``--connect``) the run is held, as the
+viewer's time series need all of it.  Several recordings: ``track BAG... --out-dir D --jobs N``.
+"""
 
 from __future__ import annotations
 
 import argparse
 import sys
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ...conventions import DEFAULT_GATE
 from ...errors import IscrFusionError
 from .. import arguments
-from ..common import finish, read_input
 from ..options import OutputOptions, probability
+
+if TYPE_CHECKING:
+    from ..common import RunReport
 
 
 def register(sub: Any) -> None:
     p = sub.add_parser("track", help="online EKF over a recording (or live UDP input); writes an estimate bag",
                        description="Causal EKF tracking (filterpy) of the joint angles and modal coefficients, "
-                                   "with chi-square gating per sensor group. Replays BAG, or listens for the "
-                                   "robot's UDP sensor packets with --udp (format: datasets/README.md).")
+                                   "with chi-square gating per sensor group. Replays BAG (read, tracked and "
+                                   "written in one pass), or listens for the robot's UDP sensor packets with "
+                                   "--udp (format: datasets/README.md). Several BAGs with --out-dir D run in "
+                                   "parallel with --jobs N.")
     arguments.estimator(p, bag_required=False)
     p.add_argument("--gate", type=probability, default=DEFAULT_GATE, metavar="P",
                    help=f"chi-square gate probability per sensor group (default {DEFAULT_GATE})")
@@ -35,24 +44,47 @@ def _gate(args: argparse.Namespace) -> float | None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..batch import run_batch
     opts = OutputOptions.from_args(args)
     if args.udp:
+        if args.bags:
+            raise IscrFusionError("give a BAG or --udp HOST:PORT, not both")
         return run_live(args, opts)
-    if args.bag is None:
+    if not args.bags:
         raise IscrFusionError("track needs a BAG or --udp HOST:PORT")
-    from ...estimation.replay import run_tracker
+    return run_batch("track", args, run_one)
+
+
+def run_one(args: argparse.Namespace) -> RunReport:
+    """Track one recording (``args.bag``) into ``args.out``: streamed, or held when a viewer draws it."""
+    from ...estimation.replay import run_tracker, track_stream
+    from ...estimation.tracker import Tracker
+    from ...estimation.types import RunResult
+    from ..common import RunReport, finish_report, open_stream, prepare, read_input, write_stream
     from ..progress import Progress
-    robot, rec = read_input(args, opts)
-    with Progress("track", quiet=opts.quiet, unit="msg") as bar:
-        res = run_tracker(robot, rec.measurements, motion=args.motion, gate=_gate(args),
-                          iterations=args.iterations, tendon_bias=args.tendon_bias, progress=bar.callback)
-    return finish(opts, robot, rec, res)
+    opts = OutputOptions.from_args(args)
+    if opts.viewer:
+        robot, rec = read_input(args, opts)
+        with Progress("track", quiet=opts.quiet, unit="msg") as bar:
+            res = run_tracker(robot, rec.measurements, motion=args.motion, gate=_gate(args),
+                              iterations=args.iterations, tendon_bias=args.tendon_bias, progress=bar.callback)
+        return finish_report(opts, robot, rec, res)
+    robot, custom = prepare(args, opts)
+    tracker = Tracker(robot, args.motion, args.tendon_bias, _gate(args), args.iterations)
+    res = RunResult("ekf", [], [], [], tracker.layout.n_q, tracker.layout.names)
+    with Progress("track", quiet=opts.quiet, unit="msg") as bar, open_stream(args, robot, custom) as stream:
+        n = write_stream(opts, robot, stream, track_stream(tracker, stream, res, bar.callback, stream.total),
+                         tracker.layout.n_q)
+    return RunReport(res, stream, n if opts.out is not None else None)
 
 
 def run_live(args: argparse.Namespace, opts: OutputOptions) -> int:
-    """``track --udp``: receive, track, then write the outputs (the viewer is fed as packets arrive)."""
+    """``track --udp``: receive, track and write in one pass (the viewer is fed as estimates become final)."""
+    from ...estimation.replay import track_stream
+    from ...estimation.types import RunResult
     from ...io.udp import LiveReceiver, parse_host_port
     from ...kinematics.robot import Robot
+    from ..common import RunReport, print_summary, write_stream
     robot = Robot.from_yaml(args.robot)
     opts.check()
     host, port = parse_host_port(args.udp)
@@ -62,13 +94,33 @@ def run_live(args: argparse.Namespace, opts: OutputOptions) -> int:
         viewer = LiveViewer(robot, rrd=opts.rrd, spawn=opts.spawn, connect=opts.connect, sigma=opts.sigma,
                             points_per_segment=opts.points_per_segment)
     rx = LiveReceiver(robot, host, port, args.motion, _gate(args), args.iterations, args.tendon_bias,
-                      on_estimate=viewer.log if viewer else None,
                       on_status=None if opts.quiet else lambda line: print(f"  live: {line}", file=sys.stderr,
                                                                           flush=True))
     if not opts.quiet:
         sys.stderr.write(f"listening on {host}:{rx.port} (Ctrl-C to stop)\n")
         sys.stderr.flush()
-    res = rx.run(args.max_packets, args.idle_timeout)
-    if viewer is not None:
-        viewer.close()  # the viewer was fed live: finish only writes the bag and the summary
-    return finish(opts, robot, rx.recording, res, log_viewer=False)
+    tr = rx.tracker
+    res = RunResult("ekf (live udp)", [], [], [], tr.layout.n_q, tr.layout.names)
+
+    def shown(ests: Any) -> Any:
+        for est in ests:
+            if viewer is not None:
+                viewer.log(est)
+            yield est
+
+    try:
+        n = write_stream(opts, robot, rx.recording, shown(track_stream(tr, rx.measurements(args.max_packets,
+                                                                                            args.idle_timeout), res)),
+                         tr.layout.n_q, require_strings=False)
+    finally:
+        if viewer is not None:
+            viewer.close()
+    res.counts = dict(tr.counts) | rx.counts
+    print_summary(opts, RunReport(res, rx.recording, n if opts.out is not None else None))
+    return 0
+
+
+def summary_row(report: RunReport) -> dict[str, str]:
+    """This command's row of the multi-recording table."""
+    from ..batch import estimator_row
+    return estimator_row(report)

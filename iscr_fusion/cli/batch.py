@@ -1,0 +1,159 @@
+"""Many recordings at once: ``iscr-fusion track|smooth|static|evaluate BAG1 BAG2 ... --jobs N``.
+
+Each recording is one job: the command's own single-recording run (``run_one``) on that input,
+writing ``--out-dir D/<input name>`` atomically, in a separate process when ``--jobs N > 1``
+(processes started with ``spawn``: nothing is shared between jobs).  A recording that fails
+is reported in the table with its one-line error and the others go on; the exit status is 2
+if any failed.  The table has one row per recording, in the order given.  One recording
+without ``--out-dir`` is the single-recording command exactly as before (its own summary).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from ..errors import IscrFusionError
+from .options import OutputOptions
+
+FAILED = "failed"
+
+
+def add_arguments(p: argparse.ArgumentParser, outputs: bool = True) -> None:
+    """``--out-dir`` (when the command writes bags) and ``--jobs``."""
+    if outputs:
+        p.add_argument("--out-dir", type=Path, default=None, metavar="DIR",
+                       help="with several inputs: write each output as DIR/<input name> (created if missing)")
+    p.add_argument("--jobs", type=int, default=1, metavar="N",
+                   help="with several inputs: run N of them at a time in parallel processes (default 1)")
+
+
+def output_path(out_dir: Path, bag: Path, storage: str) -> Path:
+    """``out_dir/<input name>``: a ``.bag`` file for ROS 1 storage, else a ROS 2 folder."""
+    stem = bag.name[:-4] if bag.name.endswith(".bag") else bag.name
+    return out_dir / (f"{stem}.bag" if storage == "ros1" else stem)
+
+
+def run_batch(command: str, args: argparse.Namespace, run_one: Callable[[argparse.Namespace], Any],
+              print_one: Callable[[argparse.Namespace, Any], None] | None = None) -> int:
+    """Run ``run_one`` on every input of ``args.bags``; see the module docstring."""
+    bags: list[Path] = list(args.bags)
+    out_dir: Path | None = getattr(args, "out_dir", None)
+    if len(bags) == 1 and out_dir is None:
+        args.bag = bags[0]
+        report = run_one(args)
+        if print_one is not None:
+            print_one(args, report)
+        else:
+            from .common import print_summary
+            print_summary(OutputOptions.from_args(args), report)
+        return 0
+    writes = hasattr(args, "out_dir")
+    if getattr(args, "out", None) is not None:
+        raise IscrFusionError("with several inputs give --out-dir DIR, not --out")
+    opts = OutputOptions.from_args(args)
+    if opts.viewer:
+        raise IscrFusionError("--rrd, --spawn and --connect take one input at a time")
+    if writes and out_dir is None:
+        raise IscrFusionError("several inputs need --out-dir DIR for their outputs")
+    if args.jobs < 1:
+        raise IscrFusionError(f"--jobs must be at least 1, got {args.jobs}")
+    outs: list[Path | None] = [output_path(out_dir, b, opts.storage) if out_dir is not None else None for b in bags]
+    named = [o for o in outs if o is not None]
+    if len(set(named)) != len(named):
+        raise IscrFusionError("two inputs have the same name: their outputs in --out-dir would collide")
+    if out_dir is not None:
+        if out_dir.exists() and not out_dir.is_dir():
+            raise IscrFusionError(f"{out_dir}: not a directory")
+        out_dir.mkdir(parents=True, exist_ok=True)
+    ns = {k: v for k, v in vars(args).items() if k != "func"}
+    jobs = [(command, ns, str(b), None if o is None else str(o)) for b, o in zip(bags, outs)]
+    rows: list[dict[str, str] | None] = [None] * len(jobs)
+    t0 = time.perf_counter()
+    if args.jobs == 1 or len(jobs) == 1:
+        for i, job in enumerate(jobs):
+            rows[i] = work(*job)
+            _progress(i, rows, len(jobs), opts.quiet)
+    else:
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+        from multiprocessing import get_context
+        with ProcessPoolExecutor(max_workers=min(args.jobs, len(jobs)), mp_context=get_context("spawn")) as pool:
+            futures = {pool.submit(work, *job): i for i, job in enumerate(jobs)}
+            for f in as_completed(futures):
+                i = futures[f]
+                rows[i] = f.result()
+                _progress(i, rows, len(jobs), opts.quiet)
+    done = [r for r in rows if r is not None]
+    print(table(done))
+    failed = sum(1 for r in done if r["status"] == FAILED)
+    print(f"{len(done) - failed} of {len(done)} inputs done in {time.perf_counter() - t0:.1f} s"
+          + (f" ({args.jobs} jobs)" if args.jobs > 1 else "") + (f"; {failed} failed" if failed else ""))
+    for r in done:
+        if r["status"] == FAILED:
+            sys.stderr.write(f"iscr-fusion {command}: error: {r['error']}\n")
+    return 2 if failed else 0
+
+
+def _progress(i: int, rows: list[dict[str, str] | None], n: int, quiet: bool) -> None:
+    if quiet:
+        return
+    r = rows[i]
+    assert r is not None
+    done = sum(1 for x in rows if x is not None)
+    sys.stderr.write(f"[{done}/{n}] {r['input']}: {r['status']}\n")
+    sys.stderr.flush()
+
+
+def estimator_row(report: Any) -> dict[str, str]:
+    """The table row of an estimator run (:class:`~iscr_fusion.cli.common.RunReport`)."""
+    from ..evaluation.consistency import nis_statistics
+    res = report.res
+    st = nis_statistics(res.nis_tally if res.nis_tally is not None else res.nis)
+    return {"method": res.method, "estimates": str(res.estimate_count), "messages": str(report.rec.n_messages),
+            "estimator [s]": f"{res.elapsed_s:.2f}",
+            "NIS/dof": f"{st['mean_per_dof']:.3f}" if st.get("count") else "-"}
+
+
+def work(command: str, ns: dict[str, Any], bag: str, out: str | None) -> dict[str, str]:
+    """One job: ``run_one`` of ``iscr_fusion.cli.commands.<command>`` on ``bag``; its table row."""
+    module = importlib.import_module(f"iscr_fusion.cli.commands.{command}")
+    args = argparse.Namespace(**ns)
+    args.bag = Path(bag)
+    if hasattr(args, "out"):
+        args.out = None if out is None else Path(out)
+    args.quiet = True
+    t0 = time.perf_counter()
+    row: dict[str, str] = {"input": bag}
+    try:
+        report = module.run_one(args)
+        row["status"] = "ok"
+        row.update(module.summary_row(report))
+    except IscrFusionError as exc:
+        row.update(status=FAILED, error=f"{bag}: {exc}" if bag not in str(exc) else str(exc))
+    except Exception as exc:  # a bug must not stop the other recordings; it is reported in full
+        row.update(status=FAILED, error=f"{bag}: internal error ({type(exc).__name__}: {exc})")
+    row["wall [s]"] = f"{time.perf_counter() - t0:.2f}"
+    if out is not None:
+        row["output"] = out if row["status"] != FAILED else "-"
+    return row
+
+
+def table(rows: list[dict[str, str]]) -> str:
+    """A plain-text table of the rows (columns: every key, first seen first; failed rows show their error)."""
+    cols: list[str] = []
+    for r in rows:
+        for k in r:
+            if k not in cols and k != "error":
+                cols.append(k)
+    if any("error" in r for r in rows):
+        cols.append("error")
+    cells = [[r.get(c, "") for c in cols] for r in rows]
+    width = [max([len(c)] + [len(row[i]) for row in cells]) for i, c in enumerate(cols)]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(cols, width))]
+    lines += ["  ".join(v.ljust(w) for v, w in zip(row, width)) for row in cells]
+    return "\n".join(line.rstrip() for line in lines)
