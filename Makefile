@@ -2,7 +2,8 @@
 # make test-fast: the same without the tests marked slow.
 # make check:     ruff (lint + import order) and mypy (strict on kinematics and estimation).
 # make demo:      the same set-up, then the end-to-end demo on the default robot (demo_output/).
-# make bench:     every benchmark in benchmarks/, figures side by side.
+# make bench:     every benchmark in benchmarks/, one table (BASELINE=<git ref> adds that tree's
+#                 figures side by side, QUICK=1 the short version); benchmarks/README.md keeps it.
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
@@ -32,9 +33,7 @@ demo: $(STAMP)
 	$(VENV)/bin/iscr-fusion demo --out demo_output
 
 bench: $(STAMP)
-	$(PY) benchmarks/bench_kinematics.py
-	$(PY) benchmarks/bench_tracker.py
-	$(PY) benchmarks/bench_smoother.py
+	$(PY) benchmarks/run_all.py --readme $(if $(BASELINE),--baseline $(BASELINE)) $(if $(QUICK),--quick)
 
 clean:
 	rm -rf $(VENV) demo_output .pytest_cache .mypy_cache .ruff_cache

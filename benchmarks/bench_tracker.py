@@ -1,12 +1,16 @@
-"""Tracker speed and accuracy beside the per-sample static solve (``python benchmarks/bench_tracker.py``).
+"""Tracker speed and accuracy beside the per-sample static solve (``python benchmarks/bench_tracker.py [N]``).
 
-Default robot; every step carries the strings of both segments and the joints message (the
-encoders and, as on the default robot's joints topic, the actuation tendons), one
-``Tracker.update`` per step, truth from the modal model (smooth motion), 50 Hz.  Printed side
-by side, measured in one run: updates per second without and with the tip covariance, the
-static solve's samples per second (best of 3 runs each), and each method's tip-position RMS error.  The last two rows
-drop the tendons (encoders only): then each segment's 4 strings leave one of its 5 modes
-unobservable (``iscr-fusion analyze``) and the EKF's random walk lets it drift.
+Default robot, truth from the modal model (smooth motion), 50 Hz, N steps (default 2000).
+Printed side by side, measured in one run (best of 3 runs each, CPU time of this process):
+
+* one ``Tracker.update`` per step with the strings of both segments and the joints message
+  (the encoders and, as on the default robot's joints topic, the actuation tendons): updates per
+  second with the tip pose only, and with the tip covariance;
+* one message at a time, as a ROS node sees them (the strings and the joints messages as
+  separate updates), with the tip covariance after every message: updates per second;
+* the static solve's samples per second, and each method's tip-position RMS error;
+* encoders only (no tendons): each segment's 4 strings leave one of its 5 modes unobservable
+  (``iscr-fusion analyze``) and the EKF's random walk lets it drift.
 """
 
 from __future__ import annotations
@@ -17,10 +21,13 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _timing import emit, row
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def main(n: int = 2000) -> None:
+def measure(n: int = 2000) -> list[dict]:
     from iscr_fusion.estimation.static import solve_shape
     from iscr_fusion.estimation.tracker import Tracker
     from iscr_fusion.kinematics.robot import Robot
@@ -31,47 +38,65 @@ def main(n: int = 2000) -> None:
     all_steps = [(t, d, dict(dj)) for (t, d), (_, dj) in zip(sim.strings, sim.joints)]
     enc_steps = [(t, d, {k: v for k, v in dj.items() if k in enc}) for (t, d), (_, dj) in zip(sim.strings, sim.joints)]
     truth = sim.truth_tip[:, :3, 3]
-    steps = all_steps
+    clock = time.process_time
 
-    def run(with_cov: bool) -> tuple[float, float]:
+    def rms(err: list) -> float:
+        return float(np.sqrt(np.mean(np.sum((np.array(err) - truth) ** 2, axis=1))))
+
+    def run(steps: list, mode: str) -> tuple[float, float]:
         tr = Tracker(robot)
         err = []
-        t0 = time.perf_counter()
+        updates = 0
+        t0 = clock()
         for (t, s, j) in steps:
-            est = tr.update(t, strings=s, joints=j)
-            if with_cov:
+            if mode == "messages":
+                tr.update(t, strings=s).tip_cov
+                est = tr.update(t, joints=j)
                 est.tip_cov
+                updates += 2
+            else:
+                est = tr.update(t, strings=s, joints=j)
+                if mode == "cov":
+                    est.tip_cov
+                updates += 1
             err.append(est.tip[:3, 3])
-        dt = time.perf_counter() - t0
-        return len(steps) / dt, float(np.sqrt(np.mean(np.sum((np.array(err) - truth) ** 2, axis=1))))
+        return updates / (clock() - t0), rms(err)
 
-    def static() -> tuple[float, float]:
+    def static(steps: list) -> tuple[float, float]:
         x = None
         err = []
-        t0 = time.perf_counter()
+        t0 = clock()
         for (t, s, j) in steps:
             sol = solve_shape(robot, {**s, **j}, prior=True, x0=x)
             x = sol.mean
             err.append(robot.tip(x)[:3, 3])
-        dt = time.perf_counter() - t0
-        return len(steps) / dt, float(np.sqrt(np.mean(np.sum((np.array(err) - truth) ** 2, axis=1))))
+        return len(steps) / (clock() - t0), rms(err)
 
     def best(fn, *a) -> tuple[float, float]:
-        return max((fn(*a) for _ in range(3)), key=lambda r: r[0])  # best of 3: the machine is noisy
+        return max((fn(*a) for _ in range(3)), key=lambda r: r[0])  # best of 3: the machine is shared
 
-    rows = [("Tracker.update (EKF), no tip covariance", best(run, False)),
-            ("Tracker.update (EKF) + tip covariance", best(run, True)),
-            ("static solve per sample (seed baseline)", best(static))]
-    steps = enc_steps
-    rows += [("encoders only: EKF + tip covariance", best(run, True)),
-             ("encoders only: static solve per sample", best(static))]
-    print(f"{n} steps, default robot, strings of both segments + encoders and tendons per step")
-    print(f"{'method':44s} {'per second':>11s} {'tip RMS [mm]':>13s}")
-    for name, (rate, e) in rows:
-        print(f"{name:44s} {rate:11.0f} {e * 1e3:13.2f}")
-    print(f"EKF with tip covariance / static: {rows[1][1][0] / rows[2][1][0]:.1f}x the rate, "
-          f"{rows[2][1][1] / rows[1][1][1]:.1f}x lower error")
+    tip = best(run, all_steps, "tip")
+    cov = best(run, all_steps, "cov")
+    msg = best(run, all_steps, "messages")
+    sta = best(static, all_steps)
+    enc_cov = best(run, enc_steps, "cov")
+    enc_sta = best(static, enc_steps)
+    g = "EKF"
+    return [
+        row("ekf.tip", g, "Tracker.update (strings of both segments + joints), tip pose, no tip covariance",
+            tip[0], "upd/s", ">= 5000", f"tip RMS {tip[1] * 1e3:.2f} mm"),
+        row("ekf.cov", g, "  the same + tip covariance", cov[0], "upd/s", ">= 2500"),
+        row("ekf.msg", g, "one message at a time (strings, joints separate) + tip covariance each",
+            msg[0], "upd/s", ">= 3000"),
+        row("ekf.static", g, "static solve per sample (seed baseline)", sta[0], "smp/s", None,
+            f"tip RMS {sta[1] * 1e3:.2f} mm"),
+        row("ekf.enc_cov", g, "encoders only: EKF + tip covariance", enc_cov[0], "upd/s", None,
+            f"tip RMS {enc_cov[1] * 1e3:.2f} mm"),
+        row("ekf.enc_static", g, "encoders only: static solve per sample", enc_sta[0], "smp/s", None,
+            f"tip RMS {enc_sta[1] * 1e3:.2f} mm"),
+    ]
 
 
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 2000)
+    args = [a for a in sys.argv[1:] if not a.startswith("--")]
+    emit(measure(int(args[0]) if args else 2000), "EKF on the default robot (best of 3, CPU time)")

@@ -52,11 +52,11 @@ def propagate(robot: Robot, t_ns: Sequence[int], means: Sequence[Array] | Array,
     X = np.asarray(means, dtype=float)
     P = np.asarray(covs, dtype=float)
     q, Pq = X[:, :n_q], P[:, :n_q, :n_q]
-    T, J = robot.tip_and_jacobian(q)
+    T, J, F, Jp = robot.tip_and_backbone(q, points_per_segment)
     C = symmetrize(J @ Pq @ np.swapaxes(J, -1, -2))
-    F, Jp = robot.backbone_and_jacobians(q, points_per_segment)
-    assert Jp is not None
-    Fc = symmetrize(Jp @ Pq[:, None] @ np.swapaxes(Jp, -1, -2))
+    B, N = Jp.shape[:2]
+    JpP = (Jp.reshape(B, N * 3, n_q) @ Pq).reshape(Jp.shape)  # one product per estimate, then 3x3 blocks
+    Fc = symmetrize(JpP @ np.swapaxes(Jp, -1, -2))
     return [Estimate(int(t), X[k], P[k], T[k], C[k], F[k], Fc[k]) for k, t in enumerate(t_ns)]
 
 

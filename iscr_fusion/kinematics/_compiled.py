@@ -313,70 +313,105 @@ def _tips4_batch(nodes_basis: Array, h: Array, C: Array, jacobian: bool) -> tupl
 
 
 @_jit
-def _chain_tip(X: Array, kinds: IntArray, origins: Array, axes: Array, starts: IntArray, sizes: IntArray,
-               seg_T: Array, seg_J: Array, jacobian: bool) -> tuple[Array, Array]:  # pragma: no cover
-    """Tip frames (B, 4, 4) and tip Jacobians (B, 6, n) of a chain: ``kinds`` 0 revolute, 1 segment;
-    ``seg_T`` (B, S, 4, 4) and ``seg_J`` (B, S, 6, n_max) the segments' tips in their base frames."""
+def _chain(X: Array, kinds: IntArray, origins: Array, axes: Array, starts: IntArray, sizes: IntArray, seg_F: Array,
+           seg_J: Array, jacobian: bool, points: bool) -> tuple[Array, Array, Array, Array]:  # pragma: no cover
+    """The chain of revolute joints and segments for states ``X`` (B, n).
+
+    ``kinds`` 0 revolute, 1 segment; ``seg_F`` (B, S, Q, 4, 4) and ``seg_J`` (B, S, Q, 6, n_max)
+    every segment's frames and body Jacobians at its Q query points in its base frame (the last
+    query at ``s = L``).  Returns the tip frame (B, 4, 4) and tip Jacobian ``[dp; dtheta]``
+    (B, 6, n), and with ``points`` the world frames (B, S * Q, 4, 4) and position Jacobians
+    (B, S * Q, 3, n) of every query point.  Element ``u`` ending at world ``(R_u, p_u)`` with end
+    body Jacobian ``[J_w; J_v]`` moves the world by the spatial twist
+    ``zeta_u = [R_u J_w; hat(p_u) R_u J_w + R_u J_v]``, a downstream point ``p`` by
+    ``dp = zeta_v - p x zeta_w``, ``dtheta = zeta_w``; a segment's own point ``(R, p)`` by
+    ``dp = R J_v``, ``dtheta = R J_w``.
+    """
     n_batch, n = X.shape
     n_el = kinds.shape[0]
+    n_seg, n_q = seg_F.shape[1], seg_F.shape[2]
     T = np.empty((n_batch, 4, 4))
     J = np.zeros((n_batch, 6, n if jacobian else 0))
-    worlds = np.empty((n_el, 4, 4))
+    PF = np.empty((n_batch, n_seg * n_q if points else 0, 4, 4))
+    PJ = np.zeros((n_batch, n_seg * n_q if points and jacobian else 0, 3, n))
+    W = np.empty((4, 4))
     local = np.empty((4, 4))
     tmp = np.empty((4, 4))
-    W = np.empty((4, 4))
+    base = np.empty((4, 4))
     Kx = np.empty((3, 3))
     K2 = np.empty((3, 3))
+    zeta = np.zeros((6, n))  # spatial twists of every element so far, in their state columns
     for bi in range(n_batch):
         W[:, :] = 0.0
         W[0, 0] = W[1, 1] = W[2, 2] = W[3, 3] = 1.0
+        if jacobian:
+            zeta[:, :] = 0.0
         si = 0
         for e in range(n_el):
+            c0, m = starts[e], sizes[e]
             if kinds[e] == 0:
-                th = X[bi, starts[e]]
+                th = X[bi, c0]
                 _hat(axes[e, 0], axes[e, 1], axes[e, 2], Kx)
                 _mul(Kx, Kx, K2)
-                s, c1 = math.sin(th), 1.0 - math.cos(th)
+                sn, c1 = math.sin(th), 1.0 - math.cos(th)
                 local[:, :] = 0.0
                 for i in range(3):
                     for j in range(3):
-                        local[i, j] = (1.0 if i == j else 0.0) + s * Kx[i, j] + c1 * K2[i, j]
+                        local[i, j] = (1.0 if i == j else 0.0) + sn * Kx[i, j] + c1 * K2[i, j]
                 local[3, 3] = 1.0
-            else:
-                local[:, :] = seg_T[bi, si]
-                si += 1
-            _mul4(origins[e], local, tmp)
-            _mul4(W, tmp, worlds[e])
-            W[:, :] = worlds[e]
+                _mul4(origins[e], local, tmp)
+                _mul4(W, tmp, local)
+                W[:, :] = local
+                if jacobian:  # zeta = Ad(W) [a; 0] = [R a; p x R a]
+                    a0 = W[0, 0] * axes[e, 0] + W[0, 1] * axes[e, 1] + W[0, 2] * axes[e, 2]
+                    a1 = W[1, 0] * axes[e, 0] + W[1, 1] * axes[e, 1] + W[1, 2] * axes[e, 2]
+                    a2 = W[2, 0] * axes[e, 0] + W[2, 1] * axes[e, 1] + W[2, 2] * axes[e, 2]
+                    zeta[0, c0], zeta[1, c0], zeta[2, c0] = a0, a1, a2
+                    zeta[3, c0] = W[1, 3] * a2 - W[2, 3] * a1
+                    zeta[4, c0] = W[2, 3] * a0 - W[0, 3] * a2
+                    zeta[5, c0] = W[0, 3] * a1 - W[1, 3] * a0
+                continue
+            _mul4(W, origins[e], base)
+            for q in range(n_q if points else 0):
+                pf = PF[bi, si * n_q + q]
+                _mul4(base, seg_F[bi, si, q], pf)
+                if jacobian:
+                    pj = PJ[bi, si * n_q + q]
+                    px, py, pz = pf[0, 3], pf[1, 3], pf[2, 3]
+                    for cc in range(c0):  # upstream: dp = zeta_v - p x zeta_w
+                        w0, w1, w2 = zeta[0, cc], zeta[1, cc], zeta[2, cc]
+                        pj[0, cc] = zeta[3, cc] - (py * w2 - pz * w1)
+                        pj[1, cc] = zeta[4, cc] - (pz * w0 - px * w2)
+                        pj[2, cc] = zeta[5, cc] - (px * w1 - py * w0)
+                    Jq = seg_J[bi, si, q]
+                    for cc in range(m):  # own coefficients: dp = R J_v
+                        for i in range(3):
+                            pj[i, c0 + cc] = pf[i, 0] * Jq[3, cc] + pf[i, 1] * Jq[4, cc] + pf[i, 2] * Jq[5, cc]
+            _mul4(base, seg_F[bi, si, n_q - 1], W)
+            if jacobian:  # zeta of the segment's end: [R J_w; p x R J_w + R J_v]
+                Je = seg_J[bi, si, n_q - 1]
+                for cc in range(m):
+                    r0 = W[0, 0] * Je[0, cc] + W[0, 1] * Je[1, cc] + W[0, 2] * Je[2, cc]
+                    r1 = W[1, 0] * Je[0, cc] + W[1, 1] * Je[1, cc] + W[1, 2] * Je[2, cc]
+                    r2 = W[2, 0] * Je[0, cc] + W[2, 1] * Je[1, cc] + W[2, 2] * Je[2, cc]
+                    v0 = W[0, 0] * Je[3, cc] + W[0, 1] * Je[4, cc] + W[0, 2] * Je[5, cc]
+                    v1 = W[1, 0] * Je[3, cc] + W[1, 1] * Je[4, cc] + W[1, 2] * Je[5, cc]
+                    v2 = W[2, 0] * Je[3, cc] + W[2, 1] * Je[4, cc] + W[2, 2] * Je[5, cc]
+                    zeta[0, c0 + cc], zeta[1, c0 + cc], zeta[2, c0 + cc] = r0, r1, r2
+                    zeta[3, c0 + cc] = W[1, 3] * r2 - W[2, 3] * r1 + v0
+                    zeta[4, c0 + cc] = W[2, 3] * r0 - W[0, 3] * r2 + v1
+                    zeta[5, c0 + cc] = W[0, 3] * r1 - W[1, 3] * r0 + v2
+            si += 1
         T[bi] = W
-        if not jacobian:
-            continue
-        pt = W[:3, 3]
-        si = 0
-        for e in range(n_el):
-            R = worlds[e, :3, :3]
-            d0, d1, d2 = pt[0] - worlds[e, 0, 3], pt[1] - worlds[e, 1, 3], pt[2] - worlds[e, 2, 3]
-            m = sizes[e]
-            col0 = starts[e]
-            for cc in range(m):
-                if kinds[e] == 0:
-                    jw0, jw1, jw2 = axes[e, 0], axes[e, 1], axes[e, 2]
-                    jv0 = jv1 = jv2 = 0.0
-                else:
-                    jw0, jw1, jw2 = seg_J[bi, si, 0, cc], seg_J[bi, si, 1, cc], seg_J[bi, si, 2, cc]
-                    jv0, jv1, jv2 = seg_J[bi, si, 3, cc], seg_J[bi, si, 4, cc], seg_J[bi, si, 5, cc]
-                r0 = R[0, 0] * jw0 + R[0, 1] * jw1 + R[0, 2] * jw2
-                r1 = R[1, 0] * jw0 + R[1, 1] * jw1 + R[1, 2] * jw2
-                r2 = R[2, 0] * jw0 + R[2, 1] * jw1 + R[2, 2] * jw2
-                col = col0 + cc
-                J[bi, 3, col], J[bi, 4, col], J[bi, 5, col] = r0, r1, r2
-                # dp = R J_v - hat(d) (R J_w) = R J_v + (R J_w) x d
-                J[bi, 0, col] = R[0, 0] * jv0 + R[0, 1] * jv1 + R[0, 2] * jv2 + (r1 * d2 - r2 * d1)
-                J[bi, 1, col] = R[1, 0] * jv0 + R[1, 1] * jv1 + R[1, 2] * jv2 + (r2 * d0 - r0 * d2)
-                J[bi, 2, col] = R[2, 0] * jv0 + R[2, 1] * jv1 + R[2, 2] * jv2 + (r0 * d1 - r1 * d0)
-            if kinds[e] == 1:
-                si += 1
-    return T, J
+        if jacobian:  # the tip is downstream of every element
+            px, py, pz = W[0, 3], W[1, 3], W[2, 3]
+            for cc in range(n):
+                w0, w1, w2 = zeta[0, cc], zeta[1, cc], zeta[2, cc]
+                J[bi, 0, cc] = zeta[3, cc] - (py * w2 - pz * w1)
+                J[bi, 1, cc] = zeta[4, cc] - (pz * w0 - px * w2)
+                J[bi, 2, cc] = zeta[5, cc] - (px * w1 - py * w0)
+                J[bi, 3, cc], J[bi, 4, cc], J[bi, 5, cc] = w0, w1, w2
+    return T, J, PF, PJ
 
 
 # ----------------------------------------------------------------------------- typed entry points
@@ -414,11 +449,12 @@ def tips_order4(nodes_basis: Array, h: Array, C: Array, jacobian: bool) -> tuple
     return T, (J if jacobian else None)
 
 
-def chain_tip(X: Array, kinds: IntArray, origins: Array, axes: Array, starts: IntArray, sizes: IntArray,
-              seg_T: Array, seg_J: Array | None) -> tuple[Array, Array | None]:
-    """Tip frames (B, 4, 4) and, when ``seg_J`` is given, tip Jacobians (B, 6, n) of a chain."""
+def chain(X: Array, kinds: IntArray, origins: Array, axes: Array, starts: IntArray, sizes: IntArray, seg_F: Array,
+          seg_J: Array | None, points: bool) -> tuple[Array, Array | None, Array | None, Array | None]:
+    """Tip frames (B, 4, 4), tip Jacobians (B, 6, n) (when ``seg_J`` is given) and, with ``points``,
+    the world frames (B, P, 4, 4) and position Jacobians (B, P, 3, n) of the segments' query points."""
     jac = seg_J is not None
-    sJ = np.ascontiguousarray(seg_J, dtype=float) if seg_J is not None else np.zeros((1, 1, 6, 0))
-    T, J = _chain_tip(np.ascontiguousarray(X, dtype=float), kinds, origins, axes, starts, sizes,
-                      np.ascontiguousarray(seg_T, dtype=float), sJ, jac)
-    return T, (J if jac else None)
+    sJ = np.ascontiguousarray(seg_J, dtype=float) if seg_J is not None else np.zeros((1, 1, 1, 6, 0))
+    T, J, PF, PJ = _chain(np.ascontiguousarray(X, dtype=float), kinds, origins, axes, starts, sizes,
+                          np.ascontiguousarray(seg_F, dtype=float), sJ, jac, points)
+    return T, (J if jac else None), (PF if points else None), (PJ if points and jac else None)

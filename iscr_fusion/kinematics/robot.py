@@ -25,7 +25,7 @@ from .description import (
     load_yaml,
     validate_description,
 )
-from .lie import hat, pose_from_xyzrpy, se3_adjoint
+from .lie import hat, pose_from_xyzrpy
 from .magnus import frames_on_grid, stacked_tips
 from .routing import PathSpec, Routing
 from .segment import Segment, per_coefficient
@@ -207,39 +207,54 @@ class Robot:
     # ---------------------------------------------------------------- kinematics
     # Every method takes one state ``x`` (n,) or a batch (..., n) and returns arrays with the same
     # leading axes: the batch goes through the same numpy calls and one compiled Magnus kernel.
-    def _segment_tips(self, X: Array, jacobian: bool) -> tuple[Array, Array | None]:
-        """Every segment's tip frame in its base frame (B, S, 4, 4) and body Jacobian (B, S, 6, n_max)
-        (zero-padded) for states ``X`` (B, n)."""
+    def _segment_frames(self, X: Array, points_per_segment: int | None,
+                        jacobian: bool) -> tuple[Array, Array | None]:
+        """Every segment's frames in its base frame (B, S, Q, 4, 4) and body Jacobians (B, S, Q, 6, n_max)
+        (zero-padded) for states ``X`` (B, n): at its tip (``points_per_segment`` None, Q = 1) or at
+        ``points_per_segment`` points evenly spaced in arc length (the last at the tip)."""
         S = len(self.segments)
-        if self._stack is not None:
+        if points_per_segment is None and self._stack is not None:
             B, h, n = self._stack
             C = np.zeros((X.shape[0], S, n))
             for i, s in enumerate(self.segments):
                 C[:, i, : s.n_coeffs] = X[:, self.slices[s.name]]
-            return stacked_tips(B, h, C, jacobian)
-        T = np.empty((X.shape[0], S, 4, 4))
-        J = np.zeros((X.shape[0], S, 6, self._n_max)) if jacobian else None
+            T, J = stacked_tips(B, h, C, jacobian)
+            return T[:, :, None], (None if J is None else J[:, :, None])
+        Q = 1 if points_per_segment is None else int(points_per_segment)
+        F = np.empty((X.shape[0], S, Q, 4, 4))
+        J = np.zeros((X.shape[0], S, Q, 6, self._n_max)) if jacobian else None
         for i, s in enumerate(self.segments):
-            F, Js = frames_on_grid(s.grid([s.length]), X[:, self.slices[s.name]], jacobian)
-            T[:, i] = F[:, 0]
+            q = [s.length] if points_per_segment is None else np.linspace(0.0, s.length, Q)
+            Fs, Js = frames_on_grid(s.grid(q), X[:, self.slices[s.name]], jacobian)
+            F[:, i] = Fs
             if J is not None and Js is not None:
-                J[:, i, :, : s.n_coeffs] = Js[:, 0]
-        return T, J
+                J[:, i, :, :, : s.n_coeffs] = Js
+        return F, J
 
-    def _tip(self, x: Array, jacobian: bool) -> tuple[Array, Array | None]:
-        from ._compiled import chain_tip
+    def _kinematics(self, x: Array, points_per_segment: int | None,
+                    jacobian: bool) -> tuple[Array, Array | None, Array | None, Array | None]:
+        """Tip frame and Jacobian, and (with ``points_per_segment``) the backbone frames and
+        position Jacobians, of a state or a batch, in one pass of the compiled chain kernel."""
+        from ._compiled import chain
         x = np.asarray(x, dtype=float)
         lead = x.shape[:-1]
-        X = x.reshape(-1, self.state_size)
-        seg_T, seg_J = self._segment_tips(X, jacobian)
-        T, J = chain_tip(X, *self._chain_data, seg_T, seg_J)
-        return T.reshape(lead + (4, 4)), (None if J is None else J.reshape(lead + (6, self.state_size)))
+        n = self.state_size
+        X = x.reshape(-1, n)
+        seg_F, seg_J = self._segment_frames(X, points_per_segment, jacobian)
+        T, J, PF, PJ = chain(X, *self._chain_data, seg_F, seg_J, points_per_segment is not None)
+        return (T.reshape(lead + (4, 4)), None if J is None else J.reshape(lead + (6, n)),
+                None if PF is None else PF.reshape(lead + PF.shape[1:]),
+                None if PJ is None else PJ.reshape(lead + PJ.shape[1:]))
+
+    def _tip(self, x: Array, jacobian: bool) -> tuple[Array, Array | None]:
+        T, J, _, _ = self._kinematics(x, None, jacobian)
+        return T, J
 
     def _chain(self, x: Array) -> list[Array]:
         """World frame at each element's end (..., 4, 4)."""
         x = np.asarray(x, dtype=float)
         lead = x.shape[:-1]
-        seg_T = self._segment_tips(x.reshape(-1, self.state_size), False)[0].reshape(lead + (-1, 4, 4))
+        seg_T = self._segment_frames(x.reshape(-1, self.state_size), None, False)[0].reshape(lead + (-1, 4, 4))
         W: Array = np.eye(4)
         worlds = []
         i = 0
@@ -282,46 +297,21 @@ class Robot:
 
         A point ``q`` in the frame ``W_i`` at an element's end moves, under that element's
         body perturbation ``[w; v]``, by ``R_i (v - hat(q) w)``; a point within a segment moves
-        under the segment's own coefficients by ``R(s) J_v(s)`` with the body Jacobian ``J(s)``.
+        under the segment's own coefficients by ``R(s) J_v(s)`` with the body Jacobian ``J(s)``
+        (the compiled chain kernel of :mod:`iscr_fusion.kinematics._compiled`).
         """
-        x = np.asarray(x, dtype=float)
-        lead = x.shape[:-1]
-        W: Array = np.eye(4)
-        frames_all: list[Array] = []
-        jac_all: list[Array] = []
-        upstream: list[tuple[Array, slice]] = []  # (world spatial Jacobian (..., 6, n_i), slice)
-        for e in self.elements:
-            sl = self.slices[e.name]
-            xi = x[..., sl]
-            if isinstance(e, Revolute):
-                W = W @ e.local(xi[..., 0])
-                if jacobian:
-                    upstream.append((se3_adjoint(W) @ e.body_jacobian, sl))
-                continue
-            s = np.linspace(0.0, e.length, points_per_segment)
-            base = W @ e.origin
-            Jb: Array | None = None
-            if jacobian:
-                F, Jb = e.frames_and_jacobians(xi, s)
-            else:
-                F = e.frames(xi, s)
-            Wf = base[..., None, :, :] @ F
-            frames_all.append(Wf)
-            Wend = base @ F[..., -1, :, :]
-            if Jb is not None:
-                Jp = np.zeros(lead + (len(s), 3, self.state_size))
-                hp = hat(Wf[..., :3, 3])
-                for zeta, usl in upstream:  # spatial twists: dp = v_s + w_s x p
-                    z = zeta[..., None, :, :]
-                    Jp[..., usl] = z[..., 3:, :] - hp @ z[..., :3, :]
-                Jp[..., sl] = Wf[..., :3, :3] @ Jb[..., 3:, :]
-                jac_all.append(Jp)
-                upstream.append((se3_adjoint(Wend) @ Jb[..., -1, :, :], sl))
-            W = Wend
-        frames = np.concatenate(frames_all, axis=-3) if frames_all else np.zeros(lead + (0, 4, 4))
-        if not jacobian:
-            return frames, None
-        return frames, (np.concatenate(jac_all, axis=-3) if jac_all else np.zeros(lead + (0, 3, self.state_size)))
+        _, _, F, Jp = self._kinematics(x, points_per_segment, jacobian)
+        assert F is not None
+        return F, Jp
+
+    def tip_and_backbone(self, x: Array, points_per_segment: int = POINTS_PER_SEGMENT
+                         ) -> tuple[Array, Array, Array, Array]:
+        """:meth:`tip_and_jacobian` and :meth:`backbone_and_jacobians` in one pass (what propagating an
+        estimate to the tip and the backbone needs): tip (..., 4, 4), tip Jacobian (..., 6, n),
+        backbone frames (..., N, 4, 4), position Jacobians (..., N, 3, n)."""
+        T, J, F, Jp = self._kinematics(x, points_per_segment, True)
+        assert J is not None and F is not None and Jp is not None
+        return T, J, F, Jp
 
     def joint_frames(self, x: Array) -> list[tuple[str, Array]]:
         """``(name, world frame)`` of every revolute joint's output frame."""

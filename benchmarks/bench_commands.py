@@ -1,0 +1,198 @@
+"""End-to-end commands: wall time against the estimator's own time, start-up, memory, ``--jobs``.
+
+``python benchmarks/bench_commands.py [--quick]``.  Every command runs as its own process
+(``python -m iscr_fusion``, the tree on ``PYTHONPATH``) and its wall time and peak resident
+memory are measured from outside (``os.wait4``); the estimator's own time is what the command's
+summary reports (``... in X s``).  Rows:
+
+* ``track`` and ``smooth`` (and ``smooth --window 1``) of the issue's recording
+  (``simulate --robot iscr.yaml --duration 40 --rate 50 --truth modal --seed 1``, 2,001 strings
+  messages, truth topics included): wall, estimator, their ratio (aim <= 1.5);
+* start-up: ``iscr-fusion --help`` and ``analyze`` (wall), and the import time of
+  ``iscr_fusion.cli`` from ``python -X importtime`` (its cumulative microseconds);
+* the compiled kernels (numba): compile time with an empty cache, and the first call with a warm one;
+* ``track`` of a one-minute and of a one-hour recording (3,000 and 180,000 strings messages,
+  no truth topics: written here in numpy): peak memory, and their ratio (aim <= 1.2);
+* four recordings smoothed with ``--jobs 1`` and ``--jobs 2``: wall of each.
+
+With ``--quick`` the one-hour recording and the ``--jobs`` rows are left out.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _timing import emit, row, run_measured
+
+ROOT = Path(__file__).resolve().parents[1]
+ROBOT = str(ROOT / "datasets" / "robots" / "iscr.yaml")
+CACHE = Path(tempfile.gettempdir()) / "iscr-fusion-bench"
+"""Recordings made once and reused by later runs (and by the baseline tree's run)."""
+
+
+def cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "iscr_fusion", *args]
+
+
+def estimator_s(stdout: str) -> float:
+    m = re.search(r"estimates from \d+ messages .*? in ([0-9.]+) s", stdout)
+    if not m:
+        raise RuntimeError(f"no estimator time in: {stdout[:500]}")
+    return float(m.group(1))
+
+
+def recording40() -> Path:
+    path = CACHE / "rec40"
+    if not path.exists():
+        CACHE.mkdir(parents=True, exist_ok=True)
+        tmp = CACHE / "rec40.tmp"
+        shutil.rmtree(tmp, ignore_errors=True)
+        run_measured(cli("simulate", "--robot", ROBOT, "--duration", "40", "--rate", "50", "--truth", "modal",
+                         "--seed", "1", "--out", str(tmp), "--quiet"))
+        tmp.rename(path)
+    return path
+
+
+def long_recording(seconds: int) -> Path:
+    """A recording of ``seconds`` at 50 Hz (strings of both segments; encoders and tendons at
+    50 Hz), readings of a smooth modal trajectory with the described noise, written in numpy."""
+    path = CACHE / f"long{seconds}"
+    if path.exists():
+        return path
+    from iscr_fusion.estimation.models import SensorSuite, StateLayout
+    from iscr_fusion.io import wire
+    from iscr_fusion.io.bags import BagWriter
+    from iscr_fusion.kinematics.robot import Robot
+    robot = Robot.from_yaml(ROBOT)
+    suite = SensorSuite(StateLayout(robot))
+    rng = np.random.default_rng(7)
+    n = seconds * 50
+    t = np.arange(n) * 0.02
+    freq = rng.uniform(0.03, 0.3, (robot.state_size, 3))
+    amp = np.where([nm in robot.joint_names for nm in robot.state_names], 0.25, 3.0)
+    strings = set(robot.string_names)
+    tmp = CACHE / f"long{seconds}.tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
+    CACHE.mkdir(parents=True, exist_ok=True)
+    t0 = 1_700_000_000_000_000_000
+    with BagWriter(tmp) as w:
+        for c0 in range(0, n, 4096):
+            tt = t[c0:c0 + 4096]
+            X = (amp[:, None] * np.sin(2 * np.pi * freq[:, :, None] * tt).sum(axis=1) / 3).T
+            vals, names = [], []
+            for m in suite.models:
+                h, _ = m.evaluate_all(X)
+                vals.append(h + rng.normal(size=h.shape) * m.sigma)
+                names += m.names
+            Z = np.concatenate(vals, axis=1)
+            s_idx = [i for i, nm in enumerate(names) if nm in strings]
+            j_idx = [i for i, nm in enumerate(names) if nm not in strings]
+            s_names, j_names = [names[i] for i in s_idx], [names[i] for i in j_idx]
+            for k, tk in enumerate(tt):
+                ns = t0 + int(round(tk * 1e9))
+                w.write_raw(robot.topics["strings"], wire.JOINT_STATE,
+                            wire.encode_joint_state(ns, "base", s_names, Z[k, s_idx], False), ns)
+                w.write_raw(robot.topics["joints"], wire.JOINT_STATE,
+                            wire.encode_joint_state(ns, "base", j_names, Z[k, j_idx], False), ns)
+    tmp.rename(path)
+    return path
+
+
+def importtime_us(*modules: str) -> float:
+    """Cumulative import time [us] of ``modules`` from ``python -X importtime`` (best of 3)."""
+    best = float("inf")
+    for _ in range(3):
+        _, _, _, err = run_measured([sys.executable, "-X", "importtime", "-c", "import " + ", ".join(modules)])
+        total = 0
+        for line in err.splitlines():
+            m = re.match(r"import time:\s+\d+ \|\s+(\d+) \| (\S+)$", line.rstrip())
+            if m and m.group(2) in modules:
+                total += int(m.group(1))
+        best = min(best, total)
+    return best
+
+
+def measure(quick: bool = False) -> list[dict]:
+    rows = []
+    g = "commands"
+    rec = recording40()
+    with tempfile.TemporaryDirectory() as d:
+        for key, what, extra in (("track", "track", []), ("smooth", "smooth", []),
+                                 ("smooth_window", "smooth --window 1", ["--window", "1"])):
+            cmd = key.split("_")[0]
+            best = None
+            for i in range(2):  # best of 2
+                out = Path(d) / f"{key}{i}"
+                wall, peak, stdout, _ = run_measured(cli(cmd, str(rec), "--robot", ROBOT, "--out", str(out), *extra))
+                est = estimator_s(stdout)
+                if best is None or wall < best[0]:
+                    best = (wall, est, peak)
+            assert best is not None
+            wall, est, peak = best
+            rows.append(row(f"cmd.{key}", g, f"{what} of the 40 s recording: wall", wall, "s", None,
+                            f"estimator {est:.2f} s, peak RSS {peak:.0f} MB"))
+            rows.append(row(f"cmd.{key}.ratio", g, f"  {what}: wall / the estimator's own time", wall / est, "x",
+                            "<= 1.5" if key != "smooth_window" else None))
+    walls = [run_measured(cli("--help"))[0] for _ in range(3)]
+    rows.append(row("start.help", "start-up", "iscr-fusion --help: wall", min(walls), "s"))
+    rows.append(row("start.import_cli", "start-up", "import iscr_fusion.cli (python -X importtime, cumulative)",
+                    importtime_us("iscr_fusion.cli") / 1e6, "s"))
+    walls = [run_measured(cli("analyze", "--robot", ROBOT, "--samples", "5"))[0] for _ in range(3)]
+    rows.append(row("start.analyze", "start-up", "iscr-fusion analyze --samples 5: wall", min(walls), "s"))
+    try:
+        import iscr_fusion.kinematics._compiled  # noqa: F401  (this tree has compiled kernels)
+        compiled = True
+    except ImportError:
+        compiled = False
+    if compiled:
+        code = ("import time, numpy as np; from iscr_fusion.kinematics.robot import Robot; "
+                f"r = Robot.from_yaml({ROBOT!r}); t = time.perf_counter(); r.tip_and_jacobian(np.zeros(13)); "
+                "r.backbone_and_jacobians(np.zeros(13)); print(time.perf_counter() - t)")
+        with tempfile.TemporaryDirectory() as cache:
+            env = {"NUMBA_CACHE_DIR": cache}
+            cold = float(run_measured([sys.executable, "-c", code], env=env)[2].strip())
+            warm = min(float(run_measured([sys.executable, "-c", code], env=env)[2].strip()) for _ in range(3))
+        rows.append(row("start.numba_compile", "start-up", "compiled kernels: first run, empty cache (compile)", cold,
+                        "s", None, "once per machine: the cache is kept on disk"))
+        rows.append(row("start.numba_load", "start-up", "compiled kernels: first call, warm cache (load)", warm, "s"))
+    if not quick:
+        minute, hour = long_recording(60), long_recording(3600)
+        with tempfile.TemporaryDirectory() as d:
+            _, m1, _, _ = run_measured(cli("track", str(minute), "--robot", ROBOT, "--out", str(Path(d) / "m"),
+                                           "--quiet"))
+            wall_h, mh, _, _ = run_measured(cli("track", str(hour), "--robot", ROBOT, "--out", str(Path(d) / "h"),
+                                                "--quiet"), timeout=7200)
+        rows.append(row("mem.minute", "memory", "track, one minute (3,000 strings messages): peak RSS", m1, "MB"))
+        rows.append(row("mem.hour", "memory", "track, one hour (180,000 strings messages): peak RSS", mh, "MB", None,
+                        f"wall {wall_h:.0f} s"))
+        rows.append(row("mem.ratio", "memory", "  one hour / one minute", mh / m1, "x", "<= 1.2"))
+        with tempfile.TemporaryDirectory() as d:
+            bags = []
+            for i in range(4):
+                p = Path(d) / f"r{i}"
+                run_measured(cli("simulate", "--robot", ROBOT, "--duration", "10", "--seed", str(i), "--out", str(p),
+                                 "--quiet"))
+                bags.append(str(p))
+            try:
+                w1 = run_measured(cli("smooth", *bags, "--robot", ROBOT, "--out-dir", str(Path(d) / "j1"),
+                                      "--jobs", "1", "--quiet"))[0]
+                w2 = run_measured(cli("smooth", *bags, "--robot", ROBOT, "--out-dir", str(Path(d) / "j2"),
+                                      "--jobs", "2", "--quiet"))[0]
+            except RuntimeError:  # a tree without --out-dir/--jobs
+                w1 = w2 = None
+        rows.append(row("jobs.1", "many recordings", "smooth 4 recordings of 10 s, --jobs 1: wall", w1, "s"))
+        rows.append(row("jobs.2", "many recordings", "  the same with --jobs 2 (2 cores)", w2, "s"))
+    return rows
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("PYTHONWARNINGS", "ignore")
+    emit(measure("--quick" in sys.argv), "end-to-end commands")
