@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import json
 import sys
 import time
 from collections.abc import Callable
@@ -40,8 +41,10 @@ def output_path(out_dir: Path, bag: Path, storage: str) -> Path:
 
 
 def run_batch(command: str, args: argparse.Namespace, run_one: Callable[[argparse.Namespace], Any],
-              print_one: Callable[[argparse.Namespace, Any], None] | None = None) -> int:
-    """Run ``run_one`` on every input of ``args.bags``; see the module docstring."""
+              print_one: Callable[[argparse.Namespace, Any], None] | None = None, as_json: bool = False) -> int:
+    """Run ``run_one`` on every input of ``args.bags``; see the module docstring.  ``print_one``
+    prints a single input's report (default: the estimator summary); ``as_json`` prints the
+    rows of several inputs as JSON (their ``json`` field parsed) instead of the table."""
     bags: list[Path] = list(args.bags)
     out_dir: Path | None = getattr(args, "out_dir", None)
     if len(bags) == 1 and out_dir is None:
@@ -89,7 +92,10 @@ def run_batch(command: str, args: argparse.Namespace, run_one: Callable[[argpars
                 rows[i] = f.result()
                 _progress(i, rows, len(jobs), opts.quiet)
     done = [r for r in rows if r is not None]
-    print(table(done))
+    if as_json:
+        print(json.dumps([{k: (json.loads(v) if k == "json" else v) for k, v in r.items()} for r in done], indent=2))
+    else:
+        print(table([{k: v for k, v in r.items() if k != "json"} for r in done]))
     failed = sum(1 for r in done if r["status"] == FAILED)
     print(f"{len(done) - failed} of {len(done)} inputs done in {time.perf_counter() - t0:.1f} s"
           + (f" ({args.jobs} jobs)" if args.jobs > 1 else "") + (f"; {failed} failed" if failed else ""))

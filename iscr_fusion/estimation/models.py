@@ -255,25 +255,25 @@ class StackedSensors:
             if isinstance(m, EncoderModel):
                 enc_rows += [(row + i, int(m.cols[j])) for i, j in enumerate(idx)]
             else:
-                W0, G, w, l0 = m.paths.quadrature
                 for i, j in enumerate(idx):
-                    Gs = np.zeros((G.shape[1], n))
-                    Gs[:, m.cols] = G[j]
-                    path_rows.append((row + i, W0[j], Gs, w[j], float(l0[j]), int(m.bias_cols[j])))
+                    W0, G, w = m.paths.quadrature(int(j))
+                    Gs = np.zeros((len(w), 3, n))
+                    Gs[..., m.cols] = G
+                    path_rows.append((row + i, W0, Gs, w, float(m.paths.lengths0[j]), int(m.bias_cols[j])))
             row += len(idx)
         self.m = row
-        nq = max((r[3].shape[0] for r in path_rows), default=0)
         P = len(path_rows)
-        self._W0 = np.zeros((P, nq, 3))
-        self._W0[..., 2] = 1.0
-        self._G = np.zeros((P, nq * 3, n))
-        self._w = np.zeros((P, nq))
+        N = sum(len(r[3]) for r in path_rows)
+        self._W0 = np.concatenate([r[1] for r in path_rows]) if P else np.zeros((0, 3))
+        self._G = np.ascontiguousarray(np.concatenate([r[2] for r in path_rows]).reshape(N * 3, n)) if P \
+            else np.zeros((0, n))
+        self._w = np.concatenate([r[3] for r in path_rows]) if P else np.zeros(0)
+        self._S = np.zeros((P, N))
+        k = 0
+        for p, r in enumerate(path_rows):
+            self._S[p, k:k + len(r[3])] = 1.0
+            k += len(r[3])
         self._l0 = np.array([r[4] for r in path_rows])
-        for p, (_, W0, Gs, w, _, _) in enumerate(path_rows):
-            k = w.shape[0]
-            self._W0[p, :k] = W0
-            self._G[p, : 3 * k] = Gs
-            self._w[p, :k] = w
         self._path_rows = np.array([r[0] for r in path_rows], dtype=int)
         bias = [(p, r[5]) for p, r in enumerate(path_rows) if r[5] >= 0]
         self._bias_paths = np.array([b[0] for b in bias], dtype=int)
@@ -286,7 +286,7 @@ class StackedSensors:
     def evaluate(self, x: Array) -> tuple[Array, Array]:
         """``h(x)`` (m,) and ``H(x)`` (m, n) of the stacked sensors."""
         if len(self._path_rows):
-            z, J = path_readings(self._W0, self._G, self._w, self._l0, x)
+            z, J = path_readings(self._W0, self._G, self._w, self._S, self._l0, x)
             if len(self._bias_paths):
                 z[self._bias_paths] += x[self._bias_cols]
                 J[self._bias_paths, self._bias_cols] = 1.0
@@ -338,6 +338,7 @@ class SensorSuite:
         self.owner: dict[str, Model] = {n: m for m in self.models for n in m.names}
         self._order = {id(m): i for i, m in enumerate(self.models)}
         self._stacks: dict[tuple[tuple[int, tuple[str, ...]], ...], StackedSensors] = {}
+        self._plans: dict[tuple[str, ...], tuple[list[tuple[Model, list[str], IntArray]], list[str]]] = {}
 
     def stacked(self, groups: list[tuple[Model, list[str], Array]]) -> StackedSensors:
         """The :class:`StackedSensors` of ``split`` groups (cached per models and names)."""
@@ -356,7 +357,45 @@ class SensorSuite:
 
     def split(self, readings: Mapping[str, float]) -> SplitReadings:
         """Group the finite readings by model (the one place where NaN/inf readings are dropped,
-        for every estimator); unknown names and non-finite values are counted, not grouped."""
+        for every estimator); unknown names and non-finite values are counted, not grouped.
+
+        A message's names repeat from message to message: their grouping is kept per name
+        tuple, and a message whose readings are all finite is grouped with one array indexing
+        per group (the loop below handles the others).
+        """
+        key = tuple(readings)
+        plan = self._plans.get(key)
+        if plan is None:
+            if len(self._plans) >= STACK_CACHE_SIZE:
+                self._plans.clear()
+            plan = self._plans[key] = self._plan(key)
+        groups, unknown = plan
+        if not unknown:
+            try:
+                values = np.fromiter(readings.values(), dtype=float, count=len(key))
+            except (TypeError, ValueError):
+                values = None
+            if values is not None and bool(np.isfinite(values).all()):
+                return SplitReadings([(m, list(names), values[pos]) for m, names, pos in groups], [], 0)
+        return self._split_each(readings)
+
+    def _plan(self, names: tuple[str, ...]) -> tuple[list[tuple[Model, list[str], IntArray]], list[str]]:
+        """The groups (model, names, positions in the message) of a tuple of names, and the unknown ones."""
+        by: dict[int, tuple[Model, list[str], list[int]]] = {}
+        unknown = []
+        for i, name in enumerate(names):
+            m = self.owner.get(name)
+            if m is None:
+                unknown.append(name)
+                continue
+            g = by.setdefault(id(m), (m, [], []))
+            g[1].append(name)
+            g[2].append(i)
+        ordered = sorted(by.values(), key=lambda g: self._order[id(g[0])])
+        return [(m, nm, np.array(pos, dtype=int)) for m, nm, pos in ordered], unknown
+
+    def _split_each(self, readings: Mapping[str, float]) -> SplitReadings:
+        """:meth:`split`, reading by reading."""
         groups: dict[int, tuple[Model, list[str], list[float]]] = {}
         unknown = []
         skipped = 0

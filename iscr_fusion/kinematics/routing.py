@@ -111,31 +111,32 @@ class PathSpec:
     bias_sigma: float | None = None
 
 
-def path_readings(W0: Array, G: Array, weights: Array, lengths0: Array, c: Array) -> tuple[Array, Array]:
+def path_readings(W0: Array, G: Array, weights: Array, S: Array, lengths0: Array, c: Array) -> tuple[Array, Array]:
     """Readings ``z = l(c) - l(0)`` (..., m) and ``dz/dc`` (..., m, n) of paths whose length integrand
     at the quadrature nodes is affine in ``c`` (seed eqs. 4 and 6)::
 
-        w = W0 + G c,   l = sum_q weights_q |w_q|,   dl/dc = sum_q weights_q (w_q / |w_q|)^T G_q
+        w_q = W0_q + G_q c,   l = sum_q weights_q |w_q|,   dl/dc = sum_q weights_q (w_q / |w_q|)^T G_q
 
-    ``W0`` (m, n_q, 3), ``G`` (m, n_q * 3, n), ``weights`` (m, n_q), ``c`` (n,) or (..., n).
+    The nodes of every path follow one another (no padding): ``W0`` (N, 3), ``G`` (N * 3, n),
+    ``weights`` (N,), and ``S`` (m, N) sums each path's nodes; ``c`` is (n,) or a batch (..., n).
     The one implementation of the reading model: a segment's :class:`PathSet` calls it with its
     coefficients, the EKF with every path of a message stacked over the state (``G`` in state
     columns).
     """
-    m, n_q = weights.shape
-    w = W0 + (G @ c[..., None, :, None])[..., 0].reshape(c.shape[:-1] + (m, n_q, 3))
+    N = weights.shape[0]
+    w = W0 + (c @ G.T).reshape(c.shape[:-1] + (N, 3))
     norm = np.sqrt(np.einsum("...qi,...qi->...q", w, w))
-    z = (norm * weights).sum(axis=-1) - lengths0
+    z = (norm * weights) @ S.T - lengths0
     a = w * (weights / norm)[..., None]
-    J = np.matmul(a.reshape(a.shape[:-2] + (1, -1)), G)[..., 0, :]
+    J = S @ np.einsum("...qi,qin->...qn", a, G.reshape(N, 3, -1))
     return z, J
 
 
 class PathSet:
     """The routing paths of one kind (strings or tendons) of one segment, ready to evaluate.
 
-    Precomputes, at ``n`` composite Gauss–Legendre nodes per path, the affine map
-    ``w = W0 + G c`` of the length integrand and the weights.
+    Precomputes, at the composite Gauss–Legendre nodes of every path (one after another), the
+    affine map ``w = W0 + G c`` of the length integrand and the weights.
 
     Parameters
     ----------
@@ -155,21 +156,23 @@ class PathSet:
             s, w = gauss_legendre(p.routing.breakpoints(p.end), order)
             nodes.append(s)
             weights.append(w)
-        n_q = max((len(s) for s in nodes), default=0)
         m = len(self.paths)
-        # pad with zero-weight nodes so that all paths share one array shape
-        self._weights = np.zeros((m, n_q))
-        self._W0 = np.zeros((m, n_q, 3))
-        self._W0[..., 2] = 1.0
-        self._G = np.zeros((m, n_q, 3, self.n_coeffs))
-        for i, (p, s, w) in enumerate(zip(self.paths, nodes, weights)):
-            k = len(s)
-            r, dr = p.routing.offsets(s)
-            self._weights[i, :k] = w
-            self._W0[i, :k] = dr + np.array([0.0, 0.0, 1.0])
-            self._G[i, :k] = -hat(r) @ curvature_basis(s, length, modes)
-        self._G_flat = self._G.reshape(m, n_q * 3, self.n_coeffs)
-        self._G_all = self._G.reshape(m * n_q * 3, self.n_coeffs)
+        counts = [len(q) for q in nodes]
+        N = sum(counts)
+        # the nodes of every path one after another; S sums each path's nodes
+        self._weights = np.concatenate(weights) if m else np.zeros(0)
+        self._W0 = np.zeros((N, 3))
+        self._G = np.zeros((N, 3, self.n_coeffs))
+        self._S = np.zeros((m, N))
+        k = 0
+        for i, (p, q) in enumerate(zip(self.paths, nodes)):
+            r, dr = p.routing.offsets(q)
+            sl = slice(k, k + len(q))
+            self._W0[sl] = dr + np.array([0.0, 0.0, 1.0])
+            self._G[sl] = -hat(r) @ curvature_basis(q, length, modes)
+            self._S[i, sl] = 1.0
+            k += len(q)
+        self._G_all = np.ascontiguousarray(self._G.reshape(N * 3, self.n_coeffs))
         self.lengths0 = self.lengths(np.zeros(self.n_coeffs))
 
     def __len__(self) -> int:
@@ -180,14 +183,11 @@ class PathSet:
         lookup = {n: i for i, n in enumerate(self.names)}
         return np.array([lookup[n] for n in names], dtype=int)
 
-    def _integrand(self, c: Array) -> Array:
-        m, n_q = self._weights.shape
-        return self._W0 + (c @ self._G_all.T).reshape(c.shape[:-1] + (m, n_q, 3))
-
     def lengths(self, c: Array) -> Array:
         """Absolute path lengths ``l(c)`` [m], shape (m,) (or (..., m) for coefficients (..., n_c))."""
-        w = self._integrand(np.asarray(c, dtype=float))
-        out: Array = (np.sqrt(np.einsum("...qi,...qi->...q", w, w)) * self._weights).sum(axis=-1)
+        c = np.asarray(c, dtype=float)
+        w = self._W0 + (c @ self._G_all.T).reshape(c.shape[:-1] + self._W0.shape)
+        out: Array = (np.sqrt(np.einsum("...qi,...qi->...q", w, w)) * self._weights) @ self._S.T
         return out
 
     def readings(self, c: Array) -> Array:
@@ -197,14 +197,13 @@ class PathSet:
     def readings_and_jacobian(self, c: Array) -> tuple[Array, Array]:
         """Readings (m,) [m] and their Jacobian ``dz/dc`` (m, n_c) [m per 1/m] in one pass; for a
         batch of coefficients (..., n_c): (..., m) and (..., m, n_c), in the same numpy calls."""
-        return path_readings(self._W0, self._G_flat, self._weights, self.lengths0, np.asarray(c, dtype=float))
+        return path_readings(self._W0, self._G_all, self._weights, self._S, self.lengths0, np.asarray(c, dtype=float))
 
-    @property
-    def quadrature(self) -> tuple[Array, Array, Array, Array]:
-        """``(W0, G, weights, lengths0)`` of :func:`path_readings`: the integrand ``w = W0 + G c``
-        (m, n_q, 3) at the quadrature nodes, with ``G`` as (m, n_q * 3, n_c), the weights (m, n_q)
-        (zero on padding nodes) and the lengths at ``c = 0``."""
-        return self._W0, self._G_flat, self._weights, self.lengths0
+    def quadrature(self, i: int) -> tuple[Array, Array, Array]:
+        """Path ``i`` at its quadrature nodes, as :func:`path_readings` takes it: ``W0`` (q, 3),
+        ``G`` (q, 3, n_c) of its integrand ``w = W0 + G c`` and its weights (q,)."""
+        sl = self._S[i] > 0
+        return self._W0[sl], self._G[sl], self._weights[sl]
 
     def jacobian(self, c: Array) -> Array:
         """Reading Jacobian ``dz/dc`` (m, n_c)."""

@@ -1,8 +1,14 @@
-"""``iscr-fusion evaluate``: tip and backbone error, NEES and coverage of an estimate bag."""
+"""``iscr-fusion evaluate``: tip and backbone error, NEES and coverage of an estimate bag.
+
+Several estimate bags (``evaluate EST1 EST2 ... --truth TRUTH [TRUTH2 ...] --jobs N``) are
+evaluated in parallel processes into one table: against one truth bag for all of them (e.g.
+the EKF, the smoother and the static solve of one recording), or one truth bag each, in order.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -14,17 +20,21 @@ if TYPE_CHECKING:
 
 
 def register(sub: Any) -> None:
+    from ..batch import add_arguments
     p = sub.add_parser("evaluate", help="tip and backbone error, NEES and 2-sigma coverage of an estimate bag",
                        description="Compares an estimate bag (datasets/README.md section 4) with the truth of a "
                                    "simulated bag: tip position/orientation error (mean, RMS, max), backbone "
-                                   "error along arc length, tip NEES with its chi-square band, 2-sigma coverage.")
-    p.add_argument("est_bag", type=Path, metavar="EST_BAG")
-    p.add_argument("--truth", type=Path, default=None, metavar="TRUTH_BAG", help="simulated bag with /iscr/truth/*")
+                                   "error along arc length, tip NEES with its chi-square band, 2-sigma coverage. "
+                                   "Several estimate bags give one table (--jobs N: in parallel).")
+    p.add_argument("est_bags", type=Path, nargs="+", metavar="EST_BAG")
+    p.add_argument("--truth", type=Path, nargs="+", default=None, metavar="TRUTH_BAG",
+                   help="simulated bag with /iscr/truth/* (one for every EST_BAG, or one per EST_BAG in order)")
     p.add_argument("--robot", type=Path, default=None, metavar="ROBOT.yaml",
                    help="description, for backbone coverage (optional)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.add_argument("--plots", type=Path, default=None, metavar="DIR", help="write PNG plots into DIR")
-    p.add_argument("--name", default=None, help="label for the table and plot files")
+    p.add_argument("--name", default=None, help="label for the table and plot files (one EST_BAG)")
+    add_arguments(p, outputs=False)
     p.set_defaults(func=run)
 
 
@@ -34,7 +44,7 @@ def evaluate_bags(est_bag: Path, truth_bag: Path | None = None, robot: Robot | N
     from ...io.bags import read_estimates, read_recording
     track = read_estimates(est_bag)
     if truth_bag is not None:
-        rec = read_recording(truth_bag, set(), require_sensors=False)
+        rec = read_recording(truth_bag, set(), require_sensors=False, sensors=False)
         truth_tip, truth_bb = rec.truth_tip, rec.truth_backbone
     else:
         truth_tip, truth_bb = track.truth_tip, track.truth_backbone
@@ -46,15 +56,49 @@ def evaluate_bags(est_bag: Path, truth_bag: Path | None = None, robot: Robot | N
     return evaluate_track(track, truth_tip, truth_bb, robot, n_seg)
 
 
+def _truth_of(args: argparse.Namespace, bag: Path) -> Path | None:
+    truths = args.truth or []
+    if len(truths) <= 1:
+        return truths[0] if truths else None
+    return Path(dict(zip(map(str, args.est_bags), map(str, truths)))[str(bag)])
+
+
 def run(args: argparse.Namespace) -> int:
+    from ..batch import run_batch
+    if args.truth is not None and len(args.truth) not in (1, len(args.est_bags)):
+        raise IscrFusionError(f"give one --truth bag, or one per estimate bag ({len(args.est_bags)}), "
+                              f"not {len(args.truth)}")
+    if args.name is not None and len(args.est_bags) > 1:
+        raise IscrFusionError("--name labels one estimate bag (several are labelled by their names)")
+    args.bags = args.est_bags
+    return run_batch("evaluate", args, run_one, print_one=print_one, as_json=args.json)
+
+
+def run_one(args: argparse.Namespace) -> tuple[str, Evaluation]:
+    """Evaluate one estimate bag (``args.bag``); its label and metrics (plots written with ``--plots``)."""
     from ...kinematics.robot import Robot
     robot = Robot.from_yaml(args.robot) if args.robot else None
-    ev = evaluate_bags(args.est_bag, args.truth, robot)
-    name = args.name or Path(args.est_bag).name
-    print(ev.to_json() if args.json else ev.table(name))
+    ev = evaluate_bags(args.bag, _truth_of(args, args.bag), robot)
+    name = args.name or Path(args.bag).name
     if args.plots is not None:
         from ...viz.plots import plot
-        for p in plot(ev, args.plots, name):
-            if not args.json:
-                print(f"  wrote {p}")
-    return 0
+        args.written_plots = plot(ev, args.plots, name)
+    return name, ev
+
+
+def print_one(args: argparse.Namespace, report: tuple[str, Evaluation]) -> None:
+    """The single-bag output: the metrics table (or JSON) and the plots written."""
+    name, ev = report
+    print(ev.to_json() if args.json else ev.table(name))
+    if not args.json:
+        for p in getattr(args, "written_plots", []):
+            print(f"  wrote {p}")
+
+
+def summary_row(report: tuple[str, Evaluation]) -> dict[str, str]:
+    """This command's row of the multi-bag table (``json`` holds every metric for ``--json``)."""
+    _, ev = report
+    return {"estimates": str(ev.estimates), "tip RMS [mm]": f"{ev.tip_position.rms:.2f}",
+            "tip max [mm]": f"{ev.tip_position.max:.2f}", "orientation RMS [deg]": f"{ev.tip_orientation.rms:.2f}",
+            "tip NEES (3 dof)": f"{ev.nees_position:.2f}", "2-sigma coverage": f"{100 * ev.coverage_tip_2sigma:.0f}%",
+            "json": json.dumps(json.loads(ev.to_json()))}

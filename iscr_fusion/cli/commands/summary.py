@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from ...kinematics.robot import Robot
 from .. import arguments
 
 
@@ -16,5 +15,6 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ...kinematics.robot import Robot
     print(Robot.from_yaml(arguments.robot_path(args.robot)).summary())
     return 0
