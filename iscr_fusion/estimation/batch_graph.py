@@ -29,9 +29,12 @@ from typing import Any
 
 import gtsam
 import numpy as np
+from numpy.typing import NDArray
 
 from .._typing import Array, IntArray
 from .models import SensorSuite, StateLayout
+
+I32 = NDArray[np.int32]
 
 MIN_DT = 1e-6
 """s: messages with equal stamps still get a (tiny) positive-definite ``Q`` (as :mod:`factors.process`)."""
@@ -79,12 +82,12 @@ class MeasurementRows:
     ``state_start[k]:state_start[k + 1]`` are the rows of state ``k``.
     """
 
-    state: IntArray
-    model: IntArray
-    sensor: IntArray
+    state: I32
+    model: I32
+    sensor: I32
     z: Array
     sigma: Array
-    factor: IntArray
+    factor: I32
     factor_dof: IntArray
     state_start: IntArray
 
@@ -92,31 +95,31 @@ class MeasurementRows:
     def build(cls, suite: SensorSuite, attached: Sequence[Sequence[dict[str, float]]]) -> MeasurementRows:
         """The rows of the readings attached to every state (``suite.split`` groups each message)."""
         order = {id(m): i for i, m in enumerate(suite.models)}
-        state: list[int] = []
-        model: list[int] = []
-        sensor: list[int] = []
-        z: list[float] = []
-        sigma: list[float] = []
-        factor: list[int] = []
-        dof: list[int] = []
+        f_state: list[int] = []
+        f_model: list[int] = []
+        sensor: list[IntArray] = []
+        z: list[Array] = []
         start = [0]
         for k, readings in enumerate(attached):
             for r in readings:
                 for m, names, zz in suite.split(r).groups:
-                    idx = m.indices(names)
-                    n = len(names)
-                    state += [k] * n
-                    model += [order[id(m)]] * n
-                    sensor += idx.tolist()
-                    z += zz.tolist()
-                    sigma += m.sigma[idx].tolist()
-                    factor += [len(dof)] * n
-                    dof.append(n)
-            start.append(len(state))
-        i64 = np.int64
-        return cls(np.array(state, dtype=i64), np.array(model, dtype=i64), np.array(sensor, dtype=i64),
-                   np.array(z, dtype=float), np.array(sigma, dtype=float), np.array(factor, dtype=i64),
-                   np.array(dof, dtype=i64), np.array(start, dtype=i64))
+                    f_state.append(k)
+                    f_model.append(order[id(m)])
+                    sensor.append(m.indices(names))
+                    z.append(zz)
+            start.append(len(f_state))
+        dof = np.array([len(s) for s in sensor], dtype=np.int64)
+        sensors = np.concatenate(sensor).astype(np.int32) if sensor else np.zeros(0, dtype=np.int32)
+        model = np.repeat(np.array(f_model, dtype=np.int32), dof)
+        sigma = np.empty(len(sensors))
+        for i, m in enumerate(suite.models):
+            sel = model == i
+            sigma[sel] = m.sigma[sensors[sel]]
+        fs = np.array(start, dtype=np.int64)  # factors of each state -> rows of each state
+        row_start = np.concatenate([[0], np.cumsum(dof)])[fs]
+        return cls(np.repeat(np.array(f_state, dtype=np.int32), dof), model, sensors,
+                   np.concatenate(z) if z else np.zeros(0), sigma,
+                   np.repeat(np.arange(len(dof), dtype=np.int32), dof), dof, row_start.astype(np.int64))
 
     def __len__(self) -> int:
         return len(self.z)
@@ -280,15 +283,12 @@ class BatchProblem:
 
     # ------------------------------------------------------------------ results
     def marginals(self, lin: Linearization) -> list[Array]:
-        """Marginal covariance of every state (symmetrised) from gtsam's ``Marginals`` of the system."""
-        g = self.gaussian_graph(lin)
-        zero = gtsam.VectorValues()
-        for k in range(self.T):
-            zero.insert(X(k), np.zeros(self.n))
-        m = gtsam.Marginals(g, zero)
+        """Marginal covariance of every state (symmetrised), from the Bayes tree gtsam eliminates
+        the system into (as ``gtsam.Marginals`` does, without keeping a copy of the graph)."""
+        tree = self.gaussian_graph(lin).eliminateMultifrontal()
         out = []
         for k in range(self.T):
-            P = m.marginalCovariance(X(k))
+            P = tree.marginalCovariance(X(k))
             out.append(0.5 * (P + P.T))
         return out
 

@@ -37,7 +37,7 @@ import factors
 from .._typing import Array
 from ..conventions import SMOOTHER_MAX_ITERATIONS as MAX_ITERATIONS
 from ..kinematics.robot import Robot
-from .batch_graph import BatchProblem, MeasurementRows
+from .batch_graph import LINEARIZE_CHUNK, BatchProblem, MeasurementRows
 from .batch_graph import X as X
 from .models import SensorSuite, StateLayout
 from .optimizer import RELATIVE_TOL, levenberg_marquardt
@@ -176,15 +176,19 @@ class Smoother:
         t_build = time.perf_counter() - t0
         opt = levenberg_marquardt(problem, X0, self.max_iterations, self.tol, progress)
         t_opt = time.perf_counter() - t0 - t_build
-        covs = problem.marginals(opt.linear)
-        res = RunResult("smoother", times, list(opt.values), covs, self.layout.n_q, self.layout.names)
-        res.nis = problem.whitened_residuals(opt.linear)
+        nis = problem.whitened_residuals(opt.linear)
+        means, lin, info = list(opt.values), opt.linear, (opt.iterations, opt.converged, opt.cost)
+        del opt  # free the linear system as soon as gtsam holds its copy
+        covs = problem.marginals(lin)
+        del lin
+        res = RunResult("smoother", times, means, covs, self.layout.n_q, self.layout.names)
+        res.nis = nis
         res.elapsed_s = time.perf_counter() - t0
         dof = sum(d for _, d in res.nis)
         chi = sum(v for v, _ in res.nis)
         res.info = {"states": n, "factors": problem.n_factors,
-                    "iterations": f"{opt.iterations} ({'converged' if opt.converged else 'not converged'})",
-                    "cost": f"{cost0:.6g} -> {opt.cost:.6g}",
+                    "iterations": f"{info[0]} ({'converged' if info[1] else 'not converged'})",
+                    "cost": f"{cost0:.6g} -> {info[2]:.6g}",
                     "whitened residuals": f"chi2/dof {chi / max(dof, 1):.3f} over {dof} readings, "
                                           f"RMS {np.sqrt(chi / max(dof, 1)):.3f} sigma",
                     "time": f"build + init {t_build:.2f} s, optimise {t_opt:.2f} s, marginals "
@@ -192,26 +196,28 @@ class Smoother:
         if self.robust:
             res.info["robust"] = self.robust
         res.counts = {"readings": dof}
+        del problem
         self._attach_readings(res, measurements)
         return res
 
     def _attach_readings(self, res: RunResult, measurements: Sequence[Measurement]) -> None:
         """Measured and predicted string readings at every state (for plots), the string models
-        evaluated for all states at once."""
+        evaluated for a chunk of states at a time."""
         string_models = [m for m in self.suite.models if m.kind == "strings"]
         strings = strings_of(measurements)
-        X_all = np.asarray(res.means, dtype=float).reshape(len(res.means), -1)
-        preds = [(model.names, model.evaluate_all(X_all)[0].tolist()) for model in string_models] if len(X_all) \
-            else []
-        for k, m in enumerate(strings[: len(X_all)]):
-            pred: dict[str, float] = {}
-            for names, h in preds:
-                hk = h[k]
-                pred.update((nm, hk[i]) for i, nm in enumerate(names) if nm in m.readings)
-            res.measured.append(dict(m.readings))
-            res.predicted.append(pred)
-            res.innovations.append({k2: m.readings[k2] - v for k2, v in pred.items()})
-            res.rejected.append([])
+        n = min(len(strings), len(res.means))
+        for c0 in range(0, n, LINEARIZE_CHUNK):
+            X_c = np.asarray(res.means[c0:c0 + LINEARIZE_CHUNK], dtype=float)
+            preds = [(model.names, model.evaluate_all(X_c)[0].tolist()) for model in string_models]
+            for k, m in enumerate(strings[c0:c0 + LINEARIZE_CHUNK]):
+                pred: dict[str, float] = {}
+                for names, h in preds:
+                    hk = h[k]
+                    pred.update((nm, hk[i]) for i, nm in enumerate(names) if nm in m.readings)
+                res.measured.append(m.readings)
+                res.predicted.append(pred)
+                res.innovations.append({k2: m.readings[k2] - v for k2, v in pred.items()})
+                res.rejected.append([])
 
     def smooth_incremental(self, measurements: Sequence[Measurement], window_s: float,
                            progress: Callable[[int, int], None] | None = None) -> RunResult:
