@@ -74,7 +74,7 @@ def _hat(w0: float, w1: float, w2: float, out: Array) -> None:  # pragma: no cov
 def _step(o: Array, with_q: bool, R: Array, V: Array, p: Array, Q: Array,
           work: Array) -> None:  # pragma: no cover - compiled
     """``R = exp(W)``, ``V = J_l(w)``, ``p = V v`` and (``with_q``) ``Q(w, v)`` of one twist ``o``;
-    ``work`` is (9, 3, 3) scratch."""
+    ``work`` is (3, 3, 3) scratch."""
     w0, w1, w2, v0, v1, v2 = o[0], o[1], o[2], o[3], o[4], o[5]
     t2 = w0 * w0 + w1 * w1 + w2 * w2
     t = math.sqrt(t2)
@@ -109,19 +109,22 @@ def _step(o: Array, with_q: bool, R: Array, V: Array, p: Array, Q: Array,
         c1 = (t - st) / t ** 3
         c2 = (t * t + 2.0 * ct - 2.0) / (2.0 * t ** 4)
         c3 = (2.0 * t - 3.0 * st + t * ct) / (2.0 * t ** 5)
-    Vh, WV, VW, WVW, WWV, VWW, WVWW = work[2], work[3], work[4], work[5], work[6], work[7], work[8]
+    # Q = V/2 + c1 (W V + V W + W V W) + c2 (W^2 V + V W^2 - 3 W V W) + c3 (W V W^2 + W^2 V W), V = hat(v),
+    # with hat(a) hat(b) = b a^T - (a.b) I and w^T W = 0:  W V W = -d W, W^2 V = u w^T - d W,
+    # V W^2 = -w u^T - d W, W V W^2 = W^2 V W = -d W^2 for d = w.v, u = w x v, so
+    # Q = V/2 + c1 (v w^T + w v^T - 2 d I - d W) + c2 (u w^T - w u^T + d W) - 2 c3 d W^2
+    d = w0 * v0 + w1 * v1 + w2 * v2
+    u0, u1, u2 = w1 * v2 - w2 * v1, w2 * v0 - w0 * v2, w0 * v1 - w1 * v0
+    wv = (w0, w1, w2)
+    vv = (v0, v1, v2)
+    uu = (u0, u1, u2)
+    Vh = work[2]
     _hat(v0, v1, v2, Vh)
-    _mul(W, Vh, WV)
-    _mul(Vh, W, VW)
-    _mul(WV, W, WVW)
-    _mul(W, WV, WWV)
-    _mul(VW, W, VWW)
-    _mul(WVW, W, WVWW)
-    _mul(W, WVW, W2)  # W W V W (W2 is free now)
     for i in range(3):
         for j in range(3):
-            Q[i, j] = (0.5 * Vh[i, j] + c1 * (WV[i, j] + VW[i, j] + WVW[i, j])
-                       + c2 * (WWV[i, j] + VWW[i, j] - 3.0 * WVW[i, j]) + c3 * (WVWW[i, j] + W2[i, j]))
+            diag = 2.0 * d if i == j else 0.0
+            Q[i, j] = (0.5 * Vh[i, j] + c1 * (vv[i] * wv[j] + wv[i] * vv[j] - diag - d * W[i, j])
+                       + c2 * (uu[i] * wv[j] - wv[i] * uu[j] + d * W[i, j]) - 2.0 * c3 * d * W2[i, j])
 
 
 @_jit
@@ -171,7 +174,7 @@ def _frames_one(omega: Array, d_omega: Array, step_start: IntArray, K: int, quer
     Vs = np.empty((n_steps, 3, 3))
     ps = np.empty((n_steps, 3))
     Qs = np.empty((n_steps, 3, 3))
-    work = np.empty((9, 3, 3))
+    work = np.empty((3, 3, 3))
     TR = np.empty((K + 1, 3, 3))
     Tp = np.empty((K + 1, 3))
     for j in range(n_steps):

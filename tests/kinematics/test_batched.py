@@ -61,7 +61,7 @@ def test_compiled_exponential_and_left_jacobian_equal_lie(rng):
             xi[3:] = rng.normal(size=3)
             R, V, Q = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
             p = np.empty(3)
-            _step(xi, True, R, V, p, Q, np.empty((9, 3, 3)))
+            _step(xi, True, R, V, p, Q, np.empty((3, 3, 3)))
             T = se3_exp(xi)
             Jl = se3_left_jacobian(xi)
             assert np.allclose(R, T[:3, :3], rtol=0, atol=1e-14) and np.allclose(p, T[:3, 3], rtol=0, atol=1e-14)
