@@ -263,16 +263,10 @@ class StackedSensors:
             row += len(idx)
         self.m = row
         P = len(path_rows)
-        N = sum(len(r[3]) for r in path_rows)
         self._W0 = np.concatenate([r[1] for r in path_rows]) if P else np.zeros((0, 3))
-        self._G = np.ascontiguousarray(np.concatenate([r[2] for r in path_rows]).reshape(N * 3, n)) if P \
-            else np.zeros((0, n))
+        self._G = np.ascontiguousarray(np.concatenate([r[2] for r in path_rows])) if P else np.zeros((0, 3, n))
         self._w = np.concatenate([r[3] for r in path_rows]) if P else np.zeros(0)
-        self._S = np.zeros((P, N))
-        k = 0
-        for p, r in enumerate(path_rows):
-            self._S[p, k:k + len(r[3])] = 1.0
-            k += len(r[3])
+        self._starts = np.concatenate([[0], np.cumsum([len(r[3]) for r in path_rows])]).astype(np.int64)
         self._l0 = np.array([r[4] for r in path_rows])
         self._path_rows = np.array([r[0] for r in path_rows], dtype=int)
         bias = [(p, r[5]) for p, r in enumerate(path_rows) if r[5] >= 0]
@@ -286,7 +280,7 @@ class StackedSensors:
     def evaluate(self, x: Array) -> tuple[Array, Array]:
         """``h(x)`` (m,) and ``H(x)`` (m, n) of the stacked sensors."""
         if len(self._path_rows):
-            z, J = path_readings(self._W0, self._G, self._w, self._S, self._l0, x)
+            z, J = path_readings(self._W0, self._G, self._w, self._starts, self._l0, x)
             if len(self._bias_paths):
                 z[self._bias_paths] += x[self._bias_cols]
                 J[self._bias_paths, self._bias_cols] = 1.0

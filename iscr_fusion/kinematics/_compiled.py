@@ -1,9 +1,10 @@
 """Compiled (numba) kernels of the kinematics: Magnus steps, backbone frames, tip Jacobians.
 
 These are the one implementation of the product of exponentials along a segment, of its body
-Jacobian and of the robot's tip Jacobian; :mod:`iscr_fusion.kinematics.magnus` and
-:class:`~iscr_fusion.kinematics.robot.Robot` call them for one state or for a batch of states
-(a loop over the batch inside the kernel).  The maths is that of those modules' docstrings:
+Jacobian, of the robot's tip Jacobian and of the path-length readings;
+:mod:`iscr_fusion.kinematics.magnus`, :class:`~iscr_fusion.kinematics.robot.Robot` and
+:func:`~iscr_fusion.kinematics.routing.path_readings` call them for one state or for a batch of
+states (a loop over the batch inside the kernel).  The maths is that of those modules' docstrings:
 
 * 4th-order Magnus step (two Gauss nodes, ``u = B(s) c``, ``k = sqrt(3)/12 h^2``):
   ``omega = h/2 (u1 + u2) + k u1 x u2``, ``v = h e3 + k (u1 - u2) x e3``, and its exact
@@ -20,6 +21,8 @@ Jacobian and of the robot's tip Jacobian; :mod:`iscr_fusion.kinematics.magnus` a
   one partial step; the body Jacobian of a frame ``(R, p)`` is ``[[R^T, 0], [-R^T hat(p), R^T]] S``.
 * Tip Jacobian of the chain: an element ending at world frame ``(R, p)`` with body Jacobian
   ``[J_w; J_v]`` moves the tip by ``dtheta = R J_w`` and ``dp = R J_v + (R J_w) x (p_tip - p)``.
+* Path readings (seed eqs. 4 and 6): ``w_q = W0_q + G_q c`` at the quadrature nodes,
+  ``z = sum_q weights_q |w_q| - l(0)``, ``dz/dc = sum_q weights_q (w_q / |w_q|)^T G_q``.
 
 The numba compile cache is kept on disk (``__pycache__`` beside this file, or
 ``NUMBA_CACHE_DIR``): only the first run on a machine compiles (``benchmarks/`` shows the time).
@@ -417,6 +420,35 @@ def _chain(X: Array, kinds: IntArray, origins: Array, axes: Array, starts: IntAr
     return T, J, PF, PJ
 
 
+@_jit
+def _readings(W0: Array, G: Array, weights: Array, starts: IntArray, lengths0: Array, C: Array,
+              jacobian: bool) -> tuple[Array, Array]:  # pragma: no cover - compiled
+    """Readings (B, P) and Jacobians (B, P, n) of P paths (nodes ``starts[p]:starts[p + 1]``)."""
+    n_batch, n = C.shape
+    P = starts.shape[0] - 1
+    z = np.empty((n_batch, P))
+    J = np.zeros((n_batch, P, n if jacobian else 0))
+    w = np.empty(3)
+    for bi in range(n_batch):
+        c = C[bi]
+        for p in range(P):
+            acc = 0.0
+            for q in range(starts[p], starts[p + 1]):
+                for i in range(3):
+                    v = W0[q, i]
+                    for k in range(n):
+                        v += G[q, i, k] * c[k]
+                    w[i] = v
+                norm = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+                acc += weights[q] * norm
+                if jacobian:
+                    s = weights[q] / norm
+                    for k in range(n):
+                        J[bi, p, k] += s * (w[0] * G[q, 0, k] + w[1] * G[q, 1, k] + w[2] * G[q, 2, k])
+            z[bi, p] = acc - lengths0[p]
+    return z, J
+
+
 # ----------------------------------------------------------------------------- typed entry points
 
 
@@ -461,3 +493,10 @@ def chain(X: Array, kinds: IntArray, origins: Array, axes: Array, starts: IntArr
     T, J, PF, PJ = _chain(np.ascontiguousarray(X, dtype=float), kinds, origins, axes, starts, sizes,
                           np.ascontiguousarray(seg_F, dtype=float), sJ, jac, points)
     return T, (J if jac else None), (PF if points else None), (PJ if points and jac else None)
+
+
+def readings(W0: Array, G: Array, weights: Array, starts: IntArray, lengths0: Array, C: Array,
+             jacobian: bool = True) -> tuple[Array, Array | None]:
+    """Readings (B, P) and, if asked, their Jacobians (B, P, n) of the paths of ``starts`` for ``C`` (B, n)."""
+    z, J = _readings(W0, G, weights, starts, lengths0, np.ascontiguousarray(C, dtype=float), jacobian)
+    return z, (J if jacobian else None)

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from .._typing import Array
+from .._typing import Array, IntArray
 from .basis import curvature_basis
 from .lie import hat
 
@@ -111,25 +111,26 @@ class PathSpec:
     bias_sigma: float | None = None
 
 
-def path_readings(W0: Array, G: Array, weights: Array, S: Array, lengths0: Array, c: Array) -> tuple[Array, Array]:
+def path_readings(W0: Array, G: Array, weights: Array, starts: IntArray, lengths0: Array,
+                  c: Array) -> tuple[Array, Array]:
     """Readings ``z = l(c) - l(0)`` (..., m) and ``dz/dc`` (..., m, n) of paths whose length integrand
     at the quadrature nodes is affine in ``c`` (seed eqs. 4 and 6)::
 
         w_q = W0_q + G_q c,   l = sum_q weights_q |w_q|,   dl/dc = sum_q weights_q (w_q / |w_q|)^T G_q
 
-    The nodes of every path follow one another (no padding): ``W0`` (N, 3), ``G`` (N * 3, n),
-    ``weights`` (N,), and ``S`` (m, N) sums each path's nodes; ``c`` is (n,) or a batch (..., n).
-    The one implementation of the reading model: a segment's :class:`PathSet` calls it with its
+    The nodes of every path follow one another (no padding): ``W0`` (N, 3), ``G`` (N, 3, n),
+    ``weights`` (N,); path ``p`` has the nodes ``starts[p]:starts[p + 1]``; ``c`` is (n,) or a
+    batch (..., n).  The one implementation of the reading model (compiled,
+    :mod:`iscr_fusion.kinematics._compiled`): a segment's :class:`PathSet` calls it with its
     coefficients, the EKF with every path of a message stacked over the state (``G`` in state
     columns).
     """
-    N = weights.shape[0]
-    w = W0 + (c @ G.T).reshape(c.shape[:-1] + (N, 3))
-    norm = np.sqrt(np.einsum("...qi,...qi->...q", w, w))
-    z = (norm * weights) @ S.T - lengths0
-    a = w * (weights / norm)[..., None]
-    J = S @ np.einsum("...qi,qin->...qn", a, G.reshape(N, 3, -1))
-    return z, J
+    from ._compiled import readings
+    c = np.asarray(c, dtype=float)
+    lead, n = c.shape[:-1], c.shape[-1]
+    z, J = readings(W0, G, weights, starts, lengths0, c.reshape(-1, n))
+    assert J is not None
+    return z.reshape(lead + z.shape[1:]), J.reshape(lead + J.shape[1:])
 
 
 class PathSet:
@@ -163,16 +164,13 @@ class PathSet:
         self._weights = np.concatenate(weights) if m else np.zeros(0)
         self._W0 = np.zeros((N, 3))
         self._G = np.zeros((N, 3, self.n_coeffs))
-        self._S = np.zeros((m, N))
-        k = 0
-        for i, (p, q) in enumerate(zip(self.paths, nodes)):
+        self._starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        for p, q, k in zip(self.paths, nodes, self._starts):
             r, dr = p.routing.offsets(q)
-            sl = slice(k, k + len(q))
+            sl = slice(int(k), int(k) + len(q))
             self._W0[sl] = dr + np.array([0.0, 0.0, 1.0])
             self._G[sl] = -hat(r) @ curvature_basis(q, length, modes)
-            self._S[i, sl] = 1.0
-            k += len(q)
-        self._G_all = np.ascontiguousarray(self._G.reshape(N * 3, self.n_coeffs))
+        self.lengths0 = np.zeros(m)
         self.lengths0 = self.lengths(np.zeros(self.n_coeffs))
 
     def __len__(self) -> int:
@@ -185,9 +183,11 @@ class PathSet:
 
     def lengths(self, c: Array) -> Array:
         """Absolute path lengths ``l(c)`` [m], shape (m,) (or (..., m) for coefficients (..., n_c))."""
+        from ._compiled import readings
         c = np.asarray(c, dtype=float)
-        w = self._W0 + (c @ self._G_all.T).reshape(c.shape[:-1] + self._W0.shape)
-        out: Array = (np.sqrt(np.einsum("...qi,...qi->...q", w, w)) * self._weights) @ self._S.T
+        z, _ = readings(self._W0, self._G, self._weights, self._starts, np.zeros(len(self.paths)),
+                        c.reshape(-1, self.n_coeffs), jacobian=False)
+        out: Array = z.reshape(c.shape[:-1] + z.shape[1:])
         return out
 
     def readings(self, c: Array) -> Array:
@@ -197,12 +197,12 @@ class PathSet:
     def readings_and_jacobian(self, c: Array) -> tuple[Array, Array]:
         """Readings (m,) [m] and their Jacobian ``dz/dc`` (m, n_c) [m per 1/m] in one pass; for a
         batch of coefficients (..., n_c): (..., m) and (..., m, n_c), in the same numpy calls."""
-        return path_readings(self._W0, self._G_all, self._weights, self._S, self.lengths0, np.asarray(c, dtype=float))
+        return path_readings(self._W0, self._G, self._weights, self._starts, self.lengths0, np.asarray(c, dtype=float))
 
     def quadrature(self, i: int) -> tuple[Array, Array, Array]:
         """Path ``i`` at its quadrature nodes, as :func:`path_readings` takes it: ``W0`` (q, 3),
         ``G`` (q, 3, n_c) of its integrand ``w = W0 + G c`` and its weights (q,)."""
-        sl = self._S[i] > 0
+        sl = slice(int(self._starts[i]), int(self._starts[i + 1]))
         return self._W0[sl], self._G[sl], self._weights[sl]
 
     def jacobian(self, c: Array) -> Array:
