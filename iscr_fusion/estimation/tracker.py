@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 from numpy.typing import NDArray
+from scipy.linalg.lapack import dposv
 from scipy.stats import chi2
 
 from .._typing import Array, IntArray
@@ -332,15 +333,30 @@ def gate_blocks(sizes: list[int]) -> tuple[IntArray, NDArray[np.bool_]]:
     return rows, pad
 
 
+_EYES: dict[int, Array] = {}
+
+
+def _eye(n: int) -> Array:
+    I = _EYES.get(n)
+    if I is None:
+        I = _EYES[n] = np.eye(n)
+        I.flags.writeable = False
+    return I
+
+
 def joseph_update(x: Array, P: Array, H: Array, PHt: Array, S: Array, y: Array, r: Array) -> tuple[Array, Array, float]:
     """The EKF update in Joseph form (the arithmetic of filterpy's ``ExtendedKalmanFilter.update``):
 
     ``K = P H^T S^-1``, ``x+ = x + K y``, ``P+ = (I - K H) P (I - K H)^T + K R K^T`` (symmetrised),
-    with ``S = H P H^T + R``, ``R = diag(r)``; one solve gives ``K`` and the NIS ``y^T S^-1 y``.
+    with ``S = H P H^T + R``, ``R = diag(r)``; one Cholesky solve (LAPACK ``dposv``) gives ``K``
+    and the NIS ``y^T S^-1 y``.
     """
     n = len(x)
-    Z = np.linalg.solve(S, np.concatenate([PHt.T, y[:, None]], axis=1))
+    rhs = np.concatenate([PHt.T, y[:, None]], axis=1)
+    _, Z, info = dposv(S, rhs)  # Cholesky solve: S is symmetric positive definite
+    if info != 0:  # not numerically positive definite: a general solve
+        Z = np.linalg.solve(S, rhs)
     K = Z[:, :n].T
-    I_KH = np.eye(n) - K @ H
+    I_KH = _eye(n) - K @ H
     Pn = I_KH @ P @ I_KH.T + (K * r) @ K.T
     return x + K @ y, symmetrize(Pn), float(y @ Z[:, n])
