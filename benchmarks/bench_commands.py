@@ -13,7 +13,8 @@ summary reports (``... in X s``).  Rows:
 * the compiled kernels (numba): compile time with an empty cache, and the first call with a warm one;
 * ``track`` of a one-minute and of a one-hour recording (3,000 and 180,000 strings messages,
   no truth topics: written here in numpy): peak memory, and their ratio (aim <= 1.2);
-* four recordings smoothed with ``--jobs 1`` and ``--jobs 2``: wall of each.
+* four recordings of 60 s smoothed with ``--jobs 1`` and ``--jobs 2``: wall of each (each job is
+  a process that imports the estimators: about a second before it starts).
 
 With ``--quick`` the one-hour recording and the ``--jobs`` rows are left out.
 """
@@ -178,8 +179,8 @@ def measure(quick: bool = False) -> list[dict]:
             bags = []
             for i in range(4):
                 p = Path(d) / f"r{i}"
-                run_measured(cli("simulate", "--robot", ROBOT, "--duration", "10", "--seed", str(i), "--out", str(p),
-                                 "--quiet"))
+                run_measured(cli("simulate", "--robot", ROBOT, "--duration", "60", "--seed", str(i), "--out", str(p),
+                                 "--frames-per-segment", "5", "--quiet"))
                 bags.append(str(p))
             try:
                 w1 = run_measured(cli("smooth", *bags, "--robot", ROBOT, "--out-dir", str(Path(d) / "j1"),
@@ -188,7 +189,7 @@ def measure(quick: bool = False) -> list[dict]:
                                       "--jobs", "2", "--quiet"))[0]
             except RuntimeError:  # a tree without --out-dir/--jobs
                 w1 = w2 = None
-        rows.append(row("jobs.1", "many recordings", "smooth 4 recordings of 10 s, --jobs 1: wall", w1, "s"))
+        rows.append(row("jobs.1", "many recordings", "smooth 4 recordings of 60 s, --jobs 1: wall", w1, "s"))
         rows.append(row("jobs.2", "many recordings", "  the same with --jobs 2 (2 cores)", w2, "s"))
     return rows
 

@@ -17,8 +17,8 @@ Whitened rows, as gtsam's ``NoiseModelFactor.linearize`` forms them (tested equa
   (``dt`` at least :data:`factors.process.MIN_DT`); ``R`` upper triangular, as gtsam's.
 
 :meth:`BatchProblem.gaussian_graph` turns them into a ``gtsam.GaussianFactorGraph`` of one
-``JacobianFactor`` per state (its measurement and prior rows) and one per process link, which
-gtsam solves (and whose marginal covariances it gives).
+``JacobianFactor`` per state (its measurement rows, compressed by a QR to at most ``n`` rows, and
+the prior) and one per process link, which gtsam solves (and whose marginal covariances it gives).
 """
 
 from __future__ import annotations
@@ -127,12 +127,14 @@ class MeasurementRows:
 
 @dataclass
 class Linearization:
-    """The whitened system at a point: measurement rows ``A`` (R, n), ``b`` (R,) (robust-weighted),
-    the prior's ``b0`` and the process links' ``b_proc`` (T-1, n) (their ``A`` blocks are constant:
-    :class:`BatchProblem`), the cost, and the unweighted whitened error of every measurement row."""
+    """The whitened system at a point: every state's measurement rows compressed to ``R`` (T, r, n),
+    ``d`` (T, r) (the triangular factor of a QR of its robust-weighted rows ``[A | b]``: the same
+    normal equations in at most ``n`` rows), the prior's ``b0`` and the process links' ``b_proc``
+    (T-1, n) (their ``A`` blocks are constant: :class:`BatchProblem`), the cost, and the
+    unweighted whitened error of every measurement row."""
 
-    A: Array
-    b: Array
+    R: Array
+    d: Array
     b0: Array
     b_proc: Array
     cost: float
@@ -192,7 +194,18 @@ class BatchProblem:
         return e, H
 
     def linearize(self, X: Array) -> tuple[Linearization, float]:
-        """The whitened (robust-weighted) system at ``X``, and the cost there."""
+        """The whitened (robust-weighted) system at ``X``, compressed per state, and the cost there."""
+        A, b, whitened, meas_cost = self.whitened_rows(X)
+        R, d = self._compress(A, b)
+        del A
+        b0 = -self.W0 @ (X[0] - self.mu0)
+        b_proc = self._process_rhs(X)
+        cost = meas_cost + 0.5 * float(b0 @ b0) + 0.5 * float(np.sum(b_proc * b_proc))
+        return Linearization(R, d, b0, b_proc, cost, whitened), cost
+
+    def whitened_rows(self, X: Array) -> tuple[Array, Array, Array, float]:
+        """Every measurement factor's whitened rows at ``X`` as gtsam forms them: ``A`` (R, n) and
+        ``b`` (R,) (robust-weighted), the unweighted whitened error, and the measurements' cost."""
         rows = self.rows
         e, H = self.residuals(X)
         inv_sigma = 1.0 / rows.sigma
@@ -209,10 +222,33 @@ class BatchProblem:
             meas_cost = float(loss.sum())
         else:
             meas_cost = 0.5 * float(b @ b)
-        b0 = -self.W0 @ (X[0] - self.mu0)
-        b_proc = self._process_rhs(X)
-        cost = meas_cost + 0.5 * float(b0 @ b0) + 0.5 * float(np.sum(b_proc * b_proc))
-        return Linearization(A, b, b0, b_proc, cost, whitened), cost
+        return A, b, whitened, meas_cost
+
+    def _compress(self, A: Array, b: Array) -> tuple[Array, Array]:
+        """Per state, the upper-triangular ``[R | d]`` of a QR of its rows ``[A | b]`` (batched over a
+        chunk of states, rows zero-padded): ``R^T R = A^T A`` and ``R^T d = A^T b``."""
+        st = self.rows.state_start
+        counts = np.diff(st)
+        n = self.n
+        r = int(min(counts.max(initial=0), n))
+        R = np.zeros((self.T, r, n))
+        d = np.zeros((self.T, r))
+        for c0 in range(0, self.T, LINEARIZE_CHUNK):
+            c1 = min(c0 + LINEARIZE_CHUNK, self.T)
+            m = int(counts[c0:c1].max(initial=0))
+            if m == 0:
+                continue
+            r0, r1 = int(st[c0]), int(st[c1])
+            local = self.rows.state[r0:r1] - c0
+            pos = np.arange(r0, r1) - st[self.rows.state[r0:r1]]
+            aug = np.zeros((c1 - c0, m, n + 1))
+            aug[local, pos, :n] = A[r0:r1]
+            aug[local, pos, n] = b[r0:r1]
+            q: Array = np.asarray(np.linalg.qr(aug, mode="r"))
+            k = min(m, n)
+            R[c0:c1, :k] = q[:, :k, :n]
+            d[c0:c1, :k] = q[:, :k, n]
+        return R, d
 
     def _process_rhs(self, X: Array) -> Array:
         """``b = -R (x_k - F x_{k-1})`` of every link, (T-1, n), one product per distinct time step."""
@@ -246,12 +282,15 @@ class BatchProblem:
         g = gtsam.GaussianFactorGraph()
         st = self.rows.state_start
         n = self.n
+        r = lin.R.shape[1]
         for k in range(self.T):
-            a, b = lin.A[st[k]:st[k + 1]], lin.b[st[k]:st[k + 1]]
+            has_rows = st[k + 1] > st[k]
+            a, b = lin.R[k], lin.d[k]
             if k == 0:
-                a, b = np.vstack([self.W0, a]), np.concatenate([lin.b0, b])
-            if len(b):
-                g.push_back(gtsam.JacobianFactor(X(k), a, b, self._unit_noise(len(b))))
+                a, b = (np.vstack([self.W0, a]), np.concatenate([lin.b0, b])) if has_rows else (self.W0, lin.b0)
+            elif not has_rows:
+                continue
+            g.push_back(gtsam.JacobianFactor(X(k), a, b, self._unit_noise(len(b) if k == 0 else r)))
         unit = self._unit_noise(n)
         link, W, AP = self._link, self._W, self._A_prev
         for k in range(1, self.T):

@@ -42,6 +42,7 @@ def test_batched_linearisation_equals_the_per_factor_one(iscr, recording, motion
     values = values_of(Xs)
     lin, cost = problem.linearize(Xs)
     assert np.isclose(cost, graph.error(values), rtol=1e-10, atol=0)
+    A_rows, b_rows, _, _ = problem.whitened_rows(Xs)
     rows = problem.rows
     # measurement factors: errors and Jacobians, unwhitened and whitened (robust-weighted)
     e, H = problem.residuals(Xs)
@@ -55,8 +56,8 @@ def test_batched_linearisation_equals_the_per_factor_one(iscr, recording, motion
         jf = fac.linearize(values)
         A, b = jf.jacobian()
         assert jf.keys() == [X(k)]
-        assert np.allclose(lin.A[sl], A, rtol=0, atol=1e-10 * max(1.0, np.abs(A).max()))
-        assert np.allclose(lin.b[sl], b, rtol=0, atol=1e-10 * max(1.0, np.abs(b).max()))
+        assert np.allclose(A_rows[sl], A, rtol=0, atol=1e-10 * max(1.0, np.abs(A).max()))
+        assert np.allclose(b_rows[sl], b, rtol=0, atol=1e-10 * max(1.0, np.abs(b).max()))
         if robust is None:  # the unwhitened Jacobian rows, whitened by the factor's own sigmas
             assert np.allclose(H[sl] / rows.sigma[sl, None], A, rtol=0, atol=1e-10 * max(1.0, np.abs(A).max()))
     # the prior and the process factors
@@ -74,6 +75,12 @@ def test_batched_linearisation_equals_the_per_factor_one(iscr, recording, motion
         assert np.allclose(b, lin.b_proc[k - 1], rtol=1e-10, atol=1e-10 * max(1.0, np.abs(b).max()))
         k += 1
     assert k == len(times)
+    # each state's compressed rows keep its normal equations
+    for k in range(len(times)):
+        sl = slice(rows.state_start[k], rows.state_start[k + 1])
+        Rk, dk = lin.R[k], lin.d[k]
+        assert np.allclose(Rk.T @ Rk, A_rows[sl].T @ A_rows[sl], rtol=1e-10, atol=1e-9)
+        assert np.allclose(Rk.T @ dk, A_rows[sl].T @ b_rows[sl], rtol=1e-10, atol=1e-9)
     # the assembled linear system gives gtsam's Gauss-Newton step of the per-factor graph
     ref_delta = graph.linearize(values).optimize()
     step = problem.solve(lin, 0.0)
