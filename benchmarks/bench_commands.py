@@ -10,7 +10,8 @@ summary reports (``... in X s``).  Rows:
   messages, truth topics included): wall, estimator, their ratio (aim <= 1.5);
 * start-up: ``iscr-fusion --help`` and ``analyze`` (wall), and the import time of
   ``iscr_fusion.cli`` from ``python -X importtime`` (its cumulative microseconds);
-* the compiled kernels (numba): compile time with an empty cache, and the first call with a warm one;
+* a fresh process that imports the kinematics, loads the robot and makes its first kinematics
+  calls: with an empty numba cache (the compile) and with the cache on disk;
 * ``track`` of a one-minute and of a one-hour recording (3,000 and 180,000 strings messages,
   no truth topics: written here in numpy): peak memory, and their ratio (aim <= 1.2);
 * four recordings of 60 s smoothed with ``--jobs 1`` and ``--jobs 2``: wall of each (each job is
@@ -148,22 +149,16 @@ def measure(quick: bool = False) -> list[dict]:
                     importtime_us("iscr_fusion.cli") / 1e6, "s"))
     walls = [run_measured(cli("analyze", "--robot", ROBOT, "--samples", "5"))[0] for _ in range(3)]
     rows.append(row("start.analyze", "start-up", "iscr-fusion analyze --samples 5: wall", min(walls), "s"))
-    try:
-        import iscr_fusion.kinematics._compiled  # noqa: F401  (this tree has compiled kernels)
-        compiled = True
-    except ImportError:
-        compiled = False
-    if compiled:
-        code = ("import time, numpy as np; from iscr_fusion.kinematics.robot import Robot; "
-                f"r = Robot.from_yaml({ROBOT!r}); t = time.perf_counter(); r.tip_and_jacobian(np.zeros(13)); "
-                "r.backbone_and_jacobians(np.zeros(13)); print(time.perf_counter() - t)")
-        with tempfile.TemporaryDirectory() as cache:
-            env = {"NUMBA_CACHE_DIR": cache}
-            cold = float(run_measured([sys.executable, "-c", code], env=env)[2].strip())
-            warm = min(float(run_measured([sys.executable, "-c", code], env=env)[2].strip()) for _ in range(3))
-        rows.append(row("start.numba_compile", "start-up", "compiled kernels: first run, empty cache (compile)", cold,
-                        "s", None, "once per machine: the cache is kept on disk"))
-        rows.append(row("start.numba_load", "start-up", "compiled kernels: first call, warm cache (load)", warm, "s"))
+    code = ("import time; t = time.perf_counter(); import numpy as np; from iscr_fusion.kinematics.robot import Robot; "
+            f"r = Robot.from_yaml({ROBOT!r}); x = np.zeros(13); r.tip_and_jacobian(x); r.backbone_and_jacobians(x); "
+            "r.segments[0].strings.readings_and_jacobian(np.zeros(5)); print(time.perf_counter() - t)")
+    with tempfile.TemporaryDirectory() as cache:
+        env = {"NUMBA_CACHE_DIR": cache}
+        cold = float(run_measured([sys.executable, "-c", code], env=env)[2].strip())
+        warm = min(float(run_measured([sys.executable, "-c", code], env=env)[2].strip()) for _ in range(3))
+    rows.append(row("start.kin_cold", "start-up", "fresh process: import, load the robot, first kinematics calls; "
+                    "empty numba cache (compiles)", cold, "s", None, "once per machine: the cache is kept on disk"))
+    rows.append(row("start.kin_warm", "start-up", "  the same with the compile cache on disk", warm, "s"))
     if not quick:
         minute, hour = long_recording(60), long_recording(3600)
         with tempfile.TemporaryDirectory() as d:

@@ -170,11 +170,17 @@ class PathSet:
             sl = slice(int(k), int(k) + len(q))
             self._W0[sl] = dr + np.array([0.0, 0.0, 1.0])
             self._G[sl] = -hat(r) @ curvature_basis(q, length, modes)
-        self.lengths0 = np.zeros(m)
-        self.lengths0 = self.lengths(np.zeros(self.n_coeffs))
+        self._lengths0: Array | None = None
 
     def __len__(self) -> int:
         return len(self.paths)
+
+    @property
+    def lengths0(self) -> Array:
+        """Path lengths of the straight segment ``l(0)`` [m] (computed on first use)."""
+        if self._lengths0 is None:
+            self._lengths0 = self.lengths(np.zeros(self.n_coeffs))
+        return self._lengths0
 
     def index(self, names: list[str]) -> Array:
         """Indices of ``names`` in this set (``KeyError`` for an unknown name)."""
