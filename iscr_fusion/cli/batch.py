@@ -2,7 +2,9 @@
 
 Each recording is one job: the command's own single-recording run (``run_one``) on that input,
 writing ``--out-dir D/<input name>`` atomically, in a separate process when ``--jobs N > 1``
-(processes started with ``spawn``: nothing is shared between jobs).  A recording that fails
+(processes started with ``spawn``: nothing is shared between jobs; each process's BLAS and
+OpenMP pools get one thread unless the environment says otherwise, as N processes already use N
+cores and more threads only contend for them).  A recording that fails
 is reported in the table with its one-line error and the others go on; the exit status is 2
 if any failed.  The table has one row per recording, in the order given.  One recording
 without ``--out-dir`` is the single-recording command exactly as before (its own summary).
@@ -13,9 +15,11 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +27,21 @@ from ..errors import IscrFusionError
 from .options import OutputOptions
 
 FAILED = "failed"
+WORKER_THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+"""Thread-count variables set to 1 for the worker processes of ``--jobs N > 1`` (when unset)."""
+
+
+@contextmanager
+def single_threaded_workers() -> Iterator[None]:
+    """Within the block, processes started inherit ``WORKER_THREAD_VARIABLES`` = 1 (those the
+    user has not set); this process's environment is restored afterwards."""
+    added = [k for k in WORKER_THREAD_VARIABLES if k not in os.environ]
+    os.environ.update({k: "1" for k in added})
+    try:
+        yield
+    finally:
+        for k in added:
+            os.environ.pop(k, None)
 
 
 def add_arguments(p: argparse.ArgumentParser, outputs: bool = True) -> None:
@@ -85,7 +104,8 @@ def run_batch(command: str, args: argparse.Namespace, run_one: Callable[[argpars
     else:
         from concurrent.futures import ProcessPoolExecutor, as_completed
         from multiprocessing import get_context
-        with ProcessPoolExecutor(max_workers=min(args.jobs, len(jobs)), mp_context=get_context("spawn")) as pool:
+        with single_threaded_workers(), ProcessPoolExecutor(max_workers=min(args.jobs, len(jobs)),
+                                                            mp_context=get_context("spawn")) as pool:
             futures = {pool.submit(work, *job): i for i, job in enumerate(jobs)}
             for f in as_completed(futures):
                 i = futures[f]
