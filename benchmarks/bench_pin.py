@@ -28,7 +28,7 @@ def main() -> None:
     a = ap.parse_args()
     import yaml
 
-    from iscr_fusion.estimation.propagate import propagate
+    from iscr_fusion.estimation.propagate import propagate_state
     from iscr_fusion.estimation.smoother import Smoother
     from iscr_fusion.estimation.tune import tune
     from iscr_fusion.estimation.types import Measurement, sorted_by_time
@@ -48,7 +48,7 @@ def main() -> None:
         n = robot.state_size
         err, nees = [], []
         for x, P, T in zip(res.means, res.covs, truth):
-            Tq, C, _, _ = propagate(robot, x[:n], P[:n, :n], 2, "unscented")
+            Tq, C, _, _ = propagate_state(robot, x[:n], P[:n, :n], 2, "unscented")
             e = T[:3, 3] - Tq[:3, 3]
             err.append(np.linalg.norm(e))
             nees.append(float(e @ np.linalg.solve(C[:3, :3], e)))

@@ -25,13 +25,13 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def evaluate(robot, res, truth_tip, propagation):
-    from iscr_fusion.estimation.propagate import propagate
+    from iscr_fusion.estimation.propagate import propagate_state
     n = res.n_q
     err, nees = [], []
     for t, x, P in zip(res.t_ns, res.means, res.covs):
         if t not in truth_tip:
             continue
-        T, C, _, _ = propagate(robot, x[:n], P[:n, :n], 2, propagation) if propagation != "linear" else (
+        T, C, _, _ = propagate_state(robot, x[:n], P[:n, :n], 2, propagation) if propagation != "linear" else (
             *_linear_tip(robot, x[:n], P[:n, :n]), None, None)
         e = truth_tip[t][:3, 3] - T[:3, 3]
         err.append(np.linalg.norm(e))

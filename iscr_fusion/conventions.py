@@ -51,6 +51,9 @@ ROBOT_DESCRIPTION = "/robot_description"
 TF = "/tf"
 """Frame transforms, ``tf2_msgs/msg/TFMessage``: base -> joint links -> disk frames -> tip."""
 
+TUNE_PARAMS = ("process", "sensors", "bias", "motion")
+"""What ``iscr-fusion tune --params`` (and ``--tune-params``) may tune."""
+
 DEFAULT_PROPAGATION = "linear"
 """How the estimators' outputs carry a state covariance to the tip and the backbone
 (``--propagation``).  Measured (``benchmarks/bench_tune.py``, ``tests/estimation/test_tune.py``):

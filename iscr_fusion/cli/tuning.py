@@ -6,15 +6,18 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import Any
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from ..conventions import MOTIONS
-from ..estimation.tune import PARAMS, TuneResult
-from ..io.bags import Recording
-from ..kinematics.robot import Robot
+from ..conventions import TUNE_PARAMS as PARAMS
+
+if TYPE_CHECKING:  # the command modules import this one at --help: nothing heavy at import
+    from ..estimation.tune import TuneResult
+    from ..estimation.types import Measurement
+    from ..io.bags import Recording
+    from ..kinematics.robot import Robot
 
 
 def parse_params(text: str) -> list[str]:
@@ -88,6 +91,7 @@ def header(result: TuneResult, bag: Path) -> str:
 
 def to_json(result: TuneResult) -> str:
     """The result as JSON (values in the description's units)."""
+    import numpy as np
     def num(v: float) -> float | None:
         return float(v) if np.isfinite(v) else None
     return json.dumps({
@@ -140,14 +144,51 @@ def motion_of(args: argparse.Namespace, robot: Robot) -> str:
 
 
 def _fmt(v: Any) -> str:
+    import numpy as np
     a = np.atleast_1d(np.asarray(v, dtype=float))
     return f"{a[0]:.4g}" if np.allclose(a, a[0]) else f"{a.min():.4g}..{a.max():.4g}"
 
 
 def weak_info(robot: Robot, measurements: Any, res: Any) -> dict[str, object]:
     """The summary entry ``weakly observable`` of an estimator run (empty when there is none)."""
-    from ..estimation.weak import mean_state, weak_directions
+    from ..estimation.weak import mean_state
     if not res.means:
         return {}
-    dirs = weak_directions(robot, measurements, mean_state(res.means, robot.state_size))
+    return _weak_entry(robot, {n for m in measurements for n in m.readings}, mean_state(res.means, robot.state_size))
+
+
+def _weak_entry(robot: Robot, reporting: set[str], x: Any) -> dict[str, object]:
+    from ..estimation.weak import weak_directions
+    dirs = weak_directions(robot, reporting=reporting, x=x)
     return {"weakly observable": "; ".join(d.describe() for d in dirs)} if dirs else {}
+
+
+class WeakWatch:
+    """What :func:`weak_info` needs, gathered from a streamed run without holding it: the names
+    that report (wrap the measurements) and the running mean of the robot states (wrap the
+    estimates, anything with ``mean``)."""
+
+    def __init__(self, robot: Robot) -> None:
+        self.robot = robot
+        self.reporting: set[str] = set()
+        self.total: Any = None
+        self.count = 0
+
+    def measurements(self, items: Iterable[Measurement]) -> Iterator[Measurement]:
+        for m in items:
+            self.reporting.update(m.readings)
+            yield m
+
+    def estimates(self, items: Iterable[Any]) -> Iterator[Any]:
+        n = self.robot.state_size
+        for e in items:
+            q = e.mean[:n]
+            self.total = q.copy() if self.total is None else self.total + q
+            self.count += 1
+            yield e
+
+    def info(self) -> dict[str, object]:
+        """The summary entry (empty when there is none, or no estimate)."""
+        if not self.count:
+            return {}
+        return _weak_entry(self.robot, self.reporting, self.total / self.count)

@@ -48,13 +48,13 @@ import numpy as np
 from scipy.optimize import minimize
 
 from .._typing import Array, IntArray
-from ..conventions import DEFAULT_GATE, MOTIONS
+from ..conventions import DEFAULT_GATE, MOTIONS, TUNE_PARAMS
 from ..kinematics.robot import Robot
 from .likelihood import Linearization, PassResult, Problem, Statistics, ekf_pass
 from .models import StateLayout
 from .types import Measurement
 
-PARAMS = ("process", "sensors", "bias", "motion")
+PARAMS = TUNE_PARAMS
 """What ``tune`` may estimate (``--params``)."""
 BOUND = 1e3
 """A scale stays within ``[1 / BOUND, BOUND]`` times the hand-set sigma."""

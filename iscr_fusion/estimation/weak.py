@@ -68,13 +68,15 @@ def _reporting(robot: Robot, measurements: Sequence[Measurement] | None) -> set[
 
 
 def weak_directions(robot: Robot, measurements: Sequence[Measurement] | None = None,
-                    x: Array | None = None) -> list[WeakDirection]:
+                    x: Array | None = None, reporting: set[str] | None = None) -> list[WeakDirection]:
     """The directions the readings do not see to first order (at the straight shape; sensors
-    restricted to those that report in ``measurements``), then the tip-dominant direction at ``x``
-    (default: the straight shape) when it carries more than ``TIP_SHARE`` of the tip variance."""
+    restricted to those that report in ``measurements``, or to the names ``reporting``), then the
+    tip-dominant direction at ``x`` (default: the straight shape) when it carries more than
+    ``TIP_SHARE`` of the tip variance."""
     layout = StateLayout(robot)
     suite = SensorSuite(layout)
-    reporting = _reporting(robot, measurements)
+    if reporting is None:
+        reporting = _reporting(robot, measurements)
     n = robot.state_size
     info = np.zeros((n, n))
     x0 = np.zeros(n)
@@ -89,6 +91,8 @@ def weak_directions(robot: Robot, measurements: Sequence[Measurement] | None = N
     scale = max(float(w.max()), 1e-300)
     for i in np.flatnonzero(w < RANK_TOL**2 * scale):
         out.append(_direction(robot, V[:, i], "unobserved", 0.0, float(np.sqrt(max(w[i], 0.0)))))
+    order = [e.name for e in robot.elements]
+    out.sort(key=lambda d: order.index(d.segment) if d.segment in order else len(order))  # base to tip
     xm = np.zeros(n) if x is None else np.asarray(x, dtype=float)[:n]
     Jp = robot.tip_jacobian(xm)[:3]
     _, P0 = layout.prior()

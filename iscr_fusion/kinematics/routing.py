@@ -21,11 +21,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
-from .._typing import Array
+from .._typing import Array, IntArray
 from .basis import curvature_basis
 from .lie import hat
 
@@ -52,12 +52,13 @@ class Routing:
     table_s: tuple[float, ...] = ()
     table_rx: tuple[float, ...] = ()
     table_ry: tuple[float, ...] = ()
-    _splines: tuple[CubicSpline, ...] = field(default=(), compare=False, repr=False)
+    _splines: tuple[Any, ...] = field(default=(), compare=False, repr=False)  # scipy CubicSplines (table)
 
     def __post_init__(self) -> None:
         if self.kind not in ROUTING_KINDS:
             raise ValueError(f"unknown routing {self.kind!r} (expected one of {', '.join(ROUTING_KINDS)})")
         if self.kind == "table":
+            from scipy.interpolate import CubicSpline  # only tabulated routing needs scipy
             s = np.asarray(self.table_s, dtype=float)
             object.__setattr__(self, "_splines", (CubicSpline(s, np.asarray(self.table_rx)),
                                                   CubicSpline(s, np.asarray(self.table_ry))))
@@ -118,11 +119,33 @@ class PathSpec:
     bias_sigma: float | None = None
 
 
+def path_readings(W0: Array, G: Array, weights: Array, starts: IntArray, lengths0: Array,
+                  c: Array) -> tuple[Array, Array]:
+    """Readings ``z = l(c) - l(0)`` (..., m) and ``dz/dc`` (..., m, n) of paths whose length integrand
+    at the quadrature nodes is affine in ``c`` (seed eqs. 4 and 6)::
+
+        w_q = W0_q + G_q c,   l = sum_q weights_q |w_q|,   dl/dc = sum_q weights_q (w_q / |w_q|)^T G_q
+
+    The nodes of every path follow one another (no padding): ``W0`` (N, 3), ``G`` (N, 3, n),
+    ``weights`` (N,); path ``p`` has the nodes ``starts[p]:starts[p + 1]``; ``c`` is (n,) or a
+    batch (..., n).  The one implementation of the reading model (compiled,
+    :mod:`iscr_fusion.kinematics._compiled`): a segment's :class:`PathSet` calls it with its
+    coefficients, the EKF with every path of a message stacked over the state (``G`` in state
+    columns).
+    """
+    from ._compiled import readings
+    c = np.asarray(c, dtype=float)
+    lead, n = c.shape[:-1], c.shape[-1]
+    z, J = readings(W0, G, weights, starts, lengths0, c.reshape(-1, n))
+    assert J is not None
+    return z.reshape(lead + z.shape[1:]), J.reshape(lead + J.shape[1:])
+
+
 class PathSet:
     """The routing paths of one kind (strings or tendons) of one segment, ready to evaluate.
 
-    Precomputes, at ``n`` composite Gauss–Legendre nodes per path, the affine map
-    ``w = W0 + G c`` of the length integrand and the weights.
+    Precomputes, at the composite Gauss–Legendre nodes of every path (one after another), the
+    affine map ``w = W0 + G c`` of the length integrand and the weights.
 
     Parameters
     ----------
@@ -142,54 +165,59 @@ class PathSet:
             s, w = gauss_legendre(p.routing.breakpoints(p.end), order)
             nodes.append(s)
             weights.append(w)
-        n_q = max((len(s) for s in nodes), default=0)
         m = len(self.paths)
-        # pad with zero-weight nodes so that all paths share one array shape
-        self._weights = np.zeros((m, n_q))
-        self._W0 = np.zeros((m, n_q, 3))
-        self._W0[..., 2] = 1.0
-        self._G = np.zeros((m, n_q, 3, self.n_coeffs))
-        for i, (p, s, w) in enumerate(zip(self.paths, nodes, weights)):
-            k = len(s)
-            r, dr = p.routing.offsets(s)
-            self._weights[i, :k] = w
-            self._W0[i, :k] = dr + np.array([0.0, 0.0, 1.0])
-            self._G[i, :k] = -hat(r) @ curvature_basis(s, length, modes)
-        self._G_flat = self._G.reshape(m, n_q * 3, self.n_coeffs)
-        self._G_all = self._G.reshape(m * n_q * 3, self.n_coeffs)
-        self.lengths0 = self.lengths(np.zeros(self.n_coeffs))
+        counts = [len(q) for q in nodes]
+        N = sum(counts)
+        # the nodes of every path one after another; S sums each path's nodes
+        self._weights = np.concatenate(weights) if m else np.zeros(0)
+        self._W0 = np.zeros((N, 3))
+        self._G = np.zeros((N, 3, self.n_coeffs))
+        self._starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        for p, q, k in zip(self.paths, nodes, self._starts):
+            r, dr = p.routing.offsets(q)
+            sl = slice(int(k), int(k) + len(q))
+            self._W0[sl] = dr + np.array([0.0, 0.0, 1.0])
+            self._G[sl] = -hat(r) @ curvature_basis(q, length, modes)
+        self._lengths0: Array | None = None
 
     def __len__(self) -> int:
         return len(self.paths)
+
+    @property
+    def lengths0(self) -> Array:
+        """Path lengths of the straight segment ``l(0)`` [m] (computed on first use)."""
+        if self._lengths0 is None:
+            self._lengths0 = self.lengths(np.zeros(self.n_coeffs))
+        return self._lengths0
 
     def index(self, names: list[str]) -> Array:
         """Indices of ``names`` in this set (``KeyError`` for an unknown name)."""
         lookup = {n: i for i, n in enumerate(self.names)}
         return np.array([lookup[n] for n in names], dtype=int)
 
-    def _integrand(self, c: Array) -> Array:
-        m, n_q = self._weights.shape
-        return self._W0 + (self._G_all @ c).reshape(m, n_q, 3)
-
     def lengths(self, c: Array) -> Array:
-        """Absolute path lengths ``l(c)`` [m], shape (m,)."""
-        w = self._integrand(np.asarray(c, dtype=float))
-        out: Array = (np.sqrt(np.einsum("mqi,mqi->mq", w, w)) * self._weights).sum(axis=1)
+        """Absolute path lengths ``l(c)`` [m], shape (m,) (or (..., m) for coefficients (..., n_c))."""
+        from ._compiled import readings
+        c = np.asarray(c, dtype=float)
+        z, _ = readings(self._W0, self._G, self._weights, self._starts, np.zeros(len(self.paths)),
+                        c.reshape(-1, self.n_coeffs), jacobian=False)
+        out: Array = z.reshape(c.shape[:-1] + z.shape[1:])
         return out
 
     def readings(self, c: Array) -> Array:
-        """Readings ``z = l(c) - l(0)`` [m], shape (m,)."""
+        """Readings ``z = l(c) - l(0)`` [m], shape (m,) (or (..., m))."""
         return self.lengths(c) - self.lengths0
 
     def readings_and_jacobian(self, c: Array) -> tuple[Array, Array]:
-        """Readings (m,) [m] and their Jacobian ``dz/dc`` (m, n_c) [m per 1/m] in one pass."""
-        w = self._integrand(np.asarray(c, dtype=float))
-        norm = np.sqrt(np.einsum("mqi,mqi->mq", w, w))
-        z = (norm * self._weights).sum(axis=1) - self.lengths0
-        a = w * (self._weights / norm)[..., None]
-        m = a.shape[0]
-        J = np.matmul(a.reshape(m, 1, -1), self._G_flat)[:, 0, :]
-        return z, J
+        """Readings (m,) [m] and their Jacobian ``dz/dc`` (m, n_c) [m per 1/m] in one pass; for a
+        batch of coefficients (..., n_c): (..., m) and (..., m, n_c), in the same numpy calls."""
+        return path_readings(self._W0, self._G, self._weights, self._starts, self.lengths0, np.asarray(c, dtype=float))
+
+    def quadrature(self, i: int) -> tuple[Array, Array, Array]:
+        """Path ``i`` at its quadrature nodes, as :func:`path_readings` takes it: ``W0`` (q, 3),
+        ``G`` (q, 3, n_c) of its integrand ``w = W0 + G c`` and its weights (q,)."""
+        sl = slice(int(self._starts[i]), int(self._starts[i + 1]))
+        return self._W0[sl], self._G[sl], self._weights[sl]
 
     def jacobian(self, c: Array) -> Array:
         """Reading Jacobian ``dz/dc`` (m, n_c)."""

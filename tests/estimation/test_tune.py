@@ -93,7 +93,7 @@ def test_gradients_and_smoother_statistics_match_central_differences(single, mot
 
     fd = np.array([(ll(u + 1e-5 * e) - ll(u - 1e-5 * e)) / 2e-5 for e in np.eye(len(u))])
     value, g, info = lin.score(np.exp(sm.T @ u), np.exp(gm.T @ u), sm, gm)
-    assert np.isclose(value, ll(u), rtol=1e-12)
+    assert np.isclose(value, ll(u), rtol=1e-10)  # two evaluations of one sum, in different orders
     assert np.allclose(g, fd, rtol=1e-5, atol=1e-4 * np.abs(fd).max())
     assert np.all(np.linalg.eigvalsh(info) > 0)
     st = lin.statistics(np.exp(sm.T @ u), np.exp(gm.T @ u))  # Fisher's identity from the RTS smoother
@@ -174,7 +174,7 @@ def test_tuned_smoother_beats_the_hand_set_noise_on_cosserat_truth(iscr):
     keeps its tip covariance consistent (NEES of a 3D error: 3)."""
     from helpers import SCENARIOS
     from iscr_fusion.conventions import DEFAULT_PROPAGATION
-    from iscr_fusion.estimation.propagate import propagate
+    from iscr_fusion.estimation.propagate import propagate_state
     from iscr_fusion.estimation.smoother import Smoother
     from iscr_fusion.simulation.scenario import Scenario
 
@@ -182,7 +182,7 @@ def test_tuned_smoother_beats_the_hand_set_noise_on_cosserat_truth(iscr):
         err, nees = [], []
         n = robot.state_size
         for x, P, T in zip(res.means, res.covs, truth):
-            Tq, C, _, _ = propagate(robot, x[:n], P[:n, :n], 2, DEFAULT_PROPAGATION)
+            Tq, C, _, _ = propagate_state(robot, x[:n], P[:n, :n], 2, DEFAULT_PROPAGATION)
             e = T[:3, 3] - Tq[:3, 3]
             err.append(np.linalg.norm(e))
             nees.append(e @ np.linalg.solve(C[:3, :3], e))

@@ -76,14 +76,12 @@ def test_pose_from_xyzrpy_is_urdf_order():
 
 
 def test_quaternion_of_a_stack_is_each_matrix_quaternion(rng):
-    """The vectorised path (stacks of QUATERNION_VECTOR_MIN or more) equals the per-matrix one, in
-    every branch of Shepperd's method (trace > 0, and R_00, R_11, R_22 largest), and keeps w >= 0."""
+    """A stack's quaternions equal each matrix's own (the same bits), in every branch of Shepperd's method (trace > 0, and R_00, R_11, R_22 largest), and keeps w >= 0."""
     near_pi = [lie.so3_exp(np.pi * 0.999 * a) for a in np.eye(3)]
     Rs = np.stack([lie.so3_exp(rng.normal(size=3) * s) for s in (0.1, 1.0, 3.0) for _ in range(20)] + near_pi
                   + [np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]), np.diag([-1.0, -1.0, 1.0])])
-    assert len(Rs) >= lie.QUATERNION_VECTOR_MIN
     Q = lie.quaternion_xyzw(Rs)
-    assert np.allclose(Q, np.stack([lie.quaternion_xyzw(R) for R in Rs]), rtol=0, atol=1e-15)
+    assert np.allclose(Q, np.stack([lie.quaternion_xyzw(R) for R in Rs]), rtol=0, atol=0)
     assert np.all(Q[:, 3] >= 0) and np.allclose(np.linalg.norm(Q, axis=1), 1.0)
     assert np.allclose(lie.rotation_from_quaternion(Q), Rs, atol=1e-12)
     assert lie.quaternion_xyzw(Rs.reshape(-1, 2, 3, 3) if len(Rs) % 2 == 0 else Rs[:-1].reshape(-1, 2, 3, 3)).shape[-1] == 4
