@@ -1,6 +1,6 @@
-# Strings routed by `iscr-fusion design --robot datasets/robots/iscr.yaml --out datasets/robots/iscr_designed.yaml --strings 10 --shapes 24 --criterion tip --routing helical --starts 16 --seed 0 --axial-strain 0.00025 --bend-deg 60`
+# Strings routed by `iscr-fusion design --robot datasets/robots/iscr.yaml --out datasets/robots/iscr_designed.yaml --strings 10 --shapes 24 --criterion tip --routing helical --starts 8 --seed 2 --axial-strain 0.00025 --bend-deg 60`
 # (criterion tip, workspace: the straight robot and 24 random shapes of about 60 deg). Predicted robot tip std [mm], all sensors + prior,
-# straight / bent median / bent max: before 11.13 / 13.68 / 16.84, after 5.53 / 5.55 / 6.61.
+# straight / bent median / bent max: before 11.13 / 13.56 / 17.07, after 5.25 / 5.64 / 6.43.
 # ISCR-like default robot: three revolute joints at the base, then two tendon-actuated
 # continuum segments, each with 4 string potentiometers and 4 actuation tendons.
 # Conventions: see datasets/README.md (units SI: m, rad, s; curvature 1/m).
@@ -40,16 +40,16 @@ chain:
     process_sigma: [3.0, 3.0, 1.0]
     stiffness: {EI: 0.02, GJ: 0.015, EA: 50000, GA: 20000}
     strings:
-      - {name: seg1/s1, routing: helical, radius: 0.01, phase_deg: 337.301, turns: 0.404238, end: 0.12846, sigma: 0.0001}
-      - {name: seg1/s2, routing: helical, radius: 0.01, phase_deg: 8.04032, turns: 0.319208, end: 0.143771, sigma: 0.0001}
-      - {name: seg1/s3, routing: helical, radius: 0.01, phase_deg: 35.5164, turns: 0.361663, end: 0.183224, sigma: 0.0001}
-      - {name: seg1/s4, routing: helical, radius: 0.01, phase_deg: 50.5264, turns: 0.361663, end: 0.199553, sigma: 0.0001}
-      - {name: seg1/s5, routing: helical, radius: 0.01, phase_deg: 65.5364, turns: 0.582837, sigma: 0.0001}
-      - {name: seg1/s6, routing: helical, radius: 0.01, phase_deg: 80.5464, turns: 1.0, end: 0.21538, sigma: 0.0001}
-      - {name: seg1/s7, routing: helical, radius: 0.01, phase_deg: 95.5564, turns: 1.0, sigma: 0.0001}
-      - {name: seg1/s8, routing: helical, radius: 0.01, phase_deg: 197.076, turns: 1.0, sigma: 0.0001}
-      - {name: seg1/s9, routing: helical, radius: 0.01, phase_deg: 212.086, turns: 1.0, sigma: 0.0001}
-      - {name: seg1/s10, routing: helical, radius: 0.01, phase_deg: 322.291, turns: 0.404238, end: 0.110964, sigma: 0.0001}
+      - {name: seg1/s1, routing: helical, radius: 0.01, phase_deg: 133.996, turns: 1.0, end: 0.243485, sigma: 0.0001}
+      - {name: seg1/s2, routing: helical, radius: 0.01, phase_deg: 240.933, turns: 1.0, sigma: 0.0001}
+      - {name: seg1/s3, routing: helical, radius: 0.01, phase_deg: 255.943, turns: 1.0, sigma: 0.0001}
+      - {name: seg1/s4, routing: helical, radius: 0.01, phase_deg: 6.67504, turns: 0.380143, end: 0.10724, sigma: 0.0001}
+      - {name: seg1/s5, routing: helical, radius: 0.01, phase_deg: 21.685, turns: 0.380143, end: 0.124056, sigma: 0.0001}
+      - {name: seg1/s6, routing: helical, radius: 0.01, phase_deg: 38.042, turns: 0.372603, end: 0.14067, sigma: 0.0001}
+      - {name: seg1/s7, routing: helical, radius: 0.01, phase_deg: 73.9559, turns: 0.321759, end: 0.166897, sigma: 0.0001}
+      - {name: seg1/s8, routing: helical, radius: 0.01, phase_deg: 88.9659, turns: 0.321759, end: 0.182265, sigma: 0.0001}
+      - {name: seg1/s9, routing: helical, radius: 0.01, phase_deg: 103.976, turns: 0.375959, end: 0.214799, sigma: 0.0001}
+      - {name: seg1/s10, routing: helical, radius: 0.01, phase_deg: 118.986, turns: 0.601489, sigma: 0.0001}
     tendons:
       - {name: seg1/t1, routing: parallel, radius: 0.015, phase_deg: 45, sigma: 0.0005}
       - {name: seg1/t2, routing: parallel, radius: 0.015, phase_deg: 135, sigma: 0.0005}
@@ -64,16 +64,16 @@ chain:
     process_sigma: [3.0, 3.0, 1.0]
     stiffness: {EI: 0.012, GJ: 0.009, EA: 40000, GA: 16000}
     strings:
-      - {name: seg2/s1, routing: helical, radius: 0.008, phase_deg: 58.3027, turns: -0.569107, sigma: 0.0001}
-      - {name: seg2/s2, routing: helical, radius: 0.008, phase_deg: 73.3127, turns: -0.265497, end: 0.165532, sigma: 0.0001}
-      - {name: seg2/s3, routing: helical, radius: 0.008, phase_deg: 88.3227, turns: -0.178141, end: 0.137791, sigma: 0.0001}
-      - {name: seg2/s4, routing: helical, radius: 0.008, phase_deg: 103.333, turns: -0.164744, end: 0.125597, sigma: 0.0001}
-      - {name: seg2/s5, routing: helical, radius: 0.008, phase_deg: 163.769, turns: -0.388939, end: 0.112565, sigma: 0.0001}
-      - {name: seg2/s6, routing: helical, radius: 0.008, phase_deg: 178.779, turns: -0.388939, end: 0.103086, sigma: 0.0001}
-      - {name: seg2/s7, routing: helical, radius: 0.008, phase_deg: 193.789, turns: -0.388939, end: 0.0894391, sigma: 0.0001}
-      - {name: seg2/s8, routing: helical, radius: 0.008, phase_deg: 307.174, turns: -1.0, sigma: 0.0001}
-      - {name: seg2/s9, routing: helical, radius: 0.008, phase_deg: 322.184, turns: -0.559743, end: 0.0834097, sigma: 0.0001}
-      - {name: seg2/s10, routing: helical, radius: 0.008, phase_deg: 43.2927, turns: -1.0, sigma: 0.0001}
+      - {name: seg2/s1, routing: helical, radius: 0.008, phase_deg: 103.416, turns: 0.0434332, end: 0.1677, sigma: 0.0001}
+      - {name: seg2/s2, routing: helical, radius: 0.008, phase_deg: 198.016, turns: -0.473374, end: 0.0855576, sigma: 0.0001}
+      - {name: seg2/s3, routing: helical, radius: 0.008, phase_deg: 213.026, turns: -0.473374, end: 0.101693, sigma: 0.0001}
+      - {name: seg2/s4, routing: helical, radius: 0.008, phase_deg: 228.036, turns: -0.473374, end: 0.117828, sigma: 0.0001}
+      - {name: seg2/s5, routing: helical, radius: 0.008, phase_deg: 243.046, turns: -0.215268, end: 0.124133, sigma: 0.0001}
+      - {name: seg2/s6, routing: helical, radius: 0.008, phase_deg: 258.056, turns: 0.177719, end: 0.0756311, sigma: 0.0001}
+      - {name: seg2/s7, routing: helical, radius: 0.008, phase_deg: 273.066, turns: 0.177719, end: 0.0685505, sigma: 0.0001}
+      - {name: seg2/s8, routing: helical, radius: 0.008, phase_deg: 288.076, turns: 0.177719, end: 0.06147, sigma: 0.0001}
+      - {name: seg2/s9, routing: helical, radius: 0.008, phase_deg: 73.396, turns: -1.0, sigma: 0.0001}
+      - {name: seg2/s10, routing: helical, radius: 0.008, phase_deg: 88.406, turns: -0.264124, sigma: 0.0001}
     tendons:
       - {name: seg2/t1, routing: parallel, radius: 0.012, phase_deg: 45, sigma: 0.0005}
       - {name: seg2/t2, routing: parallel, radius: 0.012, phase_deg: 135, sigma: 0.0005}

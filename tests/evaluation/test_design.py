@@ -186,7 +186,7 @@ def test_designed_robot_observes_every_mode_and_halves_the_predicted_tip_std(isc
         assert seg.rank == len(seg.coefficient_names) and seg.unobservable == []
     key = "all sensors + prior"
     straight0, straight1 = before.robot_tip_std_mm[key], after.robot_tip_std_mm[key]
-    assert straight1 <= 0.5 * straight0, (straight0, straight1)
+    assert straight1 <= 5.5 and straight1 <= 0.5 * straight0, (straight0, straight1)
     assert after.robot_tip_std_mm_bent[key][0] <= 0.5 * before.robot_tip_std_mm_bent[key][0]
     print(f"\npredicted robot tip std, straight: {straight0:.2f} mm -> {straight1:.2f} mm")
 
