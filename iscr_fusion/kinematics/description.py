@@ -6,6 +6,7 @@ path, e.g. ``chain[1] (seg1).strings[0] (seg1/s1).radius: must be > 0, got -0.01
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -14,6 +15,8 @@ import yaml
 
 from ..conventions import DEFAULT_TOPICS
 from ..errors import RobotDescriptionError
+from ..safeio import read_text
+from .limits import check_limits
 
 __all__ = ["DEFAULT_PRIOR_SIGMA", "DEFAULT_PROCESS_SIGMA", "RobotDescriptionError", "load_yaml",
            "validate_description"]
@@ -41,6 +44,22 @@ DEFAULT_MAGNUS_STEPS = 16
 DEFAULT_QUADRATURE_ORDER = 8
 
 
+def _finite(v: Any) -> bool:
+    """A YAML number (not a bool) that is finite as a float (a 400-digit integer is not)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    try:
+        return math.isfinite(float(v))
+    except OverflowError:
+        return False
+
+
+def _show(v: Any) -> str:
+    """``repr`` of a YAML value for an error line, cut at 60 characters."""
+    r = repr(v)
+    return r if len(r) <= 60 else r[:57] + "..."
+
+
 def _fail(where: str, msg: str) -> NoReturn:
     raise RobotDescriptionError(f"{where}: {msg}")
 
@@ -60,8 +79,8 @@ def _number(d: dict[str, Any], key: str, where: str, *, default: Any = ..., posi
             _fail(f"{where}.{key}", "missing")
         return float(default)
     v = d[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
-        _fail(f"{where}.{key}", f"must be a finite number, got {v!r}")
+    if not _finite(v):
+        _fail(f"{where}.{key}", f"must be a finite number, got {_show(v)}")
     if positive and v <= 0:
         _fail(f"{where}.{key}", f"must be > 0, got {v}")
     if nonnegative and v < 0:
@@ -76,11 +95,10 @@ def _vector(d: dict[str, Any], key: str, where: str, size: int, *, default: Any 
             _fail(f"{where}.{key}", "missing")
         return [float(x) for x in default]
     v = d[key]
-    if not isinstance(v, (list, tuple)) or len(v) != size or not all(
-            isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x) for x in v):
-        _fail(f"{where}.{key}", f"must be a list of {size} finite numbers, got {v!r}")
+    if not isinstance(v, (list, tuple)) or len(v) != size or not all(_finite(x) for x in v):
+        _fail(f"{where}.{key}", f"must be a list of {size} finite numbers, got {_show(v)}")
     if positive and any(x <= 0 for x in v):
-        _fail(f"{where}.{key}", f"every entry must be > 0, got {v!r}")
+        _fail(f"{where}.{key}", f"every entry must be > 0, got {_show(v)}")
     return [float(x) for x in v]
 
 
@@ -88,6 +106,8 @@ def _name(d: dict[str, Any], where: str) -> str:
     n = d.get("name")
     if not isinstance(n, str) or not n:
         _fail(f"{where}.name", "missing or not a non-empty string")
+    if not n.isprintable():
+        _fail(f"{where}.name", f"must not contain control characters, got {_show(n)}")
     return n
 
 
@@ -99,7 +119,7 @@ def _validate_path(p: Any, where: str, length: float, tendon: bool) -> dict[str,
     _check_keys(p, TENDON_KEYS if tendon else PATH_KEYS, where)
     routing = p.get("routing", "parallel")
     if routing not in ("parallel", "helical", "table"):
-        _fail(f"{where}.routing", f"unknown routing {routing!r} (expected parallel, helical or table)")
+        _fail(f"{where}.routing", f"unknown routing {_show(routing)} (expected parallel, helical or table)")
     out: dict[str, Any] = {"name": name, "routing": routing}
     if routing in ("parallel", "helical"):
         out["radius"] = _number(p, "radius", where, positive=True)
@@ -121,15 +141,15 @@ def _validate_path(p: Any, where: str, length: float, tendon: bool) -> dict[str,
         arrs = {}
         for k in ("s", "rx", "ry"):
             v = t.get(k)
-            if not isinstance(v, list) or len(v) < 2 or not all(
-                    isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x) for x in v):
+            if not isinstance(v, list) or len(v) < 2 or not all(_finite(x) for x in v):
                 _fail(f"{where}.table.{k}", "must be a list of at least 2 finite numbers")
             arrs[k] = [float(x) for x in v]
         if not (len(arrs["s"]) == len(arrs["rx"]) == len(arrs["ry"])):
             _fail(f"{where}.table", "s, rx and ry must have the same length")
         if np.any(np.diff(arrs["s"]) <= 0):
             _fail(f"{where}.table.s", "must be strictly increasing")
-        if arrs["s"][0] > 1e-12 or arrs["s"][-1] < min(p.get("end", length), length) - 1e-12:
+        end = _number(p, "end", where, default=length, positive=True)
+        if arrs["s"][0] > 1e-12 or arrs["s"][-1] < min(end, length) - 1e-12:
             _fail(f"{where}.table.s", f"must cover [0, end] (got {arrs['s'][0]} .. {arrs['s'][-1]})")
         out["table"] = arrs
     out["end"] = _number(p, "end", where, default=length, positive=True)
@@ -153,12 +173,14 @@ def validate_description(d: Any) -> dict[str, Any]:
     out: dict[str, Any] = {"name": d.get("name", "robot"), "base_frame": d.get("base_frame", "base")}
     if not isinstance(out["name"], str) or not isinstance(out["base_frame"], str) or not out["base_frame"]:
         _fail("name/base_frame", "must be strings")
+    if not (out["name"].isprintable() and out["base_frame"].isprintable()):
+        _fail("name/base_frame", "must not contain control characters")
     topics = dict(DEFAULT_TOPICS)
     if "topics" in d:
         _check_keys(d["topics"], TOPIC_KEYS, "topics")
         for k, v in d["topics"].items():
-            if not isinstance(v, str) or not v.startswith("/"):
-                _fail(f"topics.{k}", f"must be a topic name starting with '/', got {v!r}")
+            if not isinstance(v, str) or not v.startswith("/") or not v.isprintable():
+                _fail(f"topics.{k}", f"must be a topic name starting with '/', got {_show(v)}")
             topics[k] = v
     out["topics"] = topics
     chain = d.get("chain")
@@ -168,7 +190,7 @@ def validate_description(d: Any) -> dict[str, Any]:
 
     def claim(name: str, where: str) -> None:
         if name in names:
-            _fail(where, f"duplicate name {name!r}")
+            _fail(where, f"duplicate name {_show(name)}")
         names.add(name)
 
     elements = []
@@ -178,15 +200,15 @@ def validate_description(d: Any) -> dict[str, Any]:
             _fail(where, "must be a mapping")
         kind = e.get("type")
         if kind not in ("revolute", "continuum"):
-            _fail(f"{where}.type", f"must be 'revolute' or 'continuum', got {kind!r}")
+            _fail(f"{where}.type", f"must be 'revolute' or 'continuum', got {_show(kind)}")
         name = _name(e, where)
         claim(name, f"{where}.name")
         where = f"{where} ({name})"
         if kind == "revolute":
             _check_keys(e, REVOLUTE_KEYS, where)
             axis = _vector(e, "axis", where, 3)
-            if np.linalg.norm(axis) < 1e-12:
-                _fail(f"{where}.axis", "must be nonzero")
+            if not (max(map(abs, axis)) <= 1e12 and np.linalg.norm(axis) >= 1e-12):
+                _fail(f"{where}.axis", f"must be nonzero, with a norm below 1e12, got {axis}")
             elements.append({
                 "type": "revolute", "name": name,
                 "axis": list(np.asarray(axis) / np.linalg.norm(axis)),
@@ -201,7 +223,7 @@ def validate_description(d: Any) -> dict[str, Any]:
         modes = e.get("modes")
         if not isinstance(modes, list) or len(modes) != 3 or not all(
                 isinstance(m, int) and not isinstance(m, bool) for m in modes):
-            _fail(f"{where}.modes", f"must be a list of 3 integers [n_x, n_y, n_z], got {modes!r}")
+            _fail(f"{where}.modes", f"must be a list of 3 integers [n_x, n_y, n_z], got {_show(modes)}")
         if any(m < 0 for m in modes):
             _fail(f"{where}.modes", f"mode counts must be >= 0, got {modes}")
         if sum(modes) == 0:
@@ -217,12 +239,12 @@ def validate_description(d: Any) -> dict[str, Any]:
         seg["stiffness"] = {k: _number(stiff, k, f"{where}.stiffness", positive=True) for k in stiff}
         order = e.get("magnus_order", DEFAULT_MAGNUS_ORDER)
         if order not in (4, 6):
-            _fail(f"{where}.magnus_order", f"must be 4 or 6, got {order!r}")
+            _fail(f"{where}.magnus_order", f"must be 4 or 6, got {_show(order)}")
         seg["magnus_order"] = order
         for key, default in (("magnus_steps", DEFAULT_MAGNUS_STEPS), ("quadrature_order", DEFAULT_QUADRATURE_ORDER)):
             v = e.get(key, default)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                _fail(f"{where}.{key}", f"must be a positive integer, got {v!r}")
+                _fail(f"{where}.{key}", f"must be a positive integer, got {_show(v)}")
             seg[key] = v
         for kind_key, tendon in (("strings", False), ("tendons", True)):
             paths = e.get(kind_key, [])
@@ -236,21 +258,21 @@ def validate_description(d: Any) -> dict[str, Any]:
                 seg[kind_key].append(vp)
         elements.append(seg)
     out["chain"] = elements
+    check_limits(out)
     return out
 
 
 def load_yaml(path: str | Path) -> dict[str, Any]:
     """Read a YAML file into a mapping (``RobotDescriptionError`` if unreadable or not a mapping)."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise RobotDescriptionError(f"{path}: cannot read robot description ({exc.strerror or exc})") from None
+    text = read_text(path, "robot description", RobotDescriptionError)
     try:
         d = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         first = str(exc).splitlines()[0] if str(exc) else "syntax error"
         raise RobotDescriptionError(f"{path}: not valid YAML ({first})") from None
+    except RecursionError:
+        raise RobotDescriptionError(f"{path}: not a robot description (YAML nested too deeply)") from None
     if not isinstance(d, dict):
         raise RobotDescriptionError(f"{path}: a robot description must be a YAML mapping")
     return d

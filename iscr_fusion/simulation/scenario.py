@@ -35,6 +35,7 @@ import yaml
 
 from .._typing import Array
 from ..errors import ScenarioError
+from ..safeio import read_text
 
 PROFILE_KEYS = {
     "constant": {"type", "value"},
@@ -43,6 +44,16 @@ PROFILE_KEYS = {
     "pushes": {"type", "times", "duration", "value"},
 }
 TOP_KEYS = {"name", "description", "duration", "joints", "tendons", "tip_force", "tip_moment"}
+MAX_VALUE = 1e6
+"""Largest magnitude of any number of a profile (rad, N, N m, s)."""
+MAX_DURATION_S = 86400.0
+"""Largest scenario ``duration`` [s]."""
+MAX_CHANNELS = 1024
+"""Channel keys per kind (joints, tendons)."""
+MAX_PROFILES = 256
+"""Profiles per channel (and per tip force or moment)."""
+MAX_PUSHES = 10000
+"""Entries of a ``pushes`` profile's ``times``."""
 
 
 def _smoothstep(x: Array) -> Array:
@@ -51,12 +62,30 @@ def _smoothstep(x: Array) -> Array:
 
 
 def _vec(v: Any, dim: int, where: str) -> Array:
-    a = np.asarray(v, dtype=float) if isinstance(v, (list, tuple, int, float)) and not isinstance(v, bool) else None
+    ok = isinstance(v, (int, float)) and _number(v) is not None or \
+        isinstance(v, (list, tuple)) and len(v) == 3 and all(_number(x) is not None for x in v)
+    a = np.asarray(v, dtype=float) if ok and not isinstance(v, bool) else None
     shape_ok = a is not None and (a.shape in ((3,), ()) if dim == 3 else a.shape == ())
-    if a is None or not shape_ok or not np.all(np.isfinite(a)):
+    if a is None or not shape_ok or not np.all(np.abs(a) <= MAX_VALUE):
         kind = "a number" if dim == 1 else "a number or a list of 3 numbers"
-        raise ScenarioError(f"{where}: must be {kind}, got {v!r}")
+        raise ScenarioError(f"{where}: must be {kind} within +-{MAX_VALUE:g}, got {_show(v)}")
     return a
+
+
+def _show(v: Any) -> str:
+    r = repr(v)
+    return r if len(r) <= 60 else r[:57] + "..."
+
+
+def _number(v: Any) -> float | None:
+    """A finite YAML number within +-:data:`MAX_VALUE`, else None."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return None
+    try:
+        f = float(v)
+    except OverflowError:
+        return None
+    return f if abs(f) <= MAX_VALUE else None
 
 
 def evaluate_profile(p: dict[str, Any], t: Array, dim: int, where: str) -> Array:
@@ -73,10 +102,10 @@ def evaluate_profile(p: dict[str, Any], t: Array, dim: int, where: str) -> Array
             if default is ...:
                 raise ScenarioError(f"{where}.{key}: missing")
             return float(default)
-        v = p[key]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
-            raise ScenarioError(f"{where}.{key}: must be a number, got {v!r}")
-        return float(v)
+        v = _number(p[key])
+        if v is None:
+            raise ScenarioError(f"{where}.{key}: must be a number within +-{MAX_VALUE:g}, got {_show(p[key])}")
+        return v
 
     def val(key: str, default: Any = ...) -> Array:
         if key not in p:
@@ -103,8 +132,9 @@ def evaluate_profile(p: dict[str, Any], t: Array, dim: int, where: str) -> Array
         out = (env[:, None] if dim == 3 else env) * val("value")
     else:
         times = p.get("times")
-        if not isinstance(times, list) or not times:
-            raise ScenarioError(f"{where}.times: must be a non-empty list of start times [s]")
+        if not isinstance(times, list) or not times or len(times) > MAX_PUSHES or \
+                not all(_number(x) is not None for x in times):
+            raise ScenarioError(f"{where}.times: must be a non-empty list of at most {MAX_PUSHES} start times [s]")
         dur = num("duration")
         if dur <= 0:
             raise ScenarioError(f"{where}.duration: must be > 0")
@@ -139,15 +169,25 @@ class Scenario:
             if k not in TOP_KEYS:
                 raise ScenarioError(f"{source}: {k}: unknown key (allowed: {', '.join(sorted(TOP_KEYS))})")
         dur = d.get("duration")
-        if dur is not None and (isinstance(dur, bool) or not isinstance(dur, (int, float)) or dur <= 0):
-            raise ScenarioError(f"{source}: duration: must be a positive number of seconds")
+        if dur is not None and not (_number(dur) is not None and 0 < dur <= MAX_DURATION_S):
+            raise ScenarioError(f"{source}: duration: must be a number of seconds in (0, {MAX_DURATION_S:g}]")
         for key in ("joints", "tendons"):
-            if not isinstance(d.get(key, {}), dict):
-                raise ScenarioError(f"{source}: {key}: must be a mapping name -> list of profiles")
+            chans = d.get(key, {})
+            if not isinstance(chans, dict) or len(chans) > MAX_CHANNELS:
+                raise ScenarioError(f"{source}: {key}: must be a mapping name -> list of profiles "
+                                    f"(at most {MAX_CHANNELS} names)")
+            for k, v in chans.items():
+                if not isinstance(k, str) or not k.isprintable() or len(k) > 256:
+                    raise ScenarioError(f"{source}: {key}: {_show(k)}: a channel key must be a name or a pattern")
+                if isinstance(v, list) and len(v) > MAX_PROFILES:
+                    raise ScenarioError(f"{source}: {key}.{k}: more than {MAX_PROFILES} profiles")
         for key in ("tip_force", "tip_moment"):
-            if not isinstance(d.get(key, []), list):
-                raise ScenarioError(f"{source}: {key}: must be a list of profiles")
-        sc = cls(str(d.get("name", Path(source).stem)), str(d.get("description", "")),
+            if not isinstance(d.get(key, []), list) or len(d.get(key, [])) > MAX_PROFILES:
+                raise ScenarioError(f"{source}: {key}: must be a list of at most {MAX_PROFILES} profiles")
+        name = d.get("name", Path(source).stem)
+        if not isinstance(name, str) or not name.isprintable() or len(name) > 256:
+            raise ScenarioError(f"{source}: name: must be a printable string of at most 256 characters")
+        sc = cls(name, str(d.get("description", "")),
                  float(dur) if dur is not None else None,
                  {k: _as_list(v) for k, v in d.get("joints", {}).items()},
                  {k: _as_list(v) for k, v in d.get("tendons", {}).items()},
@@ -166,12 +206,13 @@ class Scenario:
     def from_yaml(cls, path: str | Path) -> Scenario:
         """Load and validate a scenario file."""
         path = Path(path)
+        text = read_text(path, "scenario", ScenarioError)
         try:
-            d = yaml.safe_load(path.read_text())
-        except OSError as exc:
-            raise ScenarioError(f"{path}: cannot read scenario ({exc.strerror or exc})") from None
+            d = yaml.safe_load(text)
         except yaml.YAMLError as exc:
-            raise ScenarioError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from None
+            raise ScenarioError(f"{path}: not valid YAML ({(str(exc).splitlines() or ['syntax error'])[0]})") from None
+        except RecursionError:
+            raise ScenarioError(f"{path}: not a scenario (YAML nested too deeply)") from None
         return cls.from_dict(d, str(path))
 
     def _channel(self, chans: dict[str, list[dict[str, Any]]], names: list[str], t: Array, key: str) -> Array:

@@ -1,0 +1,60 @@
+"""Opening input files without hanging or allocating without limit.
+
+Every text input (robot descriptions, scenarios, ``.msg`` definitions) is read through
+:func:`read_text`: it must be a regular file (a FIFO would block forever, a device would
+never end), at most :data:`MAX_TEXT_BYTES`, and UTF-8.  :func:`file_kind` names what a path
+is for the one-line errors of the pre-flight and of the bag reader.
+"""
+
+from __future__ import annotations
+
+import os
+import stat
+from pathlib import Path
+
+MAX_TEXT_BYTES = 4 << 20
+"""Largest text input read [bytes] (4 MiB: a robot description or a scenario is a few KiB)."""
+
+
+def file_kind(mode: int) -> str:
+    """``regular file``, ``directory``, ``FIFO``, ``socket``, ``character device``, ... of a stat mode."""
+    for test, name in ((stat.S_ISREG, "regular file"), (stat.S_ISDIR, "directory"), (stat.S_ISFIFO, "FIFO"),
+                       (stat.S_ISSOCK, "socket"), (stat.S_ISCHR, "character device"),
+                       (stat.S_ISBLK, "block device"), (stat.S_ISLNK, "symbolic link")):
+        if test(mode):
+            return name
+    return "special file"
+
+
+def stat_input(path: str | Path, what: str, error: type[Exception]) -> os.stat_result:
+    """``os.stat`` of an input; every failure (missing, symlink loop, no permission) is one ``error``."""
+    try:
+        return os.stat(path)
+    except OSError as exc:
+        reason = "no such file or directory" if isinstance(exc, FileNotFoundError) else (exc.strerror or str(exc))
+        raise error(f"{path}: cannot read {what} ({reason})") from None
+    except ValueError as exc:  # an embedded NUL byte
+        raise error(f"{path!r}: not a usable path ({exc})") from None
+
+
+def read_text(path: str | Path, what: str, error: type[Exception], max_bytes: int = MAX_TEXT_BYTES) -> str:
+    """The UTF-8 text of a regular file of at most ``max_bytes``; anything else is one ``error``.
+
+    ``what`` names the input in the message (e.g. ``robot description``); ``error`` is the
+    :class:`~iscr_fusion.errors.IscrFusionError` subclass to raise (this helper imports none).
+    """
+    st = stat_input(path, what, error)
+    if not stat.S_ISREG(st.st_mode):
+        raise error(f"{path}: is a {file_kind(st.st_mode)}, not a {what} file")
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+        with os.fdopen(fd, "rb") as f:
+            data = f.read(max_bytes + 1)
+    except OSError as exc:
+        raise error(f"{path}: cannot read {what} ({exc.strerror or exc})") from None
+    if len(data) > max_bytes:
+        raise error(f"{path}: larger than {max_bytes >> 20} MiB; not a {what}")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise error(f"{path}: not UTF-8 text (a binary file?); not a {what}") from None
