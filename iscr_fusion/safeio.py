@@ -1,16 +1,26 @@
-"""Opening input files without hanging or allocating without limit.
+"""Files and signals without surprises: inputs that never hang, sections that signals cannot cut.
 
 Every text input (robot descriptions, scenarios, ``.msg`` definitions) is read through
 :func:`read_text`: it must be a regular file (a FIFO would block forever, a device would
 never end), at most :data:`MAX_TEXT_BYTES`, and UTF-8.  :func:`file_kind` names what a path
 is for the one-line errors of the pre-flight and of the bag reader.
+
+:func:`protected` holds SIGINT and SIGTERM back while outputs are moved into place;
+:func:`stop_on_signal` turns them into a stop request for a live session (the first one stops
+it, later ones are reported and ignored while what arrived is written).
 """
 
 from __future__ import annotations
 
 import os
+import signal
 import stat
+import sys
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from types import FrameType
 
 MAX_TEXT_BYTES = 4 << 20
 """Largest text input read [bytes] (4 MiB: a robot description or a scenario is a few KiB)."""
@@ -58,3 +68,50 @@ def read_text(path: str | Path, what: str, error: type[Exception], max_bytes: in
         return data.decode("utf-8")
     except UnicodeDecodeError:
         raise error(f"{path}: not UTF-8 text (a binary file?); not a {what}") from None
+
+
+@contextmanager
+def protected(note: str | None = None) -> Iterator[list[int]]:
+    """Hold SIGINT and SIGTERM back: each one arriving inside is reported with ``note`` (when
+    given) and ignored; yields the list of the signals that arrived."""
+    got: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield got
+        return
+
+    def hold(signum: int, frame: FrameType | None) -> None:
+        got.append(signum)
+        if note:
+            sys.stderr.write(f"iscr-fusion: {signal.Signals(signum).name} ignored: {note}\n")
+            sys.stderr.flush()
+
+    previous = {s: signal.signal(s, hold) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield got
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+@contextmanager
+def stop_on_signal(first: str, later: str) -> Iterator[threading.Event]:
+    """SIGINT and SIGTERM set the yielded event instead of raising: the first one is reported
+    with ``first``, every later one with ``later`` and otherwise ignored (main thread only; in
+    another thread the event is only set by the caller)."""
+    stop = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield stop
+        return
+
+    def request(signum: int, frame: FrameType | None) -> None:
+        name = signal.Signals(signum).name
+        sys.stderr.write(f"iscr-fusion: {name}: {later if stop.is_set() else first}\n")
+        sys.stderr.flush()
+        stop.set()
+
+    previous = {s: signal.signal(s, request) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)

@@ -1,28 +1,68 @@
 """The ``iscr-fusion`` command line (``datasets/README.md`` section 5).
 
-Exit status 0 on success and 2 on bad input, with one error line on stderr and no traceback.
-Nothing imports this package; it imports every other one.
+Exit status 0 on success and 2 on bad input, with one error line on stderr and no traceback;
+130 on Ctrl-C and 143 on SIGTERM (nothing of the run's outputs is then left behind); 141 when
+stdout is a pipe that was closed (``| head``), quietly.  Nothing imports this package; it
+imports every other one.
 """
 
 from __future__ import annotations
 
+import os
 import sys
 
 from ..errors import IscrFusionError
+from .outputs import Terminated, committed_since, discard_open, install_signal_handlers
 from .parser import build_parser
 
 __all__ = ["build_parser", "main"]
 
+EXIT_INTERRUPTED = 130
+EXIT_TERMINATED = 143
+EXIT_BROKEN_PIPE = 141
+
+
+def _quiet_stdout() -> None:
+    """After a broken pipe: send what is left of stdout to /dev/null (no second error at exit)."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    install_signal_handlers()
+    mark = committed_since()
+    prog = "iscr-fusion"
     try:
+        args = build_parser().parse_args(argv)
+        prog = f"iscr-fusion {args.command}"
         return int(args.func(args) or 0)
     except IscrFusionError as exc:
-        sys.stderr.write(f"iscr-fusion {args.command}: error: {exc}\n")
+        sys.stderr.write(f"{prog}: error: {_one_line(exc)}\n")
         return 2
-    except KeyboardInterrupt:
-        sys.stderr.write(f"iscr-fusion {args.command}: interrupted\n")
-        return 130
+    except BrokenPipeError:
+        _quiet_stdout()
+        return EXIT_BROKEN_PIPE
+    except OSError as exc:  # the system refused (a full disk, a vanished folder): one line, never a traceback
+        where = f"{exc.filename}: " if exc.filename else ""
+        sys.stderr.write(f"{prog}: error: {where}{exc.strerror or exc}\n")
+        return 2
+    except MemoryError:
+        sys.stderr.write(f"{prog}: error: out of memory (the input is too large for this machine)\n")
+        return 2
+    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM (Terminated)
+        done = committed_since(mark)
+        kept = f"; the outputs were complete and are kept ({', '.join(map(str, done))})" if done else \
+            "; nothing written"
+        sys.stderr.write(f"{prog}: {'terminated' if isinstance(exc, Terminated) else 'interrupted'}{kept}\n")
+        return EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED
+    finally:
+        discard_open()
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split("\n"))
+    return text if text else type(exc).__name__

@@ -7,6 +7,10 @@ from pathlib import Path
 
 from ..conventions import MOTIONS, POINTS_PER_SEGMENT, STORAGES
 from ..resources import robot_file
+from .options import count, finite, positive
+
+MAX_POINTS_PER_SEGMENT = 1000
+"""Largest ``--points-per-segment`` / ``--frames-per-segment``."""
 
 
 def robot(p: argparse.ArgumentParser, required: bool = True) -> None:
@@ -26,7 +30,8 @@ def robot_path(given: Path | None) -> Path:
 
 def storage(p: argparse.ArgumentParser) -> None:
     """``--storage``."""
-    p.add_argument("--storage", choices=list(STORAGES), default="mcap", help="output storage (default mcap)")
+    p.add_argument("--storage", choices=list(STORAGES), default=None,
+                   help="output storage (default: ros1 for an --out ending in .bag, else mcap)")
 
 
 def estimator(p: argparse.ArgumentParser, bag_required: bool = True) -> None:
@@ -38,16 +43,18 @@ def estimator(p: argparse.ArgumentParser, bag_required: bool = True) -> None:
                    help="estimate bag (datasets/README.md section 4)")
     storage(p)
     p.add_argument("--force", action="store_true", help="replace an existing output")
-    p.add_argument("--start", type=float, default=None, metavar="S", help="skip messages before S seconds into the bag")
-    p.add_argument("--end", type=float, default=None, metavar="S", help="stop at S seconds into the bag")
+    p.add_argument("--start", type=finite, default=None, metavar="S",
+                   help="skip messages before S seconds into the bag")
+    p.add_argument("--end", type=finite, default=None, metavar="S", help="stop at S seconds into the bag")
     p.add_argument("--motion", choices=list(MOTIONS), default="random_walk", help="process model (default random_walk)")
     p.add_argument("--tendon-bias", action="store_true", help="estimate a bias per tendon with bias_sigma")
-    p.add_argument("--points-per-segment", type=int, default=POINTS_PER_SEGMENT,
+    p.add_argument("--points-per-segment", type=count(2, MAX_POINTS_PER_SEGMENT), default=POINTS_PER_SEGMENT,
                    help=f"backbone frames per segment in the output (default {POINTS_PER_SEGMENT})")
     p.add_argument("--rrd", type=Path, default=None, metavar="FILE.rrd", help="write a rerun recording")
     p.add_argument("--spawn", action="store_true", help="also stream to a spawned rerun viewer")
     p.add_argument("--connect", default=None, metavar="URL", help="also stream to a running rerun viewer (gRPC URL)")
-    p.add_argument("--sigma", type=float, default=2.0, help="n-sigma of the covariance ellipsoids in rerun (default 2)")
+    p.add_argument("--sigma", type=positive(float, 100.0), default=2.0,
+                   help="n-sigma of the covariance ellipsoids in rerun (default 2)")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     g = p.add_argument_group("custom strings message (instead of sensor_msgs/JointState)")
     g.add_argument("--strings-msg", type=Path, default=None, metavar="FILE.msg", help="its .msg definition")

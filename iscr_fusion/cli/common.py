@@ -3,30 +3,36 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Iterator
+from contextlib import contextmanager
 
-from ..errors import BagError
+from ..errors import BagError, IscrFusionError
 from ..estimation.propagate import to_estimates
 from ..estimation.types import RunResult
-from ..io.bags import CustomStrings, Recording, read_for_robot, write_estimates
+from ..io.bags import CustomStrings, Recording, write_estimates
+from ..io.checks import check_readings
+from ..io.journal import read_bag_or_journal
 from ..kinematics.robot import Robot
 from .options import OutputOptions
+from .outputs import writing
+from .preflight import bag_input, file_input
 from .report import summary_text
 
 
 def read_input(args: argparse.Namespace, opts: OutputOptions) -> tuple[Robot, Recording]:
     """The robot and the recording of ``track``/``smooth``/``static``, after the output checks."""
+    opts.check([bag_input(args.bag), file_input(args.robot, "robot description"),
+                file_input(args.strings_msg, "message definition")])
     robot = Robot.from_yaml(args.robot)
-    opts.check()
-    if opts.out is not None and opts.out.resolve() == args.bag.resolve():
-        raise BagError(f"{opts.out}: the output would replace the input")
     custom = None
     if args.strings_msg is not None:
         if not args.strings_type or not args.values_field:
             raise BagError("--strings-msg needs --strings-type and --values-field")
         custom = CustomStrings.from_file(args.strings_msg, args.strings_type, args.values_field, args.names_field)
-    rec = read_for_robot(args.bag, robot, args.start, args.end, custom)
+    rec = read_bag_or_journal(args.bag, robot, args.start, args.end, custom)
     if not rec.strings:
         raise BagError(f"{args.bag}: no {robot.topics['strings']} messages (in the time window)")
+    check_readings(robot, rec)
     return robot, rec
 
 
@@ -34,12 +40,15 @@ def finish(opts: OutputOptions, robot: Robot, rec: Recording, res: RunResult, lo
     """Write the estimate bag (and the rerun recording when ``log_viewer``) and print the summary."""
     viewer = log_viewer and opts.viewer
     ests = to_estimates(robot, res, opts.points_per_segment) if opts.out is not None or viewer else []
-    if opts.out is not None:
-        write_estimates(opts.out, ests, robot.base_frame, storage=opts.storage, force=opts.force)
-    if viewer:
-        from ..viz.rerun_log import log_run
-        log_run(robot, res, ests, rec.truth_backbone, rrd=opts.rrd, spawn=opts.spawn, connect=opts.connect,
-                sigma=opts.sigma)
+    outs = opts.outputs
+    with outs, writing():
+        if opts.out is not None:
+            write_estimates(outs.staged(opts.out), ests, robot.base_frame, storage=opts.storage)
+        if viewer:
+            from ..viz.rerun_log import log_run
+            log_run(robot, res, ests, rec.truth_backbone, rrd=outs.path(opts.rrd), spawn=opts.spawn,
+                    connect=opts.connect, sigma=opts.sigma)
+        outs.commit()
     if not opts.quiet:
         print(summary_text(res, rec))
         if opts.out is not None:
@@ -47,3 +56,13 @@ def finish(opts: OutputOptions, robot: Robot, rec: Recording, res: RunResult, lo
         if opts.rrd is not None:
             print(f"  wrote {opts.rrd}")
     return 0
+
+
+@contextmanager
+def gtsam_errors() -> Iterator[None]:
+    """gtsam's ``RuntimeError`` (an indeterminate or ill-posed system) as one error line."""
+    try:
+        yield
+    except RuntimeError as exc:
+        first = (str(exc).strip().splitlines() or ["RuntimeError"])[0]
+        raise IscrFusionError(f"the factor graph cannot be solved ({first})") from None

@@ -7,20 +7,19 @@
 3. evaluate all three against the truth; write bags, ``.rrd`` recordings, PNG plots and
    ``summary.md`` ranking the methods by measured tip error.
 
-Everything is written into a temporary folder that replaces ``--out`` only when complete; an
-existing ``--out`` is replaced only if it is empty or an earlier demo output (has ``summary.md``).
+Everything is written into a staging folder that replaces ``--out`` only when complete
+(:class:`~iscr_fusion.cli.outputs.OutputSet`); an existing ``--out`` is replaced only if it is
+empty or an earlier demo output (``summary.md`` and only the demo's own entries).
 """
 
 from __future__ import annotations
 
-import shutil
 import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from ..errors import IscrFusionError
 from ..estimation.propagate import to_estimates
 from ..estimation.replay import run_static, run_tracker
 from ..estimation.smoother import Smoother
@@ -33,6 +32,8 @@ from ..simulation.scenario import Scenario
 from ..simulation.simulate import simulate
 from ..viz.plots import comparison_plot, plot
 from .commands.evaluate import evaluate_bags
+from .outputs import writing
+from .preflight import OUT_DEMO, Output, file_input, preflight
 
 SCENARIO = "tip_load"
 LOAD_ON_S = (6.0, 14.0)
@@ -70,18 +71,14 @@ def summary_markdown(evs: dict[str, Evaluation], runtimes: dict[str, float], met
 
 def run_demo(out: Path, robot_path: Path, duration: float, rate: float, seed: int, quiet: bool) -> int:
     """Run the demo (see the module docstring); returns the exit status."""
-    if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not (out / "summary.md").exists())):
-        raise IscrFusionError(f"{out}: exists and is not an earlier demo output (no summary.md); "
-                              "choose another --out")
+    outs = preflight([file_input(robot_path, "robot description")], [Output(out, "--out", OUT_DEMO)])
     robot = Robot.from_yaml(robot_path)
     scenario = Scenario.from_yaml(scenario_file(SCENARIO))
-    tmp = out.parent / f".{out.name}.partial"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
     say: Callable[[str], None] = (lambda m: None) if quiet else (lambda m: print(m, flush=True))
     t_all = time.perf_counter()
-    try:
+    with outs, writing():
+        tmp = outs.staged(out)
+        tmp.mkdir()
         say(f"[1/4] simulating {duration:g} s of Cosserat-rod truth ({scenario.name}) ...")
         t0 = time.perf_counter()
         sim = simulate(robot, duration=duration, rate=rate, seed=seed, truth="cosserat",
@@ -120,12 +117,7 @@ def run_demo(out: Path, robot_path: Path, duration: float, rate: float, seed: in
                 "seed": seed, "states": len(sim.strings)}
         md = summary_markdown(evs, runtimes, meta)
         (tmp / "summary.md").write_text(md)
-        if out.exists():
-            shutil.rmtree(out)
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        outs.commit()
     if not quiet:
         print()
         print(md)

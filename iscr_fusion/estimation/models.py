@@ -43,6 +43,9 @@ from ..kinematics.segment import Segment
 
 BIAS_PRIOR_FACTOR = 10.0
 """The prior std of a tendon bias is this many ``bias_sigma`` [m]."""
+ENCODER_BOUND_RAD = 2000.0 * math.pi
+"""Largest plausible revolute reading [rad] (1000 turns); string and tendon readings are bounded by
+their path length (:attr:`SensorSuite.bound`)."""
 
 
 @dataclass
@@ -233,6 +236,9 @@ class SensorSuite:
     models : one :class:`StringModel` and one :class:`TendonModel` per segment (when it has
         such sensors), then one :class:`EncoderModel` (when there are joints).
     owner : sensor name -> the model that predicts it.
+    bound : sensor name -> largest plausible ``|reading|``: a string or tendon cannot change by more
+        than its straight path length ``l(0)`` [m] (``datasets/README.md`` section 3); an encoder
+        :data:`ENCODER_BOUND_RAD`.
     """
 
     layout: StateLayout
@@ -248,6 +254,8 @@ class SensorSuite:
             if self.layout.robot.joints:
                 self.models.append(EncoderModel(self.layout))
         self.owner: dict[str, Model] = {n: m for m in self.models for n in m.names}
+        self.bound: dict[str, float] = {n: float(b) for m in self.models for n, b in zip(
+            m.names, m.paths.lengths0 if isinstance(m, _PathModel) else [ENCODER_BOUND_RAD] * len(m.names))}
         self._order = {id(m): i for i, m in enumerate(self.models)}
 
     @property
@@ -256,8 +264,9 @@ class SensorSuite:
         return [n for m in self.models for n in m.names]
 
     def split(self, readings: Mapping[str, float]) -> SplitReadings:
-        """Group the finite readings by model (the one place where NaN/inf readings are dropped,
-        for every estimator); unknown names and non-finite values are counted, not grouped."""
+        """Group the plausible readings by model: the one place where, for every estimator, NaN/inf
+        readings and readings beyond their geometric :attr:`bound` are dropped (both counted as
+        ``skipped``); unknown names are counted, not grouped."""
         groups: dict[int, tuple[Model, list[str], list[float]]] = {}
         unknown = []
         skipped = 0
@@ -267,7 +276,7 @@ class SensorSuite:
                 unknown.append(name)
                 continue
             v = float(value)
-            if not math.isfinite(v):
+            if not abs(v) <= self.bound[name]:  # NaN, inf or beyond the geometric bound
                 skipped += 1
                 continue
             g = groups.setdefault(id(m), (m, [], []))

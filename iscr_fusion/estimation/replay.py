@@ -17,6 +17,7 @@ import numpy as np
 from .._typing import Array
 from ..conventions import DEFAULT_GATE
 from ..kinematics.robot import Robot
+from .health import HealthConfig
 from .models import StateLayout
 from .static import solve_shape
 from .tracker import Tracker, TrackEstimate
@@ -74,10 +75,13 @@ class EstimateRecorder:
 
 def run_tracker(robot: Robot, measurements: Sequence[Measurement], motion: str = "random_walk",
                 gate: float | None = DEFAULT_GATE, iterations: int = 1, tendon_bias: bool = False,
-                progress: Callable[[int, int], None] | None = None) -> RunResult:
+                progress: Callable[[int, int], None] | None = None, health: HealthConfig | None = None) -> RunResult:
     """Replay messages through a :class:`Tracker`; one estimate per strings message
-    (see :class:`EstimateRecorder` for messages that share a stamp)."""
+    (see :class:`EstimateRecorder` for messages that share a stamp); ``health`` configures its
+    :class:`~iscr_fusion.estimation.health.HealthMonitor`."""
     tr = Tracker(robot, motion=motion, tendon_bias=tendon_bias, gate=gate, iterations=iterations)
+    if health is not None:
+        tr.health.config = health
     out = RunResult("ekf", [], [], [], tr.layout.n_q, tr.layout.names)
     recorder = EstimateRecorder(out, tr)
     t0 = time.perf_counter()

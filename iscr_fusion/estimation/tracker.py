@@ -9,8 +9,11 @@ Faults:
 * *Gating.* Per sensor group (a segment's strings, its tendons, the encoders), the normalised
   innovation squared ``y^T S^-1 y`` is compared with the chi-square quantile ``gate`` for the
   group's size; while it fails, the reading with the largest ``|y_i| / sqrt(S_ii)`` is rejected.
-* NaN/inf readings are skipped and counted; unknown names are ignored and counted (both by
-  :meth:`~iscr_fusion.estimation.models.SensorSuite.split`).
+* NaN/inf readings and readings beyond their geometric bound are skipped and counted; unknown
+  names are ignored and counted (both by :meth:`~iscr_fusion.estimation.models.SensorSuite.split`).
+* Numerical health (:mod:`~iscr_fusion.estimation.health`, after every :meth:`Tracker.fuse`): a
+  covariance that is not symmetric positive definite is repaired and counted; a filter whose
+  NIS stays above its 99.9% bound is reported and re-initialised from the static solve.
 * A message older than the previous one is refused with a warning (the estimate is unchanged).
 * During a dropout only the prediction runs, so the covariance grows with ``Q`` until readings return.
 
@@ -31,6 +34,7 @@ from scipy.stats import chi2
 from .._typing import Array
 from ..conventions import DEFAULT_GATE, POINTS_PER_SEGMENT
 from ..kinematics.robot import Robot
+from .health import HealthMonitor
 from .models import Evaluation, Model, SensorSuite, StateLayout
 from .propagate import backbone_with_covariance, symmetrize, tip_with_covariance
 from .types import Measurement
@@ -121,6 +125,7 @@ class Tracker:
         self.counts = {"updates": 0, "refused": 0, "skipped": 0, "rejected": 0, "unknown": 0, "readings": 0}
         self._thresholds: dict[int, float] = {}
         self._process: dict[int, tuple[Array, Array]] = {}
+        self.health = HealthMonitor(self)
 
     def reset(self, mean: Array | None = None, cov: Array | None = None) -> None:
         """Restart from the prior (or from ``mean``, ``cov``)."""
@@ -170,7 +175,7 @@ class Tracker:
             failed = False
             for a, g in enumerate(active):
                 c = counts[g]
-                if d2[a] > self._threshold(c):
+                if not d2[a] <= self._threshold(c):  # NaN fails too
                     score = np.abs(Y[a, :c]) / np.sqrt(np.diag(S[a])[:c])
                     worst = np.flatnonzero(keeps[g])[int(np.argmax(score))]
                     keeps[g][worst] = False
@@ -200,8 +205,10 @@ class Tracker:
     def fuse(self, measurement: Measurement) -> TrackEstimate:
         """Fuse one :class:`~iscr_fusion.estimation.types.Measurement` (a strings or a joints message)."""
         if measurement.kind == "strings":
-            return self.update(measurement.t_ns, strings=measurement.readings)
-        return self.update(measurement.t_ns, joints=measurement.readings)
+            est = self.update(measurement.t_ns, strings=measurement.readings)
+        else:
+            est = self.update(measurement.t_ns, joints=measurement.readings)
+        return self.health.after(measurement, est)  # covariance repair, divergence recovery
 
     def update(self, t_ns: int, strings: dict[str, float] | None = None,
                joints: dict[str, float] | None = None) -> TrackEstimate:
@@ -220,6 +227,7 @@ class Tracker:
         x_prior = self.ekf.x.copy()
         P = self.ekf.P
         evs = [model.evaluate(x_prior, names) for model, names, _ in groups]
+        self.health.innovation(groups, evs, P)
         keeps = [np.ones(len(names), dtype=bool) for _, names, _ in groups]
         rejected: list[str] = []
         if self.gate is not None and groups:

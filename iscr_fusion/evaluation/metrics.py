@@ -120,6 +120,17 @@ def _interp_truth(truth: Array, n_seg: int, fractions: Array) -> Array:
     return np.concatenate(out)
 
 
+def nees(e: Array, P: Array) -> float:
+    """``e^T P^-1 e``; with the pseudo-inverse when ``P`` is singular (e.g. a prior-only estimate
+    whose tip does not move along some direction), NaN when ``P`` is not finite."""
+    if not (np.all(np.isfinite(P)) and np.all(np.isfinite(e))):
+        return float("nan")
+    try:
+        return float(e @ np.linalg.solve(P, e))
+    except np.linalg.LinAlgError:
+        return float(e @ np.linalg.pinv(P, rcond=1e-12, hermitian=True) @ e)
+
+
 def evaluate_track(track: EstimateTrack, truth_tip: dict[int, Array], truth_backbone: dict[int, Array],
                    robot: Robot | None = None, n_segments: int | None = None) -> Evaluation:
     """Metrics of estimates against truth poses at the same stamps."""
@@ -134,9 +145,9 @@ def evaluate_track(track: EstimateTrack, truth_tip: dict[int, Array], truth_back
     e_rot = so3_log(Tt[:, :3, :3] @ np.swapaxes(T[:, :3, :3], 1, 2))
     pos = np.linalg.norm(e_pos, axis=1)
     ang = np.linalg.norm(e_rot, axis=1)
-    nees_p = np.array([e @ np.linalg.solve(P[:3, :3], e) for e, P in zip(e_pos, C)])
+    nees_p = np.array([nees(e, P[:3, :3]) for e, P in zip(e_pos, C)])
     e6 = np.concatenate([e_pos, e_rot], axis=1)
-    nees6 = np.array([e @ np.linalg.solve(P, e) for e, P in zip(e6, C)])
+    nees6 = np.array([nees(e, P) for e, P in zip(e6, C)])
     dt = np.diff(t).mean() * 1e-9 if len(t) > 1 else 1.0
     stride = max(1, int(round(1.0 / max(dt, 1e-9))))
     n_ind = len(nees_p[::stride])

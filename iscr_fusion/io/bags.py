@@ -38,6 +38,15 @@ from ..errors import BagError
 from ..estimation.types import Estimate, EstimateTrack, Measurement, strings_of
 from ..kinematics.lie import quaternion_xyzw, rotation_from_quaternion
 from ..kinematics.robot import Robot
+from .checks import (
+    ESTIMATE_TYPES,
+    JOINT_STATE,
+    TRUTH_TYPES,
+    audit_stamps,
+    check_bag_path,
+    check_topic_types,
+    damaged_bag_errors,
+)
 
 ROS2_BAG_VERSION: Literal[9] = 9
 """rosbag2 metadata version written."""
@@ -53,6 +62,7 @@ class Recording:
     unknown_names : name -> count of readings whose name the description does not have.
     truth_tip : ``t_ns -> 4x4`` truth tip poses (simulated bags).
     truth_backbone : ``t_ns -> (N, 4, 4)`` truth backbone frames.
+    faults : counts of the stamp policy (:func:`~iscr_fusion.io.checks.audit_stamps`).
     """
 
     path: Path
@@ -61,6 +71,7 @@ class Recording:
     truth_tip: dict[int, Array] = field(default_factory=dict)
     truth_backbone: dict[int, Array] = field(default_factory=dict)
     topics: dict[str, str] = field(default_factory=dict)
+    faults: dict[str, int] = field(default_factory=dict)
 
     @property
     def strings(self) -> list[Measurement]:
@@ -69,6 +80,8 @@ class Recording:
 
 
 def _stamp_ns(msg: Any, t_bag: int) -> int:
+    if not hasattr(msg, "header"):  # a custom strings message without a header
+        return int(t_bag)
     st = msg.header.stamp
     t = int(st.sec) * 1_000_000_000 + int(st.nanosec)
     return t if t != 0 else int(t_bag)
@@ -119,6 +132,7 @@ def _open_reader(path: Path, custom: CustomStrings | None = None) -> Any:
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
     if not path.exists():
         raise BagError(f"{path}: no such bag")
+    check_bag_path(path)
     store = get_typestore(Stores.ROS2_HUMBLE)
     if custom is not None:
         store.register(get_types_from_msg(custom.definition, custom.msgtype))
@@ -130,7 +144,7 @@ def _reader_errors() -> tuple[type[BaseException], ...]:
     from rosbags.rosbag1 import ReaderError as R1
     from rosbags.rosbag2 import ReaderError as R2
     return (AnyReaderError, R1, R2, FileNotFoundError, UnicodeDecodeError, KeyError, ValueError,
-            OSError, AssertionError, IndexError, EOFError)
+            OSError, AssertionError, IndexError, EOFError) + damaged_bag_errors()
 
 
 @contextmanager
@@ -174,6 +188,8 @@ def read_recording(path: str | Path, sensor_names: set[str], strings_topic: str 
     with _reading(path, custom) as reader:
         rec.topics = {c.topic: c.msgtype for c in reader.connections}
         conns = [c for c in reader.connections if c.topic in wanted]
+        sensor = {JOINT_STATE} | ({custom.msgtype} if custom else set())
+        check_topic_types(path, conns, {strings_topic: sensor, joints_topic: {JOINT_STATE}} | TRUTH_TYPES)
         if require_sensors and not any(wanted[c.topic] in ("strings", "joints") for c in conns):
             raise BagError(f"{path}: has neither {strings_topic} nor {joints_topic} "
                            f"(topics: {', '.join(sorted(rec.topics)) or 'none'})")
@@ -212,6 +228,7 @@ def read_recording(path: str | Path, sensor_names: set[str], strings_topic: str 
             else:
                 rec.truth_backbone[t] = np.stack([_pose_matrix(p) for p in msg.poses]) if msg.poses else \
                     np.zeros((0, 4, 4))
+    rec.measurements, rec.faults = audit_stamps(rec.measurements)
     rec.measurements.sort(key=lambda m: m.t_ns)
     return rec
 
@@ -390,6 +407,7 @@ def read_estimates(path: str | Path) -> EstimateBag:
     truth_bb: dict[int, Array] = {}
     with _reading(path) as reader:
         topics = {c.topic for c in reader.connections}
+        check_topic_types(path, reader.connections, ESTIMATE_TYPES)
         if EST_TIP not in topics:
             raise BagError(f"{path}: no {EST_TIP} topic (is it an estimate bag?)")
         for conn, t_bag, raw in reader.messages():
@@ -398,7 +416,8 @@ def read_estimates(path: str | Path) -> EstimateBag:
                 tips[_stamp_ns(msg, t_bag)] = (_pose_matrix(msg.pose.pose),
                                                np.asarray(msg.pose.covariance, dtype=float).reshape(6, 6))
             elif conn.topic == EST_BACKBONE:
-                bbs[_stamp_ns(msg, t_bag)] = np.stack([_pose_matrix(p) for p in msg.poses])
+                bbs[_stamp_ns(msg, t_bag)] = np.stack([_pose_matrix(p) for p in msg.poses]) if msg.poses else \
+                    np.zeros((0, 4, 4))
             elif conn.topic == EST_STATE:
                 d = np.asarray(msg.data, dtype=float)
                 k = int(msg.layout.dim[0].size)

@@ -20,9 +20,11 @@ magic, version, kind, count or CRC wrong) are dropped and counted.
 
 from __future__ import annotations
 
+import queue
 import socket
 import struct
 import sys
+import threading
 import time
 import warnings
 import zlib
@@ -34,11 +36,13 @@ import numpy as np
 
 from ..conventions import DEFAULT_GATE
 from ..errors import IscrFusionError
+from ..estimation.health import HealthConfig
 from ..estimation.replay import EstimateRecorder
 from ..estimation.tracker import Tracker, TrackEstimate
 from ..estimation.types import Measurement, RunResult
 from ..kinematics.robot import Robot
 from .bags import Recording
+from .checks import stamp_ok
 
 MAGIC = b"ISCR"
 VERSION = 1
@@ -53,6 +57,9 @@ POLL_S = 0.1
 """The receiver wakes this often to check its stop conditions [s]."""
 STATUS_EVERY_S = 1.0
 """A live session reports its counts at most this often [s] (when they changed)."""
+MAX_BACKLOG = 1_000_000
+"""Datagrams queued for the tracker at most (about 200 MB); more are journalled but not tracked
+(counted ``backlog_overflow``)."""
 
 
 def packet_names(robot: Robot) -> dict[int, list[str]]:
@@ -71,11 +78,12 @@ class PacketError(ValueError):
     """A malformed packet."""
 
 
-def decode_packet(data: bytes, names: dict[int, list[str]]) -> Measurement:
-    """Decode one packet into a :class:`Measurement` (``PacketError`` when malformed)."""
+def decode_packet_seq(data: bytes, names: dict[int, list[str]]) -> tuple[Measurement, int]:
+    """Decode one packet into a :class:`Measurement` and its sequence number (``PacketError``
+    when malformed)."""
     if len(data) < _HEAD.size + 4:
         raise PacketError("too short")
-    magic, version, kind, n, _seq, t_ns = _HEAD.unpack_from(data)
+    magic, version, kind, n, seq, t_ns = _HEAD.unpack_from(data)
     if magic != MAGIC:
         raise PacketError("bad magic")
     if version != VERSION:
@@ -91,7 +99,67 @@ def decode_packet(data: bytes, names: dict[int, list[str]]) -> Measurement:
         raise PacketError(f"{n} values, the description has {len(names[kind])}")
     vals = np.frombuffer(data, dtype="<f8", count=n, offset=_HEAD.size)
     return Measurement(int(t_ns), "strings" if kind == KIND_STRINGS else "joints",
-                       dict(zip(names[kind], vals.tolist())))
+                       dict(zip(names[kind], vals.tolist()))), int(seq)
+
+
+def decode_packet(data: bytes, names: dict[int, list[str]]) -> Measurement:
+    """Decode one packet into a :class:`Measurement` (``PacketError`` when malformed)."""
+    return decode_packet_seq(data, names)[0]
+
+
+class PacketDecoder:
+    """Datagrams to :class:`Measurement` s in arrival order, with the live rules (section 7).
+
+    Counts: ``packets`` (datagrams), ``malformed``; from the sequence numbers (one counter over
+    both kinds, wrapping at 2^32): ``lost`` (numbers that never arrived intact; a late packet
+    that fills a gap is taken back), ``duplicate`` (a number just seen: dropped) and
+    ``reordered`` (arrived after a later number); from the stamps: ``bad_stamp`` (outside
+    ``[0, 2^31 s)``, dropped) and ``repeated_stamp`` (the stamp of the previous packet of its
+    kind, dropped).  Live and journal replay (:func:`~iscr_fusion.io.journal.read_journal`)
+    decode with this same class, so they give the same measurements.
+    """
+
+    def __init__(self, robot: Robot) -> None:
+        self.names = packet_names(robot)
+        self.counts = {"packets": 0, "malformed": 0, "lost": 0, "duplicate": 0, "reordered": 0,
+                       "bad_stamp": 0, "repeated_stamp": 0}
+        self._next: int | None = None
+        self._latest: dict[str, int] = {}
+
+    def decode(self, data: bytes) -> Measurement | None:
+        """The measurement of one datagram, or None (counted) when it is dropped."""
+        c = self.counts
+        c["packets"] += 1
+        try:
+            m, seq = decode_packet_seq(data, self.names)
+        except PacketError:
+            c["malformed"] += 1
+            return None
+        if self._next is not None:
+            gap = (seq - self._next) & 0xFFFFFFFF
+            if gap == 0xFFFFFFFF:  # the number just seen
+                c["duplicate"] += 1
+                return None
+            if gap < 1 << 31:
+                c["lost"] += gap
+                self._next = (seq + 1) & 0xFFFFFFFF
+            else:  # an earlier number, counted lost when the gap was seen
+                c["reordered"] += 1
+                c["lost"] = max(c["lost"] - 1, 0)
+        else:
+            self._next = (seq + 1) & 0xFFFFFFFF
+        if not stamp_ok(m.t_ns):
+            c["bad_stamp"] += 1
+            return None
+        if self._latest.get(m.kind) == m.t_ns:
+            c["repeated_stamp"] += 1
+            return None
+        self._latest[m.kind] = m.t_ns
+        return m
+
+    def faults(self) -> dict[str, int]:
+        """The counts, for a :class:`~iscr_fusion.io.bags.Recording`'s ``faults``."""
+        return dict(self.counts)
 
 
 def recording_packets(robot: Robot, measurements: Iterable[Measurement] | Recording) -> list[bytes]:
@@ -117,13 +185,76 @@ def send_packets(packets: Iterable[bytes], host: str, port: int, pause_s: float 
     return n
 
 
+def send_at_rate(packets: Iterable[bytes], host: str, port: int, rate_hz: float) -> int:
+    """Send packets at ``rate_hz`` on average (paced in bursts of 1 ms); returns the count."""
+    n = 0
+    t0 = time.perf_counter()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        for p in packets:
+            s.sendto(p, (host, port))
+            n += 1
+            ahead = n / rate_hz - (time.perf_counter() - t0)
+            if ahead > 1e-3:
+                time.sleep(ahead)
+    return n
+
+
+class _Reader(threading.Thread):
+    """Drains the socket into a queue as fast as datagrams arrive (the tracker may lag behind),
+    journalling each one; stops after ``max_packets``, ``idle_timeout`` s of silence or
+    :meth:`stop`."""
+
+    def __init__(self, sock: socket.socket, journal: Callable[[bytes], None] | None,
+                 max_packets: int | None, idle_timeout: float | None) -> None:
+        super().__init__(name="iscr-udp-reader", daemon=True)
+        self.sock = sock
+        self.journal = journal
+        self.max_packets = max_packets
+        self.idle_timeout = idle_timeout
+        self.queue: queue.SimpleQueue[bytes | None] = queue.SimpleQueue()
+        self.received = 0
+        self.overflow = 0
+        self._halt = threading.Event()
+
+    def stop(self) -> None:
+        self._halt.set()
+
+    def run(self) -> None:
+        last = time.monotonic()
+        self.sock.settimeout(POLL_S)
+        try:
+            while not self._halt.is_set() and (self.max_packets is None or self.received < self.max_packets):
+                try:
+                    data = self.sock.recv(65536)
+                except TimeoutError:
+                    if self.idle_timeout is not None and time.monotonic() - last > self.idle_timeout:
+                        break
+                    continue
+                except OSError:
+                    break
+                last = time.monotonic()
+                self.received += 1
+                if self.journal is not None:
+                    self.journal(data)
+                if self.queue.qsize() >= MAX_BACKLOG:
+                    self.overflow += 1
+                    continue
+                self.queue.put(data)
+        finally:
+            self.queue.put(None)  # end of the session
+
+
 @dataclass
 class LiveReceiver:
     """Listen on ``host:port`` and run a :class:`Tracker` on every valid packet.
 
-    ``run`` returns a :class:`~iscr_fusion.estimation.types.RunResult` (one estimate per strings
-    packet) and stops after ``max_packets`` datagrams, after ``idle_timeout`` s without one,
-    or on Ctrl-C (KeyboardInterrupt), always with complete results.
+    A reader thread drains the socket into a queue (journalling every datagram through
+    ``journal``) while this thread decodes (:class:`PacketDecoder`) and tracks them, so a
+    burst faster than the tracker is queued, not dropped by the kernel.  ``run`` returns a
+    :class:`~iscr_fusion.estimation.types.RunResult` (one estimate per strings packet) and stops
+    after ``max_packets`` datagrams, after ``idle_timeout`` s without one, or when ``stop`` is
+    set (``track --udp`` sets it on Ctrl-C or SIGTERM; a KeyboardInterrupt also stops it); the
+    packets received until then are all tracked, so the results are complete.
     """
 
     robot: Robot
@@ -135,6 +266,8 @@ class LiveReceiver:
     tendon_bias: bool = False
     on_estimate: Callable[[TrackEstimate], None] | None = None
     on_status: Callable[[str], None] | None = None
+    journal: Callable[[bytes], None] | None = None
+    health: HealthConfig | None = None
     counts: dict[str, int] = field(default_factory=lambda: {"packets": 0, "malformed": 0})
 
     def __post_init__(self) -> None:
@@ -142,64 +275,87 @@ class LiveReceiver:
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
         try:
             self.sock.bind((self.host, self.port))
-        except OSError as exc:
+        except (OSError, OverflowError) as exc:
             self.sock.close()
-            raise IscrFusionError(f"cannot listen on {self.host}:{self.port} ({exc.strerror or exc})") from None
+            reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+            raise IscrFusionError(f"cannot listen on {self.host}:{self.port} ({reason})") from None
         self.port = self.sock.getsockname()[1]
         self.tracker = Tracker(self.robot, self.motion, self.tendon_bias, self.gate, self.iterations)
-        self.names = packet_names(self.robot)
+        if self.health is not None:
+            self.tracker.health.config = self.health
+        self.decoder = PacketDecoder(self.robot)
+        self.counts = self.decoder.counts
+        self.names = self.decoder.names
         self.recording = Recording(Path(f"udp://{self.host}:{self.port}"))
 
-    def run(self, max_packets: int | None = None, idle_timeout: float | None = None) -> RunResult:
+    def run(self, max_packets: int | None = None, idle_timeout: float | None = None,
+            stop: threading.Event | None = None) -> RunResult:
         """Receive until a stop condition; see the class docstring."""
         tr = self.tracker
         res = RunResult("ekf (live udp)", [], [], [], tr.layout.n_q, tr.layout.names)
         recorder = EstimateRecorder(res, tr)
+        reader = _Reader(self.sock, self.journal, max_packets, idle_timeout)
         t0 = time.perf_counter()
-        last = time.monotonic()
         reported = (0, 0.0)  # (packets, when)
-        self.sock.settimeout(POLL_S)
+        reader.start()
+        interrupted = False
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)
-                while max_packets is None or self.counts["packets"] < max_packets:
+                while True:
+                    if stop is not None and stop.is_set() and not interrupted:
+                        interrupted = True
+                        reader.stop()
+                    try:
+                        data = reader.queue.get(timeout=POLL_S)
+                    except queue.Empty:
+                        data = b""
+                    except KeyboardInterrupt:
+                        interrupted = True
+                        reader.stop()
+                        continue
+                    if data is None:
+                        break
+                    if data:
+                        self._fuse(data, recorder)
                     now = time.monotonic()
                     if self.on_status is not None and self.counts["packets"] != reported[0] and \
                             now - reported[1] >= STATUS_EVERY_S:
                         self.on_status(self.status(len(res.t_ns)))
                         reported = (self.counts["packets"], now)
-                    try:
-                        data, _ = self.sock.recvfrom(65536)
-                    except TimeoutError:
-                        if idle_timeout is not None and time.monotonic() - last > idle_timeout:
-                            break
-                        continue
-                    last = time.monotonic()
-                    self.counts["packets"] += 1
-                    try:
-                        m = decode_packet(data, self.names)
-                    except PacketError:
-                        self.counts["malformed"] += 1
-                        continue
-                    self.recording.measurements.append(m)
-                    recorder.before(m.t_ns)
-                    est = tr.fuse(m)
-                    recorder.after(m, est)
-                    if m.kind == "strings" and not est.refused and self.on_estimate is not None:
-                        self.on_estimate(est)
-        except KeyboardInterrupt:
-            sys.stderr.write("iscr-fusion track: interrupted; writing outputs\n")
         finally:
+            reader.stop()
+            reader.join()
             self.sock.close()
             recorder.flush()
         res.elapsed_s = time.perf_counter() - t0
-        res.counts = dict(tr.counts) | {"packets": self.counts["packets"], "malformed": self.counts["malformed"]}
+        self.counts["backlog_overflow"] = reader.overflow
+        self.recording.faults.update({k: v for k, v in self.counts.items() if v})
+        res.counts = dict(tr.counts) | {k: v for k, v in self.counts.items()
+                                        if k in ("packets", "malformed", "lost") or v}
         return res
+
+    def _fuse(self, data: bytes, recorder: EstimateRecorder) -> None:
+        m = self.decoder.decode(data)
+        if m is None:
+            return
+        self.recording.measurements.append(m)
+        recorder.before(m.t_ns)
+        est = self.tracker.fuse(m)
+        recorder.after(m, est)
+        if m.kind == "strings" and not est.refused and self.on_estimate is not None:
+            try:
+                self.on_estimate(est)
+            except (RuntimeError, OSError, IscrFusionError) as exc:  # the viewer failed: tracking goes on
+                self.on_estimate = None
+                self.counts["viewer_failed"] = 1
+                if self.on_status is not None:
+                    self.on_status(f"the viewer failed ({exc}); tracking goes on without it")
 
     def status(self, estimates: int) -> str:
         """One line of counts for a live session."""
-        return (f"{self.counts['packets']} packets ({self.counts['malformed']} malformed), "
-                f"{estimates} estimates")
+        return (f"{self.counts['packets']} packets ({self.counts['malformed']} malformed, "
+                f"{self.counts['lost']} lost), {estimates} estimates")
 
 
 def parse_host_port(text: str) -> tuple[str, int]:

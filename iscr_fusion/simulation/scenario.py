@@ -62,8 +62,8 @@ def _smoothstep(x: Array) -> Array:
 
 
 def _vec(v: Any, dim: int, where: str) -> Array:
-    ok = isinstance(v, (int, float)) and _number(v) is not None or \
-        isinstance(v, (list, tuple)) and len(v) == 3 and all(_number(x) is not None for x in v)
+    ok = (isinstance(v, (int, float)) and _number(v) is not None) or \
+        (isinstance(v, (list, tuple)) and len(v) == 3 and all(_number(x) is not None for x in v))
     a = np.asarray(v, dtype=float) if ok and not isinstance(v, bool) else None
     shape_ok = a is not None and (a.shape in ((3,), ()) if dim == 3 else a.shape == ())
     if a is None or not shape_ok or not np.all(np.abs(a) <= MAX_VALUE):

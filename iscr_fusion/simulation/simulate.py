@@ -42,6 +42,35 @@ MIN_RK4_STEPS = 50
 """RK4 steps per segment of the Cosserat truth: at least this, a multiple of the frame spacing."""
 COSSERAT_BATCH = 128
 """Time samples solved together by the Cosserat truth (progress is reported per batch)."""
+MAX_SIMULATION_BYTES = 3 << 29
+"""Largest estimated memory of one simulation (1.5 GiB; :func:`simulation_bytes`)."""
+BYTES_PER_TRUTH_FRAME = 400
+"""Memory per truth backbone frame while a recording is simulated and written [bytes, measured]."""
+
+
+def simulation_bytes(robot: Robot, duration: float, rate: float, joint_rate: float | None,
+                     frames_per_segment: int) -> int:
+    """Estimated peak memory of :func:`simulate` [bytes]: per time sample, the truth strains at
+    :data:`MODAL_NODES` nodes per segment (``u`` and ``v``, 3 doubles each) and the truth backbone
+    frames (:data:`BYTES_PER_TRUTH_FRAME` each, with their messages)."""
+    samples = len(_grid(duration, rate)) + len(_grid(duration, joint_rate or rate))
+    segs = max(len(robot.segments), 1)
+    per_sample = segs * (2 * MODAL_NODES * 3 * 8 + frames_per_segment * BYTES_PER_TRUTH_FRAME)
+    return samples * per_sample
+
+
+def check_size(robot: Robot, duration: float, rate: float, joint_rate: float | None = None,
+               frames_per_segment: int = TRUTH_FRAMES_PER_SEGMENT) -> None:
+    """Refuse (``IscrFusionError``) a simulation whose memory would exceed :data:`MAX_SIMULATION_BYTES`."""
+    if not all(np.isfinite(v) and v > 0 for v in (duration, rate, joint_rate or rate)):
+        raise IscrFusionError("duration and rates must be finite and > 0")
+    if duration * max(rate, joint_rate or rate) > 1e9:
+        raise IscrFusionError(f"{duration:g} s at {max(rate, joint_rate or rate):g} Hz is more than 1e9 samples")
+    need = simulation_bytes(robot, duration, rate, joint_rate, frames_per_segment)
+    if need > MAX_SIMULATION_BYTES:
+        raise IscrFusionError(f"{duration:g} s at {rate:g} Hz with {frames_per_segment} truth frames per segment "
+                              f"would need about {need / 2**30:.1f} GiB (at most {MAX_SIMULATION_BYTES / 2**30:g}): "
+                              "simulate a shorter --duration, a lower --rate or fewer --frames-per-segment")
 
 
 @dataclass
@@ -118,8 +147,7 @@ def simulate(robot: Robot, duration: float = 10.0, rate: float = 50.0, seed: int
     """
     if truth not in ("modal", "cosserat"):
         raise IscrFusionError(f"--truth must be modal or cosserat, not {truth!r}")
-    if duration <= 0 or rate <= 0 or (joint_rate is not None and joint_rate <= 0):
-        raise IscrFusionError("duration and rates must be > 0")
+    check_size(robot, duration, rate, joint_rate, frames_per_segment)
     if not (0 <= outlier_rate < 1 and 0 <= dropout_rate < 1):
         raise IscrFusionError("outlier and dropout rates must be in [0, 1)")
     if frames_per_segment < 2:

@@ -33,8 +33,18 @@ def save_figure(fig: Figure, path: Path) -> Path:
     return path
 
 
+PLOTS = ("tip_error", "backbone_error", "nees")
+"""The PNGs :func:`plot` writes, ``<name>_<plot>.png``."""
+
+
+def plot_files(name: str) -> list[str]:
+    """The file names :func:`plot` writes for ``name`` (every one, always)."""
+    return [f"{name}_{p}.png" for p in PLOTS]
+
+
 def plot(ev: Evaluation, out_dir: Path, name: str = "estimate") -> list[Path]:
-    """PNG plots: tip error over time with +-2 sigma, error along the backbone, NEES over time."""
+    """PNG plots (:func:`plot_files`): tip error over time with +-2 sigma, error along the backbone
+    (a note when the truth has no backbone), NEES over time."""
     plt = _pyplot()
     out_dir.mkdir(parents=True, exist_ok=True)
     paths: list[Path] = []
@@ -55,14 +65,17 @@ def plot(ev: Evaluation, out_dir: Path, name: str = "estimate") -> list[Path]:
     axs[0].set_title(f"{name}: tip position error (truth - estimate) with its 2-sigma envelope")
     axs[-1].set_xlabel("time [s]")
     save(fig, "tip_error")
+    fig, ax = plt.subplots(figsize=(7, 3.5))
     if ev.backbone_rms_mm:
-        fig, ax = plt.subplots(figsize=(7, 3.5))
         ax.plot(ev.backbone_arc, ev.backbone_rms_mm, marker=".")
-        ax.set_xlabel("arc length [segment index + fraction]")
-        ax.set_ylabel("RMS position error [mm]")
-        ax.set_title(f"{name}: backbone error along arc length")
-        ax.grid(alpha=0.3)
-        save(fig, "backbone_error")
+    else:
+        ax.text(0.5, 0.5, "no backbone truth at the estimate stamps", ha="center", va="center",
+                transform=ax.transAxes)
+    ax.set_xlabel("arc length [segment index + fraction]")
+    ax.set_ylabel("RMS position error [mm]")
+    ax.set_title(f"{name}: backbone error along arc length")
+    ax.grid(alpha=0.3)
+    save(fig, "backbone_error")
     fig, ax = plt.subplots(figsize=(9, 3.5))
     ax.semilogy(t, np.maximum(ev.series["nees_position"], 1e-6), lw=0.7, label="tip position NEES")
     ax.axhline(3.0, color="k", lw=0.8, label="expected (3)")

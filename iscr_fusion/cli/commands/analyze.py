@@ -6,6 +6,10 @@ import argparse
 from typing import Any
 
 from .. import arguments
+from ..options import count, positive, seed
+
+MAX_SAMPLES = 10000
+"""Largest ``--samples``."""
 
 
 def register(sub: Any) -> None:
@@ -16,15 +20,20 @@ def register(sub: Any) -> None:
                                    "posterior tip-position standard deviation [mm] from strings alone, from all "
                                    "sensors, and with the prior, at the straight shape and over bent shapes.")
     arguments.robot(p, required=False)
-    p.add_argument("--samples", type=int, default=20, help="number of random bent shapes (default 20)")
-    p.add_argument("--bend-deg", type=float, default=60.0, help="typical bend of the sampled shapes [deg]")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--samples", type=count(0, MAX_SAMPLES), default=20,
+                   help=f"number of random bent shapes, 0 to {MAX_SAMPLES} (default 20)")
+    p.add_argument("--bend-deg", type=positive(float, 360.0), default=60.0,
+                   help="typical bend of the sampled shapes [deg] (default 60)")
+    p.add_argument("--seed", type=seed, default=0)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from ...evaluation.observability import analyze_robot
     from ...kinematics.robot import Robot
-    robot = Robot.from_yaml(arguments.robot_path(args.robot))
+    from ..preflight import file_input, preflight
+    path = arguments.robot_path(args.robot)
+    preflight([file_input(path, "robot description")], [])
+    robot = Robot.from_yaml(path)
     print(analyze_robot(robot, samples=args.samples, seed=args.seed, bend_deg=args.bend_deg).format())
     return 0

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from .. import arguments
-from ..options import positive
+from ..options import positive, seed
 
 
 def register(sub: Any) -> None:
@@ -17,9 +17,9 @@ def register(sub: Any) -> None:
                                    "three and writes bags, .rrd files, PNG plots and summary.md.")
     p.add_argument("--out", type=Path, default=Path("demo_output"), help="output folder (default demo_output)")
     arguments.robot(p, required=False)
-    p.add_argument("--duration", type=positive(), default=20.0, metavar="S")
-    p.add_argument("--rate", type=positive(), default=50.0, metavar="HZ")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--duration", type=positive(float, 3600.0), default=20.0, metavar="S")
+    p.add_argument("--rate", type=positive(float, 1000.0), default=50.0, metavar="HZ")
+    p.add_argument("--seed", type=seed, default=0)
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=run)
 

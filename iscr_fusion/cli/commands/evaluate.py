@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -24,8 +25,17 @@ def register(sub: Any) -> None:
                    help="description, for backbone coverage (optional)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.add_argument("--plots", type=Path, default=None, metavar="DIR", help="write PNG plots into DIR")
-    p.add_argument("--name", default=None, help="label for the table and plot files")
+    p.add_argument("--name", type=plot_name, default=None, help="label for the table and plot files")
+    p.add_argument("--force", action="store_true", help="replace existing plot files")
     p.set_defaults(func=run)
+
+
+def plot_name(text: str) -> str:
+    """An argparse type: a label usable in file names (no '/', printable, at most 100 characters)."""
+    if not text or "/" in text or "\0" in text or not text.isprintable() or len(text) > 100 or text in (".", ".."):
+        raise argparse.ArgumentTypeError(f"must be a printable label without '/' of at most 100 characters, "
+                                         f"got {text!r}")
+    return text
 
 
 def evaluate_bags(est_bag: Path, truth_bag: Path | None = None, robot: Robot | None = None) -> Evaluation:
@@ -48,13 +58,25 @@ def evaluate_bags(est_bag: Path, truth_bag: Path | None = None, robot: Robot | N
 
 def run(args: argparse.Namespace) -> int:
     from ...kinematics.robot import Robot
+    from ...viz.plots import plot_files
+    from ..outputs import writing
+    from ..preflight import OUT_FOLDER, bag_input, file_input, files_in, preflight
+    name = args.name or Path(os.path.abspath(args.est_bag)).name
+    plots = files_in(args.plots, plot_files(name), "--plots") if args.plots is not None else []
+    outs = preflight([bag_input(args.est_bag, "estimate bag"), bag_input(args.truth, "truth bag"),
+                      file_input(args.robot, "robot description")], plots, args.force)
     robot = Robot.from_yaml(args.robot) if args.robot else None
-    ev = evaluate_bags(args.est_bag, args.truth, robot)
-    name = args.name or Path(args.est_bag).name
+    written: list[Path] = []
+    with outs, writing():
+        ev = evaluate_bags(args.est_bag, args.truth, robot)
+        if plots:
+            from ...viz.plots import plot
+            folder = outs.staged(plots[0].path)
+            plot(ev, folder if plots[0].kind == OUT_FOLDER else folder.parent, name)
+            written = [args.plots / f for f in plot_files(name)]
+        outs.commit()
     print(ev.to_json() if args.json else ev.table(name))
-    if args.plots is not None:
-        from ...viz.plots import plot
-        for p in plot(ev, args.plots, name):
-            if not args.json:
-                print(f"  wrote {p}")
+    for p in written:
+        if not args.json:
+            print(f"  wrote {p}")
     return 0

@@ -7,8 +7,11 @@ from typing import Any
 
 from ...conventions import SMOOTHER_MAX_ITERATIONS
 from .. import arguments
-from ..common import finish, read_input
-from ..options import OutputOptions, positive
+from ..common import finish, gtsam_errors, read_input
+from ..options import OutputOptions, count, positive
+
+MAX_ITERATIONS = 1000
+"""Largest ``--max-iterations``."""
 
 
 def register(sub: Any) -> None:
@@ -19,9 +22,9 @@ def register(sub: Any) -> None:
     arguments.estimator(p)
     p.add_argument("--robust", choices=["huber", "cauchy"], default=None,
                    help="robust measurement noise; cauchy rejects glitches, huber only bounds their pull")
-    p.add_argument("--window", type=positive(), default=None, metavar="S",
+    p.add_argument("--window", type=positive(float, 1e6), default=None, metavar="S",
                    help="fixed-lag smoothing with an S-second window (gtsam IncrementalFixedLagSmoother)")
-    p.add_argument("--max-iterations", type=int, default=SMOOTHER_MAX_ITERATIONS,
+    p.add_argument("--max-iterations", type=count(1, MAX_ITERATIONS), default=SMOOTHER_MAX_ITERATIONS,
                    help=f"Gauss-Newton iterations (default {SMOOTHER_MAX_ITERATIONS})")
     p.set_defaults(func=run)
 
@@ -33,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
     robot, rec = read_input(args, opts)
     sm = Smoother(robot, motion=args.motion, tendon_bias=args.tendon_bias, robust=args.robust,
                   max_iterations=args.max_iterations)
-    with Progress("smooth", quiet=opts.quiet, unit="step") as bar:
+    with Progress("smooth", quiet=opts.quiet, unit="step") as bar, gtsam_errors():
         res = (sm.smooth_incremental(rec.measurements, args.window, bar.callback) if args.window
                else sm.smooth(rec.measurements, bar.callback))
     return finish(opts, robot, rec, res)

@@ -16,5 +16,8 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    print(Robot.from_yaml(arguments.robot_path(args.robot)).summary())
+    from ..preflight import file_input, preflight
+    path = arguments.robot_path(args.robot)
+    preflight([file_input(path, "robot description")], [])
+    print(Robot.from_yaml(path).summary())
     return 0

@@ -1,0 +1,212 @@
+"""Numerical health of the EKF at run time: covariance repairs and divergence recovery.
+
+:class:`HealthMonitor` watches every :meth:`~iscr_fusion.estimation.tracker.Tracker.fuse`:
+
+* *Covariance.*  After each message the covariance ``P`` must be symmetric positive definite
+  (a Cholesky factorisation must succeed) and the mean finite.  A ``P`` that fails is repaired:
+  symmetrised, its eigenvalues raised to ``floor = max(eps_rel * lambda_max, eps_abs)``
+  (:attr:`HealthConfig.eigen_floor_rel`, :attr:`HealthConfig.eigen_floor_abs`) and rebuilt,
+  ``P = V diag(max(lambda, floor)) V^T``; each repair is counted (``covariance_repairs``).  A
+  non-finite mean or covariance cannot be repaired: the filter is re-initialised (below).
+* *Divergence.*  Before the gate, the normalised innovation squared of *all* the message's
+  finite readings at the prior, ``d^2 = y^T S^-1 y`` with ``y = z - h(x^-)`` and
+  ``S = H P^- H^T + R`` (``dof`` = readings), is compared with its chi-square quantile
+  :attr:`HealthConfig.probability` (99.9%).  The gate alone cannot recover a filter whose
+  state has run away: it rejects the very readings that would correct it.  When every update
+  for :attr:`HealthConfig.window_s` seconds (and at least :attr:`HealthConfig.min_updates`
+  updates) is above the bound, the filter is reported (``diverged``, with the time in
+  :attr:`HealthMonitor.events`) and re-initialised from the static solve
+  (:func:`~iscr_fusion.estimation.static.solve_shape` with the prior, from the straight shape)
+  of the latest strings and joints readings: the robot state and its covariance from the
+  solve, rates and biases from the prior.  The window then starts again.
+
+A consistent filter exceeds its 99.9% bound on 1 update in 1,000, so ``min_updates``
+consecutive exceedances are, by chance, ``1e-3^min_updates``: never a false alarm in practice.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, Protocol, TypeVar
+
+import numpy as np
+from scipy.stats import chi2
+
+from .._typing import Array
+from ..kinematics.robot import Robot
+from .models import Evaluation, Model, StateLayout
+from .static import solve_shape
+from .types import Measurement
+
+
+class _Estimate(Protocol):
+    """What the monitor reads of a :class:`~iscr_fusion.estimation.tracker.TrackEstimate`."""
+
+    t_ns: int
+    mean: Array
+    cov: Array
+    refused: bool
+
+
+E = TypeVar("E", bound=_Estimate)
+
+
+class _Tracked(Protocol):
+    """What the monitor uses of a :class:`~iscr_fusion.estimation.tracker.Tracker`."""
+
+    robot: Robot
+    layout: StateLayout
+    ekf: Any
+    counts: dict[str, int]
+    t_ns: int | None
+
+    def reset(self, mean: Array | None = None, cov: Array | None = None) -> None: ...
+
+DIVERGENCE_PROBABILITY = 0.999
+"""Chi-square quantile that an update's NIS must exceed to count towards a divergence."""
+DIVERGENCE_WINDOW_S = 1.0
+"""How long every update must exceed it before the filter is re-initialised [s]."""
+DIVERGENCE_MIN_UPDATES = 5
+"""Updates above the bound needed as well (a slow sensor must not trigger on one message)."""
+
+
+@dataclass(frozen=True)
+class HealthConfig:
+    """Settings of :class:`HealthMonitor` (see the module docstring).
+
+    probability : NIS quantile of the divergence test.  window_s : sustained period [s].
+    min_updates : updates above the bound needed within it.  reinitialise : re-initialise a
+    diverged filter (else only report it).  eigen_floor_rel, eigen_floor_abs : the repair's
+    eigenvalue floor, relative to the largest eigenvalue and absolute [state units^2].
+    """
+
+    probability: float = DIVERGENCE_PROBABILITY
+    window_s: float = DIVERGENCE_WINDOW_S
+    min_updates: int = DIVERGENCE_MIN_UPDATES
+    reinitialise: bool = True
+    eigen_floor_rel: float = 1e-12
+    eigen_floor_abs: float = 1e-18
+
+
+def repaired_covariance(P: Array, floor_rel: float = 1e-12, floor_abs: float = 1e-18) -> Array | None:
+    """``P`` made symmetric positive definite (eigenvalues floored), or None if not finite."""
+    if not np.all(np.isfinite(P)):
+        return None
+    S = 0.5 * (P + P.T)
+    w, V = np.linalg.eigh(S)
+    floor = max(floor_rel * float(np.max(np.abs(w))) if w.size else 0.0, floor_abs)
+    out: Array = (V * np.maximum(w, floor)) @ V.T
+    return 0.5 * (out + out.T)
+
+
+def is_spd(P: Array) -> bool:
+    """Whether a Cholesky factorisation of ``P`` succeeds (and ``P`` is symmetric and finite)."""
+    if not np.all(np.isfinite(P)) or not np.allclose(P, P.T, rtol=1e-9, atol=0.0):
+        return False
+    try:
+        np.linalg.cholesky(P)
+    except np.linalg.LinAlgError:
+        return False
+    return True
+
+
+@dataclass
+class HealthMonitor:
+    """Checks a :class:`~iscr_fusion.estimation.tracker.Tracker` after every message (module docstring).
+
+    ``events`` lists ``(t_ns, what)`` of every repair and re-initialisation; the counts go to the
+    tracker's ``counts`` (``covariance_repairs``, ``diverged``), which the summary prints.
+    """
+
+    tracker: _Tracked
+    config: HealthConfig = field(default_factory=HealthConfig)
+    events: list[tuple[int, str]] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self._pending: tuple[float, int] | None = None
+        self._above_since: int | None = None
+        self._above = 0
+        self._last: dict[str, dict[str, float]] = {}
+        self._bounds: dict[tuple[float, int], float] = {}
+
+    def _bound(self, dof: int) -> float:
+        key = (self.config.probability, dof)
+        b = self._bounds.get(key)
+        if b is None:
+            b = self._bounds[key] = float(chi2.ppf(self.config.probability, dof))
+        return b
+
+    def innovation(self, groups: list[tuple[Model, list[str], Array]], evs: list[Evaluation], P: Array) -> None:
+        """Called by the tracker at the prior, before gating: the NIS of all finite readings."""
+        if not groups:
+            self._pending = None
+            return
+        y = np.concatenate([z - ev.h for (_, _, z), ev in zip(groups, evs)])
+        H = np.vstack([ev.H for ev in evs]) if len(evs) > 1 else evs[0].H
+        sig = np.concatenate([ev.sigma for ev in evs]) if len(evs) > 1 else evs[0].sigma
+        S = H @ P @ H.T
+        S[np.diag_indices_from(S)] += sig**2
+        try:
+            d2 = float(y @ np.linalg.solve(S, y))
+        except np.linalg.LinAlgError:
+            d2 = np.inf
+        self._pending = (d2 if np.isfinite(d2) else np.inf, len(y))
+
+    def after(self, measurement: Measurement, est: E) -> E:
+        """Called by :meth:`Tracker.fuse` after each message; returns the (possibly new) estimate."""
+        tr = self.tracker
+        if not est.refused:
+            self._last[measurement.kind] = dict(measurement.readings)
+        pending, self._pending = self._pending, None
+        x, P = tr.ekf.x, tr.ekf.P
+        if not np.all(np.isfinite(x)):
+            return self._reinitialise(est, "non-finite state")
+        if not is_spd(P):
+            fixed = repaired_covariance(P, self.config.eigen_floor_rel, self.config.eigen_floor_abs)
+            if fixed is None:
+                return self._reinitialise(est, "non-finite covariance")
+            tr.ekf.P = fixed
+            tr.counts["covariance_repairs"] = tr.counts.get("covariance_repairs", 0) + 1
+            self.events.append((est.t_ns, "covariance repaired"))
+            est.cov = np.array(fixed, dtype=float)
+        if pending is None:
+            return est
+        d2, dof = pending
+        if d2 <= self._bound(dof):
+            self._above_since, self._above = None, 0
+            return est
+        if self._above_since is None:
+            self._above_since = est.t_ns
+        self._above += 1
+        sustained = (est.t_ns - self._above_since) * 1e-9 >= self.config.window_s
+        if sustained and self._above >= self.config.min_updates:
+            tr.counts["diverged"] = tr.counts.get("diverged", 0) + 1
+            if self.config.reinitialise:
+                return self._reinitialise(est, f"NIS above its {100 * self.config.probability:g}% bound for "
+                                               f"{(est.t_ns - self._above_since) * 1e-9:.2f} s")
+            self.events.append((est.t_ns, "diverged"))
+            self._above_since, self._above = None, 0
+        return est
+
+    def _reinitialise(self, est: E, why: str) -> E:
+        tr = self.tracker
+        layout = tr.layout
+        x0, P0 = layout.prior()
+        readings: Mapping[str, float] = {**self._last.get("joints", {}), **self._last.get("strings", {})}
+        try:
+            sol = solve_shape(tr.robot, readings, prior=True)
+            if np.all(np.isfinite(sol.mean)) and np.all(np.isfinite(sol.cov)):
+                x0[: layout.n_q] = sol.mean
+                P0[: layout.n_q, : layout.n_q] = sol.cov
+        except (np.linalg.LinAlgError, ValueError):
+            pass  # the prior itself
+        t = tr.t_ns
+        tr.reset(x0, P0)
+        tr.t_ns = t
+        tr.counts["reinitialised"] = tr.counts.get("reinitialised", 0) + 1
+        self.events.append((est.t_ns, f"re-initialised from the static solve ({why})"))
+        self._above_since, self._above = None, 0
+        est.cov = np.array(tr.ekf.P, dtype=float)
+        est.mean = np.array(tr.ekf.x, dtype=float)
+        return est

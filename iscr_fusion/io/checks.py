@@ -1,0 +1,155 @@
+"""Checks of what a bag holds before and while it is read (``datasets/README.md`` section 3).
+
+* :func:`check_bag_path`: a bag is a regular file or a folder of regular files (a FIFO would
+  block the reader forever);
+* :func:`check_topic_types`: every topic the reader uses carries the message type it should
+  (a ``std_msgs/msg/String`` on the strings topic is one line naming the topic, the type found
+  and the type expected, not an ``AttributeError`` deep in the reader);
+* :func:`audit_stamps`: the stamp policy (section 3) -- a stamp outside ``[0, 2^31 s)`` cannot
+  be written to a ROS bag and is dropped; a stamp its topic already had is a duplicate and is
+  dropped; a stamp earlier than the latest of its topic is kept and replayed in stamp order;
+  each is counted for the summary;
+* :func:`damaged_bag_errors`: what the readers raise on a truncated or corrupt file.
+"""
+
+from __future__ import annotations
+
+import math
+import stat
+import struct
+import zlib
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+from ..conventions import EST_BACKBONE, EST_STATE, EST_TIP, TRUTH_BACKBONE, TRUTH_STATE, TRUTH_TIP
+from ..errors import BagError
+from ..estimation.models import SensorSuite, StateLayout
+from ..estimation.types import Measurement
+from ..kinematics.robot import Robot
+from ..safeio import file_kind, stat_input
+
+JOINT_STATE = "sensor_msgs/msg/JointState"
+"""The message type of both sensor topics."""
+TRUTH_TYPES = {TRUTH_TIP: {"geometry_msgs/msg/PoseStamped"}, TRUTH_BACKBONE: {"geometry_msgs/msg/PoseArray"},
+               TRUTH_STATE: {"std_msgs/msg/Float64MultiArray"}}
+"""Truth topics of simulated bags and their message types."""
+ESTIMATE_TYPES = {EST_TIP: {"geometry_msgs/msg/PoseWithCovarianceStamped"},
+                  EST_BACKBONE: {"geometry_msgs/msg/PoseArray"},
+                  EST_STATE: {"std_msgs/msg/Float64MultiArray"}} | TRUTH_TYPES
+"""Topics of an estimate bag (section 4), and the truth topics it may carry, with their types."""
+MAX_STAMP_NS = (1 << 31) * 1_000_000_000
+"""Stamps must lie in ``[0, MAX_STAMP_NS)``: ROS 2 stamps have an int32 second (until 2038)
+and receive times are unsigned."""
+FAULT_LABELS = {"bad_stamp": "messages stamped outside [0, 2^31 s) (dropped)",
+                "repeated_stamp": "messages repeating an earlier stamp of their topic (dropped)",
+                "backwards": "messages stamped before the previous one of their topic (replayed in stamp order)",
+                "non_finite": "NaN/inf readings (dropped)",
+                "beyond_bound": "readings beyond their geometric bound (dropped)",
+                "unknown": "readings with a name the description does not have (ignored)"}
+"""What each count of :func:`audit_stamps` and :func:`check_readings` means (for the summary)."""
+
+
+def check_bag_path(path: Path) -> None:
+    """A bag must be a regular file (ROS 1) or a folder (ROS 2) whose entries are regular files."""
+    st = stat_input(path, "bag", BagError)
+    if stat.S_ISDIR(st.st_mode):
+        try:
+            entries = list(path.iterdir())
+        except OSError as exc:
+            raise BagError(f"{path}: cannot read bag folder ({exc.strerror or exc})") from None
+        for e in entries:
+            try:
+                mode = e.stat().st_mode
+            except OSError as exc:
+                raise BagError(f"{e}: cannot read ({exc.strerror or exc})") from None
+            if not stat.S_ISREG(mode) and not stat.S_ISDIR(mode):
+                raise BagError(f"{e}: is a {file_kind(mode)}, not a bag file")
+    elif not stat.S_ISREG(st.st_mode):
+        raise BagError(f"{path}: is a {file_kind(st.st_mode)}, not a bag (a .bag file or a ROS 2 bag folder)")
+
+
+def check_topic_types(path: Path, connections: Iterable[Any], expected: Mapping[str, set[str]]) -> None:
+    """Every connection on a topic of ``expected`` must carry one of its message types."""
+    for c in connections:
+        want = expected.get(c.topic)
+        if want is not None and c.msgtype not in want:
+            raise BagError(f"{path}: topic {c.topic} carries {c.msgtype}, expected {' or '.join(sorted(want))}")
+
+
+def stamp_ok(t_ns: int) -> bool:
+    """Whether a stamp [ns] can be written to a bag (see :data:`MAX_STAMP_NS`)."""
+    return 0 <= t_ns < MAX_STAMP_NS
+
+
+def audit_stamps(measurements: list[Measurement]) -> tuple[list[Measurement], dict[str, int]]:
+    """Apply the stamp policy (module docstring) to messages in record order.
+
+    Returns the messages kept (still in record order) and the counts ``bad_stamp``,
+    ``repeated_stamp`` and ``backwards`` (only those that are not zero).
+    """
+    kept: list[Measurement] = []
+    seen: dict[str, set[int]] = {}
+    latest: dict[str, int] = {}
+    counts = {"bad_stamp": 0, "repeated_stamp": 0, "backwards": 0}
+    for m in measurements:
+        t = m.t_ns
+        if not stamp_ok(t):
+            counts["bad_stamp"] += 1
+            continue
+        stamps = seen.setdefault(m.kind, set())
+        if t in stamps:
+            counts["repeated_stamp"] += 1
+            continue
+        stamps.add(t)
+        if t < latest.get(m.kind, t):
+            counts["backwards"] += 1
+        latest[m.kind] = max(t, latest.get(m.kind, t))
+        kept.append(m)
+    return kept, {k: v for k, v in counts.items() if v}
+
+
+def reading_faults(robot: Robot, measurements: Iterable[Measurement]) -> tuple[dict[str, int], int]:
+    """Counts of the readings every estimator drops (``non_finite``, ``beyond_bound``: the rule of
+    :meth:`~iscr_fusion.estimation.models.SensorSuite.split`), and the number of usable readings."""
+    bound = SensorSuite(StateLayout(robot)).bound
+    non_finite = beyond = usable = 0
+    for m in measurements:
+        for name, v in m.readings.items():
+            b = bound.get(name)
+            if b is None:
+                continue
+            if not math.isfinite(v):
+                non_finite += 1
+            elif abs(v) > b:
+                beyond += 1
+            else:
+                usable += 1
+    return {k: v for k, v in (("non_finite", non_finite), ("beyond_bound", beyond)) if v}, usable
+
+
+def check_readings(robot: Robot, rec: Any) -> None:
+    """Count the faults of a :class:`~iscr_fusion.io.bags.Recording`'s readings into its ``faults``
+    and refuse (``BagError``) one in which no reading is usable."""
+    faults, usable = reading_faults(robot, rec.measurements)
+    unknown = sum(rec.unknown_names.values())
+    rec.faults.update(faults | ({"unknown": unknown} if unknown else {}))
+    if usable == 0:
+        some = ", ".join(sorted(rec.unknown_names)[:3])
+        raise BagError(f"{rec.path}: no usable reading for {robot.name} ({unknown} with unknown names"
+                       f"{' such as ' + some if some else ''}, {faults.get('non_finite', 0)} NaN/inf, "
+                       f"{faults.get('beyond_bound', 0)} beyond their bound): is it the right robot description?")
+
+
+def damaged_bag_errors() -> tuple[type[BaseException], ...]:
+    """Exceptions of the bag readers and decoders on a truncated, flipped or corrupt file."""
+    from rosbags.serde import SerdeError
+    from rosbags.typesys.base import TypesysError
+    errs: list[type[BaseException]] = [SerdeError, TypesysError, struct.error, zlib.error, MemoryError,
+                                       OverflowError, TypeError, RecursionError]
+    for mod, name in (("zstandard", "ZstdError"), ("lz4.frame", "LZ4FrameError")):
+        try:
+            errs.append(getattr(__import__(mod, fromlist=[name]), name))
+        except (ImportError, AttributeError):
+            pass
+    return tuple(errs)
