@@ -179,7 +179,11 @@ class OutputSet:
                     if os.path.lexists(p):
                         if self.recheck is None:
                             raise OutputError(f"{p}: appeared while the command ran; not replaced")
-                        self.recheck(p)
+                        try:
+                            self.recheck(p)
+                        except OutputError as exc:
+                            raise OutputError(f"{p}: appeared while the command ran and may not be replaced "
+                                              f"({str(exc).removeprefix(f'{p}: ')})") from None
                         a = p.parent / f".{p.name}{ASIDE}{os.getpid()}"
                         _remove(a)
                         os.rename(p, a)

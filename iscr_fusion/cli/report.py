@@ -5,6 +5,13 @@ from __future__ import annotations
 from ..estimation.types import RunResult
 from ..evaluation.consistency import nis_statistics
 from ..io.bags import Recording
+from ..io.checks import FAULT_LABELS
+
+LIVE_LABELS = {"packets": "datagrams received", "malformed": "malformed (dropped)",
+               "lost": "lost (sequence numbers that never arrived intact)", "duplicate": "duplicated (dropped)",
+               "reordered": "arrived after a later packet", "backlog_overflow": "not tracked (backlog full)",
+               "viewer_failed": "viewer failed", "journal_cut": "journal ends in a cut record"}
+"""Labels of the live counts (``datasets/README.md`` section 7)."""
 
 
 def summary_text(res: RunResult, rec: Recording, extra: list[str] | None = None) -> str:
@@ -24,9 +31,22 @@ def summary_text(res: RunResult, rec: Recording, extra: list[str] | None = None)
                      f"{', inside' if ok else ', OUTSIDE'}); {100 * st['fraction_above_97.5']:.1f}% of "
                      f"{st['count']} above their 97.5% quantile")
     if c:
-        lines.append("  readings: " + ", ".join(f"{k} {v}" for k, v in c.items()))
+        shown = dict(c)
+        if "unknown" in shown and rec.unknown_names:  # the reader dropped them before the estimator
+            shown["unknown"] = sum(rec.unknown_names.values())
+        lines.append("  readings: " + ", ".join(f"{k} {v}" for k, v in shown.items()))
+    lines += fault_lines(rec.faults)
     if rec.unknown_names:
         unknown = sorted(rec.unknown_names.items())
         lines.append("  ignored unknown names: " + ", ".join(f"{k} ({v})" for k, v in unknown))
     lines += extra or []
     return "\n".join(lines)
+
+
+def fault_lines(faults: dict[str, int]) -> list[str]:
+    """One line per data fault counted while reading (the stamp policy, dropped readings) and,
+    for a live session, per packet count."""
+    live = [f"{faults[k]} {label}" for k, label in LIVE_LABELS.items() if faults.get(k)]
+    data = [f"{faults[k]} {label}" for k, label in FAULT_LABELS.items() if faults.get(k) and k != "unknown"]
+    out = ["  packets: " + ", ".join(live)] if live else []
+    return out + [f"  data faults: {d}" for d in data]

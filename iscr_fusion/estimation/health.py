@@ -26,6 +26,7 @@ consecutive exceedances are, by chance, ``1e-3^min_updates``: never a false alar
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol, TypeVar
@@ -47,6 +48,9 @@ class _Estimate(Protocol):
     mean: Array
     cov: Array
     refused: bool
+    nis: float | None
+    nis_dof: int
+    rejected: list[str]
 
 
 E = TypeVar("E", bound=_Estimate)
@@ -101,14 +105,13 @@ def repaired_covariance(P: Array, floor_rel: float = 1e-12, floor_abs: float = 1
 
 
 def is_spd(P: Array) -> bool:
-    """Whether a Cholesky factorisation of ``P`` succeeds (and ``P`` is symmetric and finite)."""
-    if not np.all(np.isfinite(P)) or not np.allclose(P, P.T, rtol=1e-9, atol=0.0):
-        return False
+    """Whether a Cholesky factorisation of ``P`` succeeds with a finite factor (the tracker keeps
+    ``P`` symmetric; the factorisation reads its lower triangle)."""
     try:
-        np.linalg.cholesky(P)
+        L = np.linalg.cholesky(P)
     except np.linalg.LinAlgError:
         return False
-    return True
+    return math.isfinite(float(L.sum()))
 
 
 @dataclass
@@ -124,7 +127,7 @@ class HealthMonitor:
     events: list[tuple[int, str]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
-        self._pending: tuple[float, int] | None = None
+        self._pending: tuple[list[tuple[Model, list[str], Array]], list[Evaluation], Array] | None = None
         self._above_since: int | None = None
         self._above = 0
         self._last: dict[str, dict[str, float]] = {}
@@ -138,10 +141,20 @@ class HealthMonitor:
         return b
 
     def innovation(self, groups: list[tuple[Model, list[str], Array]], evs: list[Evaluation], P: Array) -> None:
-        """Called by the tracker at the prior, before gating: the NIS of all finite readings."""
-        if not groups:
-            self._pending = None
-            return
+        """Called by the tracker at the prior, before gating, with the models evaluated there.
+
+        Only kept: the NIS of all readings is computed in :meth:`after` when the gate rejected
+        some (otherwise it is the update's own NIS)."""
+        self._pending = (groups, evs, P) if groups else None
+
+    def _prior_nis(self, est: _Estimate) -> tuple[float, int] | None:
+        """``(d^2, dof)`` of all the message's readings at the prior (module docstring)."""
+        pending, self._pending = self._pending, None
+        if pending is None:
+            return None
+        if not est.rejected and est.nis is not None:
+            return est.nis, est.nis_dof
+        groups, evs, P = pending
         y = np.concatenate([z - ev.h for (_, _, z), ev in zip(groups, evs)])
         H = np.vstack([ev.H for ev in evs]) if len(evs) > 1 else evs[0].H
         sig = np.concatenate([ev.sigma for ev in evs]) if len(evs) > 1 else evs[0].sigma
@@ -151,16 +164,16 @@ class HealthMonitor:
             d2 = float(y @ np.linalg.solve(S, y))
         except np.linalg.LinAlgError:
             d2 = np.inf
-        self._pending = (d2 if np.isfinite(d2) else np.inf, len(y))
+        return (d2 if np.isfinite(d2) else np.inf), len(y)
 
     def after(self, measurement: Measurement, est: E) -> E:
         """Called by :meth:`Tracker.fuse` after each message; returns the (possibly new) estimate."""
         tr = self.tracker
         if not est.refused:
             self._last[measurement.kind] = dict(measurement.readings)
-        pending, self._pending = self._pending, None
+        pending = self._prior_nis(est)
         x, P = tr.ekf.x, tr.ekf.P
-        if not np.all(np.isfinite(x)):
+        if not math.isfinite(float(np.sum(x))):
             return self._reinitialise(est, "non-finite state")
         if not is_spd(P):
             fixed = repaired_covariance(P, self.config.eigen_floor_rel, self.config.eigen_floor_abs)
