@@ -34,6 +34,7 @@ def _quiet_stdout() -> None:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script."""
     install_signal_handlers()
+    os.environ.setdefault("RUST_LOG", "off")  # rerun's own log lines: its failures become our one error line
     mark = committed_since()
     prog = "iscr-fusion"
     try:

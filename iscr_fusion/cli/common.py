@@ -37,17 +37,18 @@ def read_input(args: argparse.Namespace, opts: OutputOptions) -> tuple[Robot, Re
 
 
 def finish(opts: OutputOptions, robot: Robot, rec: Recording, res: RunResult, log_viewer: bool = True) -> int:
-    """Write the estimate bag (and the rerun recording when ``log_viewer``) and print the summary."""
-    viewer = log_viewer and opts.viewer
-    ests = to_estimates(robot, res, opts.points_per_segment) if opts.out is not None or viewer else []
+    """Write the estimate bag and the rerun recording, stream to the viewers (unless ``log_viewer``
+    is False: they were fed live), all or nothing, then print the summary."""
+    viewer = log_viewer and opts.live_viewer
+    ests = to_estimates(robot, res, opts.points_per_segment) if opts.out is not None or opts.viewer else []
     outs = opts.outputs
     with outs, writing():
         if opts.out is not None:
             write_estimates(outs.staged(opts.out), ests, robot.base_frame, storage=opts.storage)
-        if viewer:
+        if viewer or opts.rrd is not None:
             from ..viz.rerun_log import log_run
-            log_run(robot, res, ests, rec.truth_backbone, rrd=outs.path(opts.rrd), spawn=opts.spawn,
-                    connect=opts.connect, sigma=opts.sigma)
+            log_run(robot, res, ests, rec.truth_backbone, rrd=outs.path(opts.rrd), spawn=opts.spawn and viewer,
+                    connect=opts.connect if viewer else None, sigma=opts.sigma)
         outs.commit()
     if not opts.quiet:
         print(summary_text(res, rec))

@@ -88,27 +88,36 @@ def check_display() -> None:
                               "write --rrd FILE.rrd or --connect to a viewer elsewhere")
 
 
+FILE_FLUSH_TIMEOUT_S = 30.0
+"""Longest wait for the tail of an ``.rrd`` to reach the file (the writer thread of rerun stops for
+good on a write error, e.g. a full disk, and an unbounded flush would then wait forever)."""
+
+
 def close_stream(rec: rr.RecordingStream, viewer: bool) -> None:
-    """Flush (bounded in time when a viewer is attached) and disconnect."""
+    """Flush (bounded in time) and disconnect."""
     try:
-        rec.flush(timeout_sec=VIEWER_FLUSH_TIMEOUT_S) if viewer else rec.flush()
+        rec.flush(timeout_sec=VIEWER_FLUSH_TIMEOUT_S if viewer else FILE_FLUSH_TIMEOUT_S)
     except RuntimeError as exc:
-        raise IscrFusionError(f"the rerun viewer stopped answering ({str(exc).splitlines()[0]})") from None
+        first = (str(exc).splitlines() or ["no answer"])[0]
+        what = "the rerun viewer stopped answering" if viewer else \
+            "the rerun recording could not be written completely (a full disk or a file-size limit?)"
+        raise IscrFusionError(f"{what} ({first}); nothing written") from None
     finally:
         rec.disconnect()
 
 
 def open_stream(rrd: Path | None = None, spawn: bool = False, connect: str | None = None,
                 recording_id: str | None = None) -> rr.RecordingStream:
-    """A recording stream with the requested sinks (file, spawned viewer, gRPC URL)."""
+    """A recording stream to the requested viewers (a spawned one, a gRPC URL); ``rrd`` must be
+    None: files are written by :func:`log_run` from memory (:func:`memory_stream`)."""
+    if rrd is not None:
+        raise ValueError("open_stream streams to viewers; write an .rrd with log_run")
     if connect:
         check_viewer(connect)
     if spawn:
         check_display()
     rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
     sinks: list[rr.FileSink | rr.GrpcSink] = []
-    if rrd is not None:
-        sinks.append(rr.FileSink(str(rrd)))
     if spawn:
         here = Path(sys.executable).parent / "rerun"  # the viewer installed with rerun-sdk in this environment
         exe = str(here) if here.exists() else shutil.which("rerun")
@@ -119,13 +128,41 @@ def open_stream(rrd: Path | None = None, spawn: bool = False, connect: str | Non
         sinks.append(rr.GrpcSink())
     if connect:
         sinks.append(rr.GrpcSink(connect))
-    if len(sinks) == 1 and rrd is not None:
-        rec.save(str(rrd))
-    elif sinks:
+    if sinks:
         rec.set_sinks(*sinks)
+    _prologue(rec)
+    return rec
+
+
+def memory_stream(recording_id: str | None = None) -> tuple[rr.RecordingStream, rr.MemoryRecording]:
+    """A recording stream kept in memory, for an ``.rrd`` that :func:`write_rrd` writes.
+
+    Files are not written by rerun's own file sink: its writer thread stops for good on a write
+    error (a full disk) and only logs it, and flushing it then waits forever."""
+    rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
+    mem = rec.memory_recording()
+    _prologue(rec)
+    return rec, mem
+
+
+def write_rrd(rec: rr.RecordingStream, mem: rr.MemoryRecording, path: Path) -> None:
+    """Flush a :func:`memory_stream` and write its bytes to ``path`` (an ``OSError`` on failure)."""
+    try:
+        rec.flush(timeout_sec=FILE_FLUSH_TIMEOUT_S)
+    except RuntimeError as exc:
+        raise IscrFusionError(f"the rerun recording could not be encoded ({(str(exc).splitlines() or [''])[0]})") \
+            from None
+    data = mem.drain_as_bytes()
+    rec.disconnect()
+    with open(path, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _prologue(rec: rr.RecordingStream) -> None:
     rec.send_blueprint(blueprint())
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-    return rec
 
 
 def _axes(rec: rr.RecordingStream, path: str, frames: list[Array], scale: float, static: bool = False) -> None:
@@ -233,18 +270,9 @@ def log_series(rec: rr.RecordingStream, robot: Robot, res: RunResult, t0_ns: int
         rec.log("plots/nis/bound", rr.SeriesLines(names=["chi2 97.5%"], colors=[[200, 0, 0]]), static=True)
 
 
-def _partial(rrd: Path | None) -> Path | None:
+def _partial(rrd: Path) -> Path:
     """The temporary path an ``.rrd`` is written to before it is moved into place."""
-    return None if rrd is None else Path(rrd).parent / f".{Path(rrd).name}.partial-{os.getpid()}"
-
-
-def _finish_file(tmp: Path | None, rrd: Path | None, ok: bool) -> None:
-    if tmp is None or rrd is None:
-        return
-    if ok:
-        os.replace(tmp, rrd)
-    elif tmp.exists():
-        tmp.unlink()
+    return Path(rrd).parent / f".{Path(rrd).name}.partial-{os.getpid()}"
 
 
 def log_run(robot: Robot, res: RunResult, ests: list[Estimate], truth_backbone: dict[int, Array] | None = None,
@@ -252,28 +280,45 @@ def log_run(robot: Robot, res: RunResult, ests: list[Estimate], truth_backbone: 
             points_per_segment: int = POINTS_PER_SEGMENT) -> None:
     """Write a whole run to rerun (file and/or viewer); the file appears only when complete.
 
-    ``truth_backbone`` (``t_ns -> (N, 4, 4)``, simulated recordings) is drawn beside the estimate."""
+    ``truth_backbone`` (``t_ns -> (N, 4, 4)``, simulated recordings) is drawn beside the estimate.
+    The file is encoded in memory and written here (an ``OSError`` on a full disk; nothing is
+    left); viewers get their own stream."""
     truth = truth_backbone or {}
-    tmp = _partial(rrd)
-    rec = open_stream(tmp, spawn, connect)
-    ok = False
+    streams: list[rr.RecordingStream] = []
+    viewer = open_stream(None, spawn, connect) if spawn or connect else None
+    if viewer is not None:
+        streams.append(viewer)
+    file = memory_stream() if rrd is not None else None
+    if file is not None:
+        streams.append(file[0])
     try:
         t0 = int(res.t_ns[0]) if res.t_ns else 0
-        _axes(rec, "world/base", [np.eye(4)], 0.08, static=True)
         pps = len(ests[0].backbone) // max(len(robot.segments), 1) if ests else points_per_segment
-        for est in ests:
-            log_estimate(rec, robot, est, sigma, t0, pps, truth.get(est.t_ns))
-        log_series(rec, robot, res, t0)
-        close_stream(rec, viewer=spawn or bool(connect))
-        ok = True
+        for rec in streams:
+            _axes(rec, "world/base", [np.eye(4)], 0.08, static=True)
+            for est in ests:
+                log_estimate(rec, robot, est, sigma, t0, pps, truth.get(est.t_ns))
+            log_series(rec, robot, res, t0)
+        if viewer is not None:
+            close_stream(viewer, viewer=True)
+            viewer = None
+        if file is not None and rrd is not None:
+            tmp = _partial(rrd)
+            try:
+                write_rrd(*file, tmp)
+                os.replace(tmp, rrd)
+            finally:
+                tmp.unlink(missing_ok=True)
+            file = None
     finally:
-        if not ok:
-            rec.disconnect()
-        _finish_file(tmp, rrd, ok)
+        for rest in (viewer, file[0] if file is not None else None):
+            if rest is not None:
+                rest.disconnect()
 
 
 class LiveViewer:
-    """Logs estimates as they arrive (``track --udp``), one call per estimate."""
+    """Logs estimates to a viewer as they arrive (``track --udp``), one call per estimate; the
+    ``.rrd`` of a live session is written afterwards from its results (:func:`log_run`)."""
 
     def __init__(self, robot: Robot, rrd: Path | None = None, spawn: bool = False, connect: str | None = None,
                  sigma: float = 2.0, points_per_segment: int = POINTS_PER_SEGMENT) -> None:
@@ -281,9 +326,7 @@ class LiveViewer:
         self.sigma = sigma
         self.pps = points_per_segment
         self.viewer = spawn or bool(connect)
-        self.rrd = rrd
-        self._tmp = _partial(rrd)
-        self.rec = open_stream(self._tmp, spawn, connect)
+        self.rec = open_stream(rrd, spawn, connect)
         _axes(self.rec, "world/base", [np.eye(4)], 0.08, static=True)
         self.t0: int | None = None
 
@@ -304,8 +347,5 @@ class LiveViewer:
             self.rec.log("plots/nis/bound", rr.Scalars(float(chi2.ppf(0.975, est.nis_dof))))
 
     def close(self) -> None:
-        """Flush and close the sinks; the ``.rrd`` file is moved into place."""
-        try:
-            close_stream(self.rec, self.viewer)
-        finally:
-            _finish_file(self._tmp, self.rrd, True)
+        """Flush (bounded in time) and disconnect."""
+        close_stream(self.rec, self.viewer)

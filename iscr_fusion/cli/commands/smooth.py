@@ -7,7 +7,6 @@ from typing import Any
 
 from ...conventions import SMOOTHER_MAX_ITERATIONS
 from .. import arguments
-from ..common import finish, gtsam_errors, read_input
 from ..options import OutputOptions, count, positive
 
 MAX_ITERATIONS = 1000
@@ -31,6 +30,7 @@ def register(sub: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ...estimation.smoother import Smoother
+    from ..common import finish, gtsam_errors, read_input
     from ..progress import Progress
     opts = OutputOptions.from_args(args)
     robot, rec = read_input(args, opts)

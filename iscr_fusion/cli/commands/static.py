@@ -6,7 +6,6 @@ import argparse
 from typing import Any
 
 from .. import arguments
-from ..common import finish, read_input
 from ..options import OutputOptions
 
 
@@ -20,6 +19,7 @@ def register(sub: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ...estimation.replay import run_static
+    from ..common import finish, read_input
     from ..progress import Progress
     opts = OutputOptions.from_args(args)
     robot, rec = read_input(args, opts)

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from ...kinematics.robot import Robot
 from .. import arguments
 
 
@@ -16,6 +15,7 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ...kinematics.robot import Robot
     from ..preflight import file_input, preflight
     path = arguments.robot_path(args.robot)
     preflight([file_input(path, "robot description")], [])

@@ -10,7 +10,6 @@ from typing import Any
 from ...conventions import DEFAULT_GATE
 from ...errors import IscrFusionError
 from .. import arguments
-from ..common import finish, read_input
 from ..options import OutputOptions, count, positive, probability
 
 MAX_ITERATIONS = 100
@@ -69,6 +68,7 @@ def run(args: argparse.Namespace) -> int:
     if args.bag is None:
         raise IscrFusionError("track needs a BAG or --udp HOST:PORT")
     from ...estimation.replay import run_tracker
+    from ..common import finish, read_input
     from ..progress import Progress
     robot, rec = read_input(args, opts)
     with Progress("track", quiet=opts.quiet, unit="msg") as bar:
@@ -90,11 +90,12 @@ def run_live(args: argparse.Namespace, opts: OutputOptions) -> int:
     from ...io.udp import LiveReceiver, parse_host_port
     from ...kinematics.robot import Robot
     from ...safeio import stop_on_signal
+    from ..common import finish
     from ..preflight import OUT_JOURNAL, Output, file_input
     host, port = parse_host_port(args.udp)
     journal_path = args.journal or default_journal(opts.out, opts.rrd)
-    outs = opts.check([file_input(args.robot, "robot description")],
-                      [Output(journal_path, "--journal", OUT_JOURNAL) if journal_path else None])
+    opts.check([file_input(args.robot, "robot description")],
+               [Output(journal_path, "--journal", OUT_JOURNAL) if journal_path else None])
     robot = Robot.from_yaml(args.robot)
     journal = JournalWriter(journal_path) if journal_path else None
     keep = True
@@ -102,10 +103,10 @@ def run_live(args: argparse.Namespace, opts: OutputOptions) -> int:
         with stop_on_signal("stopping; writing what was received", "ignored: writing what was received"
                             ) as stop:
             viewer = None
-            if opts.viewer:
+            if opts.live_viewer:
                 from ...viz.rerun_log import LiveViewer
-                viewer = LiveViewer(robot, rrd=outs.path(opts.rrd), spawn=opts.spawn, connect=opts.connect,
-                                    sigma=opts.sigma, points_per_segment=opts.points_per_segment)
+                viewer = LiveViewer(robot, spawn=opts.spawn, connect=opts.connect, sigma=opts.sigma,
+                                    points_per_segment=opts.points_per_segment)
             rx = LiveReceiver(robot, host, port, args.motion, _gate(args), args.iterations, args.tendon_bias,
                               on_estimate=viewer.log if viewer else None,
                               on_status=None if opts.quiet else lambda line: print(f"  live: {line}", file=sys.stderr,
@@ -121,7 +122,7 @@ def run_live(args: argparse.Namespace, opts: OutputOptions) -> int:
                 sys.stderr.write(f"iscr-fusion track: warning: no valid strings packet received "
                                  f"({rx.counts['packets']} packets, {rx.counts['malformed']} malformed)\n")
             if viewer is not None:
-                viewer.close()  # the viewer was fed live: finish only writes the bag and the summary
+                viewer.close()  # the viewer was fed live: finish writes the bag, the .rrd and the summary
             status = finish(opts, robot, rx.recording, res, log_viewer=False)
         keep = False
         return status
