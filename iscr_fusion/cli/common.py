@@ -1,28 +1,34 @@
-"""Glue shared by the estimator commands: read the input, write every output, print the summary."""
+"""Glue shared by the estimator commands: read the input, write every output, print the summary.
+
+The pre-flight runs before the numerical libraries are imported, so a refused run ends at once.
+"""
 
 from __future__ import annotations
 
 import argparse
 from collections.abc import Iterator
 from contextlib import contextmanager
+from typing import TYPE_CHECKING
 
 from ..errors import BagError, IscrFusionError
-from ..estimation.propagate import to_estimates
-from ..estimation.types import RunResult
-from ..io.bags import CustomStrings, Recording, write_estimates
-from ..io.checks import check_readings
-from ..io.journal import read_bag_or_journal
-from ..kinematics.robot import Robot
 from .options import OutputOptions
 from .outputs import writing
 from .preflight import bag_input, file_input
-from .report import summary_text
+
+if TYPE_CHECKING:
+    from ..estimation.types import RunResult
+    from ..io.bags import Recording
+    from ..kinematics.robot import Robot
 
 
 def read_input(args: argparse.Namespace, opts: OutputOptions) -> tuple[Robot, Recording]:
     """The robot and the recording of ``track``/``smooth``/``static``, after the output checks."""
     opts.check([bag_input(args.bag), file_input(args.robot, "robot description"),
                 file_input(args.strings_msg, "message definition")])
+    from ..io.bags import CustomStrings
+    from ..io.checks import check_readings
+    from ..io.journal import read_bag_or_journal
+    from ..kinematics.robot import Robot
     robot = Robot.from_yaml(args.robot)
     custom = None
     if args.strings_msg is not None:
@@ -39,6 +45,9 @@ def read_input(args: argparse.Namespace, opts: OutputOptions) -> tuple[Robot, Re
 def finish(opts: OutputOptions, robot: Robot, rec: Recording, res: RunResult, log_viewer: bool = True) -> int:
     """Write the estimate bag and the rerun recording, stream to the viewers (unless ``log_viewer``
     is False: they were fed live), all or nothing, then print the summary."""
+    from ..estimation.propagate import to_estimates
+    from ..io.bags import write_estimates
+    from .report import summary_text
     viewer = log_viewer and opts.live_viewer
     ests = to_estimates(robot, res, opts.points_per_segment) if opts.out is not None or opts.viewer else []
     outs = opts.outputs

@@ -36,12 +36,6 @@ MAX_DATAGRAM = 65536
 _LEN = struct.Struct("<I")
 
 
-def default_journal(out: Path | None, rrd: Path | None) -> Path | None:
-    """``OUT.journal`` beside ``--out``, else ``RRD.journal`` beside ``--rrd``, else None."""
-    base = out if out is not None else rrd
-    return None if base is None else base.with_name(base.name + ".journal")
-
-
 class JournalWriter:
     """Append-only journal of one live session (see the module docstring)."""
 

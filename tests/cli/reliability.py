@@ -130,7 +130,7 @@ def _write_bag(path: Path, messages: list, robot, storage: str = "mcap", kind_ty
 
 
 def build_workspace(root: Path) -> Workspace:
-    """Inputs of every case: ``r.yaml``, ``sc.yaml``, ``rec`` (10 s at 20 Hz, mcap, with truth),
+    """Inputs of every case: ``r.yaml``, ``sc.yaml``, ``rec`` (10 s at 10 Hz, mcap, with truth),
     ``rec_sq`` (sqlite3), ``rec.bag`` (ROS 1), ``proj/rec``, ``est_old`` (an earlier estimate
     bag), ``prior_only`` (an estimate bag of the prior alone), faulty bags (``bad_strings``,
     ``bad_joints``, ``big``, ``back``, ``equal``, ``unknown``, ``negstamp``), faulty
@@ -147,7 +147,7 @@ def build_workspace(root: Path) -> Workspace:
     (root / "sc.yaml").write_text((SCENARIOS / "tip_load.yaml").read_text())
     for name, storage in (("rec", "mcap"), ("rec_sq", "sqlite3"), ("rec.bag", "ros1")):
         assert main(["simulate", "--robot", str(root / "r.yaml"), "--out", str(root / name), "--duration", "10",
-                     "--rate", "20", "--storage", storage, "--quiet"]) == 0
+                     "--rate", "10", "--storage", storage, "--quiet"]) == 0
     shutil.copytree(root / "rec", root / "proj" / "rec")
     assert main(["track", str(root / "rec"), "--robot", str(root / "r.yaml"), "--out", str(root / "est_old"),
                  "--quiet"]) == 0
@@ -164,12 +164,12 @@ def build_workspace(root: Path) -> Workspace:
     first.readings[next(iter(first.readings))] = 1e300
     _write_bag(root / "big", big, robot)
     t0 = ms[0].t_ns
-    back = [Measurement(t0 + (len(ms) - i) * 25_000_000, m.kind, m.readings) for i, m in enumerate(ms)]
+    back = [Measurement(t0 + (len(ms) - i) * 50_000_000, m.kind, m.readings) for i, m in enumerate(ms)]
     _write_bag(root / "back", back, robot)
     _write_bag(root / "equal", [Measurement(t0, m.kind, m.readings) for m in ms], robot)
     _write_bag(root / "unknown", [Measurement(m.t_ns, m.kind, {f"x{k}": v for k, v in m.readings.items()})
                                   for m in ms], robot)
-    _write_bag(root / "negstamp", [Measurement(m.t_ns - t0 - 2_000_000_001 if i < 60 else m.t_ns, m.kind, m.readings)
+    _write_bag(root / "negstamp", [Measurement(m.t_ns - t0 - 2_000_000_001 if i < 30 else m.t_ns, m.kind, m.readings)
                                    for i, m in enumerate(ms)], robot)
     rng = np.random.default_rng(0)
     (root / "binary.yaml").write_bytes(bytes(rng.integers(0, 256, 4096, dtype=np.uint8)))

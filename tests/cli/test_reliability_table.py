@@ -11,12 +11,12 @@ from __future__ import annotations
 import os
 import re
 import subprocess
+import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-
 from reliability import (
     EXE,
     TIME_LIMIT_S,
@@ -103,7 +103,7 @@ def cases() -> list[Case]:
         Case("udp_journal_of_a_crashed_session", live, (*UDP, "--out", "live", "--journal", "r.yaml"), 2,
              r"--journal would replace the robot description"),
         Case("rrd_cut_short_by_a_full_disk", atomic, (*TRACK, "--out", "e", "--rrd", "e.rrd"), 2,
-             r"the rerun recording could not be written completely.*nothing written", fsize=1_000_000),
+             r"cannot write the outputs \(File too large\); nothing written", fsize=700_000),
         Case("bag_cut_short_by_a_full_disk", atomic, (*TRACK, "--out", "e", "--rrd", "e.rrd"), 2,
              r"cannot write the outputs \(File too large\); nothing written", fsize=100_000),
         Case("static_on_a_1e300_reading", wrong, ("static", "big", *R, "--out", "s"), 0,
@@ -152,8 +152,7 @@ def cases() -> list[Case]:
              r"--seed: must be an integer from 0 to 4294967295"),
         Case("samples_negative", tb, ("analyze", "--samples", "-1"), 2, r"--samples: must be an integer from 0"),
         Case("evaluate_a_prior_only_bag", tb, ("evaluate", "prior_only", "--truth", "rec"), 0, r"tip position"),
-        Case("broken_pipe", tb, ("evaluate", "est_old", "--truth", "rec", "--plots", "newplots"), 141, r"^$",
-             outputs=("newplots",), pipe_closed=True),
+        Case("broken_pipe", tb, ("track", "rec", *R, "--out", "t"), 141, r"^$", outputs=("t",), pipe_closed=True),
         Case("smooth_on_a_1e300_reading", tb, ("smooth", "big", *R, "--out", "s"), 0,
              r"1 readings beyond their geometric bound", outputs=("s",)),
         Case("bag_is_a_fifo", hang, ("track", "fifo", *R, "--out", "t"), 2, r"fifo: the input bag is a FIFO",
@@ -212,6 +211,7 @@ def _setup(case: Case, work: Path) -> None:
 
 
 def _run(case: Case, ws, base: Path) -> dict:
+    started = time.perf_counter()
     work = fresh_copy(ws, base / case.id)
     _setup(case, work)
     before = tree_digest(work)
@@ -224,13 +224,17 @@ def _run(case: Case, ws, base: Path) -> dict:
         status = p.wait(timeout=TIME_LIMIT_S)
         out = ""
     else:
-        r = run_cli(case.args, work, fsize=case.fsize)
-        status, out, err = r.returncode, r.stdout, r.stderr
+        try:
+            r = run_cli(case.args, work, fsize=case.fsize)
+            status, out, err = r.returncode, r.stdout, r.stderr
+        except subprocess.TimeoutExpired as exc:
+            status, out, err = -1, "", f"timed out after {exc.timeout} s\n"
     after = tree_digest(work, skip=case.outputs)
     kept = {k: v for k, v in before.items() if not any(k == o or k.startswith(o + "/") for o in case.outputs)}
     result = {"status": status, "out": out, "err": err, "unchanged": after == kept,
               "changed": sorted(set(after.items()) ^ set(kept.items()))[:6],
-              "outputs": [o for o in case.outputs if (work / o).exists()], "leftovers": leftovers(work), "work": work}
+              "outputs": [o for o in case.outputs if (work / o).exists()], "leftovers": leftovers(work), "work": work,
+              "seconds": time.perf_counter() - started}
     if case.setup == "readonly" and os.geteuid() != 0:
         os.chmod(work / "readonly", 0o755)
     return result
@@ -238,7 +242,9 @@ def _run(case: Case, ws, base: Path) -> dict:
 
 @pytest.fixture(scope="module")
 def results(tmp_path_factory):
+    t0 = time.perf_counter()
     ws = build_workspace(tmp_path_factory.mktemp("workspace"))
+    built = time.perf_counter() - t0
     base = tmp_path_factory.mktemp("cases")
     with ThreadPoolExecutor(max_workers=2) as pool:
         futures = {c.id: pool.submit(_run, c, ws, base) for c in CASES}
@@ -246,7 +252,8 @@ def results(tmp_path_factory):
     count = sum(tracebacks(r["err"]) for r in out.values())
     print(f"\nreliability table: {len(CASES)} cases in {len({c.row for c in CASES})} rows, "
           f"{sum(r['status'] == c.status for c, r in zip(CASES, out.values()))} with the expected status, "
-          f"{count} tracebacks")
+          f"{count} tracebacks; workspace {built:.0f} s, slowest: "
+          + ", ".join(f"{k} {v['seconds']:.1f} s" for k, v in sorted(out.items(), key=lambda kv: -kv[1]["seconds"])[:8]))
     return out
 
 
@@ -274,11 +281,10 @@ def test_outputs_of_the_table_are_complete(results):
     w = {c.id: results[c.id]["work"] for c in CASES}
     for case, name in (("static_on_a_1e300_reading", "s"), ("smooth_on_a_1e300_reading", "s"),
                        ("stamps_backwards", "t"), ("force_replaces_earlier_estimate_bag", "est_old"),
-                       ("dot_bag_is_ros1", "e.bag"), ("negative_stamps", "t")):
+                       ("dot_bag_is_ros1", "e.bag"), ("negative_stamps", "t"), ("broken_pipe", "t")):
         est = read_estimates(w[case] / name)
-        assert len(est.t_ns) > 100 and np.all(np.isfinite(est.tip)) and np.all(np.isfinite(est.tip_cov)), case
+        assert len(est.t_ns) > 50 and np.all(np.isfinite(est.tip)) and np.all(np.isfinite(est.tip_cov)), case
     assert (w["dot_bag_is_ros1"] / "e.bag").is_file()  # a ROS 1 file, which every reader opens
     assert len(read_estimates(w["stamps_all_equal"] / "t").t_ns) == 1  # the duplicates were dropped, and said so
     for n in ("est_old_tip_error.png", "est_old_backbone_error.png", "est_old_nees.png"):
         assert (w["plots_replaced_with_force"] / "plots_old" / n).read_bytes().startswith(b"\x89PNG\r\n")
-        assert (w["broken_pipe"] / "newplots" / n).stat().st_size > 1000

@@ -56,14 +56,14 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    opts = OutputOptions.from_args(args)
+    robot_path = arguments.robot_path(args.robot)
+    outs = opts.check([file_input(robot_path, "robot description"), file_input(args.scenario, "scenario")])
     from ...io.bags import write_simulation
     from ...kinematics.robot import Robot
     from ...simulation.scenario import Scenario
     from ...simulation.simulate import check_size, simulate
     from ..progress import Progress
-    opts = OutputOptions.from_args(args)
-    robot_path = arguments.robot_path(args.robot)
-    outs = opts.check([file_input(robot_path, "robot description"), file_input(args.scenario, "scenario")])
     robot = Robot.from_yaml(robot_path)
     scenario = Scenario.from_yaml(args.scenario) if args.scenario else None
     duration = args.duration or (scenario.duration if scenario and scenario.duration else DEFAULT_DURATION_S)

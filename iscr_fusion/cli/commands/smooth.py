@@ -29,11 +29,11 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ...estimation.smoother import Smoother
     from ..common import finish, gtsam_errors, read_input
-    from ..progress import Progress
     opts = OutputOptions.from_args(args)
-    robot, rec = read_input(args, opts)
+    robot, rec = read_input(args, opts)  # the pre-flight first: a refused run ends before the imports below
+    from ...estimation.smoother import Smoother
+    from ..progress import Progress
     sm = Smoother(robot, motion=args.motion, tendon_bias=args.tendon_bias, robust=args.robust,
                   max_iterations=args.max_iterations)
     with Progress("smooth", quiet=opts.quiet, unit="step") as bar, gtsam_errors():

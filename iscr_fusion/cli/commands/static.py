@@ -18,11 +18,11 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ...estimation.replay import run_static
     from ..common import finish, read_input
-    from ..progress import Progress
     opts = OutputOptions.from_args(args)
-    robot, rec = read_input(args, opts)
+    robot, rec = read_input(args, opts)  # the pre-flight first: a refused run ends before the imports below
+    from ...estimation.replay import run_static
+    from ..progress import Progress
     with Progress("static", quiet=opts.quiet, unit="msg") as bar:
         res = run_static(robot, rec.measurements, progress=bar.callback)
     return finish(opts, robot, rec, res)

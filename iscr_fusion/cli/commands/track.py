@@ -67,15 +67,21 @@ def run(args: argparse.Namespace) -> int:
         return run_live(args, opts)
     if args.bag is None:
         raise IscrFusionError("track needs a BAG or --udp HOST:PORT")
-    from ...estimation.replay import run_tracker
     from ..common import finish, read_input
+    robot, rec = read_input(args, opts)  # the pre-flight first: a refused run ends before the imports below
+    from ...estimation.replay import run_tracker
     from ..progress import Progress
-    robot, rec = read_input(args, opts)
     with Progress("track", quiet=opts.quiet, unit="msg") as bar:
         res = run_tracker(robot, rec.measurements, motion=args.motion, gate=_gate(args),
                           iterations=args.iterations, tendon_bias=args.tendon_bias, progress=bar.callback,
                           health=_health(args))
     return finish(opts, robot, rec, res)
+
+
+def default_journal(out: Path | None, rrd: Path | None) -> Path | None:
+    """The journal of a live session: ``OUT.journal`` beside ``--out``, else beside ``--rrd``, else none."""
+    base = out if out is not None else rrd
+    return None if base is None else base.with_name(base.name + ".journal")
 
 
 def run_live(args: argparse.Namespace, opts: OutputOptions) -> int:
@@ -86,16 +92,16 @@ def run_live(args: argparse.Namespace, opts: OutputOptions) -> int:
     until the outputs are complete; when they cannot be written the journal is kept and the
     error line says how to recover the session from it.
     """
-    from ...io.journal import JournalWriter, default_journal
-    from ...io.udp import LiveReceiver, parse_host_port
-    from ...kinematics.robot import Robot
     from ...safeio import stop_on_signal
-    from ..common import finish
     from ..preflight import OUT_JOURNAL, Output, file_input
-    host, port = parse_host_port(args.udp)
     journal_path = args.journal or default_journal(opts.out, opts.rrd)
     opts.check([file_input(args.robot, "robot description")],
                [Output(journal_path, "--journal", OUT_JOURNAL) if journal_path else None])
+    from ...io.journal import JournalWriter
+    from ...io.udp import LiveReceiver, parse_host_port
+    from ...kinematics.robot import Robot
+    from ..common import finish
+    host, port = parse_host_port(args.udp)
     robot = Robot.from_yaml(args.robot)
     journal = JournalWriter(journal_path) if journal_path else None
     keep = True
