@@ -317,6 +317,11 @@ class BagWriter:
             self._tmp.unlink()
 
     # ------------------------------------------------------------ messages
+    def declare(self, topic: str, msgtype: str) -> None:
+        """Add ``topic`` (of ``msgtype``) now, so that it is in the bag even without messages."""
+        if topic not in self._conns:
+            self._conns[topic] = self._writer.add_connection(topic, msgtype, typestore=self.ts)
+
     def write(self, topic: str, msg: Any, t_ns: int) -> None:
         """Serialise and write ``msg`` on ``topic`` with receive time ``t_ns``."""
         conn = self._conns.get(topic)
@@ -379,6 +384,9 @@ def write_estimates(path: str | Path, estimates: Iterable[Estimate], base_frame:
     """Write estimates as in ``datasets/README.md`` section 4; returns the number written."""
     n = 0
     with BagWriter(path, storage, force) as w:
+        for topic, types in ESTIMATE_TYPES.items():  # every topic, so that an empty run reads back
+            if topic in (EST_TIP, EST_BACKBONE, EST_STATE):
+                w.declare(topic, next(iter(types)))
         for est in estimates:
             w.write(EST_TIP, w.pose_with_covariance(est.t_ns, base_frame, est.tip, est.tip_cov), est.t_ns)
             w.write(EST_BACKBONE, w.pose_array(est.t_ns, base_frame, est.backbone), est.t_ns)

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+
 from reliability import (
     EXE,
     TIME_LIMIT_S,

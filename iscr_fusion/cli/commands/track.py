@@ -97,6 +97,7 @@ def run_live(args: argparse.Namespace, opts: OutputOptions) -> int:
     journal_path = args.journal or default_journal(opts.out, opts.rrd)
     opts.check([file_input(args.robot, "robot description")],
                [Output(journal_path, "--journal", OUT_JOURNAL) if journal_path else None])
+    from ...io.checks import reading_faults
     from ...io.journal import JournalWriter
     from ...io.udp import LiveReceiver, parse_host_port
     from ...kinematics.robot import Robot
@@ -122,6 +123,7 @@ def run_live(args: argparse.Namespace, opts: OutputOptions) -> int:
                 sys.stderr.write(f"listening on {host}:{rx.port} (Ctrl-C to stop)\n")
                 sys.stderr.flush()
             res = rx.run(args.max_packets, args.idle_timeout, stop)
+            rx.recording.faults.update(reading_faults(robot, rx.recording.measurements)[0])
             if stop.is_set():
                 sys.stderr.write("iscr-fusion track: interrupted; writing outputs\n")
             if not rx.recording.strings and not opts.quiet:
