@@ -13,9 +13,10 @@
   ``S = H P^- H^T + R`` (``dof`` = readings), is compared with its chi-square quantile
   :attr:`HealthConfig.probability` (99.9%).  The gate alone cannot recover a filter whose
   state has run away: it rejects the very readings that would correct it.  When every update
-  for :attr:`HealthConfig.window_s` seconds (and at least :attr:`HealthConfig.min_updates`
-  updates) is above the bound, the filter is reported (``diverged``, with the time in
-  :attr:`HealthMonitor.events`) and re-initialised from the static solve
+  of one kind of message (strings, or joints) for :attr:`HealthConfig.window_s` seconds (and at
+  least :attr:`HealthConfig.min_updates` of them) is above the bound -- the filter disagrees
+  with one of its sensor streams for good, whatever the other says -- the filter is reported
+  (``diverged``, with the time in :attr:`HealthMonitor.events`) and re-initialised from the static solve
   (:func:`~iscr_fusion.estimation.static.solve_shape` with the prior, from the straight shape)
   of the latest strings and joints readings: the robot state and its covariance from the
   solve, rates and biases from the prior.  The window then starts again.
@@ -128,8 +129,7 @@ class HealthMonitor:
 
     def __post_init__(self) -> None:
         self._pending: tuple[list[tuple[Model, list[str], Array]], list[Evaluation], Array] | None = None
-        self._above_since: int | None = None
-        self._above = 0
+        self._above: dict[str, tuple[int, int]] = {}  # kind -> (since [ns], updates) above the bound
         self._last: dict[str, dict[str, float]] = {}
         self._bounds: dict[tuple[float, int], float] = {}
 
@@ -186,20 +186,20 @@ class HealthMonitor:
         if pending is None:
             return est
         d2, dof = pending
+        kind = measurement.kind
         if d2 <= self._bound(dof):
-            self._above_since, self._above = None, 0
+            self._above.pop(kind, None)
             return est
-        if self._above_since is None:
-            self._above_since = est.t_ns
-        self._above += 1
-        sustained = (est.t_ns - self._above_since) * 1e-9 >= self.config.window_s
-        if sustained and self._above >= self.config.min_updates:
+        since, count = self._above.get(kind, (est.t_ns, 0))
+        self._above[kind] = (since, count + 1)
+        if (est.t_ns - since) * 1e-9 >= self.config.window_s and count + 1 >= self.config.min_updates:
             tr.counts["diverged"] = tr.counts.get("diverged", 0) + 1
+            why = (f"the NIS of every {kind} message above its {100 * self.config.probability:g}% bound for "
+                   f"{(est.t_ns - since) * 1e-9:.2f} s")
             if self.config.reinitialise:
-                return self._reinitialise(est, f"NIS above its {100 * self.config.probability:g}% bound for "
-                                               f"{(est.t_ns - self._above_since) * 1e-9:.2f} s")
-            self.events.append((est.t_ns, "diverged"))
-            self._above_since, self._above = None, 0
+                return self._reinitialise(est, why)
+            self.events.append((est.t_ns, f"diverged ({why})"))
+            self._above.clear()
         return est
 
     def _reinitialise(self, est: E, why: str) -> E:
@@ -219,7 +219,7 @@ class HealthMonitor:
         tr.t_ns = t
         tr.counts["reinitialised"] = tr.counts.get("reinitialised", 0) + 1
         self.events.append((est.t_ns, f"re-initialised from the static solve ({why})"))
-        self._above_since, self._above = None, 0
+        self._above.clear()
         est.cov = np.array(tr.ekf.P, dtype=float)
         est.mean = np.array(tr.ekf.x, dtype=float)
         return est

@@ -21,7 +21,6 @@ import pytest
 from reliability import (
     EXE,
     TIME_LIMIT_S,
-    build_workspace,
     fresh_copy,
     leftovers,
     limits,
@@ -242,10 +241,8 @@ def _run(case: Case, ws, base: Path) -> dict:
 
 
 @pytest.fixture(scope="module")
-def results(tmp_path_factory):
-    t0 = time.perf_counter()
-    ws = build_workspace(tmp_path_factory.mktemp("workspace"))
-    built = time.perf_counter() - t0
+def results(workspace, tmp_path_factory):
+    ws = workspace
     base = tmp_path_factory.mktemp("cases")
     with ThreadPoolExecutor(max_workers=2) as pool:
         futures = {c.id: pool.submit(_run, c, ws, base) for c in CASES}
@@ -253,7 +250,7 @@ def results(tmp_path_factory):
     count = sum(tracebacks(r["err"]) for r in out.values())
     print(f"\nreliability table: {len(CASES)} cases in {len({c.row for c in CASES})} rows, "
           f"{sum(r['status'] == c.status for c, r in zip(CASES, out.values()))} with the expected status, "
-          f"{count} tracebacks; workspace {built:.0f} s, slowest: "
+          f"{count} tracebacks; slowest: "
           + ", ".join(f"{k} {v['seconds']:.1f} s" for k, v in sorted(out.items(), key=lambda kv: -kv[1]["seconds"])[:8]))
     return out
 
