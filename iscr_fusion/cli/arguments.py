@@ -7,7 +7,10 @@ from pathlib import Path
 
 from ..conventions import MOTIONS, POINTS_PER_SEGMENT, STORAGES
 from ..resources import robot_file
-from .options import count, finite, positive
+from .options import count, positive, within
+
+WINDOW_S = 1e9
+"""Largest ``|--start|``, ``|--end|`` [s] (31 years)."""
 
 MAX_POINTS_PER_SEGMENT = 1000
 """Largest ``--points-per-segment`` / ``--frames-per-segment``."""
@@ -43,9 +46,10 @@ def estimator(p: argparse.ArgumentParser, bag_required: bool = True) -> None:
                    help="estimate bag (datasets/README.md section 4)")
     storage(p)
     p.add_argument("--force", action="store_true", help="replace an existing output")
-    p.add_argument("--start", type=finite, default=None, metavar="S",
+    p.add_argument("--start", type=within(-WINDOW_S, WINDOW_S), default=None, metavar="S",
                    help="skip messages before S seconds into the bag")
-    p.add_argument("--end", type=finite, default=None, metavar="S", help="stop at S seconds into the bag")
+    p.add_argument("--end", type=within(-WINDOW_S, WINDOW_S), default=None, metavar="S",
+                   help="stop at S seconds into the bag")
     p.add_argument("--motion", choices=list(MOTIONS), default="random_walk", help="process model (default random_walk)")
     p.add_argument("--tendon-bias", action="store_true", help="estimate a bias per tendon with bias_sigma")
     p.add_argument("--points-per-segment", type=count(2, MAX_POINTS_PER_SEGMENT), default=POINTS_PER_SEGMENT,

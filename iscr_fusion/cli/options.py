@@ -110,6 +110,16 @@ def finite(text: str) -> float:
     return _parse_number(float, text)
 
 
+def within(lo: float, hi: float) -> Callable[[str], float]:
+    """An argparse type: a finite number in ``[lo, hi]``."""
+    def parse(text: str) -> float:
+        v = _parse_number(float, text)
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"must be from {lo:g} to {hi:g}, got {text}")
+        return v
+    return parse
+
+
 def nonnegative(text: str) -> float:
     """An argparse type: a finite number >= 0."""
     v = _parse_number(float, text)

@@ -218,6 +218,14 @@ class EncoderModel(_NamedSensors):
 Model = StringModel | TendonModel | EncoderModel
 
 
+def as_reading(value: object) -> float:
+    """A reading as a float; NaN for anything that is not a number (then skipped like NaN)."""
+    try:
+        return float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return math.nan
+
+
 class SplitReadings(NamedTuple):
     """Readings grouped by model: ``groups`` ``[(model, names, z)]`` in model order, the
     ``unknown`` names (not in the description) and the number ``skipped`` (NaN or inf)."""
@@ -275,7 +283,10 @@ class SensorSuite:
             if m is None:
                 unknown.append(name)
                 continue
-            v = float(value)
+            try:
+                v = float(value)
+            except (TypeError, ValueError):  # not a number: skipped like NaN
+                v = math.nan
             if not abs(v) <= self.bound[name]:  # NaN, inf or beyond the geometric bound
                 skipped += 1
                 continue

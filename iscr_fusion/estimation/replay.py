@@ -8,6 +8,7 @@ replay, live UDP input and the ROS node record estimates with the same :class:`E
 
 from __future__ import annotations
 
+import math
 import time
 import warnings
 from collections.abc import Callable, Sequence
@@ -18,7 +19,7 @@ from .._typing import Array
 from ..conventions import DEFAULT_GATE
 from ..kinematics.robot import Robot
 from .health import HealthConfig
-from .models import StateLayout
+from .models import StateLayout, as_reading
 from .static import solve_shape
 from .tracker import Tracker, TrackEstimate
 from .types import Measurement, RunResult, nearest_index, strings_of
@@ -67,7 +68,7 @@ class EstimateRecorder:
         o.rejected.append(es.rejected)
         o.innovations.append(es.innovations)
         o.predicted.append(es.predicted)
-        o.measured.append({k: v for k, v in ms.readings.items() if np.isfinite(v)})
+        o.measured.append({k: v for k, v in ms.readings.items() if math.isfinite(as_reading(v))})
         self.pending = None
         return TrackEstimate(ms.t_ns, mean, cov, es.robot, es.n_q, es.nis, es.nis_dof, es.rejected, es.skipped,
                              False, es.innovations, es.predicted)

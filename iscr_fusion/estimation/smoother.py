@@ -30,11 +30,11 @@ import factors
 from .._typing import Array
 from ..conventions import SMOOTHER_MAX_ITERATIONS as MAX_ITERATIONS
 from ..kinematics.robot import Robot
-from .models import SensorSuite, StateLayout
+from .models import SensorSuite, StateLayout, as_reading
 from .optimizer import RELATIVE_TOL, optimize
 from .propagate import symmetrize
 from .replay import run_tracker
-from .types import Measurement, RunResult, nearest_index, strings_of
+from .types import Measurement, RunResult, check_increasing, nearest_index, strings_of
 
 PROGRESS_EVERY = 100
 """States between two progress callbacks of the fixed-lag smoother."""
@@ -73,6 +73,7 @@ class Smoother:
         """State times (the strings messages) and, per state, the readings attached to it."""
         strings = strings_of(measurements)
         times = [m.t_ns for m in strings]
+        check_increasing(times)
         attached: list[list[dict[str, float]]] = [[m.readings] for m in strings]
         t = np.array(times, dtype=np.int64)
         for m in measurements:
@@ -181,7 +182,7 @@ class Smoother:
                     pred.update(zip(names, model.evaluate(x, names).h.tolist()))
             res.measured.append(dict(m.readings))
             res.predicted.append(pred)
-            res.innovations.append({k: m.readings[k] - v for k, v in pred.items()})
+            res.innovations.append({k: as_reading(m.readings[k]) - v for k, v in pred.items()})
             res.rejected.append([])
 
     def smooth_incremental(self, measurements: Sequence[Measurement], window_s: float,

@@ -24,7 +24,7 @@ from .._typing import Array
 from ..errors import ObservabilityError
 from ..kinematics.robot import Robot
 from ..kinematics.segment import Segment
-from .models import SensorSuite, StateLayout
+from .models import SensorSuite, StateLayout, as_reading
 
 __all__ = ["ObservabilityError", "ShapeSolution", "solve_shape", "solve_shape_linear"]
 
@@ -83,7 +83,7 @@ def _suite(robot: Robot) -> SensorSuite:
 def readings_dict(target: Segment | Robot, readings: Mapping[str, float] | Array) -> dict[str, float]:
     """Readings as a name -> value dict; an array is taken in the description's string order."""
     if isinstance(readings, Mapping):
-        return {str(k): float(v) for k, v in readings.items()}
+        return {str(k): as_reading(v) for k, v in readings.items()}
     names = _as_robot(target).string_names
     z = np.asarray(readings, dtype=float).ravel()
     if z.size != len(names):

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .._typing import Array, IntArray
+from ..errors import IscrFusionError
 
 KINDS = ("strings", "joints")
 """Measurement kinds: a strings message (string potentiometers) or a joints message (revolute
@@ -42,9 +43,19 @@ def nearest_index(times: IntArray, t_ns: int) -> int:
     (the smoother's state, the static solve's sample).
     """
     i = int(np.searchsorted(times, t_ns))
-    if i == len(times) or (i > 0 and t_ns - times[i - 1] <= times[i] - t_ns):
+    if i == len(times) or (i > 0 and int(t_ns) - int(times[i - 1]) <= int(times[i]) - int(t_ns)):  # no int64 overflow
         i -= 1
     return max(i, 0)
+
+
+def check_increasing(times: Sequence[int]) -> None:
+    """The state times of a smoother must strictly increase (``IscrFusionError`` naming the first
+    pair that does not): two states at one time, or in reverse, make no process model.  The bag
+    reader's stamp policy (``datasets/README.md`` section 3) guarantees it for recordings."""
+    for k in range(1, len(times)):
+        if times[k] <= times[k - 1]:
+            raise IscrFusionError(f"strings message {k} is stamped {times[k]} ns, not after message {k - 1} "
+                                  f"({times[k - 1]} ns): the smoother needs strictly increasing stamps")
 
 
 @dataclass

@@ -147,7 +147,8 @@ def damaged_bag_errors() -> tuple[type[BaseException], ...]:
     from rosbags.typesys.base import TypesysError
     errs: list[type[BaseException]] = [SerdeError, TypesysError, struct.error, zlib.error, MemoryError,
                                        OverflowError, TypeError, RecursionError]
-    for mod, name in (("zstandard", "ZstdError"), ("lz4.frame", "LZ4FrameError")):
+    for mod, name in (("zstandard", "ZstdError"), ("lz4.frame", "LZ4FrameError"), ("apsw", "Error"),
+                      ("sqlite3", "Error")):
         try:
             errs.append(getattr(__import__(mod, fromlist=[name]), name))
         except (ImportError, AttributeError):

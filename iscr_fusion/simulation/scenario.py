@@ -90,7 +90,7 @@ def _number(v: Any) -> float | None:
 
 def evaluate_profile(p: dict[str, Any], t: Array, dim: int, where: str) -> Array:
     """Values of one profile at times ``t`` [s]: shape (len(t),) or (len(t), 3)."""
-    if not isinstance(p, dict) or p.get("type") not in PROFILE_KEYS:
+    if not isinstance(p, dict) or not isinstance(p.get("type"), str) or p["type"] not in PROFILE_KEYS:
         raise ScenarioError(f"{where}.type: must be one of {', '.join(PROFILE_KEYS)}")
     kind = p["type"]
     for k in p:

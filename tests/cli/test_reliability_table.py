@@ -166,7 +166,7 @@ def cases() -> list[Case]:
         Case("modes_200", hang, ("track", "rec", "--robot", "modes_200.yaml", "--out", "t"), 2,
              bound + r"\.modes: at most 16 terms per component"),
         Case("analyze_a_million_samples", hang, ("analyze", "--samples", "1000000"), 2,
-             r"--samples: must be an integer from 0 to 10000"),
+             r"--samples: must be an integer from 0 to 2000"),
         Case("simulate_a_year", hang, ("simulate", "--out", "t", "--duration", "86400"), 2,
              r"would need about \d+\.\d GiB \(at most 1.5\)"),
         Case("dot_bag_is_ros1", back, (*TRACK, "--out", "e.bag"), 0, r"", outputs=("e.bag",)),

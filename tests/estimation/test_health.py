@@ -57,7 +57,8 @@ def test_a_non_finite_state_is_re_initialised_from_the_static_solve(iscr):
     assert np.all(np.isfinite(tr.ekf.x)) and np.all(np.isfinite(est.mean)) and is_spd(tr.ekf.P)
     assert tr.counts["reinitialised"] == 1 and "non-finite state" in tr.health.events[-1][1]
     assert tr.t_ns == ts[3]  # time goes on: an older message is still refused
-    assert tr.fuse(Measurement(ts[2], "strings", zs[2])).refused
+    with pytest.warns(RuntimeWarning, match="older than the last one"):
+        assert tr.fuse(Measurement(ts[2], "strings", zs[2])).refused
 
 
 def test_a_consistent_filter_never_diverges_or_needs_repair(tame):

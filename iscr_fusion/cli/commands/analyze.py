@@ -8,7 +8,7 @@ from typing import Any
 from .. import arguments
 from ..options import count, positive, seed
 
-MAX_SAMPLES = 10000
+MAX_SAMPLES = 2000
 """Largest ``--samples``."""
 
 

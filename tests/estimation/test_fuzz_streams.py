@@ -1,0 +1,80 @@
+"""Fuzzed measurement streams (hypothesis): names known and unknown, NaN/inf, huge and ill-typed
+readings, stamps that repeat, go backwards or are extreme, empty and long messages.  The EKF,
+the static solve and the smoother each give finite estimates or one ``IscrFusionError``; never a
+traceback, a hang or an allocation past the bounds of ``fuzzing.bounded``."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from fuzzing import FAST, SLOW, Tally, bounded
+from helpers import ROBOTS, matched_recording
+from iscr_fusion.estimation.replay import run_static, run_tracker
+from iscr_fusion.estimation.smoother import Smoother
+from iscr_fusion.estimation.types import Measurement
+from iscr_fusion.kinematics.robot import Robot
+
+ROBOT = Robot.from_yaml(ROBOTS / "iscr.yaml")
+XS, ZS, TS = matched_recording(ROBOT, 40, 0.05, seed=7)
+NAMES = sorted(ROBOT.sensor_names)
+READING = st.one_of(st.floats(-0.05, 0.05), st.floats(allow_nan=True, allow_infinity=True),
+                    st.sampled_from([float("nan"), float("inf"), -float("inf"), 1e300, -1e300, 1e-320, 0.0, 10.0,
+                                     10**30, True, "0.01", None, [0.01], 1j]))
+STAMP = st.one_of(st.integers(0, 2_000_000_000), st.sampled_from([0, -1, -10**18, 2**62, 2**63 - 1, -(2**63)]))
+
+
+@st.composite
+def streams(draw):
+    n = draw(st.integers(0, 40))
+    out = []
+    for k in range(n):
+        base = draw(st.sampled_from(["clean", "clean", "mutated", "random"]))
+        t = TS[k % len(TS)] if draw(st.booleans()) else draw(STAMP)
+        kind = draw(st.sampled_from(["strings", "strings", "joints", "other"]))
+        clean = ZS[k % len(ZS)]
+        if base == "clean":
+            names = ROBOT.string_names if kind == "strings" else [n for n in NAMES if n not in ROBOT.string_names]
+            readings = {nm: clean[nm] for nm in names}
+        else:
+            readings = {} if base == "random" else {nm: clean[nm] for nm in NAMES}
+            for _ in range(draw(st.integers(0, 6))):
+                name = draw(st.one_of(st.sampled_from(NAMES), st.text(max_size=6)))
+                readings[name] = draw(READING)
+        out.append(Measurement(int(t), kind, readings))
+    return out
+
+
+def finite(res) -> None:
+    assert all(np.all(np.isfinite(x)) for x in res.means) and all(np.all(np.isfinite(P)) for P in res.covs)
+
+
+def exercise(msgs: list[Measurement], smoother: bool) -> None:
+    finite(run_tracker(ROBOT, msgs))
+    finite(run_static(ROBOT, msgs))
+    if smoother:
+        finite(Smoother(ROBOT).smooth(msgs))
+
+
+def fuzz(cfg, name, smoother):
+    tally = Tally(name)
+
+    @cfg
+    @given(streams())
+    def check(msgs):
+        tally.run(lambda: exercise(msgs, smoother))
+
+    with bounded():
+        check()
+    print("\n" + tally.report())
+    assert tally.tracebacks == []
+
+
+def test_fuzzed_streams_give_finite_estimates_or_one_error():
+    fuzz(FAST, "measurement streams (EKF, static, smoother)", smoother=True)
+
+
+@pytest.mark.slow
+def test_more_fuzzed_streams():
+    fuzz(SLOW, "measurement streams (slow)", smoother=True)

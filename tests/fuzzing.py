@@ -1,0 +1,101 @@
+"""Shared by the fuzz tests (hypothesis): bounds on memory and time, and the traceback tally.
+
+Every fuzzed run must end in a result or in an :class:`~iscr_fusion.errors.IscrFusionError` (the
+CLI's one exit-2 line); anything else would be a traceback and is counted by :class:`Tally`,
+whose count each test prints and requires to be zero.  :func:`bounded` caps the address space
+of this process (``RLIMIT_AS``, 2 GB above what it already uses) and each example's wall time
+(``SIGALRM``), so an allocation or a hang past the bound fails the example.
+
+``FAST`` examples run in ``make test`` (about a minute for all fuzz tests together); the tests
+marked slow run ``SLOW`` examples.
+"""
+from __future__ import annotations
+
+import resource
+import signal
+import traceback
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Any
+
+from hypothesis import HealthCheck, settings
+
+from iscr_fusion.errors import IscrFusionError
+
+MEMORY_HEADROOM = 2 << 30
+"""Bytes of address space a fuzzed run may add to this process."""
+EXAMPLE_TIME_LIMIT_S = 20
+"""Wall time of one fuzzed example [s]."""
+FAST = settings(max_examples=40, deadline=None, derandomize=True, database=None,
+                suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
+                                       HealthCheck.function_scoped_fixture])
+SLOW = settings(FAST, max_examples=400, derandomize=False)
+
+
+class Hang(Exception):
+    """An example ran past :data:`EXAMPLE_TIME_LIMIT_S`."""
+
+
+def _vm_size() -> int:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmSize:"):
+                return int(line.split()[1]) * 1024
+    return 0
+
+
+@contextmanager
+def bounded() -> Iterator[None]:
+    """Cap this process's address space at its current size plus :data:`MEMORY_HEADROOM`."""
+    soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+    limit = _vm_size() + MEMORY_HEADROOM
+    if hard != resource.RLIM_INFINITY:
+        limit = min(limit, hard)
+    resource.setrlimit(resource.RLIMIT_AS, (limit, hard))
+    try:
+        yield
+    finally:
+        resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
+
+
+@contextmanager
+def time_limit(seconds: int = EXAMPLE_TIME_LIMIT_S) -> Iterator[None]:
+    """Raise :class:`Hang` when the block runs longer than ``seconds`` (main thread only)."""
+    def alarm(signum: int, frame: Any) -> None:
+        raise Hang(f"ran past {seconds} s")
+    previous = signal.signal(signal.SIGALRM, alarm)
+    signal.alarm(seconds)
+    try:
+        yield
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+@dataclass
+class Tally:
+    """Examples run, clean errors, and would-be tracebacks (with the first few)."""
+
+    name: str
+    examples: int = 0
+    errors: int = 0
+    tracebacks: list[str] = field(default_factory=list)
+
+    def run(self, fn: Callable[[], Any]) -> Any:
+        """Run one example: an ``IscrFusionError`` is the clean exit-2 outcome; anything else is a
+        traceback (recorded and re-raised, so that hypothesis shrinks it)."""
+        self.examples += 1
+        try:
+            with time_limit():
+                return fn()
+        except IscrFusionError:
+            self.errors += 1
+            return None
+        except BaseException:
+            self.tracebacks.append(traceback.format_exc(limit=6))
+            raise
+
+    def report(self) -> str:
+        return (f"{self.name}: {self.examples} fuzzed runs, {self.errors} clean one-line errors, "
+                f"{len(self.tracebacks)} tracebacks")
