@@ -10,9 +10,9 @@ new set is in place; a failure rolls the renames back).  Until then nothing is v
 
 Signals: :func:`install_signal_handlers` turns SIGTERM into :class:`Terminated` (a
 ``KeyboardInterrupt``, so it unwinds like Ctrl-C and every staging folder is discarded) and
-ignores SIGXFSZ (a file-size limit is then an error line, not a crash).  :func:`protected`
-holds SIGINT and SIGTERM back while outputs are moved into place or discarded (and while a live
-session is written): each one is reported and ignored.  Staging folders left by a process that
+ignores SIGXFSZ (a file-size limit is then an error line, not a crash).
+:func:`~iscr_fusion.safeio.protected` holds SIGINT and SIGTERM back while outputs are moved into
+place or discarded: each one is reported and ignored.  Staging folders left by a process that
 was killed with SIGKILL are removed by the next run that writes in the same folder
 (:func:`remove_stale_staging`).
 """

@@ -10,7 +10,8 @@ from ..io.checks import FAULT_LABELS
 LIVE_LABELS = {"packets": "datagrams received", "malformed": "malformed (dropped)",
                "lost": "lost (sequence numbers that never arrived intact)", "duplicate": "duplicated (dropped)",
                "reordered": "arrived after a later packet", "backlog_overflow": "not tracked (backlog full)",
-               "viewer_failed": "viewer failed", "journal_cut": "journal ends in a cut record"}
+               "viewer_failed": "viewer failed", "journal_cut": "journal ends in a cut record",
+               "older": "older than the latest (left out, as the live EKF refused them)"}
 """Labels of the live counts (``datasets/README.md`` section 7)."""
 
 

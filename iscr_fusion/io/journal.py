@@ -91,9 +91,14 @@ def is_journal(path: Path) -> bool:
 
 def read_journal(path: Path, robot: Robot) -> Recording:
     """A journal as a :class:`Recording`: its datagrams decoded in arrival order with the live
-    receiver's rules (:class:`~iscr_fusion.io.udp.PacketDecoder`); ``faults`` holds its counts."""
+    receiver's rules (:class:`~iscr_fusion.io.udp.PacketDecoder`); ``faults`` holds its counts.
+
+    A message stamped before the latest one (the live EKF refused it) is left out and counted
+    ``older``, so the messages are in time order for every estimator and the EKF gives the
+    live session's estimates."""
     dec = PacketDecoder(robot)
     rec = Recording(path)
+    latest = -1
     try:
         with open(path, "rb") as f:
             if f.read(len(MAGIC)) != MAGIC:
@@ -108,8 +113,13 @@ def read_journal(path: Path, robot: Robot) -> Recording:
                     rec.faults["journal_cut"] = 1
                     break
                 m = dec.decode(data)
-                if m is not None:
-                    rec.measurements.append(m)
+                if m is None:
+                    continue
+                if m.t_ns < latest:
+                    rec.faults["older"] = rec.faults.get("older", 0) + 1
+                    continue
+                latest = m.t_ns
+                rec.measurements.append(m)
     except OSError as exc:
         raise BagError(f"{path}: cannot read the journal ({exc.strerror or exc})") from None
     rec.faults.update(dec.faults())

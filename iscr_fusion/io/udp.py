@@ -8,14 +8,16 @@ Packet format (version 1, little-endian; documented in ``datasets/README.md``)::
     4       1     uint8    version = 1
     5       1     uint8    kind: 1 = strings, 2 = joints
     6       2     uint16   n, number of values
-    8       4     uint32   sequence number (wraps)
+    8       4     uint32   sequence number: +1 per packet over both kinds (wraps)
     12      8     int64    stamp [ns]
     20      8 n   float64  values in description order (NaN: no reading)
     20+8n   4     uint32   CRC-32 (zlib.crc32) of bytes [0, 20 + 8 n)
 
 Strings packets carry every string of every segment in chain order; joints packets the
 revolute joints in chain order, then every tendon in chain order.  Malformed packets (size,
-magic, version, kind, count or CRC wrong) are dropped and counted.
+magic, version, kind, count or CRC wrong) are dropped and counted; the sequence numbers count
+the packets lost, duplicated or reordered, the stamps those outside ``[0, 2^31 s)`` or repeated
+(:class:`PacketDecoder`, ``datasets/README.md`` section 7).
 """
 
 from __future__ import annotations
