@@ -30,7 +30,9 @@ NUMBERS = ["nan", "inf", "-inf", "-1", "0", "-0", "1e-9", "0.5", "1", "2", "3", 
 INPUTS = ["rec", "rec_sq", "rec.bag", "est_old", "prior_only", "big", "back", "equal", "unknown", "bad_strings",
           "r.yaml", "sc.yaml", "binary.yaml", "missing", "anydir", ".", "/dev/null", "loop", "/proc/self/status"]
 OUTPUTS = ["new", "new.bag", "new.rrd", "rec", "rec/x", "r.yaml", "sc.yaml", "anydir", "est_old", "file.bag", ".",
-           "/dev/null", "nowhere/x", "loop", "proj"]
+           "nowhere/x", "loop", "proj", "/proc/x"]
+"""Never a system device as an output: a regression must not be able to replace /dev/null (the table
+test refuses a device of its own)."""
 ALWAYS_PROTECTED = {"anydir", "proj"}
 """Folders that are no earlier output: no run may change them, whatever its flags."""
 INPUT_FLAGS = {"--robot", "--scenario", "--truth", "--strings-msg"}

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import re
+import stat
 import subprocess
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -81,8 +82,8 @@ def cases() -> list[Case]:
                                                   "--force", "--quiet"), 2, r"--out would replace the scenario"),
         Case("force_on_any_folder", force, (*TRACK, "--out", "anydir", "--force"), 2,
              r"anydir: is a folder that is not an earlier iscr-fusion output.*not replaced"),
-        Case("force_on_a_device", force, (*TRACK, "--out", "/dev/null", "--force"), 2,
-             r"/dev/null: is a character device; not replaced"),
+        Case("force_on_a_device", force, (*TRACK, "--out", "dev", "--force"), 2,
+             r"dev: is a (character device|FIFO); not replaced", setup="device"),
         Case("out_inside_input", force, (*TRACK, "--out", "rec/est"), 2, r"rec/est: --out lies inside the input bag"),
         Case("plots_inside_input", force, ("evaluate", "est_old", "--truth", "rec", "--plots", "rec"), 2,
              r"--plots lies inside the truth bag"),
@@ -205,6 +206,11 @@ CASES = cases()
 def _setup(case: Case, work: Path) -> None:
     if case.setup == "fifo":
         os.mkfifo(work / "fifo")
+    elif case.setup == "device":  # a null device of our own (never the system's /dev/null), or a FIFO
+        try:
+            os.mknod(work / "dev", 0o666 | stat.S_IFCHR, os.makedev(1, 3))
+        except PermissionError:
+            os.mkfifo(work / "dev")
     elif case.setup == "readonly" and os.geteuid() != 0:
         (work / "readonly").mkdir()
         os.chmod(work / "readonly", 0o555)
