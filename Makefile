@@ -35,6 +35,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_kinematics.py
 	$(PY) benchmarks/bench_tracker.py
 	$(PY) benchmarks/bench_smoother.py
+	$(PY) benchmarks/bench_health.py
 
 clean:
 	rm -rf $(VENV) demo_output .pytest_cache .mypy_cache .ruff_cache

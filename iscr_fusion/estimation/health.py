@@ -112,7 +112,7 @@ def is_spd(P: Array) -> bool:
         L = np.linalg.cholesky(P)
     except np.linalg.LinAlgError:
         return False
-    return math.isfinite(float(L.sum()))
+    return math.isfinite(float(np.trace(L)))  # a NaN anywhere in P reaches the diagonal of L
 
 
 @dataclass
@@ -132,6 +132,19 @@ class HealthMonitor:
         self._above: dict[str, tuple[int, int]] = {}  # kind -> (since [ns], updates) above the bound
         self._last: dict[str, dict[str, float]] = {}
         self._bounds: dict[tuple[float, int], float] = {}
+        self._t_first: int | None = None
+
+    def info(self) -> dict[str, object]:
+        """A summary line of the events (for :attr:`RunResult.info`), empty when there were none."""
+        if not self.events:
+            return {}
+        kinds: dict[str, int] = {}
+        for _, what in self.events:
+            key = what.split(" (")[0]
+            kinds[key] = kinds.get(key, 0) + 1
+        first = (self.events[0][0] - (self._t_first or 0)) * 1e-9
+        return {"numerical health": ", ".join(f"{n} x {k}" for k, n in kinds.items()) +
+                f" (the first {first:.2f} s after the first message)"}
 
     def _bound(self, dof: int) -> float:
         key = (self.config.probability, dof)
@@ -169,11 +182,13 @@ class HealthMonitor:
     def after(self, measurement: Measurement, est: E) -> E:
         """Called by :meth:`Tracker.fuse` after each message; returns the (possibly new) estimate."""
         tr = self.tracker
+        if self._t_first is None:
+            self._t_first = est.t_ns
         if not est.refused:
-            self._last[measurement.kind] = dict(measurement.readings)
+            self._last[measurement.kind] = measurement.readings
         pending = self._prior_nis(est)
         x, P = tr.ekf.x, tr.ekf.P
-        if not math.isfinite(float(np.sum(x))):
+        if not math.isfinite(float(x @ x)):
             return self._reinitialise(est, "non-finite state")
         if not is_spd(P):
             fixed = repaired_covariance(P, self.config.eigen_floor_rel, self.config.eigen_floor_abs)

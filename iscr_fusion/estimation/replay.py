@@ -97,6 +97,7 @@ def run_tracker(robot: Robot, measurements: Sequence[Measurement], motion: str =
     recorder.flush()
     out.elapsed_s = time.perf_counter() - t0
     out.counts = dict(tr.counts)
+    out.info |= tr.health.info()
     return out
 
 

@@ -333,6 +333,7 @@ class LiveReceiver:
         res.elapsed_s = time.perf_counter() - t0
         self.counts["backlog_overflow"] = reader.overflow
         self.recording.faults.update({k: v for k, v in self.counts.items() if v})
+        res.info |= tr.health.info()
         res.counts = dict(tr.counts) | {k: v for k, v in self.counts.items()
                                         if k in ("packets", "malformed", "lost") or v}
         return res

@@ -289,6 +289,12 @@ def test_outputs_of_the_table_are_complete(results):
         est = read_estimates(w[case] / name)
         assert len(est.t_ns) > 50 and np.all(np.isfinite(est.tip)) and np.all(np.isfinite(est.tip_cov)), case
     assert (w["dot_bag_is_ros1"] / "e.bag").is_file()  # a ROS 1 file, which every reader opens
+    from iscr_fusion.cli import main
+    root = w["dot_bag_is_ros1"]
+    assert main(["track", str(root / "rec_sq"), "--robot", str(root / "r.yaml"), "--out", str(root / "e_sq"),
+                 "--storage", "sqlite3", "--quiet"]) == 0
+    for bag in ("e.bag", "e_sq", "prior_only"):  # evaluate reads every estimate bag the tool writes
+        assert main(["evaluate", str(root / bag), "--truth", str(root / "rec"), "--json"]) == 0, bag
     assert len(read_estimates(w["stamps_all_equal"] / "t").t_ns) == 1  # the duplicates were dropped, and said so
     for n in ("est_old_tip_error.png", "est_old_backbone_error.png", "est_old_nees.png"):
         assert (w["plots_replaced_with_force"] / "plots_old" / n).read_bytes().startswith(b"\x89PNG\r\n")

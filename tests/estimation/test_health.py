@@ -100,6 +100,7 @@ def test_a_frozen_strings_fault_recovers_to_its_clean_error_within_2_s(iscr, fro
           f"(clean {1e3 * clean[after][0]:.1f} mm; without re-initialisation {1e3 * e_plain[after][0]:.1f} mm); "
           f"counts {healed.counts}")
     assert healed.counts.get("diverged", 0) >= 1 and healed.counts.get("reinitialised", 0) >= 1
+    assert "re-initialised from the static solve" in str(healed.info["numerical health"])  # in the summary
     assert close[after].all(), (t[after][~close[after]][:5], e[after][~close[after]][:5])
     assert e[(t > 4) & (t < 5)].max() < 0.02  # the clean part before the fault is untouched
     # the gate alone cannot do it: without re-initialisation the error 2 s after the release is far off
