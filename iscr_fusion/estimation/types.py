@@ -51,7 +51,10 @@ def nearest_index(times: IntArray, t_ns: int) -> int:
 def check_increasing(times: Sequence[int]) -> None:
     """The state times of a smoother must strictly increase (``IscrFusionError`` naming the first
     pair that does not): two states at one time, or in reverse, make no process model.  The bag
-    reader's stamp policy (``datasets/README.md`` section 3) guarantees it for recordings."""
+    reader's stamp policy (``datasets/README.md`` section 3) guarantees it for recordings.  With no
+    time at all there is no state to estimate."""
+    if not len(times):
+        raise IscrFusionError("no strings message: the smoother has no state to estimate")
     for k in range(1, len(times)):
         if times[k] <= times[k - 1]:
             raise IscrFusionError(f"strings message {k} is stamped {times[k]} ns, not after message {k - 1} "

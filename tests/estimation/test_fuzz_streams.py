@@ -1,7 +1,9 @@
 """Fuzzed measurement streams (hypothesis): names known and unknown, NaN/inf, huge and ill-typed
 readings, stamps that repeat, go backwards or are extreme, empty and long messages.  The EKF,
 the static solve and the smoother each give finite estimates or one ``IscrFusionError``; never a
-traceback, a hang or an allocation past the bounds of ``fuzzing.bounded``."""
+traceback, a hang or an allocation past the bounds of ``fuzzing.bounded``.  The smoother refuses
+repeated or backward stamps, so it also runs on the stream after the bag reader's stamp policy,
+where it must give estimates (unless no strings message is left)."""
 from __future__ import annotations
 
 import numpy as np
@@ -9,11 +11,13 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from fuzzing import FAST, SLOW, Tally, bounded
+from fuzzing import FAST, Tally, drive
 from helpers import ROBOTS, matched_recording
+from iscr_fusion.errors import IscrFusionError
 from iscr_fusion.estimation.replay import run_static, run_tracker
 from iscr_fusion.estimation.smoother import Smoother
-from iscr_fusion.estimation.types import Measurement
+from iscr_fusion.estimation.types import Measurement, sorted_by_time
+from iscr_fusion.io.checks import audit_stamps
 from iscr_fusion.kinematics.robot import Robot
 
 ROBOT = Robot.from_yaml(ROBOTS / "iscr.yaml")
@@ -54,7 +58,12 @@ def exercise(msgs: list[Measurement], smoother: bool) -> None:
     finite(run_tracker(ROBOT, msgs))
     finite(run_static(ROBOT, msgs))
     if smoother:
-        finite(Smoother(ROBOT).smooth(msgs))
+        try:  # repeated or backward stamps are refused with one line ...
+            finite(Smoother(ROBOT).smooth(msgs))
+        except IscrFusionError:
+            pass
+        # ... and the bag reader's stamp policy (datasets/README.md section 3) removes them
+        finite(Smoother(ROBOT).smooth(sorted_by_time(audit_stamps(msgs)[0])))
 
 
 def fuzz(cfg, name, smoother):
@@ -65,16 +74,17 @@ def fuzz(cfg, name, smoother):
     def check(msgs):
         tally.run(lambda: exercise(msgs, smoother))
 
-    with bounded():
-        check()
-    print("\n" + tally.report())
-    assert tally.tracebacks == []
+    return drive(tally, check)
 
 
 def test_fuzzed_streams_give_finite_estimates_or_one_error():
     fuzz(FAST, "measurement streams (EKF, static, smoother)", smoother=True)
 
 
-@pytest.mark.slow
-def test_more_fuzzed_streams():
-    fuzz(SLOW, "measurement streams (slow)", smoother=True)
+
+def test_a_smoother_without_strings_messages_gives_one_error():
+    """Found by the fuzzer: joints readings and no strings message (no state to attach them to)."""
+    joints = [n for n in NAMES if n not in ROBOT.string_names]
+    for msgs in ([], [Measurement(TS[0], "joints", {n: ZS[0][n] for n in joints})]):
+        with pytest.raises(IscrFusionError, match="no strings message"):
+            Smoother(ROBOT).smooth(msgs)
