@@ -4,10 +4,12 @@ Every fuzzed run must end in a result or in an :class:`~iscr_fusion.errors.IscrF
 CLI's one exit-2 line); anything else would be a traceback and is counted by :class:`Tally`,
 whose count each test prints and requires to be zero.  :func:`bounded` caps the address space
 of this process (``RLIMIT_AS``, 2 GB above what it already uses) and each example's wall time
-(``SIGALRM``), so an allocation or a hang past the bound fails the example.
+(``SIGALRM``), so an allocation or a hang past the bound fails the example.  :func:`drive` runs
+one fuzzer under both bounds and prints its tally, also when it fails.
 
-``FAST`` examples run in ``make test`` (about a minute for all fuzz tests together); the tests
-marked slow run ``SLOW`` examples.
+``FAST`` examples run in ``make test`` (well under a minute for all fuzz tests together);
+``python benchmarks/fuzz_study.py`` runs every fuzzer with ten times more (``SLOW``), not
+derandomised, and sums the tallies of :data:`TALLIES`.
 """
 from __future__ import annotations
 
@@ -31,6 +33,7 @@ FAST = settings(max_examples=40, deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
                                        HealthCheck.function_scoped_fixture])
 SLOW = settings(FAST, max_examples=400, derandomize=False)
+"""Ten times more examples, random (``benchmarks/fuzz_study.py``)."""
 
 
 class Hang(Exception):
@@ -73,6 +76,10 @@ def time_limit(seconds: int = EXAMPLE_TIME_LIMIT_S) -> Iterator[None]:
         signal.signal(signal.SIGALRM, previous)
 
 
+TALLIES: list[Tally] = []
+"""Every tally made in this process, in order (read by ``benchmarks/fuzz_study.py``)."""
+
+
 @dataclass
 class Tally:
     """Examples run, clean errors, and would-be tracebacks (with the first few)."""
@@ -81,6 +88,9 @@ class Tally:
     examples: int = 0
     errors: int = 0
     tracebacks: list[str] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        TALLIES.append(self)
 
     def run(self, fn: Callable[[], Any]) -> Any:
         """Run one example: an ``IscrFusionError`` is the clean exit-2 outcome; anything else is a
@@ -99,3 +109,15 @@ class Tally:
     def report(self) -> str:
         return (f"{self.name}: {self.examples} fuzzed runs, {self.errors} clean one-line errors, "
                 f"{len(self.tracebacks)} tracebacks")
+
+
+def drive(tally: Tally, check: Callable[[], None]) -> Tally:
+    """Run the hypothesis test ``check`` within :func:`bounded`, print the tally (also when an
+    example failed and hypothesis re-raises it) and require zero tracebacks."""
+    try:
+        with bounded():
+            check()
+    finally:
+        print("\n" + tally.report(), flush=True)
+    assert tally.tracebacks == [], tally.tracebacks[0]
+    return tally

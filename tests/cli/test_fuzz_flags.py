@@ -14,11 +14,10 @@ import os
 import shutil
 from pathlib import Path
 
-import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from fuzzing import FAST, SLOW, Tally, bounded
+from fuzzing import FAST, Tally, drive
 from iscr_fusion.cli import main
 from iscr_fusion.cli.parser import build_parser
 from reliability import fresh_copy, leftovers, tree_digest
@@ -128,16 +127,9 @@ def fuzz(cfg, name, workspace, tmp_path):
         after = {k: v for k, v in tree_digest(root).items() if k.split("/")[0] in keep}
         assert after == {k: v for k, v in original.items() if k.split("/")[0] in keep}, argv
 
-    with bounded():
-        check()
-    print("\n" + tally.report())
-    assert tally.tracebacks == []
+    return drive(tally, check)
 
 
 def test_fuzzed_command_lines_run_or_give_one_error(workspace, tmp_path):
     fuzz(FAST, "command lines", workspace, tmp_path)
 
-
-@pytest.mark.slow
-def test_more_fuzzed_command_lines(workspace, tmp_path):
-    fuzz(SLOW, "command lines (slow)", workspace, tmp_path)

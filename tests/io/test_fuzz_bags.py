@@ -15,7 +15,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from fuzzing import FAST, SLOW, Tally, bounded
+from fuzzing import FAST, Tally, drive
 from helpers import ROBOT
 from iscr_fusion.cli import main
 from iscr_fusion.io.bags import read_estimates
@@ -93,16 +93,9 @@ def fuzz(cfg, name, sources, work):
         if tally.run(lambda: exercise(sources, work, case)) == 2:
             tally.errors += 1  # main printed the one line
 
-    with bounded():
-        check()
-    print("\n" + tally.report())
-    assert tally.tracebacks == []
+    return drive(tally, check)
 
 
 def test_damaged_bags_give_estimates_or_one_error(sources, tmp_path):
     fuzz(FAST, "damaged bags (mcap, sqlite3, ros1)", sources, tmp_path / "w")
 
-
-@pytest.mark.slow
-def test_more_damaged_bags(sources, tmp_path):
-    fuzz(SLOW, "damaged bags (slow)", sources, tmp_path / "w")

@@ -9,11 +9,10 @@ import warnings
 import zlib
 
 import numpy as np
-import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from fuzzing import FAST, SLOW, Tally, bounded
+from fuzzing import FAST, Tally, drive
 from helpers import ROBOTS, matched_recording
 from iscr_fusion.estimation.replay import EstimateRecorder
 from iscr_fusion.estimation.tracker import Tracker
@@ -91,16 +90,9 @@ def fuzz(cfg, name):
     def check(data):
         tally.run(lambda: exercise(data))
 
-    with bounded():
-        check()
-    print("\n" + tally.report())
-    assert tally.tracebacks == []
+    return drive(tally, check)
 
 
 def test_fuzzed_packets_are_counted_and_never_crash_the_tracker():
     fuzz(FAST, "UDP packets")
 
-
-@pytest.mark.slow
-def test_more_fuzzed_packets():
-    fuzz(SLOW, "UDP packets (slow)")

@@ -7,12 +7,11 @@ from __future__ import annotations
 import copy
 
 import numpy as np
-import pytest
 import yaml
 from hypothesis import given
 from hypothesis import strategies as st
 
-from fuzzing import FAST, SLOW, Tally, bounded
+from fuzzing import FAST, Tally, drive
 from helpers import ROBOTS
 from iscr_fusion.estimation.models import SensorSuite, StateLayout
 from iscr_fusion.estimation.tracker import Tracker
@@ -82,22 +81,18 @@ def fuzz_descriptions(cfg, name):
     def check(d):
         tally.run(lambda: exercise(d))
 
-    with bounded():
-        check()
-    print("\n" + tally.report())
-    assert tally.tracebacks == []
-    return tally
+    return drive(tally, check)
 
 
 def test_fuzzed_descriptions_give_a_robot_or_one_error():
     fuzz_descriptions(FAST, "robot descriptions")
 
 
-def test_fuzzed_yaml_text_gives_a_robot_or_one_error(tmp_path):
-    tally = Tally("robot description text")
+def fuzz_text(cfg, name, tmp_path):
+    tally = Tally(name)
     text = (ROBOTS / "iscr.yaml").read_text()
 
-    @FAST
+    @cfg
     @given(st.one_of(st.binary(max_size=300), st.text(max_size=300).map(str.encode),
                      st.tuples(st.integers(0, len(text)), st.binary(max_size=8)).map(
                          lambda c: (text[:c[0]]).encode() + c[1] + text[c[0]:].encode())))
@@ -106,12 +101,8 @@ def test_fuzzed_yaml_text_gives_a_robot_or_one_error(tmp_path):
         p.write_bytes(data)
         tally.run(lambda: Robot.from_yaml(p))
 
-    with bounded():
-        check()
-    print("\n" + tally.report())
-    assert tally.tracebacks == []
+    return drive(tally, check)
 
 
-@pytest.mark.slow
-def test_more_fuzzed_descriptions():
-    fuzz_descriptions(SLOW, "robot descriptions (slow)")
+def test_fuzzed_yaml_text_gives_a_robot_or_one_error(tmp_path):
+    fuzz_text(FAST, "robot description text", tmp_path)

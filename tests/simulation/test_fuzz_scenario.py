@@ -7,12 +7,11 @@ from __future__ import annotations
 import copy
 
 import numpy as np
-import pytest
 import yaml
 from hypothesis import given
 from hypothesis import strategies as st
 
-from fuzzing import FAST, SLOW, Tally, bounded
+from fuzzing import FAST, Tally, drive
 from helpers import ROBOT, SCENARIOS
 from iscr_fusion.kinematics.robot import Robot
 from iscr_fusion.simulation.scenario import Scenario
@@ -82,32 +81,25 @@ def fuzz(cfg, name):
     def check(d):
         tally.run(lambda: exercise(d))
 
-    with bounded():
-        check()
-    print("\n" + tally.report())
-    assert tally.tracebacks == []
+    return drive(tally, check)
 
 
 def test_fuzzed_scenarios_give_loads_or_one_error():
     fuzz(FAST, "scenarios")
 
 
-def test_fuzzed_scenario_text_gives_a_scenario_or_one_error(tmp_path):
-    tally = Tally("scenario text")
+def fuzz_text(cfg, name, tmp_path):
+    tally = Tally(name)
 
-    @FAST
+    @cfg
     @given(st.one_of(st.binary(max_size=300), st.text(max_size=300).map(str.encode)))
     def check(data):
         p = tmp_path / "s.yaml"
         p.write_bytes(data)
         tally.run(lambda: Scenario.from_yaml(p))
 
-    with bounded():
-        check()
-    print("\n" + tally.report())
-    assert tally.tracebacks == []
+    return drive(tally, check)
 
 
-@pytest.mark.slow
-def test_more_fuzzed_scenarios():
-    fuzz(SLOW, "scenarios (slow)")
+def test_fuzzed_scenario_text_gives_a_scenario_or_one_error(tmp_path):
+    fuzz_text(FAST, "scenario text", tmp_path)
