@@ -9,8 +9,9 @@ new set is in place; a failure rolls the renames back).  Until then nothing is v
 :meth:`OutputSet.discard` (on any error, Ctrl-C or SIGTERM) deletes the staging folders.
 
 Signals: :func:`install_signal_handlers` turns SIGTERM into :class:`Terminated` (a
-``KeyboardInterrupt``, so it unwinds like Ctrl-C and every staging folder is discarded) and
-ignores SIGXFSZ (a file-size limit is then an error line, not a crash).
+``KeyboardInterrupt``, so it unwinds like Ctrl-C and every staging folder is discarded), ignores
+every SIGINT or SIGTERM after the first (the run is already ending), and ignores SIGXFSZ (a
+file-size limit is then an error line, not a crash).
 :func:`~iscr_fusion.safeio.protected` holds SIGINT and SIGTERM back while outputs are moved into
 place or discarded: each one is reported and ignored.  Staging folders left by a process that
 was killed with SIGKILL are removed by the next run that writes in the same folder
@@ -45,16 +46,29 @@ class Terminated(KeyboardInterrupt):
     """SIGTERM was received (raised by the handler of :func:`install_signal_handlers`)."""
 
 
-def _raise_terminated(signum: int, frame: FrameType | None) -> None:
-    raise Terminated()
+def _ignore_later(signum: int, frame: FrameType | None) -> None:
+    """A SIGINT or SIGTERM after the first: the run is already unwinding to its one line."""
+
+
+def _first_signal(signum: int, frame: FrameType | None) -> None:
+    """The first SIGINT or SIGTERM of a run unwinds it (``KeyboardInterrupt`` or
+    :class:`Terminated`); every later one is ignored, so that none can interrupt the unwinding,
+    the discarding of its staged outputs or its one line."""
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, _ignore_later)
+    raise Terminated() if signum == signal.SIGTERM else KeyboardInterrupt()
 
 
 def install_signal_handlers() -> None:
-    """SIGTERM raises :class:`Terminated`; SIGXFSZ is ignored (writes past a file-size limit fail
-    with ``EFBIG`` instead of killing the process).  Only in the main thread."""
+    """SIGINT raises ``KeyboardInterrupt`` and SIGTERM :class:`Terminated`, the first one only
+    (see :func:`_first_signal`; a SIGINT ignored by the parent stays ignored); SIGXFSZ is ignored
+    (writes past a file-size limit fail with ``EFBIG`` instead of killing the process).  Only in
+    the main thread."""
     if threading.current_thread() is not threading.main_thread():
         return
-    signal.signal(signal.SIGTERM, _raise_terminated)
+    if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
+        signal.signal(signal.SIGINT, _first_signal)
+    signal.signal(signal.SIGTERM, _first_signal)
     if hasattr(signal, "SIGXFSZ"):
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
 

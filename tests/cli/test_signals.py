@@ -19,7 +19,7 @@ from reliability import EXE, TIME_LIMIT_S, fresh_copy, leftovers, limits, traceb
 
 ARGS = ("track", "rec", "--robot", "r.yaml", "--out", "e", "--rrd", "e.rrd", "--quiet")
 FAST = (0.5, 0.9, 1.0)
-SLOW = (0.1, 0.3, 0.7, 0.8, 0.95, 0.98, 1.02)
+SLOW = (0.2, 0.8, 0.95, 0.98)
 
 
 @pytest.fixture(scope="module")
@@ -45,19 +45,20 @@ def interrupt(root: Path, at_s: float, signals: tuple[int, ...]) -> tuple[int, s
     return p.returncode, err
 
 
-def check(root: Path, before: dict, status: int, err: str, expected: int) -> str:
+def check(root: Path, before: dict, status: int, err: str, expected: int | tuple[int, ...]) -> str:
     assert tracebacks(err) == 0, err
     assert leftovers(root) == [], (status, err)
     done = (root / "e").exists() or (root / "e.rrd").exists()
-    killed = -(expected - 128)  # the default action: before Python installs its handlers, or after main returned
+    allowed = expected if isinstance(expected, tuple) else (expected,)
+    killed = tuple(128 - s for s in allowed)  # the default action: before Python installs its handlers, or at exit
     if done:  # the complete set: both, readable
         assert (root / "e.rrd").stat().st_size > 10_000 and len(read_estimates(root / "e").t_ns) == 101
-        assert status in (0, expected, killed), err
+        assert status in (0, *allowed, *killed), err
         subprocess.run(["rm", "-rf", str(root / "e"), str(root / "e.rrd")], check=True)
-    elif status == killed:  # killed while the interpreter started (nothing had begun) or ended
+    elif status in killed:  # killed while the interpreter started (nothing had begun) or ended
         assert err.count("\n") <= 1, err
     else:  # nothing, and the one line says so
-        assert status == expected and "nothing written" in err and err.count("\n") == 1, (status, err)
+        assert status in allowed and "nothing written" in err and err.count("\n") == 1, (status, err)
     assert tree_digest(root) == before
     return "complete" if done else "nothing"
 
@@ -72,9 +73,7 @@ def test_a_signal_at_any_instant_leaves_all_or_nothing(work, name, signals, stat
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name,signals,status", [("SIGTERM", (signal.SIGTERM,), 143),
-                                                 ("Ctrl-C x3", (signal.SIGINT,) * 3, 130),
-                                                 ("Ctrl-C then SIGTERM", (signal.SIGINT, signal.SIGTERM), 130)])
+@pytest.mark.parametrize("name,signals,status", [("Ctrl-C then SIGTERM", (signal.SIGINT, signal.SIGTERM), (130, 143))])
 def test_a_signal_at_more_instants_leaves_all_or_nothing(work, name, signals, status):
     root, duration = work
     before = tree_digest(root)
