@@ -3,7 +3,8 @@ readings, stamps that repeat, go backwards or are extreme, empty and long messag
 the static solve and the smoother each give finite estimates or one ``IscrFusionError``; never a
 traceback, a hang or an allocation past the bounds of ``fuzzing.bounded``.  The smoother refuses
 repeated or backward stamps, so it also runs on the stream after the bag reader's stamp policy,
-where it must give estimates (unless no strings message is left)."""
+where it must give estimates or the one line of ``smooth`` (``cli.common.gtsam_errors``: no strings
+message is left, or gtsam finds the graph ill-posed)."""
 from __future__ import annotations
 
 import numpy as np
@@ -13,6 +14,7 @@ from hypothesis import strategies as st
 
 from fuzzing import FAST, Tally, drive
 from helpers import ROBOTS, matched_recording
+from iscr_fusion.cli.common import gtsam_errors
 from iscr_fusion.errors import IscrFusionError
 from iscr_fusion.estimation.replay import run_static, run_tracker
 from iscr_fusion.estimation.smoother import Smoother
@@ -59,11 +61,14 @@ def exercise(msgs: list[Measurement], smoother: bool) -> None:
     finite(run_static(ROBOT, msgs))
     if smoother:
         try:  # repeated or backward stamps are refused with one line ...
-            finite(Smoother(ROBOT).smooth(msgs))
+            with gtsam_errors():
+                finite(Smoother(ROBOT).smooth(msgs))
         except IscrFusionError:
             pass
-        # ... and the bag reader's stamp policy (datasets/README.md section 3) removes them
-        finite(Smoother(ROBOT).smooth(sorted_by_time(audit_stamps(msgs)[0])))
+        # ... and the bag reader's stamp policy (datasets/README.md section 3) removes them; gtsam's
+        # RuntimeError (an ill-posed graph, e.g. two states 1 ns apart) is the CLI's one line
+        with gtsam_errors():
+            finite(Smoother(ROBOT).smooth(sorted_by_time(audit_stamps(msgs)[0])))
 
 
 def fuzz(cfg, name, smoother):
