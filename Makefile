@@ -37,6 +37,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_ros.py
 	$(PY) benchmarks/bench_tune.py
 	$(PY) benchmarks/bench_pin.py
+	$(PY) benchmarks/bench_health.py
 
 clean:
 	rm -rf $(VENV) demo_output .pytest_cache .mypy_cache .ruff_cache

@@ -44,6 +44,9 @@ from ..kinematics.segment import Segment
 
 BIAS_PRIOR_FACTOR = 10.0
 """The prior std of a tendon bias is this many ``bias_sigma`` [m]."""
+ENCODER_BOUND_RAD = 2000.0 * math.pi
+"""Largest plausible revolute reading [rad] (1000 turns); string and tendon readings are bounded by
+their path length (:attr:`SensorSuite.bound`)."""
 
 
 @dataclass
@@ -297,6 +300,14 @@ class StackedSensors:
         return h, H
 
 
+def as_reading(value: object) -> float:
+    """A reading as a float; NaN for anything that is not a number (then skipped like NaN)."""
+    try:
+        return float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return math.nan
+
+
 class SplitReadings(NamedTuple):
     """Readings grouped by model: ``groups`` ``[(model, names, z)]`` in model order, the
     ``unknown`` names (not in the description) and the number ``skipped`` (NaN or inf)."""
@@ -315,6 +326,9 @@ class SensorSuite:
     models : one :class:`StringModel` and one :class:`TendonModel` per segment (when it has
         such sensors), then one :class:`EncoderModel` (when there are joints).
     owner : sensor name -> the model that predicts it.
+    bound : sensor name -> largest plausible ``|reading|``: a string or tendon cannot change by more
+        than its straight path length ``l(0)`` [m] (``datasets/README.md`` section 3); an encoder
+        :data:`ENCODER_BOUND_RAD`.
     """
 
     layout: StateLayout
@@ -330,9 +344,11 @@ class SensorSuite:
             if self.layout.robot.joints:
                 self.models.append(EncoderModel(self.layout))
         self.owner: dict[str, Model] = {n: m for m in self.models for n in m.names}
+        self.bound: dict[str, float] = {n: float(b) for m in self.models for n, b in zip(
+            m.names, m.paths.lengths0 if isinstance(m, _PathModel) else [ENCODER_BOUND_RAD] * len(m.names))}
         self._order = {id(m): i for i, m in enumerate(self.models)}
         self._stacks: dict[tuple[tuple[int, tuple[str, ...]], ...], StackedSensors] = {}
-        self._plans: dict[tuple[str, ...], tuple[list[tuple[Model, list[str], IntArray]], list[str]]] = {}
+        self._plans: dict[tuple[str, ...], tuple[list[tuple[Model, list[str], IntArray]], list[str], Array]] = {}
 
     def stacked(self, groups: list[tuple[Model, list[str], Array]]) -> StackedSensors:
         """The :class:`StackedSensors` of ``split`` groups (cached per models and names)."""
@@ -350,12 +366,13 @@ class SensorSuite:
         return [n for m in self.models for n in m.names]
 
     def split(self, readings: Mapping[str, float]) -> SplitReadings:
-        """Group the finite readings by model (the one place where NaN/inf readings are dropped,
-        for every estimator); unknown names and non-finite values are counted, not grouped.
+        """Group the plausible readings by model: the one place where, for every estimator, NaN/inf
+        readings and readings beyond their geometric :attr:`bound` are dropped (both counted as
+        ``skipped``); unknown names are counted, not grouped.
 
         A message's names repeat from message to message: their grouping is kept per name
         tuple, and a message whose readings are all finite is grouped with one array indexing
-        per group (the loop below handles the others).
+        per group, when every reading is finite and inside its bound (the loop below handles the others).
         """
         key = tuple(readings)
         plan = self._plans.get(key)
@@ -363,18 +380,19 @@ class SensorSuite:
             if len(self._plans) >= STACK_CACHE_SIZE:
                 self._plans.clear()
             plan = self._plans[key] = self._plan(key)
-        groups, unknown = plan
+        groups, unknown, bounds = plan
         if not unknown:
             try:
                 values = np.fromiter(readings.values(), dtype=float, count=len(key))
             except (TypeError, ValueError):
                 values = None
-            if values is not None and bool(np.isfinite(values).all()):
+            if values is not None and bool((np.abs(values) <= bounds).all()):  # False for NaN/inf
                 return SplitReadings([(m, list(names), values[pos]) for m, names, pos in groups], [], 0)
         return self._split_each(readings)
 
-    def _plan(self, names: tuple[str, ...]) -> tuple[list[tuple[Model, list[str], IntArray]], list[str]]:
-        """The groups (model, names, positions in the message) of a tuple of names, and the unknown ones."""
+    def _plan(self, names: tuple[str, ...]) -> tuple[list[tuple[Model, list[str], IntArray]], list[str], Array]:
+        """The groups (model, names, positions in the message) of a tuple of names, the unknown
+        ones and the bound of each name (in message order; infinite for unknown names)."""
         by: dict[int, tuple[Model, list[str], list[int]]] = {}
         unknown = []
         for i, name in enumerate(names):
@@ -386,7 +404,8 @@ class SensorSuite:
             g[1].append(name)
             g[2].append(i)
         ordered = sorted(by.values(), key=lambda g: self._order[id(g[0])])
-        return [(m, nm, np.array(pos, dtype=int)) for m, nm, pos in ordered], unknown
+        bounds = np.array([self.bound.get(n, math.inf) for n in names], dtype=float)
+        return [(m, nm, np.array(pos, dtype=int)) for m, nm, pos in ordered], unknown, bounds
 
     def _split_each(self, readings: Mapping[str, float]) -> SplitReadings:
         """:meth:`split`, reading by reading."""
@@ -398,8 +417,11 @@ class SensorSuite:
             if m is None:
                 unknown.append(name)
                 continue
-            v = float(value)
-            if not math.isfinite(v):
+            try:
+                v = float(value)
+            except (TypeError, ValueError):  # not a number: skipped like NaN
+                v = math.nan
+            if not abs(v) <= self.bound[name]:  # NaN, inf or beyond the geometric bound
                 skipped += 1
                 continue
             g = groups.setdefault(id(m), (m, [], []))

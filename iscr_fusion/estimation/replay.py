@@ -9,6 +9,7 @@ replay, live UDP input and the ROS node record estimates with the same :class:`E
 
 from __future__ import annotations
 
+import math
 import time
 import warnings
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -18,7 +19,8 @@ import numpy as np
 from .._typing import Array
 from ..conventions import DEFAULT_GATE
 from ..kinematics.robot import Robot
-from .models import StateLayout
+from .health import HealthConfig
+from .models import StateLayout, as_reading
 from .static import solve_shape
 from .tracker import Tracker, TrackEstimate
 from .types import Measurement, NisTally, RunResult, nearest_index, strings_of
@@ -79,7 +81,7 @@ class EstimateRecorder:
             o.rejected.append(es.rejected)
             o.innovations.append(es.innovations)
             o.predicted.append(es.predicted)
-            o.measured.append({k: v for k, v in ms.readings.items() if np.isfinite(v)})
+            o.measured.append({k: v for k, v in ms.readings.items() if math.isfinite(as_reading(v))})
         else:
             o.n_estimates = (o.n_estimates or 0) + 1
         self.pending = None
@@ -119,10 +121,14 @@ def track_stream(tracker: Tracker, measurements: Iterable[Measurement], out: Run
 
 def run_tracker(robot: Robot, measurements: Sequence[Measurement], motion: str = "random_walk",
                 gate: float | None = DEFAULT_GATE, iterations: int = 1, tendon_bias: bool = False,
-                progress: Callable[[int, int], None] | None = None, adaptive: bool = False) -> RunResult:
+                progress: Callable[[int, int], None] | None = None, adaptive: bool = False,
+                health: HealthConfig | None = None) -> RunResult:
     """Replay messages through a :class:`Tracker`; one estimate per strings message
-    (see :class:`EstimateRecorder` for messages that share a stamp)."""
+    (see :class:`EstimateRecorder` for messages that share a stamp); ``health`` configures its
+    :class:`~iscr_fusion.estimation.health.HealthMonitor`."""
     tr = Tracker(robot, motion=motion, tendon_bias=tendon_bias, gate=gate, iterations=iterations, adaptive=adaptive)
+    if health is not None:
+        tr.health.config = health
     out = RunResult("ekf", [], [], [], tr.layout.n_q, tr.layout.names)
     recorder = EstimateRecorder(out, tr)
     t0 = time.perf_counter()
@@ -139,6 +145,7 @@ def run_tracker(robot: Robot, measurements: Sequence[Measurement], motion: str =
     out.counts = dict(tr.counts)
     if tr.adaptive is not None:
         out.info["adaptive process noise (last scales)"] = tr.adaptive.summary()
+    out.info |= tr.health.info()
     return out
 
 

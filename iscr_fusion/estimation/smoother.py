@@ -41,12 +41,12 @@ from ..kinematics.robot import Robot
 from .batch_graph import LINEARIZE_CHUNK, BatchProblem, MeasurementRows
 from .batch_graph import X as X
 from .chain import chain_marginals
-from .models import SensorSuite, StateLayout
+from .models import SensorSuite, StateLayout, as_reading
 from .optimizer import RELATIVE_TOL, levenberg_marquardt
 from .propagate import symmetrize
 from .replay import EstimateRecorder, track_stream
 from .tracker import Tracker
-from .types import Measurement, RunResult, nearest_index, strings_of
+from .types import Measurement, RunResult, check_increasing, nearest_index, strings_of
 from .weak import conditioning_directions, indeterminate_message
 
 PROGRESS_EVERY = 100
@@ -93,6 +93,7 @@ class Smoother:
         """State times (the strings messages) and, per state, the readings attached to it."""
         strings = strings_of(measurements)
         times = [m.t_ns for m in strings]
+        check_increasing(times)
         attached: list[list[dict[str, float]]] = [[m.readings] for m in strings]
         t = np.array(times, dtype=np.int64)
         for m in measurements:
@@ -254,9 +255,9 @@ class Smoother:
                 for names, h in preds:
                     hk = h[k]
                     pred.update((nm, hk[i]) for i, nm in enumerate(names) if nm in m.readings)
-                res.measured.append(m.readings)
+                res.measured.append(dict(m.readings))
                 res.predicted.append(pred)
-                res.innovations.append({k2: m.readings[k2] - v for k2, v in pred.items()})
+                res.innovations.append({k2: as_reading(m.readings[k2]) - v for k2, v in pred.items()})
                 res.rejected.append([])
 
     def smooth_incremental(self, measurements: Sequence[Measurement], window_s: float,

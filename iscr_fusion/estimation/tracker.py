@@ -16,8 +16,11 @@ Faults:
 * *Gating.* Per sensor group (a segment's strings, its tendons, the encoders), the normalised
   innovation squared ``y^T S^-1 y`` is compared with the chi-square quantile ``gate`` for the
   group's size; while it fails, the reading with the largest ``|y_i| / sqrt(S_ii)`` is rejected.
-* NaN/inf readings are skipped and counted; unknown names are ignored and counted (both by
-  :meth:`~iscr_fusion.estimation.models.SensorSuite.split`).
+* NaN/inf readings and readings beyond their geometric bound are skipped and counted; unknown
+  names are ignored and counted (both by :meth:`~iscr_fusion.estimation.models.SensorSuite.split`).
+* Numerical health (:mod:`~iscr_fusion.estimation.health`, after every :meth:`Tracker.fuse`): a
+  covariance that is not symmetric positive definite is repaired and counted; a filter whose
+  NIS stays above its 99.9% bound is reported and re-initialised from the static solve.
 * A message older than the previous one is refused with a warning (the estimate is unchanged).
 * During a dropout only the prediction runs, so the covariance grows with ``Q`` until readings return.
 
@@ -41,6 +44,7 @@ from .._typing import Array, IntArray
 from ..conventions import DEFAULT_GATE, POINTS_PER_SEGMENT
 from ..kinematics.robot import Robot
 from .adaptive import AdaptiveProcessNoise
+from .health import HealthMonitor
 from .models import Evaluation, SensorSuite, StackedSensors, StateLayout
 from .propagate import backbone_with_covariance, symmetrize, tip_with_covariance
 from .types import Measurement
@@ -103,6 +107,10 @@ class TrackEstimate:
         return backbone_with_covariance(self.robot, self.q, self.cov[: self.n_q, : self.n_q], points_per_segment)
 
 
+_NONE = np.zeros(0)
+_NONE_S = np.zeros((0, 0))
+
+
 class Tracker:
     """Causal EKF over the estimation state of :class:`~iscr_fusion.models.StateLayout`.
 
@@ -135,6 +143,7 @@ class Tracker:
         self._process: dict[int, tuple[Array, Array]] = {}
         self.adaptive = AdaptiveProcessNoise(self.layout) if adaptive else None
         self._blocks: dict[tuple[int, ...], tuple[IntArray, NDArray[np.bool_], Array]] = {}
+        self.health = HealthMonitor(self)
 
     def reset(self, mean: Array | None = None, cov: Array | None = None) -> None:
         """Restart from the prior (or from ``mean``, ``cov``)."""
@@ -200,7 +209,7 @@ class Tracker:
             failed = False
             for a, g in enumerate(active):
                 k = keeps[g]
-                if d2[a] > self._threshold(len(k)):
+                if not d2[a] <= self._threshold(len(k)):  # NaN fails too
                     score = np.abs(y[k]) / np.sqrt(np.diag(S)[k])
                     worst = int(np.argmax(score))
                     rejected.append(names[g][int(k[worst] - starts[g])])
@@ -237,8 +246,10 @@ class Tracker:
     def fuse(self, measurement: Measurement) -> TrackEstimate:
         """Fuse one :class:`~iscr_fusion.estimation.types.Measurement` (a strings or a joints message)."""
         if measurement.kind == "strings":
-            return self.update(measurement.t_ns, strings=measurement.readings)
-        return self.update(measurement.t_ns, joints=measurement.readings)
+            est = self.update(measurement.t_ns, strings=measurement.readings)
+        else:
+            est = self.update(measurement.t_ns, joints=measurement.readings)
+        return self.health.after(measurement, est)  # covariance repair, divergence recovery
 
     def update(self, t_ns: int, strings: dict[str, float] | None = None,
                joints: dict[str, float] | None = None) -> TrackEstimate:
@@ -255,6 +266,7 @@ class Tracker:
         self.counts["skipped"] += skipped
         self.counts["unknown"] += len(unknown)
         if not groups:
+            self.health.innovation(_NONE, _NONE_S)
             return self._estimate(t_ns, skipped=skipped)
         x_prior = np.array(self.ekf.x, dtype=float)
         P = self.ekf.P
@@ -271,6 +283,7 @@ class Tracker:
             edges = np.cumsum([0, *stack.sizes])
             self.adaptive.observe(groups, [Evaluation(nm, h0[a:b], H0[a:b], stack.sigma[a:b])
                                            for nm, a, b in zip(names, edges[:-1], edges[1:])], P)
+        self.health.innovation(y0, S0)  # the prior's innovations of every reading, before the gate
         rejected: list[str] = []
         if self.gate is not None:
             keep, rejected = self._gate(stack.sizes, names, S0, y0)

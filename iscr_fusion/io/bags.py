@@ -44,6 +44,16 @@ from ..estimation.types import Estimate, EstimateTrack, Measurement, strings_of
 from ..kinematics.lie import quaternion_xyzw
 from ..kinematics.robot import Robot
 from . import wire
+from .checks import (
+    ESTIMATE_TYPES,
+    JOINT_STATE,
+    TRUTH_TYPES,
+    StampPolicy,
+    audit_stamps,
+    check_bag_path,
+    check_topic_types,
+    damaged_bag_errors,
+)
 
 ROS2_BAG_VERSION: Literal[9] = 9
 """rosbag2 metadata version written."""
@@ -51,11 +61,13 @@ ROS2_BAG_VERSION: Literal[9] = 9
 
 class SensorCounts(Protocol):
     """What a summary needs of an input: where it is, how many sensor messages (and strings
-    messages) it had and the reading names the description did not know
+    messages) it had, the reading names the description did not know and the data faults
+    counted (``faults``: the stamp policy, dropped readings, live packet counts)
     (:class:`Recording`, :class:`MeasurementStream` and a live session's counts have it)."""
 
     path: Path
     unknown_names: dict[str, int]
+    faults: dict[str, int]
 
     @property
     def n_messages(self) -> int: ...
@@ -74,6 +86,7 @@ class Recording:
     unknown_names : name -> count of readings whose name the description does not have.
     truth_tip : ``t_ns -> 4x4`` truth tip poses (simulated bags).
     truth_backbone : ``t_ns -> (N, 4, 4)`` truth backbone frames.
+    faults : counts of the stamp policy (:func:`~iscr_fusion.io.checks.audit_stamps`).
     """
 
     path: Path
@@ -82,6 +95,7 @@ class Recording:
     truth_tip: dict[int, Array] = field(default_factory=dict)
     truth_backbone: dict[int, Array] = field(default_factory=dict)
     topics: dict[str, str] = field(default_factory=dict)
+    faults: dict[str, int] = field(default_factory=dict)
 
     @property
     def strings(self) -> list[Measurement]:
@@ -136,6 +150,7 @@ def _open_reader(path: Path, custom: CustomStrings | None = None) -> Any:
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
     if not path.exists():
         raise BagError(f"{path}: no such bag")
+    check_bag_path(path)
     store = get_typestore(Stores.ROS2_HUMBLE)
     if custom is not None:
         store.register(get_types_from_msg(custom.definition, custom.msgtype))
@@ -147,7 +162,7 @@ def _reader_errors() -> tuple[type[BaseException], ...]:
     from rosbags.rosbag1 import ReaderError as R1
     from rosbags.rosbag2 import ReaderError as R2
     return (AnyReaderError, R1, R2, FileNotFoundError, UnicodeDecodeError, KeyError, ValueError,
-            OSError, AssertionError, IndexError, EOFError)
+            OSError, AssertionError, IndexError, EOFError) + damaged_bag_errors()
 
 
 @contextmanager
@@ -209,8 +224,8 @@ class _Source:
         custom = self.custom
         if kind == "strings" and custom is not None and conn.msgtype == custom.msgtype:
             msg = self.reader.deserialize(raw, conn.msgtype)
-            st = msg.header.stamp
-            t = int(st.sec) * 1_000_000_000 + int(st.nanosec)
+            st = getattr(msg, "header", None)  # a custom strings message without a header: the receive time
+            t = 0 if st is None else int(st.stamp.sec) * 1_000_000_000 + int(st.stamp.nanosec)
             pos = np.asarray(getattr(msg, custom.values_field), dtype=float).ravel()
             names = list(getattr(msg, custom.names_field)) if custom.names_field else self.string_order[: len(pos)]
         elif conn.msgtype == wire.JOINT_STATE:
@@ -238,6 +253,9 @@ def _open_source(reader: Any, path: Path, wanted: dict[str, str], sensor_names: 
     ``wanted`` topics: nothing else is ever decoded), every topic's type and the absolute window."""
     topics = {c.topic: c.msgtype for c in reader.connections}
     conns = [c for c in reader.connections if c.topic in wanted]
+    strings_topic, joints_topic = ([t for t, k in wanted.items() if k == kind] or [""] for kind in SENSOR_KINDS)
+    sensor = {JOINT_STATE} | ({custom.msgtype} if custom else set())
+    check_topic_types(path, conns, {strings_topic[0]: sensor, joints_topic[0]: {JOINT_STATE}} | TRUTH_TYPES)
     if require_sensors and not any(wanted[c.topic] in SENSOR_KINDS for c in conns):
         sensors = [t for t, k in wanted.items() if k in SENSOR_KINDS]
         raise BagError(f"{path}: has neither {' nor '.join(sensors)} "
@@ -310,6 +328,7 @@ def read_recording(path: str | Path, sensor_names: set[str], strings_topic: str 
                 rec.truth_backbone[t] = payload
             else:
                 rec.measurements.append(payload)
+    rec.measurements, rec.faults = audit_stamps(rec.measurements)
     rec.measurements.sort(key=lambda m: m.t_ns)
     return rec
 
@@ -317,10 +336,12 @@ def read_recording(path: str | Path, sensor_names: set[str], strings_topic: str 
 class MeasurementStream:
     """The sensor messages of a bag as :class:`Measurement` s in stamp order, read in one pass.
 
-    Use as a context manager (opening checks the bag and its topics), then iterate once.  Memory
-    does not grow with the recording: messages are put in stamp order within
-    :data:`REORDER_WINDOW` messages (a heap, stable for equal stamps), and only counts are kept
-    (``n_messages``, ``n_strings``, ``unknown_names``).  Truth topics are not read.
+    Use as a context manager (opening checks the bag and its topics' message types), then
+    iterate once.  Memory does not grow with the recording: messages are put in stamp order
+    within :data:`REORDER_WINDOW` messages (a heap, stable for equal stamps), and only counts are
+    kept (``n_messages``, ``n_strings``, ``unknown_names``, and ``faults``: the stamp policy of
+    :func:`~iscr_fusion.io.checks.audit_stamps` applied as the messages pass,
+    :class:`~iscr_fusion.io.checks.StampPolicy`).  Truth topics are not read.
     """
 
     def __init__(self, path: str | Path, sensor_names: set[str], strings_topic: str = DEFAULT_TOPICS["strings"],
@@ -334,6 +355,9 @@ class MeasurementStream:
         self.total = 0
         """Messages on the sensor topics (before the time window): a progress bar's total."""
         self.topics: dict[str, str] = {}
+        self.stamps = StampPolicy()
+        self.faults = self.stamps.counts
+        """Stamp-policy counts (and, from the command, the reading faults): the summary's data faults."""
         self._args = (sensor_names, strings_topic, joints_topic, start_ns, end_ns, custom, string_order)
         self._reorder = max(1, int(reorder))
         self._stack: ExitStack | None = None
@@ -361,13 +385,21 @@ class MeasurementStream:
     def __iter__(self) -> Iterator[Measurement]:
         if self._items is None:
             raise RuntimeError("open the stream with `with` before iterating it")
-        heap: list[tuple[int, int, Measurement]] = []
+        heap: list[tuple[int, int, bool, Measurement]] = []
+        policy = self.stamps
         for seq, (_, t, m) in enumerate(self._items):
-            heapq.heappush(heap, (t, seq, m))
+            backwards = policy.arrive(m)
+            if backwards is None:
+                continue
+            heapq.heappush(heap, (t, seq, backwards, m))
             if len(heap) > self._reorder:
-                yield self._count(heapq.heappop(heap)[2])
+                item = heapq.heappop(heap)
+                if policy.emit(item[3], item[2]):
+                    yield self._count(item[3])
         while heap:
-            yield self._count(heapq.heappop(heap)[2])
+            item = heapq.heappop(heap)
+            if policy.emit(item[3], item[2]):
+                yield self._count(item[3])
 
     def _count(self, m: Measurement) -> Measurement:
         self.n_messages += 1
@@ -489,6 +521,10 @@ class BagWriter:
             conn = self._writer.add_connection(topic, msgtype, typestore=self.ts)
             self._conns[topic] = conn
         self._writer.write(conn, int(t_ns), data)
+    def declare(self, topic: str, msgtype: str) -> None:
+        """Add ``topic`` (of ``msgtype``) now, so that it is in the bag even without messages."""
+        if topic not in self._conns:
+            self._conns[topic] = self._writer.add_connection(topic, msgtype, typestore=self.ts)
 
     def write(self, topic: str, msg: Any, t_ns: int) -> None:
         """Serialise and write ``msg`` on ``topic`` with receive time ``t_ns``."""
@@ -591,6 +627,9 @@ def write_estimates(path: str | Path, estimates: Iterable[Estimate], base_frame:
     n = 0
     with BagWriter(path, storage, force) as w:
         ros1 = w.ros1
+        for topic, types in ESTIMATE_TYPES.items():  # every topic, so that an empty run reads back
+            if topic in (EST_TIP, EST_BACKBONE, EST_STATE):
+                w.declare(topic, next(iter(types)))
         for chunk in _chunks(estimates, WRITE_CHUNK):
             counts = [len(e.backbone) for e in chunk]
             frames = np.concatenate([np.stack([e.tip for e in chunk])] + [e.backbone for e in chunk if len(e.backbone)])
@@ -630,6 +669,7 @@ def read_estimates(path: str | Path) -> EstimateBag:
     truth_bb: dict[int, Array] = {}
     with _reading(path) as reader:
         topics = {c.topic for c in reader.connections}
+        check_topic_types(path, reader.connections, ESTIMATE_TYPES)
         if EST_TIP not in topics:
             raise BagError(f"{path}: no {EST_TIP} topic (is it an estimate bag?)")
         ros1 = not reader.is2

@@ -8,22 +8,25 @@ Packet format (version 1, little-endian; documented in ``datasets/README.md``)::
     4       1     uint8    version = 1
     5       1     uint8    kind: 1 = strings, 2 = joints
     6       2     uint16   n, number of values
-    8       4     uint32   sequence number (wraps)
+    8       4     uint32   sequence number: +1 per packet over both kinds (wraps)
     12      8     int64    stamp [ns]
     20      8 n   float64  values in description order (NaN: no reading)
     20+8n   4     uint32   CRC-32 (zlib.crc32) of bytes [0, 20 + 8 n)
 
 Strings packets carry every string of every segment in chain order; joints packets the
 revolute joints in chain order, then every tendon in chain order.  Malformed packets (size,
-magic, version, kind, count or CRC wrong) are dropped and counted.
+magic, version, kind, count or CRC wrong) are dropped and counted; the sequence numbers count
+the packets lost, duplicated or reordered, the stamps those outside ``[0, 2^31 s)`` or repeated
+(:class:`PacketDecoder`, ``datasets/README.md`` section 7).
 """
 
 from __future__ import annotations
 
-import signal
+import queue
 import socket
 import struct
 import sys
+import threading
 import time
 import warnings
 import zlib
@@ -35,11 +38,13 @@ import numpy as np
 
 from ..conventions import DEFAULT_GATE
 from ..errors import IscrFusionError
+from ..estimation.health import HealthConfig
 from ..estimation.replay import EstimateRecorder
 from ..estimation.tracker import Tracker, TrackEstimate
 from ..estimation.types import Measurement, RunResult
 from ..kinematics.robot import Robot
 from .bags import Recording
+from .checks import stamp_ok
 
 MAGIC = b"ISCR"
 VERSION = 1
@@ -54,6 +59,9 @@ POLL_S = 0.1
 """The receiver wakes this often to check its stop conditions [s]."""
 STATUS_EVERY_S = 1.0
 """A live session reports its counts at most this often [s] (when they changed)."""
+MAX_BACKLOG = 1_000_000
+"""Datagrams queued for the tracker at most (about 200 MB); more are journalled but not tracked
+(counted ``backlog_overflow``)."""
 
 
 def packet_names(robot: Robot) -> dict[int, list[str]]:
@@ -72,11 +80,12 @@ class PacketError(ValueError):
     """A malformed packet."""
 
 
-def decode_packet(data: bytes, names: dict[int, list[str]]) -> Measurement:
-    """Decode one packet into a :class:`Measurement` (``PacketError`` when malformed)."""
+def decode_packet_seq(data: bytes, names: dict[int, list[str]]) -> tuple[Measurement, int]:
+    """Decode one packet into a :class:`Measurement` and its sequence number (``PacketError``
+    when malformed)."""
     if len(data) < _HEAD.size + 4:
         raise PacketError("too short")
-    magic, version, kind, n, _seq, t_ns = _HEAD.unpack_from(data)
+    magic, version, kind, n, seq, t_ns = _HEAD.unpack_from(data)
     if magic != MAGIC:
         raise PacketError("bad magic")
     if version != VERSION:
@@ -92,7 +101,67 @@ def decode_packet(data: bytes, names: dict[int, list[str]]) -> Measurement:
         raise PacketError(f"{n} values, the description has {len(names[kind])}")
     vals = np.frombuffer(data, dtype="<f8", count=n, offset=_HEAD.size)
     return Measurement(int(t_ns), "strings" if kind == KIND_STRINGS else "joints",
-                       dict(zip(names[kind], vals.tolist())))
+                       dict(zip(names[kind], vals.tolist()))), int(seq)
+
+
+def decode_packet(data: bytes, names: dict[int, list[str]]) -> Measurement:
+    """Decode one packet into a :class:`Measurement` (``PacketError`` when malformed)."""
+    return decode_packet_seq(data, names)[0]
+
+
+class PacketDecoder:
+    """Datagrams to :class:`Measurement` s in arrival order, with the live rules (section 7).
+
+    Counts: ``packets`` (datagrams), ``malformed``; from the sequence numbers (one counter over
+    both kinds, wrapping at 2^32): ``lost`` (numbers that never arrived intact; a late packet
+    that fills a gap is taken back), ``duplicate`` (a number just seen: dropped) and
+    ``reordered`` (arrived after a later number); from the stamps: ``bad_stamp`` (outside
+    ``[0, 2^31 s)``, dropped) and ``repeated_stamp`` (the stamp of the previous packet of its
+    kind, dropped).  Live and journal replay (:func:`~iscr_fusion.io.journal.read_journal`)
+    decode with this same class, so they give the same measurements.
+    """
+
+    def __init__(self, robot: Robot) -> None:
+        self.names = packet_names(robot)
+        self.counts = {"packets": 0, "malformed": 0, "lost": 0, "duplicate": 0, "reordered": 0,
+                       "bad_stamp": 0, "repeated_stamp": 0}
+        self._next: int | None = None
+        self._latest: dict[str, int] = {}
+
+    def decode(self, data: bytes) -> Measurement | None:
+        """The measurement of one datagram, or None (counted) when it is dropped."""
+        c = self.counts
+        c["packets"] += 1
+        try:
+            m, seq = decode_packet_seq(data, self.names)
+        except PacketError:
+            c["malformed"] += 1
+            return None
+        if self._next is not None:
+            gap = (seq - self._next) & 0xFFFFFFFF
+            if gap == 0xFFFFFFFF:  # the number just seen
+                c["duplicate"] += 1
+                return None
+            if gap < 1 << 31:
+                c["lost"] += gap
+                self._next = (seq + 1) & 0xFFFFFFFF
+            else:  # an earlier number, counted lost when the gap was seen
+                c["reordered"] += 1
+                c["lost"] = max(c["lost"] - 1, 0)
+        else:
+            self._next = (seq + 1) & 0xFFFFFFFF
+        if not stamp_ok(m.t_ns):
+            c["bad_stamp"] += 1
+            return None
+        if self._latest.get(m.kind) == m.t_ns:
+            c["repeated_stamp"] += 1
+            return None
+        self._latest[m.kind] = m.t_ns
+        return m
+
+    def faults(self) -> dict[str, int]:
+        """The counts, for a :class:`~iscr_fusion.io.bags.Recording`'s ``faults``."""
+        return dict(self.counts)
 
 
 def recording_packets(robot: Robot, measurements: Iterable[Measurement] | Recording) -> list[bytes]:
@@ -118,14 +187,74 @@ def send_packets(packets: Iterable[bytes], host: str, port: int, pause_s: float 
     return n
 
 
+def send_at_rate(packets: Iterable[bytes], host: str, port: int, rate_hz: float) -> int:
+    """Send packets at ``rate_hz`` on average (paced in bursts of 1 ms); returns the count."""
+    n = 0
+    t0 = time.perf_counter()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        for p in packets:
+            s.sendto(p, (host, port))
+            n += 1
+            ahead = n / rate_hz - (time.perf_counter() - t0)
+            if ahead > 1e-3:
+                time.sleep(ahead)
+    return n
+
+
+class _Reader(threading.Thread):
+    """Drains the socket into a queue as fast as datagrams arrive (the tracker may lag behind),
+    journalling each one; stops after ``max_packets``, ``idle_timeout`` s of silence or
+    :meth:`stop`."""
+
+    def __init__(self, sock: socket.socket, journal: Callable[[bytes], None] | None,
+                 max_packets: int | None, idle_timeout: float | None) -> None:
+        super().__init__(name="iscr-udp-reader", daemon=True)
+        self.sock = sock
+        self.journal = journal
+        self.max_packets = max_packets
+        self.idle_timeout = idle_timeout
+        self.queue: queue.SimpleQueue[bytes | None] = queue.SimpleQueue()
+        self.received = 0
+        self.overflow = 0
+        self._halt = threading.Event()
+
+    def stop(self) -> None:
+        self._halt.set()
+
+    def run(self) -> None:
+        last = time.monotonic()
+        self.sock.settimeout(POLL_S)
+        try:
+            while not self._halt.is_set() and (self.max_packets is None or self.received < self.max_packets):
+                try:
+                    data = self.sock.recv(65536)
+                except TimeoutError:
+                    if self.idle_timeout is not None and time.monotonic() - last > self.idle_timeout:
+                        break
+                    continue
+                except OSError:
+                    break
+                last = time.monotonic()
+                self.received += 1
+                if self.journal is not None:
+                    self.journal(data)
+                if self.queue.qsize() >= MAX_BACKLOG:
+                    self.overflow += 1
+                    continue
+                self.queue.put(data)
+        finally:
+            self.queue.put(None)  # end of the session
+
+
 @dataclass
 class LiveCounts:
-    """What a live session keeps of its input: counts, not the messages (constant memory)."""
+    """What a streamed live session keeps of its input: counts, not the messages (constant memory)."""
 
     path: Path
     n_messages: int = 0
     n_strings: int = 0
     unknown_names: dict[str, int] = field(default_factory=dict)
+    faults: dict[str, int] = field(default_factory=dict)
 
     def add(self, m: Measurement) -> None:
         """Count one message."""
@@ -133,34 +262,21 @@ class LiveCounts:
         self.n_strings += m.kind == "strings"
 
 
-class _InterruptFlag:
-    """While active (``with``), SIGINT sets ``raised`` instead of raising (in the main thread only)."""
-
-    def __init__(self) -> None:
-        self.raised = False
-        self._old: object = None
-
-    def __enter__(self) -> _InterruptFlag:
-        import threading
-        if threading.current_thread() is threading.main_thread():
-            self._old = signal.signal(signal.SIGINT, self._handle)
-        return self
-
-    def _handle(self, signum: int, frame: object) -> None:
-        self.raised = True
-
-    def __exit__(self, *exc: object) -> None:
-        if self._old is not None:
-            signal.signal(signal.SIGINT, self._old)  # type: ignore[arg-type]
-
-
 @dataclass
 class LiveReceiver:
     """Listen on ``host:port`` and run a :class:`Tracker` on every valid packet.
 
-    ``run`` returns a :class:`~iscr_fusion.estimation.types.RunResult` (one estimate per strings
-    packet) and stops after ``max_packets`` datagrams, after ``idle_timeout`` s without one,
-    or on Ctrl-C (KeyboardInterrupt), always with complete results.
+    A reader thread drains the socket into a queue (journalling every datagram through
+    ``journal``) while this thread decodes (:class:`PacketDecoder`) and tracks them, so a
+    burst faster than the tracker is queued, not dropped by the kernel.  :meth:`measurements`
+    yields the valid packets as they arrive (``track --udp`` tracks and writes them in one
+    pass); :meth:`run` tracks them and returns a
+    :class:`~iscr_fusion.estimation.types.RunResult` (one estimate per strings packet).  Both
+    stop after ``max_packets`` datagrams, after ``idle_timeout`` s without one, or when ``stop``
+    is set (``track --udp`` sets it on Ctrl-C or SIGTERM; a KeyboardInterrupt also stops it);
+    the packets received until then are all passed on, so the results are complete.
+    ``keep``: :attr:`recording` holds the messages (a :class:`~iscr_fusion.io.bags.Recording`,
+    for outputs drawn from the whole session), else only their counts (:class:`LiveCounts`).
     """
 
     robot: Robot
@@ -172,64 +288,83 @@ class LiveReceiver:
     tendon_bias: bool = False
     on_estimate: Callable[[TrackEstimate], None] | None = None
     on_status: Callable[[str], None] | None = None
+    journal: Callable[[bytes], None] | None = None
+    health: HealthConfig | None = None
     counts: dict[str, int] = field(default_factory=lambda: {"packets": 0, "malformed": 0})
     adaptive: bool = False
+    keep: bool = True
 
     def __post_init__(self) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
         try:
             self.sock.bind((self.host, self.port))
-        except OSError as exc:
+        except (OSError, OverflowError) as exc:
             self.sock.close()
-            raise IscrFusionError(f"cannot listen on {self.host}:{self.port} ({exc.strerror or exc})") from None
+            reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+            raise IscrFusionError(f"cannot listen on {self.host}:{self.port} ({reason})") from None
         self.port = self.sock.getsockname()[1]
         self.tracker = Tracker(self.robot, self.motion, self.tendon_bias, self.gate, self.iterations,
                                adaptive=self.adaptive)
-        self.names = packet_names(self.robot)
-        self.recording = LiveCounts(Path(f"udp://{self.host}:{self.port}"))
+        if self.health is not None:
+            self.tracker.health.config = self.health
+        self.decoder = PacketDecoder(self.robot)
+        self.counts = self.decoder.counts
+        self.names = self.decoder.names
+        where = Path(f"udp://{self.host}:{self.port}")
+        self.recording: Recording | LiveCounts = Recording(where) if self.keep else LiveCounts(where)
         self._estimates = 0
 
-    def measurements(self, max_packets: int | None = None, idle_timeout: float | None = None) -> Iterator[Measurement]:
+    def measurements(self, max_packets: int | None = None, idle_timeout: float | None = None,
+                     stop: threading.Event | None = None) -> Iterator[Measurement]:
         """The valid packets as :class:`Measurement` s, as they arrive, until a stop condition
-        (``max_packets`` datagrams, ``idle_timeout`` s without one, or Ctrl-C: SIGINT ends the
-        stream at the next poll, so what was received is complete); nothing is kept but counts."""
-        last = time.monotonic()
+        (see the class docstring); the packet counts end in ``recording.faults``."""
+        reader = _Reader(self.sock, self.journal, max_packets, idle_timeout)
         reported = (0, 0.0)  # (packets, when)
-        self.sock.settimeout(POLL_S)
-        stop = _InterruptFlag()
+        reader.start()
+        interrupted = False
         try:
-            with stop:
-                while (max_packets is None or self.counts["packets"] < max_packets) and not stop.raised:
-                    now = time.monotonic()
-                    if self.on_status is not None and self.counts["packets"] != reported[0] and \
-                            now - reported[1] >= STATUS_EVERY_S:
-                        self.on_status(self.status(self._estimates))
-                        reported = (self.counts["packets"], now)
-                    try:
-                        data, _ = self.sock.recvfrom(65536)
-                    except TimeoutError:
-                        if idle_timeout is not None and time.monotonic() - last > idle_timeout:
-                            break
-                        continue
-                    last = time.monotonic()
-                    self.counts["packets"] += 1
-                    try:
-                        m = decode_packet(data, self.names)
-                    except PacketError:
-                        self.counts["malformed"] += 1
-                        continue
-                    self.recording.add(m)
-                    self._estimates += m.kind == "strings"
-                    yield m
-        except KeyboardInterrupt:  # Ctrl-C outside the main thread's handler
-            stop.raised = True
+            while True:
+                if stop is not None and stop.is_set() and not interrupted:
+                    interrupted = True
+                    reader.stop()
+                try:
+                    data = reader.queue.get(timeout=POLL_S)
+                except queue.Empty:
+                    data = b""
+                except KeyboardInterrupt:
+                    interrupted = True
+                    reader.stop()
+                    continue
+                if data is None:
+                    break
+                if data:
+                    m = self.decoder.decode(data)
+                    if m is not None:
+                        rec = self.recording
+                        if isinstance(rec, Recording):
+                            rec.measurements.append(m)
+                        else:
+                            rec.add(m)
+                        self._estimates += m.kind == "strings"
+                        yield m
+                now = time.monotonic()
+                if self.on_status is not None and self.counts["packets"] != reported[0] and \
+                        now - reported[1] >= STATUS_EVERY_S:
+                    self.on_status(self.status(self._estimates))
+                    reported = (self.counts["packets"], now)
         finally:
+            reader.stop()
+            reader.join()
             self.sock.close()
-            if stop.raised:
+            self.counts["backlog_overflow"] = reader.overflow
+            self.recording.faults.update({k: v for k, v in self.counts.items() if v})
+            if interrupted:
                 sys.stderr.write("iscr-fusion track: interrupted; writing outputs\n")
+                sys.stderr.flush()
 
-    def run(self, max_packets: int | None = None, idle_timeout: float | None = None) -> RunResult:
+    def run(self, max_packets: int | None = None, idle_timeout: float | None = None,
+            stop: threading.Event | None = None) -> RunResult:
         """Receive until a stop condition and track every packet; see the class docstring."""
         tr = self.tracker
         res = RunResult("ekf (live udp)", [], [], [], tr.layout.n_q, tr.layout.names)
@@ -237,21 +372,41 @@ class LiveReceiver:
         t0 = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
-            for m in self.measurements(max_packets, idle_timeout):
+            for m in self.measurements(max_packets, idle_timeout, stop):
                 recorder.before(m.t_ns)
                 est = tr.fuse(m)
                 recorder.after(m, est)
-                if m.kind == "strings" and not est.refused and self.on_estimate is not None:
-                    self.on_estimate(est)
+                if m.kind == "strings" and not est.refused:
+                    self.show(est)
         recorder.flush()
         res.elapsed_s = time.perf_counter() - t0
-        res.counts = dict(tr.counts) | {"packets": self.counts["packets"], "malformed": self.counts["malformed"]}
+        self.finish(res)
         return res
+
+    def show(self, est: TrackEstimate) -> None:
+        """Feed ``on_estimate`` (a viewer); when it fails, tracking goes on without it (counted)."""
+        if self.on_estimate is None:
+            return
+        try:
+            self.on_estimate(est)
+        except (RuntimeError, OSError, IscrFusionError) as exc:  # the viewer failed: tracking goes on
+            self.on_estimate = None
+            self.counts["viewer_failed"] = 1
+            self.recording.faults["viewer_failed"] = 1
+            if self.on_status is not None:
+                self.on_status(f"the viewer failed ({exc}); tracking goes on without it")
+
+    def finish(self, res: RunResult) -> None:
+        """The session's counts and health into ``res`` (after :meth:`measurements` ended)."""
+        tr = self.tracker
+        res.info |= tr.health.info()
+        res.counts = dict(tr.counts) | {k: v for k, v in self.counts.items()
+                                        if k in ("packets", "malformed", "lost") or v}
 
     def status(self, estimates: int) -> str:
         """One line of counts for a live session."""
-        return (f"{self.counts['packets']} packets ({self.counts['malformed']} malformed), "
-                f"{estimates} estimates")
+        return (f"{self.counts['packets']} packets ({self.counts['malformed']} malformed, "
+                f"{self.counts['lost']} lost), {estimates} estimates")
 
 
 def parse_host_port(text: str) -> tuple[str, int]:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -33,11 +34,21 @@ def register(sub: Any) -> None:
                    help="description, for backbone coverage (optional)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.add_argument("--plots", type=Path, default=None, metavar="DIR", help="write PNG plots into DIR")
-    p.add_argument("--name", default=None, help="label for the table and plot files (one EST_BAG)")
+    p.add_argument("--name", type=plot_name, default=None,
+                   help="label for the table and plot files (one EST_BAG)")
+    p.add_argument("--force", action="store_true", help="replace existing plot files")
     p.add_argument("--propagation", choices=["linear", "unscented"], default="linear",
                    help="how the backbone covariances are recomputed from the state (with --robot; default linear)")
     add_arguments(p, outputs=False)
     p.set_defaults(func=run)
+
+
+def plot_name(text: str) -> str:
+    """An argparse type: a label usable in file names (no '/', printable, at most 100 characters)."""
+    if not text or "/" in text or "\0" in text or not text.isprintable() or len(text) > 100 or text in (".", ".."):
+        raise argparse.ArgumentTypeError(f"must be a printable label without '/' of at most 100 characters, "
+                                         f"got {text!r}")
+    return text
 
 
 def evaluate_bags(est_bag: Path, truth_bag: Path | None = None, robot: Robot | None = None,
@@ -46,6 +57,8 @@ def evaluate_bags(est_bag: Path, truth_bag: Path | None = None, robot: Robot | N
     from ...evaluation.metrics import evaluate_track, guess_segments
     from ...io.bags import read_estimates, read_recording
     track = read_estimates(est_bag)
+    if not len(track.t_ns):
+        raise IscrFusionError(f"{est_bag}: holds no estimates (a session that received no valid packet?)")
     if truth_bag is not None:
         rec = read_recording(truth_bag, set(), require_sensors=False, sensors=False)
         truth_tip, truth_bb = rec.truth_tip, rec.truth_backbone
@@ -80,12 +93,24 @@ def run(args: argparse.Namespace) -> int:
 def run_one(args: argparse.Namespace) -> tuple[str, Evaluation]:
     """Evaluate one estimate bag (``args.bag``); its label and metrics (plots written with ``--plots``)."""
     from ...kinematics.robot import Robot
+    from ...viz.plots import plot_files
+    from ..outputs import writing
+    from ..preflight import OUT_FOLDER, bag_input, file_input, files_in, preflight
+    truth = _truth_of(args, args.bag)
+    name = args.name or Path(os.path.abspath(args.bag)).name
+    plots = files_in(args.plots, plot_files(name), "--plots") if args.plots is not None else []
+    outs = preflight([bag_input(args.bag, "estimate bag"), bag_input(truth, "truth bag"),
+                      file_input(args.robot, "robot description")], plots, args.force)
     robot = Robot.from_yaml(args.robot) if args.robot else None
-    ev = evaluate_bags(args.bag, _truth_of(args, args.bag), robot, args.propagation)
-    name = args.name or Path(args.bag).name
-    if args.plots is not None:
-        from ...viz.plots import plot
-        args.written_plots = plot(ev, args.plots, name)
+    args.written_plots = []
+    with outs, writing():
+        ev = evaluate_bags(args.bag, truth, robot, args.propagation)
+        if plots:
+            from ...viz.plots import plot
+            folder = outs.staged(plots[0].path)
+            plot(ev, folder if plots[0].kind == OUT_FOLDER else folder.parent, name)
+            args.written_plots = [args.plots / f for f in plot_files(name)]
+        outs.commit()
     return name, ev
 
 
