@@ -19,7 +19,11 @@
   (``diverged``, with the time in :attr:`HealthMonitor.events`) and re-initialised from the static solve
   (:func:`~iscr_fusion.estimation.static.solve_shape` with the prior, from the straight shape)
   of the latest strings and joints readings: the robot state and its covariance from the
-  solve, rates and biases from the prior.  The window then starts again.
+  solve, rates and biases from the prior.  The window then starts again.  A tracker with
+  adaptive process noise (``Tracker(..., adaptive=True)``) answers a sustained excess by
+  itself, raising its process noise over its covariance-matching window: its divergence needs
+  that window's updates (:data:`~iscr_fusion.estimation.adaptive.WINDOW`) more above the
+  bound, so a change of pace is adapted to, not re-initialised.
 
 A consistent filter exceeds its 99.9% bound on 1 update in 1,000, so ``min_updates``
 consecutive exceedances are, by chance, ``1e-3^min_updates``: never a false alarm in practice.
@@ -204,7 +208,9 @@ class HealthMonitor:
             return est
         since, count = self._above.get(kind, (est.t_ns, 0))
         self._above[kind] = (since, count + 1)
-        if (est.t_ns - since) * 1e-9 >= self.config.window_s and count + 1 >= self.config.min_updates:
+        adaptive = getattr(tr, "adaptive", None)  # adaptive process noise answers a sustained excess itself:
+        need = self.config.min_updates + (int(adaptive.window) if adaptive is not None else 0)  # its window first
+        if (est.t_ns - since) * 1e-9 >= self.config.window_s and count + 1 >= need:
             tr.counts["diverged"] = tr.counts.get("diverged", 0) + 1
             why = (f"the NIS of every {kind} message above its {100 * self.config.probability:g}% bound for "
                    f"{(est.t_ns - since) * 1e-9:.2f} s")

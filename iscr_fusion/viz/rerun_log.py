@@ -25,17 +25,23 @@ from pathlib import Path
 from urllib.parse import urlparse
 
 import numpy as np
-import rerun as rr
-import rerun.blueprint as rrb
-from scipy.stats import chi2
 
-from .._typing import Array, IntArray
-from ..conventions import POINTS_PER_SEGMENT
-from ..errors import IscrFusionError
-from ..estimation.tracker import TrackEstimate
-from ..estimation.types import Estimate, RunResult
-from ..kinematics.lie import quaternion_xyzw
-from ..kinematics.robot import Robot
+MIMALLOC_ARENA_RESERVE = "64MiB"
+"""Address space rerun's allocator (mimalloc) reserves per arena, unless the environment sets it:
+its default (1 GiB) alone took a live session with the compiled kinematics past a 2 GiB limit."""
+os.environ.setdefault("MIMALLOC_ARENA_RESERVE", MIMALLOC_ARENA_RESERVE)  # read when rerun loads
+
+import rerun as rr  # noqa: E402
+import rerun.blueprint as rrb  # noqa: E402
+from scipy.stats import chi2  # noqa: E402
+
+from .._typing import Array, IntArray  # noqa: E402
+from ..conventions import POINTS_PER_SEGMENT  # noqa: E402
+from ..errors import IscrFusionError  # noqa: E402
+from ..estimation.tracker import TrackEstimate  # noqa: E402
+from ..estimation.types import Estimate, RunResult  # noqa: E402
+from ..kinematics.lie import quaternion_xyzw  # noqa: E402
+from ..kinematics.robot import Robot  # noqa: E402
 
 APP_ID = "iscr_fusion"
 ELLIPSOID_STRIDE = 5  # an ellipsoid at every 5th backbone point (and the last one of each segment)
