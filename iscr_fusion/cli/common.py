@@ -2,28 +2,35 @@
 
 Two paths:
 * *held* (:func:`read_input`, :func:`finish`): the recording is read whole (``smooth``, ``static``,
-  and every command that draws a rerun recording, whose time series need the whole run);
+  a journal being recovered, and every command that draws a rerun recording, whose time series
+  need the whole run);
 * *streamed* (:func:`open_stream`, :func:`write_stream`): measurements are read, estimated,
   propagated to the tip and backbone and written in one pass (``track``, ``smooth --window``),
   in memory that does not grow with the recording.
 
 Either way only the topics used are read: the truth topics only when a rerun recording draws
-the truth beside the estimate.
+the truth beside the estimate.  The pre-flight (:meth:`OutputOptions.check`) runs first, before
+the numerical libraries are imported, so a refused run ends at once; every output is staged and
+moved into place only when all are complete (:mod:`iscr_fusion.cli.outputs`), on both paths.
 """
 
 from __future__ import annotations
 
 import argparse
 from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from ..errors import BagError
-from ..estimation.types import RunResult
-from ..io.bags import CustomStrings, MeasurementStream, Recording, SensorCounts
-from ..kinematics.robot import Robot
+from ..errors import BagError, IscrFusionError
 from .options import OutputOptions
+from .outputs import writing
+from .preflight import bag_input, file_input
+
+if TYPE_CHECKING:
+    from ..estimation.types import Measurement, RunResult
+    from ..io.bags import CustomStrings, MeasurementStream, Recording, SensorCounts
+    from ..kinematics.robot import Robot
 
 
 @dataclass
@@ -36,11 +43,13 @@ class RunReport:
 
 
 def prepare(args: argparse.Namespace, opts: OutputOptions) -> tuple[Robot, CustomStrings | None]:
-    """The robot and the custom strings message of ``track``/``smooth``/``static``, after the output checks."""
+    """The pre-flight of ``track``/``smooth``/``static`` (inputs and outputs), then the robot and
+    the custom strings message."""
+    opts.check([bag_input(args.bag), file_input(args.robot, "robot description"),
+                file_input(args.strings_msg, "message definition")])
+    from ..io.bags import CustomStrings
+    from ..kinematics.robot import Robot
     robot = Robot.from_yaml(args.robot)
-    opts.check()
-    if opts.out is not None and opts.out.resolve() == Path(args.bag).resolve():
-        raise BagError(f"{opts.out}: the output would replace the input")
     custom = None
     if args.strings_msg is not None:
         if not args.strings_type or not args.values_field:
@@ -50,13 +59,22 @@ def prepare(args: argparse.Namespace, opts: OutputOptions) -> tuple[Robot, Custo
 
 
 def read_input(args: argparse.Namespace, opts: OutputOptions) -> tuple[Robot, Recording]:
-    """The robot and the whole recording (truth topics only when a viewer output draws them)."""
-    from ..io.bags import read_for_robot
+    """The robot and the whole recording (or live-session journal; truth topics only when a
+    viewer output draws them), after the pre-flight; its reading faults counted."""
     robot, custom = prepare(args, opts)
-    rec = read_for_robot(args.bag, robot, args.start, args.end, custom, truth=opts.viewer)
+    return robot, read_prepared(args, opts, robot, custom)
+
+
+def read_prepared(args: argparse.Namespace, opts: OutputOptions, robot: Robot,
+                  custom: CustomStrings | None) -> Recording:
+    """:func:`read_input` after :func:`prepare`: the whole recording (or journal)."""
+    from ..io.checks import check_readings
+    from ..io.journal import read_bag_or_journal
+    rec = read_bag_or_journal(args.bag, robot, args.start, args.end, custom, truth=opts.viewer)
     if not rec.strings:
         raise BagError(f"{args.bag}: no {robot.topics['strings']} messages (in the time window)")
-    return robot, rec
+    check_readings(robot, rec)
+    return rec
 
 
 def open_stream(args: argparse.Namespace, robot: Robot, custom: CustomStrings | None) -> MeasurementStream:
@@ -65,7 +83,19 @@ def open_stream(args: argparse.Namespace, robot: Robot, custom: CustomStrings | 
     return stream_for_robot(args.bag, robot, args.start, args.end, custom)
 
 
-def _require_strings(items: Iterable[Any], stream: MeasurementStream, robot: Robot) -> Iterator[Any]:
+def checked(robot: Robot, stream: MeasurementStream) -> Iterator[Measurement]:
+    """The stream's messages, their reading faults counted into ``stream.faults`` as they pass
+    (:class:`~iscr_fusion.io.checks.ReadingAudit`, the rule of :func:`~iscr_fusion.io.checks.check_readings`);
+    a stream in which no reading was usable is refused at its end (inside the writer: no output is left)."""
+    from ..io.checks import ReadingAudit
+    audit = ReadingAudit(robot)
+    for m in stream:
+        audit.add(m)
+        yield m
+    audit.finish(stream)
+
+
+def _require_strings(items: Iterable[Any], stream: SensorCounts, robot: Robot) -> Iterator[Any]:
     yield from items
     if not stream.n_strings:  # raised inside the writer: no half-written output is left
         raise BagError(f"{stream.path}: no {robot.topics['strings']} messages (in the time window)")
@@ -74,40 +104,52 @@ def _require_strings(items: Iterable[Any], stream: MeasurementStream, robot: Rob
 def write_stream(opts: OutputOptions, robot: Robot, stream: Any, estimates: Iterable[Any], n_q: int,
                  require_strings: bool = True) -> int:
     """Propagate a stream of estimates (``t_ns``, ``mean``, ``cov``) to the tip and backbone and
-    write them as they come (or only consume them without ``--out``); returns the number.
-    ``stream`` is the :class:`~iscr_fusion.io.bags.MeasurementStream` read (a recording without
-    strings messages is refused, its half-written output discarded, unless not ``require_strings``)."""
-    from ..estimation.propagate import propagate_stream
+    write them as they come to the staged ``--out`` (or only consume them without ``--out``),
+    then move the run's outputs into place; returns the number.  ``stream`` is the
+    :class:`~iscr_fusion.io.bags.MeasurementStream` read (a recording without strings messages
+    is refused, its half-written output discarded, unless not ``require_strings``)."""
     items = _require_strings(estimates, stream, robot) if require_strings else iter(estimates)
-    if opts.out is None:
-        return sum(1 for _ in items)
-    from ..io.bags import write_estimates
-    return write_estimates(opts.out, propagate_stream(robot, items, n_q, opts.points_per_segment,
-                                                      propagation=opts.propagation),
-                           robot.base_frame, storage=opts.storage, force=opts.force, robot=robot)
+    outs = opts.outputs
+    with outs, writing():
+        if opts.out is None:
+            n = sum(1 for _ in items)
+        else:
+            from ..estimation.propagate import propagate_stream
+            from ..io.bags import write_estimates
+            n = write_estimates(outs.staged(opts.out),
+                                propagate_stream(robot, items, n_q, opts.points_per_segment,
+                                                 propagation=opts.propagation),
+                                robot.base_frame, storage=opts.storage, robot=robot)
+        outs.commit()
+    return n
 
 
 def finish(opts: OutputOptions, robot: Robot, rec: Recording, res: RunResult, log_viewer: bool = True) -> int:
-    """Write the estimate bag (and the rerun recording when ``log_viewer``) of a held run and print the summary."""
+    """Write the outputs of a held run (:func:`finish_report`) and print the summary."""
     print_summary(opts, finish_report(opts, robot, rec, res, log_viewer))
     return 0
 
 
 def finish_report(opts: OutputOptions, robot: Robot, rec: Recording, res: RunResult,
                   log_viewer: bool = True) -> RunReport:
-    """:func:`finish` without the printing: write the outputs of a held run, return its report."""
+    """Write the estimate bag and the rerun recording of a held run, stream to the viewers
+    (unless ``log_viewer`` is False: they were fed live), all or nothing; return its report."""
     from ..estimation.propagate import to_estimates
-    viewer = log_viewer and opts.viewer
-    ests = to_estimates(robot, res, opts.points_per_segment, opts.propagation) if opts.out is not None or viewer else []
+    viewer = log_viewer and opts.live_viewer
+    ests = to_estimates(robot, res, opts.points_per_segment, opts.propagation) \
+        if opts.out is not None or opts.viewer else []
     if ests:
         res.info["tip and backbone covariance"] = f"{opts.propagation} propagation"
-    if opts.out is not None:
-        from ..io.bags import write_estimates
-        write_estimates(opts.out, ests, robot.base_frame, storage=opts.storage, force=opts.force, robot=robot)
-    if viewer:
-        from ..viz.rerun_log import log_run
-        log_run(robot, res, ests, rec.truth_backbone, rrd=opts.rrd, spawn=opts.spawn, connect=opts.connect,
-                sigma=opts.sigma)
+    outs = opts.outputs
+    with outs, writing():
+        if opts.out is not None:
+            from ..io.bags import write_estimates
+            write_estimates(outs.staged(opts.out), ests, robot.base_frame, storage=opts.storage, robot=robot)
+        if viewer or opts.rrd is not None:
+            from ..viz.rerun_log import log_run
+            log_run(robot, res, ests, rec.truth_backbone, rrd=outs.path(opts.rrd), spawn=opts.spawn and viewer,
+                    connect=opts.connect if viewer else None, sigma=opts.sigma)
+        outs.commit()
     return RunReport(res, rec, len(ests) if opts.out is not None else None)
 
 
@@ -121,3 +163,13 @@ def print_summary(opts: OutputOptions, report: RunReport) -> None:
         print(f"  wrote {opts.out} ({opts.storage}, {report.written} estimates)")
     if opts.rrd is not None:
         print(f"  wrote {opts.rrd}")
+
+
+@contextmanager
+def gtsam_errors() -> Iterator[None]:
+    """gtsam's ``RuntimeError`` (an indeterminate or ill-posed system) as one error line."""
+    try:
+        yield
+    except RuntimeError as exc:
+        first = (str(exc).strip().splitlines() or ["RuntimeError"])[0]
+        raise IscrFusionError(f"the factor graph cannot be solved ({first})") from None

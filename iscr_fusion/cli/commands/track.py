@@ -9,16 +9,22 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ...conventions import DEFAULT_GATE
 from ...errors import IscrFusionError
 from .. import arguments
-from ..options import OutputOptions, probability
+from ..options import OutputOptions, count, positive, probability
 from ..tuning import add_tune_flag
 
 if TYPE_CHECKING:
     from ..common import RunReport
+
+MAX_ITERATIONS = 100
+"""Largest ``--iterations`` of the iterated EKF."""
+DIVERGENCE_WINDOW_S = 1.0
+"""Default ``--divergence-window`` [s] (:data:`iscr_fusion.estimation.health.DIVERGENCE_WINDOW_S`)."""
 
 
 def register(sub: Any) -> None:
@@ -29,22 +35,44 @@ def register(sub: Any) -> None:
                                    "--udp (format: datasets/README.md). Several BAGs with --out-dir D run in "
                                    "parallel with --jobs N.")
     arguments.estimator(p, bag_required=False)
-    p.add_argument("--gate", type=probability, default=DEFAULT_GATE, metavar="P",
+    p.add_argument("--gate", type=gate_probability, default=DEFAULT_GATE, metavar="P",
                    help=f"chi-square gate probability per sensor group (default {DEFAULT_GATE})")
     p.add_argument("--no-gating", action="store_true", help="accept every reading")
-    p.add_argument("--iterations", type=int, default=1, help="IEKF iterations per update (default 1: EKF)")
+    p.add_argument("--iterations", type=count(1, MAX_ITERATIONS), default=1,
+                   help="IEKF iterations per update (default 1: EKF)")
+    p.add_argument("--divergence-window", type=positive(float, 3600.0), default=DIVERGENCE_WINDOW_S, metavar="S",
+                   help="re-initialise the EKF from the static solve when its NIS stays above the 99.9%% bound "
+                        f"for S seconds (default {DIVERGENCE_WINDOW_S:g})")
     p.add_argument("--udp", default=None, metavar="HOST:PORT", help="listen for live UDP sensor packets")
-    p.add_argument("--max-packets", type=int, default=None, help="with --udp: stop after this many packets")
-    p.add_argument("--idle-timeout", type=float, default=None, metavar="S",
+    p.add_argument("--max-packets", type=count(1, 1 << 62), default=None,
+                   help="with --udp: stop after this many packets")
+    p.add_argument("--idle-timeout", type=positive(), default=None, metavar="S",
                    help="with --udp: stop when no packet arrived for S seconds")
     p.add_argument("--adaptive", action="store_true",
                    help="adapt the process noise to the recent innovations (covariance matching, bounded)")
     add_tune_flag(p)
+    p.add_argument("--journal", type=Path, default=None, metavar="FILE",
+                   help="with --udp: journal every packet here while receiving (default: OUT.journal beside "
+                        "--out, else beside --rrd); deleted once the outputs are complete, else recover with "
+                        "'iscr-fusion track FILE --robot ROBOT.yaml --out BAG'")
     p.set_defaults(func=run)
+
+
+def gate_probability(text: str) -> float:
+    """An argparse type: a gate probability in (0, 1)."""
+    v = probability(text)
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"must be in (0, 1), got {text}")
+    return v
 
 
 def _gate(args: argparse.Namespace) -> float | None:
     return None if args.no_gating else float(args.gate)
+
+
+def _health(args: argparse.Namespace) -> Any:
+    from ...estimation.health import HealthConfig
+    return HealthConfig(window_s=float(args.divergence_window))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -61,89 +89,156 @@ def run(args: argparse.Namespace) -> int:
 
 def run_one(args: argparse.Namespace) -> RunReport:
     """Track one recording (``args.bag``) into ``args.out``: streamed, or held when a viewer draws
-    it or ``--tune`` first tunes on it."""
+    it, ``--tune`` first tunes on it or it is a live session's journal being recovered."""
+    from ..common import prepare
+    opts = OutputOptions.from_args(args)
+    robot, custom = prepare(args, opts)  # the pre-flight first: a refused run ends before the imports below
     from ...estimation.replay import run_tracker, track_stream
     from ...estimation.tracker import Tracker
     from ...estimation.types import RunResult
-    from ..common import RunReport, finish_report, open_stream, prepare, read_input, write_stream
+    from ...io.journal import is_journal
+    from ..common import RunReport, checked, finish_report, open_stream, read_prepared, write_stream
     from ..progress import Progress
     from ..tuning import WeakWatch, motion_of, tuned_for_estimator, weak_info
-    opts = OutputOptions.from_args(args)
-    if opts.viewer or args.tune:
-        robot, rec = read_input(args, opts)
+    if opts.viewer or args.tune or is_journal(args.bag):
+        rec = read_prepared(args, opts, robot, custom)
         noise: dict[str, object] = {}
         if args.tune:
             robot, args.motion, noise = tuned_for_estimator(args, robot, rec, _gate(args))
         with Progress("track", quiet=opts.quiet, unit="msg") as bar:
             res = run_tracker(robot, rec.measurements, motion=motion_of(args, robot), gate=_gate(args),
                               iterations=args.iterations, tendon_bias=args.tendon_bias, progress=bar.callback,
-                              adaptive=args.adaptive)
+                              adaptive=args.adaptive, health=_health(args))
         res.info.update(noise)
         res.info.update(weak_info(robot, rec.measurements, res))
         return finish_report(opts, robot, rec, res)
-    robot, custom = prepare(args, opts)
     tracker = Tracker(robot, motion_of(args, robot), args.tendon_bias, _gate(args), args.iterations,
                       adaptive=args.adaptive)
+    tracker.health.config = _health(args)
     res = RunResult("ekf", [], [], [], tracker.layout.n_q, tracker.layout.names)
     watch = WeakWatch(robot)
     with Progress("track", quiet=opts.quiet, unit="msg") as bar, open_stream(args, robot, custom) as stream:
-        ests = track_stream(tracker, watch.measurements(stream), res, bar.callback, stream.total)
+        ests = track_stream(tracker, watch.measurements(checked(robot, stream)), res, bar.callback, stream.total)
         n = write_stream(opts, robot, stream, watch.estimates(ests), tracker.layout.n_q)
     if tracker.adaptive is not None:
         res.info["adaptive process noise (last scales)"] = tracker.adaptive.summary()
+    res.info |= tracker.health.info()
     res.info.update(watch.info())
     if n:
         res.info["tip and backbone covariance"] = f"{opts.propagation} propagation"
     return RunReport(res, stream, n if opts.out is not None else None)
 
 
+def default_journal(out: Path | None, rrd: Path | None) -> Path | None:
+    """The journal of a live session: ``OUT.journal`` beside ``--out``, else beside ``--rrd``, else none."""
+    base = out if out is not None else rrd
+    return None if base is None else base.with_name(base.name + ".journal")
+
+
 def run_live(args: argparse.Namespace, opts: OutputOptions) -> int:
-    """``track --udp``: receive, track and write in one pass (the viewer is fed as estimates become final)."""
+    """``track --udp``: receive, track and write (the viewer is fed as packets arrive).
+
+    Without ``--rrd`` the session is tracked and written in one pass (memory independent of its
+    length); an ``.rrd`` is drawn from the whole session's results, so with ``--rrd`` the
+    session is held and written when it ends.  Either way every output is staged and moved into
+    place only when all are complete.  Everything received is journalled
+    (:mod:`iscr_fusion.io.journal`) and, once received, always written: the first Ctrl-C or
+    SIGTERM stops receiving, later ones are reported and ignored until the outputs are
+    complete; when they cannot be written the journal is kept and the error line says how to
+    recover the session from it.
+    """
+    from ...safeio import stop_on_signal
+    from ..preflight import OUT_JOURNAL, Output, file_input
+    journal_path = args.journal or default_journal(opts.out, opts.rrd)
+    opts.check([file_input(args.robot, "robot description")],
+               [Output(journal_path, "--journal", OUT_JOURNAL) if journal_path else None])
     from ...estimation.replay import track_stream
     from ...estimation.types import RunResult
+    from ...io.checks import ReadingAudit, reading_faults
+    from ...io.journal import JournalWriter
     from ...io.udp import LiveReceiver, parse_host_port
     from ...kinematics.robot import Robot
-    from ..common import RunReport, print_summary, write_stream
+    from ..common import RunReport, finish_report, print_summary, write_stream
     from ..tuning import motion_of
+    host, port = parse_host_port(args.udp)
     robot = Robot.from_yaml(args.robot)
-    opts.check()
     if args.tune:
         raise IscrFusionError("--tune needs a recording (tune with iscr-fusion tune, then track --udp)")
     args.motion = motion_of(args, robot)
-    host, port = parse_host_port(args.udp)
-    viewer = None
-    if opts.viewer:
-        from ...viz.rerun_log import LiveViewer
-        viewer = LiveViewer(robot, rrd=opts.rrd, spawn=opts.spawn, connect=opts.connect, sigma=opts.sigma,
-                            points_per_segment=opts.points_per_segment)
-    rx = LiveReceiver(robot, host, port, args.motion, _gate(args), args.iterations, args.tendon_bias,
-                      on_status=None if opts.quiet else lambda line: print(f"  live: {line}", file=sys.stderr,
-                                                                          flush=True),
-                      adaptive=args.adaptive)
-    if not opts.quiet:
-        sys.stderr.write(f"listening on {host}:{rx.port} (Ctrl-C to stop)\n")
-        sys.stderr.flush()
-    tr = rx.tracker
-    res = RunResult("ekf (live udp)", [], [], [], tr.layout.n_q, tr.layout.names)
-
-    def shown(ests: Any) -> Any:
-        for est in ests:
-            if viewer is not None:
-                viewer.log(est)
-            yield est
-
+    journal = JournalWriter(journal_path) if journal_path else None
+    keep = True
+    held = opts.rrd is not None
     try:
-        n = write_stream(opts, robot, rx.recording, shown(track_stream(tr, rx.measurements(args.max_packets,
-                                                                                            args.idle_timeout), res)),
-                         tr.layout.n_q, require_strings=False)
+        with stop_on_signal("stopping; writing what was received", "ignored: writing what was received"
+                            ) as stop:
+            viewer = None
+            if opts.live_viewer:
+                from ...viz.rerun_log import LiveViewer
+                viewer = LiveViewer(robot, spawn=opts.spawn, connect=opts.connect, sigma=opts.sigma,
+                                    points_per_segment=opts.points_per_segment)
+            rx = LiveReceiver(robot, host, port, args.motion, _gate(args), args.iterations, args.tendon_bias,
+                              on_estimate=viewer.log if viewer else None,
+                              on_status=None if opts.quiet else lambda line: print(f"  live: {line}", file=sys.stderr,
+                                                                                  flush=True),
+                              journal=journal.append if journal else None, health=_health(args),
+                              adaptive=args.adaptive, keep=held)
+            if not opts.quiet:
+                sys.stderr.write(f"listening on {host}:{rx.port} (Ctrl-C to stop)\n")
+                sys.stderr.flush()
+            tr = rx.tracker
+            audit = ReadingAudit(robot)
+
+            def audited(ms: Any) -> Any:
+                for m in ms:
+                    audit.add(m)
+                    yield m
+                rx.recording.faults.update(audit.faults)
+
+            def shown(ests: Any) -> Any:
+                for est in ests:
+                    rx.show(est)
+                    yield est
+
+            try:
+                if held:
+                    res = rx.run(args.max_packets, args.idle_timeout, stop)
+                    rx.recording.faults.update(reading_faults(robot, rx.recording.measurements)[0])  # type: ignore[union-attr]
+                    if viewer is not None:
+                        viewer.close()  # fed live: finish writes the bag, the .rrd and the summary
+                        viewer = None
+                    _warn_empty(opts, rx)
+                    report = finish_report(opts, robot, rx.recording, res, log_viewer=False)  # type: ignore[arg-type]
+                else:
+                    res = RunResult("ekf (live udp)", [], [], [], tr.layout.n_q, tr.layout.names)
+                    ms = audited(rx.measurements(args.max_packets, args.idle_timeout, stop))
+                    n = write_stream(opts, robot, rx.recording, shown(track_stream(tr, ms, res)), tr.layout.n_q,
+                                     require_strings=False)
+                    rx.finish(res)
+                    _warn_empty(opts, rx)
+                    report = RunReport(res, rx.recording, n if opts.out is not None else None)
+            finally:
+                if viewer is not None:
+                    viewer.close()
+            if tr.adaptive is not None:
+                res.info["adaptive process noise (last scales)"] = tr.adaptive.summary()
+            print_summary(opts, report)
+        keep = False
+        return 0
+    except IscrFusionError as exc:
+        if journal is None or not journal.records:
+            raise
+        raise IscrFusionError(f"{exc}; the {journal.records} packets received are kept in {journal.path}: "
+                              f"recover them with 'iscr-fusion track {journal.path} --robot {args.robot} "
+                              "--out BAG'") from None
     finally:
-        if viewer is not None:
-            viewer.close()
-    res.counts = dict(tr.counts) | rx.counts
-    if tr.adaptive is not None:
-        res.info["adaptive process noise (last scales)"] = tr.adaptive.summary()
-    print_summary(opts, RunReport(res, rx.recording, n if opts.out is not None else None))
-    return 0
+        if journal is not None:
+            journal.close(keep=keep and journal.records > 0)
+
+
+def _warn_empty(opts: OutputOptions, rx: Any) -> None:
+    if not rx.recording.n_strings and not opts.quiet:
+        sys.stderr.write(f"iscr-fusion track: warning: no valid strings packet received "
+                         f"({rx.counts['packets']} packets, {rx.counts['malformed']} malformed)\n")
 
 
 def summary_row(report: RunReport) -> dict[str, str]:
