@@ -3,7 +3,8 @@
 Every text input (robot descriptions, scenarios, ``.msg`` definitions) is read through
 :func:`read_text`: it must be a regular file (a FIFO would block forever, a device would
 never end), at most :data:`MAX_TEXT_BYTES`, and UTF-8.  :func:`file_kind` names what a path
-is for the one-line errors of the pre-flight and of the bag reader.
+is for the one-line errors of the pre-flight and of the bag reader.  Text outputs (descriptions,
+URDFs) are written with :func:`write_text_atomic`.
 
 :func:`protected` holds SIGINT and SIGTERM back while outputs are moved into place;
 :func:`stop_on_signal` turns them into a stop request for a live session (the first one stops
@@ -17,6 +18,7 @@ import signal
 import stat
 import sys
 import threading
+import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -68,6 +70,20 @@ def read_text(path: str | Path, what: str, error: type[Exception], max_bytes: in
         return data.decode("utf-8")
     except UnicodeDecodeError:
         raise error(f"{path}: not UTF-8 text (a binary file?); not a {what}") from None
+
+
+def write_text_atomic(path: str | Path, text: str, error: type[Exception]) -> None:
+    """Write ``text`` to a hidden temporary file beside ``path`` and rename it into place: readers
+    see the old file or the whole new one, never half; a failure is one ``error`` and leaves no
+    temporary file."""
+    path = Path(path)
+    tmp = path.parent / f".{path.name}.partial-{uuid.uuid4().hex[:8]}"
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise error(f"{path}: cannot write ({exc.strerror or exc})") from None
 
 
 @contextmanager

@@ -12,8 +12,6 @@ from __future__ import annotations
 import difflib
 import io
 import itertools
-import os
-import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -23,6 +21,7 @@ from ruamel.yaml.comments import CommentedMap, CommentedSeq
 
 from ..errors import OutputError, RobotDescriptionError
 from ..kinematics.description import validate_description
+from ..safeio import read_text, write_text_atomic
 
 DIGITS = 6
 """Significant digits of the numbers an edit writes."""
@@ -68,10 +67,7 @@ def _yaml(text: str) -> tuple[YAML, Any]:
 def load_round_trip(path: str | Path) -> tuple[YAML, CommentedMap]:
     """The description at ``path`` as an editable round-trip document (and the YAML that writes it back)."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise RobotDescriptionError(f"{path}: cannot read robot description ({exc.strerror or exc})") from None
+    text = read_text(path, "robot description", RobotDescriptionError)
     try:
         y, doc = _yaml(text)
     except RobotDescriptionError as exc:
@@ -143,13 +139,7 @@ def write_edited(src: str | Path, dst: str | Path, edit: Callable[[CommentedMap]
     text = _dump(y, doc)
     if header:
         text = "".join(f"# {line}\n" if line else "#\n" for line in header.splitlines()) + text
-    tmp = dst.parent / f".{dst.name}.partial-{uuid.uuid4().hex[:8]}"
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, dst)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise OutputError(f"{dst}: cannot write ({exc.strerror or exc})") from None
+    write_text_atomic(dst, text, OutputError)
 
 
 def check_output(src: Path, dst: Path, force: bool) -> None:

@@ -16,8 +16,6 @@ A viewer that opens the bag (Foxglove, RViz through ``ros2 bag play``) shows the
 
 from __future__ import annotations
 
-import os
-import uuid
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -30,6 +28,7 @@ from ..estimation.types import Estimate
 from ..kinematics.lie import quaternion_xyzw
 from ..kinematics.robot import Robot
 from ..kinematics.urdf import FrameTree, urdf_xml
+from ..safeio import write_text_atomic
 
 
 class BagWriter(Protocol):
@@ -97,11 +96,5 @@ def write_urdf(robot: Robot, source: str | Path, path: str | Path, disks: int = 
     path = Path(path)
     text = urdf_xml(robot, disks)
     check_output(Path(source), path, force)
-    tmp = path.parent / f".{path.name}.partial-{uuid.uuid4().hex[:8]}"
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, path)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from None
+    write_text_atomic(path, text, OutputError)
     return text
