@@ -67,6 +67,7 @@ def main() -> int:
     p = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     p.add_argument("--examples", type=int, default=None, help="examples per fuzzer (default: fuzzing.SLOW's)")
     p.add_argument("--only", default=None, help="run only the fuzzers whose name contains this")
+    p.add_argument("-v", action="store_true", help="print the first traceback of each fuzzer in full")
     a = p.parse_args()
     from hypothesis import settings
 
@@ -90,6 +91,12 @@ def main() -> int:
     runs = sum(t.examples for t in fuzzing.TALLIES)
     errors = sum(t.errors for t in fuzzing.TALLIES)
     tracebacks = sum(len(t.tracebacks) for t in fuzzing.TALLIES)
+    for t in fuzzing.TALLIES:  # what the tracebacks were: the last line of each distinct one
+        tails = sorted({tb.strip().splitlines()[-1] for tb in t.tracebacks if tb.strip()})
+        for tail in tails[:5]:
+            print(f"  {t.name}: {tail}")
+        if t.tracebacks and "-v" in sys.argv:
+            print(t.tracebacks[0])
     print(f"\nall fuzzers: {runs} fuzzed runs, {errors} clean one-line errors, {tracebacks} tracebacks, "
           f"{len(failed)} fuzzers failed {failed} ({time.perf_counter() - t_all:.0f} s)")
     return 1 if failed or tracebacks else 0

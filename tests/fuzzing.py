@@ -103,7 +103,7 @@ class Tally:
             self.errors += 1
             return None
         except BaseException:
-            self.tracebacks.append(traceback.format_exc(limit=6))
+            self.tracebacks.append(traceback.format_exc(limit=-12))
             raise
 
     def report(self) -> str:

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from ...errors import IscrFusionError, OutputError
+from ...kinematics.limits import MAX_PATHS
 from .. import arguments
 from ..options import positive
 
@@ -17,6 +18,14 @@ DEFAULT_SHAPES = 24
 """Workspace shapes (random bent shapes, or samples of the scenario) besides the straight robot."""
 DEFAULT_BEND_DEG = 60.0
 """Typical bend of the random workspace shapes [deg] (as ``analyze``)."""
+
+
+MAX_SHAPES = 10_000
+"""Largest ``--shapes`` (each costs one information matrix per optimiser evaluation)."""
+MAX_KNOTS = 64
+"""Largest ``--knots`` of a table routing."""
+MAX_STARTS = 1_000
+"""Largest ``--starts`` per segment."""
 
 
 def register(sub: Any) -> None:
@@ -29,7 +38,7 @@ def register(sub: Any) -> None:
                                    "before/after table and writes a PNG of the tip std over the workspace.")
     arguments.robot(p, required=False)
     p.add_argument("--out", required=True, type=Path, metavar="R_designed.yaml", help="the designed description")
-    p.add_argument("--strings", type=positive(int), default=None, metavar="N",
+    p.add_argument("--strings", type=positive(int, MAX_PATHS), default=None, metavar="N",
                    help="strings per segment after the design (default: as many as now); the first N keep "
                         "their names, new ones are <segment>/s<k> with k counting on from the present number")
     g = p.add_argument_group("workspace")
@@ -37,10 +46,10 @@ def register(sub: Any) -> None:
                    help="sample the workspace from a scenario's motion (a scenario file or a shipped name: "
                         "unloaded_motion, tip_load, contact_pushes) through the Cosserat rod; default: random "
                         "bent shapes")
-    g.add_argument("--shapes", type=positive(int), default=DEFAULT_SHAPES, metavar="K",
+    g.add_argument("--shapes", type=positive(int, MAX_SHAPES), default=DEFAULT_SHAPES, metavar="K",
                    help=f"workspace shapes besides the straight robot (default {DEFAULT_SHAPES}): random bent "
                         "shapes, or samples evenly spaced over the scenario")
-    g.add_argument("--bend-deg", type=positive(), default=DEFAULT_BEND_DEG, metavar="DEG",
+    g.add_argument("--bend-deg", type=positive(float, 360.0), default=DEFAULT_BEND_DEG, metavar="DEG",
                    help=f"typical bend of the random shapes (default {DEFAULT_BEND_DEG:g})")
     g = p.add_argument_group("optimiser")
     g.add_argument("--criterion", choices=["A", "D", "tip"], default="tip",
@@ -49,8 +58,9 @@ def register(sub: Any) -> None:
     g.add_argument("--routing", choices=["helical", "table"], default="helical",
                    help="routing family: helical (phase, radius, turns, end; parallel when turns vanish) or "
                         "table (phase and radius at --knots points, and the end)")
-    g.add_argument("--knots", type=positive(int), default=7, metavar="K", help="knots of a table routing (default 7)")
-    g.add_argument("--starts", type=positive(int), default=8, metavar="M",
+    g.add_argument("--knots", type=positive(int, MAX_KNOTS), default=7, metavar="K",
+                   help="knots of a table routing (default 7)")
+    g.add_argument("--starts", type=positive(int, MAX_STARTS), default=8, metavar="M",
                    help="optimiser starts per segment: the input design and M-1 random ones (default 8)")
     g.add_argument("--seed", type=int, default=0, help="seed of the random starts and shapes (default 0)")
     g.add_argument("--axial-strain", type=float, nargs="+", default=None, metavar="EPS",

@@ -9,7 +9,10 @@ from typing import Any
 from ...conventions import DEFAULT_TOPICS
 from ...errors import BagError
 from ...kinematics.robot import Robot
-from ..options import positive
+from ..options import count, positive, within
+
+MAX_RATE = 1e6
+"""Largest ``--rate`` (a multiple of real time; 0 is as fast as possible)."""
 
 
 def register(sub: Any) -> None:
@@ -19,15 +22,16 @@ def register(sub: Any) -> None:
                                    "demos and labs without the robot. Waits for a subscriber on each topic first "
                                    "and for every acknowledgement at the end (reliable QoS).")
     p.add_argument("bag", type=Path, metavar="BAG", help="ROS 1 .bag or ROS 2 folder (sqlite3 or mcap)")
-    p.add_argument("--rate", type=float, default=1.0, metavar="X",
+    p.add_argument("--rate", type=within(0.0, MAX_RATE), default=1.0, metavar="X",
                    help="speed as a multiple of the recording's (default 1: real time; 0: as fast as possible)")
     p.add_argument("--robot", type=Path, default=None, metavar="ROBOT.yaml",
                    help="take the sensor topics from this description (default /iscr/strings and /joint_states)")
-    p.add_argument("--wait", type=positive(), default=10.0, metavar="S",
+    p.add_argument("--wait", type=positive(float, 3600.0), default=10.0, metavar="S",
                    help="wait up to S seconds for a subscriber on each topic (default 10)")
     p.add_argument("--qos-reliability", choices=["reliable", "best_effort"], default="reliable",
                    help="publishers' reliability (default reliable)")
-    p.add_argument("--qos-depth", type=int, default=0, metavar="N", help="publishers' history depth (0: keep all)")
+    p.add_argument("--qos-depth", type=count(0, 1 << 20), default=0, metavar="N",
+                   help="publishers' history depth (0: keep all)")
     p.add_argument("--ros-args", nargs=argparse.REMAINDER, default=None, metavar="ARG",
                    help="ROS arguments for rclpy (last)")
     p.set_defaults(func=run)

@@ -7,7 +7,8 @@ from pathlib import Path
 from typing import Any
 
 from ...conventions import DEFAULT_GATE, MOTIONS
-from ..options import probability
+from .. import arguments
+from ..options import probability, within
 from ..tuning import parse_params
 
 
@@ -25,8 +26,10 @@ def register(sub: Any) -> None:
     p.add_argument("--out", required=True, type=Path, metavar="TUNED.yaml", help="the tuned description")
     p.add_argument("--params", type=parse_params, default=list(PARAMS), metavar="LIST",
                    help=f"what to tune, comma-separated (default {','.join(PARAMS)})")
-    p.add_argument("--start", type=float, default=None, metavar="S", help="skip messages before S seconds into the bag")
-    p.add_argument("--end", type=float, default=None, metavar="S", help="stop at S seconds into the bag")
+    p.add_argument("--start", type=within(-arguments.WINDOW_S, arguments.WINDOW_S), default=None, metavar="S",
+                   help="skip messages before S seconds into the bag")
+    p.add_argument("--end", type=within(-arguments.WINDOW_S, arguments.WINDOW_S), default=None, metavar="S",
+                   help="stop at S seconds into the bag")
     p.add_argument("--motion", choices=list(MOTIONS), default=None,
                    help="the hand-set motion model (default: the description's, else random_walk)")
     p.add_argument("--tendon-bias", action="store_true", help="estimate tendon biases (and tune bias_sigma)")

@@ -11,6 +11,9 @@ from ...kinematics.robot import Robot
 from .. import arguments
 from ..options import positive
 
+MAX_DISKS = 1000
+"""Largest ``--disks`` per segment (as ``--points-per-segment``)."""
+
 
 def register(sub: Any) -> None:
     p = sub.add_parser("urdf", help="write the robot as a URDF (floating disk joints, visual and collision geometry)",
@@ -20,7 +23,7 @@ def register(sub: Any) -> None:
                                    "tip. Link names are the TF frame names of iscr-fusion ros and of estimate bags.")
     arguments.robot(p, required=False)
     p.add_argument("--out", type=Path, required=True, metavar="ROBOT.urdf", help="output file (written atomically)")
-    p.add_argument("--disks", type=positive(int), default=DISKS_PER_SEGMENT, metavar="N",
+    p.add_argument("--disks", type=positive(int, MAX_DISKS), default=DISKS_PER_SEGMENT, metavar="N",
                    help=f"disk links per segment (>= 2; default {DISKS_PER_SEGMENT}, the frames /tf carries)")
     p.add_argument("--force", action="store_true", help="replace an existing output")
     p.set_defaults(func=run)
