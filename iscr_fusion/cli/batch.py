@@ -18,7 +18,7 @@ import json
 import os
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -59,6 +59,23 @@ def output_path(out_dir: Path, bag: Path, storage: str) -> Path:
     return out_dir / (f"{stem}.bag" if storage == "ros1" else stem)
 
 
+def _check_shared(args: argparse.Namespace, bags: Sequence[Path], out_dir: Path | None) -> None:
+    """What every input's run shares is checked once, before any job: the robot description and
+    the strings message definition, and an ``--out-dir`` that is none of the inputs and inside
+    none (one error line for the whole command, not one failed row per input)."""
+    from .preflight import file_input, preflight
+    robot = getattr(args, "robot", None)
+    preflight([file_input(robot, "robot description") if robot is not None else None,
+               file_input(getattr(args, "strings_msg", None), "message definition")], [])
+    if out_dir is None:
+        return
+    where = out_dir.resolve()
+    for b in bags:
+        bw = Path(b).resolve()
+        if where == bw or bw in where.parents:
+            raise IscrFusionError(f"{out_dir}: --out-dir would write into the input {b}")
+
+
 def run_batch(command: str, args: argparse.Namespace, run_one: Callable[[argparse.Namespace], Any],
               print_one: Callable[[argparse.Namespace, Any], None] | None = None, as_json: bool = False) -> int:
     """Run ``run_one`` on every input of ``args.bags``; see the module docstring.  ``print_one``
@@ -85,6 +102,7 @@ def run_batch(command: str, args: argparse.Namespace, run_one: Callable[[argpars
         raise IscrFusionError("several inputs need --out-dir DIR for their outputs")
     if args.jobs < 1:
         raise IscrFusionError(f"--jobs must be at least 1, got {args.jobs}")
+    _check_shared(args, bags, out_dir)
     outs: list[Path | None] = [output_path(out_dir, b, opts.storage) if out_dir is not None else None for b in bags]
     named = [o for o in outs if o is not None]
     if len(set(named)) != len(named):
