@@ -51,8 +51,20 @@ ROBOT_DESCRIPTION = "/robot_description"
 TF = "/tf"
 """Frame transforms, ``tf2_msgs/msg/TFMessage``: base -> joint links -> disk frames -> tip."""
 
+MAX_PATHS = 64
+"""Strings, and tendons, per segment (descriptions, and ``design --strings``)."""
+
 TUNE_PARAMS = ("process", "sensors", "bias", "motion")
 """What ``iscr-fusion tune --params`` (and ``--tune-params``) may tune."""
+TUNE_METHODS = ("scoring", "lbfgs", "em")
+"""How ``tune`` maximises the likelihood: Fisher scoring (default), L-BFGS-B, or EM with the smoother."""
+
+REORDER_S = 0.02
+"""The ROS node's default longest hold of a message in its stamp-order buffer [s]."""
+OUTPUT_DEPTH = 100
+"""Default keep-last depth of the ROS node's output topics."""
+MARKER_RATE = 30.0
+"""Default cap of the ROS node's marker arrays per second [Hz]: RViz draws at 30 frames per second."""
 
 DEFAULT_PROPAGATION = "linear"
 """How the estimators' outputs carry a state covariance to the tip and the backbone

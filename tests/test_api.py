@@ -116,3 +116,15 @@ def test_segment_defaults_equal_the_description_defaults():
     yaml_j = isf.Robot.from_dict({"chain": [{"type": "revolute", "name": "j", "axis": [0, 0, 1],
                                               "encoder_sigma": 1e-3}]}).joints[0]
     assert (j.prior_sigma, j.process_sigma) == (yaml_j.prior_sigma, yaml_j.process_sigma)
+
+
+def test_the_parser_imports_no_numerical_library():
+    """``iscr-fusion --help`` (and every refused command line) starts fast: building the parser
+    imports none of the heavy libraries; the commands import them when they run."""
+    import subprocess
+    import sys
+    heavy = ("numpy", "scipy", "gtsam", "numba", "rosbags", "filterpy", "matplotlib", "rerun", "ruamel")
+    code = ("import sys\nfrom iscr_fusion.cli.parser import build_parser\nbuild_parser()\n"
+            f"print(','.join(m for m in {heavy!r} if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "", f"imported at --help: {out}"

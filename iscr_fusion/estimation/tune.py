@@ -48,7 +48,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from .._typing import Array, IntArray
-from ..conventions import DEFAULT_GATE, MOTIONS, TUNE_PARAMS
+from ..conventions import DEFAULT_GATE, MOTIONS, TUNE_METHODS, TUNE_PARAMS
 from ..kinematics.robot import Robot
 from .likelihood import Linearization, PassResult, Problem, Statistics, ekf_pass
 from .models import StateLayout
@@ -84,7 +84,7 @@ ONE_SIDED_STEPS = 8
 """Bisection steps of that search (in a log-scale range of ``2 log(BOUND)``: to about 5%)."""
 LR_THRESHOLD = 1.92
 """Half the 95% chi-square quantile with 1 dof: a likelihood drop below it is not significant."""
-METHODS = ("scoring", "lbfgs", "em")
+METHODS = TUNE_METHODS
 FTOL = 1e-11
 """L-BFGS-B: relative change of the log-likelihood at which it stops."""
 GTOL = 1e-7

@@ -18,6 +18,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from ..conventions import MAX_PATHS  # strings, and tendons, per segment (also bounds design --strings)
 from ..errors import RobotDescriptionError
 
 
@@ -81,8 +82,6 @@ MAX_MODES = 16
 """Chebyshev terms per curvature component."""
 MAX_STATE_SIZE = 128
 """Revolute joints plus every segment's coefficients."""
-MAX_PATHS = 64
-"""Strings, and tendons, per segment."""
 MAX_TABLE_POINTS = 1024
 MAX_MAGNUS_STEPS = 1024
 MAX_QUADRATURE_ORDER = 64

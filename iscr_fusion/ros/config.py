@@ -7,10 +7,16 @@ from typing import Any
 
 import numpy as np
 
-from ..conventions import DEFAULT_GATE, DISKS_PER_SEGMENT, MOTIONS, POINTS_PER_SEGMENT
+from ..conventions import (
+    DEFAULT_GATE,
+    DISKS_PER_SEGMENT,
+    MARKER_RATE,
+    MOTIONS,
+    OUTPUT_DEPTH,
+    POINTS_PER_SEGMENT,
+    REORDER_S,
+)
 from ..errors import IscrFusionError
-from .reorder import REORDER_S
-from .runtime import MARKER_RATE, OUTPUT_DEPTH
 
 
 @dataclass(frozen=True)

@@ -29,10 +29,9 @@ from __future__ import annotations
 import heapq
 from dataclasses import dataclass, field
 
+from ..conventions import REORDER_S
 from ..estimation.types import KINDS, Measurement
 
-REORDER_S = 0.02
-"""Default longest hold of a message [s]."""
 STALE_S = 1.0
 """A kind silent this long [s] is no longer waited for."""
 _RANK = {k: i for i, k in enumerate(KINDS)}

@@ -15,10 +15,6 @@ from ..errors import IscrFusionError
 
 MESSAGE_PACKAGES = ("sensor_msgs", "geometry_msgs", "std_msgs", "visualization_msgs", "diagnostic_msgs")
 """Message packages the node and ros-play need (all have pip wheels)."""
-OUTPUT_DEPTH = 100
-"""Default keep-last depth of the node's output topics."""
-MARKER_RATE = 30.0
-"""Default cap of the node's marker arrays per second [Hz]: RViz draws at 30 frames per second."""
 INSTALL_HINT = ("install the ROS 2 extra (pip install 'iscr-fusion[ros]') or source a ROS 2 Jazzy installation "
                 "(source /opt/ros/jazzy/setup.bash)")
 

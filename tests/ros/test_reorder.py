@@ -3,8 +3,9 @@ from __future__ import annotations
 
 import pytest
 
+from iscr_fusion.conventions import REORDER_S
 from iscr_fusion.estimation.types import Measurement
-from iscr_fusion.ros.reorder import REORDER_S, STALE_S, ReorderBuffer
+from iscr_fusion.ros.reorder import STALE_S, ReorderBuffer
 
 MS = 1_000_000
 

@@ -9,8 +9,8 @@ import uuid
 from pathlib import Path
 from typing import Any
 
+from ...conventions import MAX_PATHS
 from ...errors import IscrFusionError, OutputError
-from ...kinematics.limits import MAX_PATHS
 from .. import arguments
 from ..options import positive
 

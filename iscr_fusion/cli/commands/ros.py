@@ -10,10 +10,15 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ...conventions import DEFAULT_GATE, DISKS_PER_SEGMENT, MOTIONS, POINTS_PER_SEGMENT
-from ...kinematics.robot import Robot
-from ...ros.reorder import REORDER_S
-from ...ros.runtime import MARKER_RATE, OUTPUT_DEPTH
+from ...conventions import (
+    DEFAULT_GATE,
+    DISKS_PER_SEGMENT,
+    MARKER_RATE,
+    MOTIONS,
+    OUTPUT_DEPTH,
+    POINTS_PER_SEGMENT,
+    REORDER_S,
+)
 from ..options import OutputOptions, positive, probability
 
 if TYPE_CHECKING:
@@ -87,6 +92,7 @@ class _Viewer:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ...kinematics.robot import Robot
     opts = OutputOptions.from_args(args)
     if args.robot is not None:
         Robot.from_yaml(args.robot)  # a bad description fails here, before ROS starts

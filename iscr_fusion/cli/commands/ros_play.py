@@ -8,7 +8,6 @@ from typing import Any
 
 from ...conventions import DEFAULT_TOPICS
 from ...errors import BagError
-from ...kinematics.robot import Robot
 from ..options import count, positive, within
 
 MAX_RATE = 1e6
@@ -52,6 +51,7 @@ def run(args: argparse.Namespace) -> int:
         raise BagError(f"--rate must be >= 0, got {args.rate}")
     if args.qos_depth < 0:
         raise BagError(f"--qos-depth must be >= 0, got {args.qos_depth}")
+    from ...kinematics.robot import Robot
     topics = Robot.from_yaml(args.robot).topics if args.robot is not None else dict(DEFAULT_TOPICS)
     require_rclpy()
     rec = read_recording(args.bag, _AllNames(), topics["strings"], topics["joints"])

@@ -13,7 +13,8 @@ from ..tuning import parse_params
 
 
 def register(sub: Any) -> None:
-    from ...estimation.tune import METHODS, PARAMS
+    from ...conventions import TUNE_METHODS as METHODS
+    from ...conventions import TUNE_PARAMS as PARAMS
     p = sub.add_parser("tune", help="learn the noise parameters of a description from a recording (no truth needed)",
                        description="Maximises the EKF's innovation log-likelihood of the recording over scales of "
                                    "the description's process_sigma (per segment coefficient group and per joint), "

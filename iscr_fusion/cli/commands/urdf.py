@@ -7,7 +7,6 @@ from pathlib import Path
 from typing import Any
 
 from ...conventions import DISKS_PER_SEGMENT
-from ...kinematics.robot import Robot
 from .. import arguments
 from ..options import positive
 
@@ -33,6 +32,7 @@ def run(args: argparse.Namespace) -> int:
     from ...io.tf import write_urdf
     from ...kinematics.urdf import FrameTree
     path = arguments.robot_path(args.robot)
+    from ...kinematics.robot import Robot
     robot = Robot.from_yaml(path)
     write_urdf(robot, path, args.out, int(args.disks), args.force)
     frames = FrameTree(robot, int(args.disks)).frames
