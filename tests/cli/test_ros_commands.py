@@ -62,5 +62,7 @@ def test_ros_play_flags_and_bad_input(tmp_path, capsys):
     pytest.importorskip("rclpy")
     assert main(["ros-play", str(tmp_path / "missing")]) == 2
     assert "no such bag" in capsys.readouterr().err
-    assert main(["ros-play", str(tmp_path / "missing"), "--rate", "-1"]) == 2
-    assert "--rate must be >= 0" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:  # argparse refuses it: one line, exit 2
+        main(["ros-play", str(tmp_path / "missing"), "--rate", "-1"])
+    assert exc.value.code == 2
+    assert "argument --rate: must be from 0" in capsys.readouterr().err

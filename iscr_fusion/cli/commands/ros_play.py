@@ -45,13 +45,9 @@ class _AllNames(set[str]):
 
 def run(args: argparse.Namespace) -> int:
     from ...io.bags import read_recording
+    from ...kinematics.robot import Robot
     from ...ros.play import play
     from ...ros.runtime import require_rclpy
-    if not args.rate >= 0:
-        raise BagError(f"--rate must be >= 0, got {args.rate}")
-    if args.qos_depth < 0:
-        raise BagError(f"--qos-depth must be >= 0, got {args.qos_depth}")
-    from ...kinematics.robot import Robot
     topics = Robot.from_yaml(args.robot).topics if args.robot is not None else dict(DEFAULT_TOPICS)
     require_rclpy()
     rec = read_recording(args.bag, _AllNames(), topics["strings"], topics["joints"])
