@@ -29,6 +29,7 @@ from ..kinematics.lie import quaternion_xyzw
 from ..kinematics.robot import Robot
 from ..kinematics.urdf import FrameTree, urdf_xml
 from ..safeio import write_text_atomic
+from .wire import encode_tf_message, matrices_to_poses
 
 
 class BagWriter(Protocol):
@@ -42,6 +43,13 @@ class BagWriter(Protocol):
     def latch(self, topic: str, msgtype: str) -> None: ...
 
     def write(self, topic: str, msg: Any, t_ns: int) -> None: ...
+
+    def write_raw(self, topic: str, msgtype: str, data: bytes, t_ns: int) -> None: ...
+
+    def next_seq(self) -> int: ...
+
+    @property
+    def ros1(self) -> bool: ...
 
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 STRING = "std_msgs/msg/String"
@@ -77,14 +85,21 @@ class TfWriter:
         self._described = False
 
     def write(self, w: BagWriter, est: Estimate) -> None:
-        """Write the frames of ``est`` (and, the first time, the URDF) into ``w``."""
+        """Write the frames of ``est`` (and, the first time, the URDF) into ``w``: the ``/tf``
+        message encoded in one pass from its pose rows (:func:`iscr_fusion.io.wire.encode_tf_message`,
+        byte-identical to :func:`tf_message` serialised by rosbags)."""
         if not self._described:
             w.latch(ROBOT_DESCRIPTION, STRING)
             w.write(ROBOT_DESCRIPTION, w.T[STRING](data=self.urdf), est.t_ns)
             self._described = True
+            if TF_MESSAGE not in w.ts.types:  # rosbags' ROS 1 store lacks it: needed for the connection
+                from rosbags.typesys import get_types_from_msg
+                w.ts.register(get_types_from_msg(TF_MESSAGE_DEFINITION, TF_MESSAGE))
         q = np.asarray(est.mean[: self.robot.state_size], dtype=float)
         backbone = est.backbone if len(est.backbone) == self.tree.disks * len(self.robot.segments) else None
-        w.write(TF, tf_message(w, est.t_ns, self.tree.edges, self.tree.transforms(q, backbone)), est.t_ns)
+        rows = matrices_to_poses(self.tree.transforms(q, backbone))
+        seqs = [w.next_seq() for _ in self.tree.edges] if w.ros1 else None
+        w.write_raw(TF, TF_MESSAGE, encode_tf_message(est.t_ns, self.tree.edges, rows, w.ros1, seqs), est.t_ns)
 
 
 def write_urdf(robot: Robot, source: str | Path, path: str | Path, disks: int = DISKS_PER_SEGMENT,

@@ -316,3 +316,19 @@ def encode_float64_array(labels_sizes: list[tuple[str, int]], data: Array, ros1:
     w.u32(0)  # data_offset
     w.f64(data)
     return bytes(w.buf)
+
+
+def encode_tf_message(t_ns: int, edges: list[tuple[str, str]], poses: Array, ros1: bool,
+                      seqs: list[int] | None = None) -> bytes:
+    """A ``tf2_msgs/msg/TFMessage``: one ``geometry_msgs/TransformStamped`` per ``(parent, child)``
+    edge, all stamped ``t_ns``, with (K, 7) pose rows ``[x, y, z, qx, qy, qz, qw]`` as the
+    translation and rotation; ``seqs`` the ROS 1 header sequence numbers (one per transform)."""
+    w = _Out(ros1)
+    p = np.asarray(poses, dtype=float).reshape(-1, 7)
+    w.u32(len(edges))
+    for k, ((parent, child), row) in enumerate(zip(edges, p)):
+        w.header(t_ns, parent, seqs[k] if seqs is not None else 0)
+        w.string(child)
+        w.f64(row, counted=False)
+    return bytes(w.buf)
+

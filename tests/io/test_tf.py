@@ -104,3 +104,24 @@ def test_write_urdf_is_atomic_and_refuses(tmp_path):
     with pytest.raises(OutputError, match="no such directory"):
         write_urdf(robot, ROBOT, tmp_path / "missing" / "r.urdf")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r.urdf", "robot.yaml"]  # no partial file left
+
+
+@pytest.mark.parametrize("storage", ["mcap", "ros1"])
+def test_tf_messages_encode_as_rosbags_serialises_them(iscr, tmp_path, storage):
+    """The /tf bytes written from pose rows equal rosbags' serialisation of the same message
+    (CDR and ROS 1, with the ROS 1 header sequence numbers)."""
+    from iscr_fusion.io.bags import BagWriter
+    from iscr_fusion.io.tf import TF_MESSAGE, tf_message
+    from iscr_fusion.io.wire import encode_tf_message, matrices_to_poses
+    from iscr_fusion.kinematics.urdf import FrameTree
+    tree = FrameTree(iscr, 5)
+    rng = np.random.default_rng(3)
+    q = rng.normal(scale=0.5, size=iscr.state_size)
+    M = tree.transforms(q, None)
+    with BagWriter(tmp_path / ("b.bag" if storage == "ros1" else "b"), storage) as w:
+        seq0 = w._seq
+        msg = tf_message(w, 1_700_000_000_123_456_789, tree.edges, M)
+        ref = w.ts.serialize_ros1(msg, TF_MESSAGE) if storage == "ros1" else w.ts.serialize_cdr(msg, TF_MESSAGE)
+        seqs = list(range(seq0 + 1, seq0 + 1 + len(tree.edges))) if storage == "ros1" else None
+        got = encode_tf_message(1_700_000_000_123_456_789, tree.edges, matrices_to_poses(M), storage == "ros1", seqs)
+    assert bytes(ref) == got
