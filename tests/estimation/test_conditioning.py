@@ -105,3 +105,20 @@ def test_a_mode_held_still_by_a_tiny_process_noise_still_gets_marginals(iscr):
     assert res.info["iterations"].endswith("(converged)")
     assert res.info["marginals"].startswith("RTS in covariance form")
     assert all(np.all(np.linalg.eigvalsh(P) > 0) for P in res.covs)
+
+
+def test_batched_conditioning_equals_the_per_factor_direction_priors(iscr):
+    """The batched smoother's conditioning rows are the gtsam direction-prior factors of the
+    per-factor graph: the same optimum and marginals (the same optimiser loop)."""
+    from iscr_fusion.estimation.optimizer import optimize
+    ms = strings_only(iscr, 2.0)
+    sm = Smoother(iscr, motion="constant_velocity")
+    res = sm.smooth(ms)
+    assert sm.conditioning is not None
+    graph, times, _ = sm.build_graph(ms)
+    keys = [X(k) for k in range(len(times))]
+    ref = optimize(graph, sm.initial_values(ms, times), keys, sm.layout.size)
+    means = np.array([ref.values.atVector(k) for k in keys])
+    covs = np.array(sm.marginals(ref.linear, ref.values, len(times), times))
+    assert np.allclose(np.array(res.means), means, rtol=0, atol=1e-8 * np.abs(means).max())
+    assert np.allclose(np.array(res.covs), covs, rtol=1e-6, atol=1e-9 * np.abs(covs).max())
