@@ -140,7 +140,7 @@ class Smoother:
         times, attached = self.attach(measurements)
         self._attached = attached
         self.conditioning = conditioning_directions(self.layout, measurements)
-        self.marginals_by = "gtsam.Marginals"
+        self.marginals_by = "gtsam (the Bayes tree of the batched linear system)"
         return BatchProblem(self.layout, self.suite, MeasurementRows.build(self.suite, attached), times,
                             self.robust, self.conditioning), times
 
