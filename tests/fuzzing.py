@@ -121,3 +121,18 @@ def drive(tally: Tally, check: Callable[[], None]) -> Tally:
         print("\n" + tally.report(), flush=True)
     assert tally.tracebacks == [], tally.tracebacks[0]
     return tally
+
+
+def fuzz_each(cfg: Any, name: str, strategy: Any, exercise: Callable[[Any], Any]) -> Tally:
+    """The plain fuzzer: every example drawn from ``strategy`` runs ``exercise(example)`` through a
+    new :class:`Tally` ``name``, under hypothesis settings ``cfg``, driven by :func:`drive`."""
+    from hypothesis import given
+    tally = Tally(name)
+
+    @cfg
+    @given(strategy)
+    def check(example: Any) -> None:
+        tally.run(lambda: exercise(example))
+
+    return drive(tally, check)
+

@@ -9,10 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given
 from hypothesis import strategies as st
 
-from fuzzing import FAST, Tally, drive
+from fuzzing import FAST, fuzz_each
 from helpers import ROBOTS, matched_recording
 from iscr_fusion.cli.common import gtsam_errors
 from iscr_fusion.errors import IscrFusionError
@@ -72,14 +71,7 @@ def exercise(msgs: list[Measurement], smoother: bool) -> None:
 
 
 def fuzz(cfg, name, smoother):
-    tally = Tally(name)
-
-    @cfg
-    @given(streams())
-    def check(msgs):
-        tally.run(lambda: exercise(msgs, smoother))
-
-    return drive(tally, check)
+    return fuzz_each(cfg, name, streams(), lambda msgs: exercise(msgs, smoother))
 
 
 def test_fuzzed_streams_give_finite_estimates_or_one_error():

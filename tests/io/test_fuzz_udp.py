@@ -9,10 +9,9 @@ import warnings
 import zlib
 
 import numpy as np
-from hypothesis import given
 from hypothesis import strategies as st
 
-from fuzzing import FAST, Tally, drive
+from fuzzing import FAST, fuzz_each
 from helpers import ROBOTS, matched_recording
 from iscr_fusion.estimation.replay import EstimateRecorder
 from iscr_fusion.estimation.tracker import Tracker
@@ -83,14 +82,7 @@ def _exercise(data: list[bytes]) -> None:
 
 
 def fuzz(cfg, name):
-    tally = Tally(name)
-
-    @cfg
-    @given(packets())
-    def check(data):
-        tally.run(lambda: exercise(data))
-
-    return drive(tally, check)
+    return fuzz_each(cfg, name, packets(), exercise)
 
 
 def test_fuzzed_packets_are_counted_and_never_crash_the_tracker():

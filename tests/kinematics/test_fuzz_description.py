@@ -11,7 +11,7 @@ import yaml
 from hypothesis import given
 from hypothesis import strategies as st
 
-from fuzzing import FAST, Tally, drive
+from fuzzing import FAST, Tally, drive, fuzz_each
 from helpers import ROBOTS
 from iscr_fusion.estimation.models import SensorSuite, StateLayout
 from iscr_fusion.estimation.tracker import Tracker
@@ -74,14 +74,7 @@ def exercise(d) -> None:
 
 
 def fuzz_descriptions(cfg, name):
-    tally = Tally(name)
-
-    @cfg
-    @given(descriptions())
-    def check(d):
-        tally.run(lambda: exercise(d))
-
-    return drive(tally, check)
+    return fuzz_each(cfg, name, descriptions(), exercise)
 
 
 def test_fuzzed_descriptions_give_a_robot_or_one_error():

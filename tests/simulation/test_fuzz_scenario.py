@@ -11,7 +11,7 @@ import yaml
 from hypothesis import given
 from hypothesis import strategies as st
 
-from fuzzing import FAST, Tally, drive
+from fuzzing import FAST, Tally, drive, fuzz_each
 from helpers import ROBOT, SCENARIOS
 from iscr_fusion.kinematics.robot import Robot
 from iscr_fusion.simulation.scenario import Scenario
@@ -74,14 +74,7 @@ def exercise(d) -> None:
 
 
 def fuzz(cfg, name):
-    tally = Tally(name)
-
-    @cfg
-    @given(scenarios())
-    def check(d):
-        tally.run(lambda: exercise(d))
-
-    return drive(tally, check)
+    return fuzz_each(cfg, name, scenarios(), exercise)
 
 
 def test_fuzzed_scenarios_give_loads_or_one_error():
