@@ -19,7 +19,7 @@ import stat
 import sys
 import threading
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from types import FrameType
@@ -87,6 +87,17 @@ def write_text_atomic(path: str | Path, text: str, error: type[Exception]) -> No
 
 
 @contextmanager
+def _handling(handler: Callable[[int, FrameType | None], None]) -> Iterator[None]:
+    """``handler`` for SIGINT and SIGTERM inside the block, the previous handlers restored after."""
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+@contextmanager
 def protected(note: str | None = None) -> Iterator[list[int]]:
     """Hold SIGINT and SIGTERM back: each one arriving inside is reported with ``note`` (when
     given) and ignored; yields the list of the signals that arrived."""
@@ -101,12 +112,8 @@ def protected(note: str | None = None) -> Iterator[list[int]]:
             sys.stderr.write(f"iscr-fusion: {signal.Signals(signum).name} ignored: {note}\n")
             sys.stderr.flush()
 
-    previous = {s: signal.signal(s, hold) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
+    with _handling(hold):
         yield got
-    finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
 
 
 @contextmanager
@@ -125,9 +132,5 @@ def stop_on_signal(first: str, later: str) -> Iterator[threading.Event]:
         sys.stderr.flush()
         stop.set()
 
-    previous = {s: signal.signal(s, request) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
+    with _handling(request):
         yield stop
-    finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
