@@ -1,14 +1,15 @@
 """Noise tuning: its time, and the estimators' error and NEES with hand-set and tuned noise, in one run.
 
 ``python benchmarks/bench_tune.py [--robot R.yaml] [--bag BAG] [--duration 60] [--rate 50] [--seed 0]
-[--methods] [--pin]``
+[--methods] [--pin] [--inextensible]``
 
 Without ``--bag``, simulates a Cosserat-truth recording of the robot (default: the shipped
 ``iscr.yaml``, 60 s at 50 Hz, scenario ``unloaded_motion``).  Prints the tuning time and its
 summary, then per estimator (EKF, smoother) and noise (hand-set, tuned) the tip error (mean,
 RMS) and the tip NEES with linear and unscented propagation.  ``--methods`` also times Fisher
 scoring, L-BFGS-B and EM side by side on the same recording (evaluations, time, log-likelihood);
-``--pin`` adds the tuned description with its weakly observable directions pinned.
+``--pin`` adds the tuned description with its weakly observable directions pinned;
+``--inextensible`` adds the robot without its axial-strain states (hand-set and tuned).
 """
 
 from __future__ import annotations
@@ -55,6 +56,8 @@ def main() -> None:
     ap.add_argument("--methods", action="store_true", help="also compare scoring, L-BFGS-B and EM")
     ap.add_argument("--pin", action="store_true", help="also the tuned description with weak directions pinned")
     ap.add_argument("--no-smoother", action="store_true")
+    ap.add_argument("--inextensible", action="store_true",
+                    help="also tune and run the robot without its axial-strain states, side by side")
     a = ap.parse_args()
     from iscr_fusion.estimation.replay import run_tracker
     from iscr_fusion.estimation.smoother import Smoother
@@ -86,6 +89,14 @@ def main() -> None:
     tuned = res.tuned_robot()
     variants = [("hand-set", robot, str(robot.description.get("motion", "random_walk"))),
                 ("tuned", tuned, res.motion)]
+    if a.inextensible:
+        plain = Robot.from_dict({**robot.description, "chain": [
+            {k: v for k, v in e.items() if not k.startswith("axial_strain")} for e in robot.description["chain"]]})
+        t1 = time.perf_counter()
+        res_plain = tune(plain, ms)
+        print(f"tune without the axial-strain states: {time.perf_counter() - t1:.1f} s")
+        variants += [("hand-set, inextensible", plain, variants[0][2]),
+                     ("tuned, inextensible", res_plain.tuned_robot(), res_plain.motion)]
     if a.pin:
         from iscr_fusion.estimation.weak import mean_state, pin_weak_directions
         ekf0 = run_tracker(tuned, ms, motion=res.motion)

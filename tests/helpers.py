@@ -32,14 +32,18 @@ def tip_rms(robot, means, truth_tips) -> float:
     return float(np.sqrt(np.mean(np.sum(np.square(err), axis=1))))
 
 
-def tame_description() -> dict:
-    """The default robot with priors and process rates that keep random shapes moderate."""
+def tame_description(strain: bool = False) -> dict:
+    """The default robot with priors and process rates that keep random shapes moderate; without
+    its axial-strain states unless ``strain`` (the modal model alone)."""
     import yaml
     d = yaml.safe_load((ROBOTS / "iscr.yaml").read_text())
     for e in d["chain"]:
         if e["type"] == "continuum":
             e["prior_sigma"] = [3.0, 3.0, 1.0]
             e["process_sigma"] = [1.0, 1.0, 0.3]
+            if not strain:
+                e.pop("axial_strain_sigma", None)
+                e.pop("axial_strain_process_sigma", None)
         else:
             e["prior_sigma"] = 0.5
             e["process_sigma"] = 0.2

@@ -35,6 +35,8 @@ chain:
     modes: [2, 2, 1]
     prior_sigma: [10.0, 10.0, 2.0]
     process_sigma: [3.0, 3.0, 1.0]
+    axial_strain_sigma: 0.0005          # the rod shortens under its tendons: -T/EA, 5e-4 at 25 N; estimated
+    axial_strain_process_sigma: 0.0001
     stiffness: {EI: 0.02, GJ: 0.015, EA: 50000, GA: 20000}
     strings:
       - {name: seg1/s1, routing: parallel, radius: 0.010, phase_deg: 0, sigma: 0.0001}
@@ -53,6 +55,8 @@ chain:
     modes: [2, 2, 1]
     prior_sigma: [10.0, 10.0, 2.0]
     process_sigma: [3.0, 3.0, 1.0]
+    axial_strain_sigma: 0.0005          # the rod shortens under its tendons: -T/EA, 5e-4 at 25 N; estimated
+    axial_strain_process_sigma: 0.0001
     stiffness: {EI: 0.012, GJ: 0.009, EA: 40000, GA: 16000}
     strings:
       - {name: seg2/s1, routing: parallel, radius: 0.008, phase_deg: 0, sigma: 0.0001}

@@ -38,6 +38,8 @@ chain:
     modes: [2, 2, 1]
     prior_sigma: [10.0, 10.0, 2.0]
     process_sigma: [3.0, 3.0, 1.0]
+    axial_strain_sigma: 0.0005          # the rod shortens under its tendons: -T/EA, 5e-4 at 25 N; estimated
+    axial_strain_process_sigma: 0.0001
     stiffness: {EI: 0.02, GJ: 0.015, EA: 50000, GA: 20000}
     strings:
       - {name: seg1/s1, routing: helical, radius: 0.01, phase_deg: 133.996, turns: 1.0, end: 0.243485, sigma: 0.0001}
@@ -62,6 +64,8 @@ chain:
     modes: [2, 2, 1]
     prior_sigma: [10.0, 10.0, 2.0]
     process_sigma: [3.0, 3.0, 1.0]
+    axial_strain_sigma: 0.0005          # the rod shortens under its tendons: -T/EA, 5e-4 at 25 N; estimated
+    axial_strain_process_sigma: 0.0001
     stiffness: {EI: 0.012, GJ: 0.009, EA: 40000, GA: 16000}
     strings:
       - {name: seg2/s1, routing: helical, radius: 0.008, phase_deg: 103.416, turns: 0.0434332, end: 0.1677, sigma: 0.0001}

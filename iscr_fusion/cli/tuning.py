@@ -38,7 +38,7 @@ def add_tune_flag(p: argparse.ArgumentParser) -> None:
                    help=f"with --tune: what to tune (default {','.join(PARAMS)})")
 
 
-ELEMENT_KEYS = ("modes", "prior_sigma", "process_sigma", "encoder_sigma")
+ELEMENT_KEYS = ("modes", "prior_sigma", "process_sigma", "encoder_sigma", "axial_strain_process_sigma")
 SENSOR_KEYS = ("sigma", "bias_sigma")
 
 

@@ -228,7 +228,7 @@ class HealthMonitor:
         try:
             sol = solve_shape(tr.robot, readings, prior=True)
             if np.all(np.isfinite(sol.mean)) and np.all(np.isfinite(sol.cov)):
-                x0[: layout.n_q] = sol.mean
+                x0[: layout.n_q] = sol.mean  # the strains restart from their prior
                 P0[: layout.n_q, : layout.n_q] = sol.cov
         except (np.linalg.LinAlgError, ValueError):
             pass  # the prior itself

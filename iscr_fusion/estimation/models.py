@@ -2,29 +2,38 @@
 
 Estimation state
 ----------------
-``x = [q, qdot, b]``: ``q`` the robot's kinematic state (revolute angles [rad], modal
+``x = [q, qdot, b, eps]``: ``q`` the robot's kinematic state (revolute angles [rad], modal
 coefficients [1/m], in chain order; ``datasets/README.md`` section 2), ``qdot`` its rates (only with the
-constant-velocity motion model) and ``b`` one reading bias [m] per actuation tendon that has
-``bias_sigma`` (only when tendon biases are enabled).
+constant-velocity motion model), ``b`` one reading bias [m] per actuation tendon that has
+``bias_sigma`` (only when tendon biases are enabled) and ``eps`` the mean axial strain (-) of each
+segment that has ``axial_strain_sigma``.
 
 Measurement models
 ------------------
-* strings of a segment:  ``z = l(c) - l(0) + v``, ``v ~ N(0, diag(sigma^2))``
-* tendons of a segment:  ``z = l(c) - l(0) + b + v`` (``b`` only when enabled)
+* strings of a segment:  ``z = l(c) - l(0) + eps l(0) + v``, ``v ~ N(0, diag(sigma^2))``
+* tendons of a segment:  ``z = l(c) - l(0) + eps l(0) + b + v`` (``b``, ``eps`` only when in the state)
 * revolute encoders:     ``z = theta + v``
+
+The strain term is the first-order effect of stretching the rod uniformly by ``1 + eps`` on a
+path of straight length ``l(0)`` (its product with the curvature terms, ``eps (l(c) - l(0))``, is
+of order ``eps r kappa`` and left out).  A tendon-actuated rod shortens under its tendons' tension
+by ``eps = -T / EA`` (3e-4 on the default robot): the same offset on every path of the segment,
+which an inextensible model can only explain by a wrong shape (1.1 mm at the default robot's tip;
+``datasets/README.md`` section 2).
 
 Each model evaluates ``h(x)`` and ``H(x) = dh/dx`` (over the full estimation state) for any
 subset of its sensors, given by name.
 
 Process models
 --------------
-* random walk: ``q_{k+1} = q_k + w``, ``Q = diag(process_sigma^2) dt``; bias: ``bias_sigma^2 dt``.
+* random walk: ``q_{k+1} = q_k + w``, ``Q = diag(process_sigma^2) dt``; bias: ``bias_sigma^2 dt``;
+  strain (with either motion model): ``axial_strain_process_sigma^2 dt``.
 * constant velocity: ``[q; qdot]_{k+1} = [[I, dt I], [0, I]] [q; qdot]_k + w`` with the
   continuous white-acceleration noise of intensity ``process_sigma^2``:
   ``Q = s^2 [[dt^3/3, dt^2/2], [dt^2/2, dt]]`` (``process_sigma`` then in units/s^(3/2)).
 
 Prior: mean zero, ``prior_sigma`` on ``q``; ``prior_sigma`` per second on ``qdot``;
-``10 bias_sigma`` (m) on each bias.
+``10 bias_sigma`` (m) on each bias; ``axial_strain_sigma`` on each strain.
 """
 
 from __future__ import annotations
@@ -51,11 +60,16 @@ their path length (:attr:`SensorSuite.bound`)."""
 
 @dataclass
 class StateLayout:
-    """Where everything sits in the estimation state ``x = [q, qdot, b]``."""
+    """Where everything sits in the estimation state ``x = [q, qdot, b, eps]``.
+
+    ``axial_strain`` : carry the strain ``eps`` of the segments that describe it (``axial_strain_sigma``);
+    False gives the kinematic layout ``[q, qdot, b]`` (observability and design studies).
+    """
 
     robot: Robot
     motion: str = "random_walk"
     tendon_bias: bool = False
+    axial_strain: bool = True
 
     def __post_init__(self) -> None:
         if self.motion not in MOTIONS:
@@ -73,11 +87,28 @@ class StateLayout:
                         self.bias_index[p.name] = i
                         self._bias_sigmas[p.name] = float(p.bias_sigma)
                         i += 1
+        self.strain_index: dict[str, int] = {}
+        if self.axial_strain:
+            for seg in self.robot.segments:
+                if seg.axial_strain_sigma is not None:
+                    self.strain_index[seg.name] = i
+                    i += 1
         self.size = i
         self.names = list(self.robot.state_names)
         if self.motion == "constant_velocity":
             self.names += [f"{nm}/rate" for nm in self.robot.state_names]
         self.names += [f"{nm}/bias" for nm in self.bias_index]
+        self.names += [f"{nm}/strain" for nm in self.strain_index]
+
+    def full(self, x: Array) -> Array:
+        """An estimation state from ``x``: ``x`` itself, or a robot state ``q`` padded with zero rates,
+        biases and strains."""
+        x = np.asarray(x, dtype=float)
+        if x.shape[-1] == self.size or x.shape[-1] != self.n_q:
+            return x
+        out = np.zeros(x.shape[:-1] + (self.size,))
+        out[..., : self.n_q] = x
+        return out
 
     def q(self, x: Array) -> Array:
         """The kinematic part ``q`` of an estimation state."""
@@ -91,6 +122,8 @@ class StateLayout:
             sig.append(self.robot.prior_sigma)
         if self.bias_index:
             sig.append(np.array([BIAS_PRIOR_FACTOR * self._bias_sigma(nm) for nm in self.bias_index]))
+        if self.strain_index:
+            sig.append(np.array([self.robot.segment(nm).axial_strain_sigma for nm in self.strain_index], dtype=float))
         s = np.concatenate(sig)
         return np.zeros(self.size), np.diag(s**2)
 
@@ -114,6 +147,8 @@ class StateLayout:
             Q[r, r] = np.diag(s2 * dt)
         for nm, i in self.bias_index.items():
             Q[i, i] = self._bias_sigma(nm) ** 2 * dt
+        for nm, i in self.strain_index.items():
+            Q[i, i] = self.robot.segment(nm).axial_strain_process_sigma ** 2 * dt
         return F, Q
 
 
@@ -160,6 +195,7 @@ class _PathModel(_NamedSensors):
         self._lookup = {n: i for i, n in enumerate(self.names)}
         self.bias_cols = np.array([layout.bias_index.get(n, -1) for n in self.names], dtype=int)
         self._bias_rows = np.flatnonzero(self.bias_cols >= 0)
+        self.strain_col = layout.strain_index.get(segment.name, -1)
 
     def evaluate(self, x: Array, names: list[str] | None = None) -> Evaluation:
         """``h(x)`` and ``H(x)`` for the sensors ``names`` (all when None)."""
@@ -179,6 +215,10 @@ class _PathModel(_NamedSensors):
             b = self.bias_cols[rows]
             z[..., rows] += x[..., b]
             H[..., rows, b] = 1.0
+        if self.strain_col >= 0:
+            l0 = self.paths.lengths0
+            z += x[..., self.strain_col, None] * l0
+            H[..., self.strain_col] = l0
         return z, H
 
 
@@ -250,7 +290,7 @@ class StackedSensors:
         self.names = [nm for _, names in groups for nm in names]
         self.sizes = [len(names) for _, names in groups]
         self.sigma = np.concatenate([m.sigma[m.indices(names)] for m, names in groups]) if groups else np.zeros(0)
-        path_rows: list[tuple[int, Array, Array, Array, float, int]] = []  # row, W0, G, weights, l0, bias col
+        path_rows: list[tuple[int, Array, Array, Array, float, int, int]] = []  # row, W0, G, w, l0, bias, strain
         enc_rows: list[tuple[int, int]] = []  # row, state column
         row = 0
         for m, names in groups:
@@ -262,7 +302,8 @@ class StackedSensors:
                     W0, G, w = m.paths.quadrature(int(j))
                     Gs = np.zeros((len(w), 3, n))
                     Gs[..., m.cols] = G
-                    path_rows.append((row + i, W0, Gs, w, float(m.paths.lengths0[j]), int(m.bias_cols[j])))
+                    path_rows.append((row + i, W0, Gs, w, float(m.paths.lengths0[j]), int(m.bias_cols[j]),
+                                      m.strain_col))
             row += len(idx)
         self.m = row
         P = len(path_rows)
@@ -275,6 +316,10 @@ class StackedSensors:
         bias = [(p, r[5]) for p, r in enumerate(path_rows) if r[5] >= 0]
         self._bias_paths = np.array([b[0] for b in bias], dtype=int)
         self._bias_cols = np.array([b[1] for b in bias], dtype=int)
+        strain = [(p, r[6]) for p, r in enumerate(path_rows) if r[6] >= 0]
+        self._strain_paths = np.array([e[0] for e in strain], dtype=int)
+        self._strain_cols = np.array([e[1] for e in strain], dtype=int)
+        self._strain_l0 = self._l0[self._strain_paths] if P else np.zeros(0)
         self._enc_rows = np.array([e[0] for e in enc_rows], dtype=int)
         self._enc_cols = np.array([e[1] for e in enc_rows], dtype=int)
         self._direct = P == self.m and bool(np.array_equal(self._path_rows, np.arange(P)))  # paths in row order
@@ -287,6 +332,9 @@ class StackedSensors:
             if len(self._bias_paths):
                 z[self._bias_paths] += x[self._bias_cols]
                 J[self._bias_paths, self._bias_cols] = 1.0
+            if len(self._strain_paths):
+                z[self._strain_paths] += x[self._strain_cols] * self._strain_l0
+                J[self._strain_paths, self._strain_cols] = self._strain_l0
             if self._direct:
                 return z, J
         h = np.empty(self.m)
@@ -442,8 +490,10 @@ class SensorSuite:
                              np.vstack([e.H for e in evs]), np.concatenate([e.sigma for e in evs]))
 
     def predict(self, x: Array) -> dict[str, float]:
-        """Noise-free readings of every sensor at state ``x``."""
+        """Noise-free readings of every sensor at state ``x``: an estimation state, or a robot state
+        ``q`` (rates, biases and strains zero)."""
         out: dict[str, float] = {}
+        x = self.layout.full(x)
         for m in self.models:
             e = m.evaluate(x)
             out.update(zip(e.names, e.h.tolist()))

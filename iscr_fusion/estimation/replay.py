@@ -158,7 +158,7 @@ def run_static(robot: Robot, measurements: Sequence[Measurement], prior: bool = 
     previous solution; no motion model links the samples.
     """
     layout = StateLayout(robot)
-    out = RunResult("static", [], [], [], layout.n_q, layout.names)
+    out = RunResult("static", [], [], [], layout.n_q, layout.names[: layout.n_q])  # q (strains solved, not kept)
     t0 = time.perf_counter()
     joints = [m for m in measurements if m.kind == "joints"]
     tj = np.array([m.t_ns for m in joints], dtype=np.int64)

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import weakref
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -49,8 +49,11 @@ _SUITES: weakref.WeakKeyDictionary[Robot, SensorSuite] = weakref.WeakKeyDictiona
 class ShapeSolution:
     """Result of :func:`solve_shape`: state ``mean``, ``cov``, and how the solve went.
 
-    ``names`` are the state names (robot state layout), ``cost`` is ``f`` at the solution and
-    ``whitened_residual`` the noise-whitened reading residual ``R^-1/2 (z - h)``.
+    ``mean`` and ``cov`` are over the robot state ``q`` (``robot.state_size``; ``names`` its state
+    names), ``cost`` is ``f`` at the solution and ``whitened_residual`` the noise-whitened reading
+    residual ``R^-1/2 (z - h)``.  ``strain`` holds, per segment whose axial strain is estimated
+    (``axial_strain_sigma``), its mean and std (-); they are solved for with ``q`` (the marginal
+    ``cov`` of ``q`` includes their uncertainty).
     """
 
     mean: Array
@@ -60,6 +63,7 @@ class ShapeSolution:
     cost: float
     names: list[str]
     whitened_residual: Array
+    strain: dict[str, tuple[float, float]] = field(default_factory=dict)
 
 
 def _as_robot(target: Segment | Robot) -> Robot:
@@ -115,7 +119,10 @@ def solve_shape(target: Segment | Robot, readings: Mapping[str, float] | Array, 
     data = readings_dict(target, readings)  # non-finite readings are dropped by SensorSuite.split
     mu0, P0 = layout.prior()
     Lam = np.linalg.inv(P0) if prior else np.zeros_like(P0)
-    x = np.zeros(layout.size) if x0 is None else np.asarray(x0, dtype=float).copy()
+    x = np.zeros(layout.size)
+    if x0 is not None:  # a robot state, or one with the strains too
+        x0 = np.asarray(x0, dtype=float)
+        x[: min(len(x0), layout.size)] = x0[: layout.size]
 
     def cost_of(xv: Array) -> tuple[float, Array, Array, Array, Array]:
         z, ev = suite.evaluate(xv, data)
@@ -163,7 +170,9 @@ def solve_shape(target: Segment | Robot, readings: Mapping[str, float] | Array, 
             "(or run 'iscr-fusion analyze' to see which modes)")
     cov = np.linalg.inv(A)
     cov = 0.5 * (cov + cov.T)
-    return ShapeSolution(x, cov, it, converged, f, layout.names, (z - h) / sig)
+    n = layout.n_q
+    strain = {nm: (float(x[i]), float(np.sqrt(cov[i, i]))) for nm, i in layout.strain_index.items()}
+    return ShapeSolution(x[:n], cov[:n, :n], it, converged, f, layout.names[:n], (z - h) / sig, strain)
 
 
 def is_linear(segment: Segment) -> bool:

@@ -6,7 +6,8 @@ Every parameter is a scale ``exp(u)`` on a group of sigmas of the description, `
 ``+-log(BOUND)`` (so a sigma can never become zero or negative):
 
 * ``process``: one scale per coefficient group (``u_x``, ``u_y``, ``u_z``) of every segment's
-  ``process_sigma`` and one per revolute joint's ``process_sigma``;
+  ``process_sigma``, one per revolute joint's ``process_sigma`` and one per segment's
+  ``axial_strain_process_sigma`` (segments whose strain is estimated);
 * ``sensors``: one scale per sensor group's ``sigma`` (a segment's strings, a segment's tendons;
   ``encoder_sigma`` of all joints), keeping the ratios within the group;
 * ``bias``: one scale per segment's tendon ``bias_sigma`` (with ``tendon_bias`` only);
@@ -99,7 +100,7 @@ CHANGED = ("tuned", "at bound", "bounded")
 class NoiseParameter:
     """One scale of the description's sigmas.
 
-    ``name`` as shown (``seg1 process_sigma u_x``), ``kind`` (process, sensors, bias), ``element``
+    ``name`` as shown (``seg1 process_sigma u_x``), ``kind`` (process, strain, sensors, bias), ``element``
     (segment or joint; ``encoders`` for the encoder group), ``component`` (0, 1, 2 for a segment's
     ``u_x``, ``u_y``, ``u_z``; else -1), ``states`` (estimation-state indices it scales), ``group``
     (sensor-group index, or -1), ``sigmas`` the hand-set sigmas it scales, ``unit``.
@@ -211,6 +212,8 @@ class TuneResult:
                 base[p.component] = float(base[p.component] * pr.scale)
             elif p.kind == "process":
                 out.append(((p.element, "process_sigma"), float(p.sigmas[0] * pr.scale)))
+            elif p.kind == "strain":
+                out.append(((p.element, "axial_strain_process_sigma"), float(p.sigmas[0] * pr.scale)))
             elif p.kind == "sensors" and p.element == "encoders":
                 for j, s in zip(self.robot.joints, p.sigmas):
                     out.append(((j.name, "encoder_sigma"), float(s * pr.scale)))
@@ -313,6 +316,14 @@ def parameters(layout: StateLayout, problem: Problem, kinds: set[str]
                     out.append(p)
                 else:
                     skipped.append((p, f"no string or tendon readings of {seg.name}"))
+        if "process" in kinds and seg.name in layout.strain_index:
+            p = NoiseParameter(f"{seg.name} axial_strain_process_sigma", "strain", seg.name, -1,
+                               np.array([layout.strain_index[seg.name]], dtype=np.int64), -1,
+                               np.array([seg.axial_strain_process_sigma]), "1/sqrt(s)")
+            if counts.get(f"{seg.name} strings", 0) + counts.get(f"{seg.name} tendons", 0):
+                out.append(p)
+            else:
+                skipped.append((p, f"no string or tendon readings of {seg.name}"))
         if "sensors" in kinds:
             for kind, paths in (("strings", seg.strings), ("tendons", seg.tendons)):
                 if not len(paths):

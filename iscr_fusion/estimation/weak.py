@@ -73,7 +73,7 @@ def weak_directions(robot: Robot, measurements: Sequence[Measurement] | None = N
     restricted to those that report in ``measurements``, or to the names ``reporting``), then the
     tip-dominant direction at ``x`` (default: the straight shape) when it carries more than
     ``TIP_SHARE`` of the tip variance."""
-    layout = StateLayout(robot)
+    layout = StateLayout(robot, axial_strain=False)
     suite = SensorSuite(layout)
     if reporting is None:
         reporting = _reporting(robot, measurements)

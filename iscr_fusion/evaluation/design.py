@@ -112,7 +112,7 @@ class SegmentProblem:
             raise DesignError("the workspace has no shapes")
         self.seg = seg
         self.criterion = criterion
-        layout = StateLayout(robot)
+        layout = StateLayout(robot, axial_strain=False)
         suite = SensorSuite(layout)
         sl = robot.slices[seg.name]
         lam = prior_information(layout)[sl, sl]

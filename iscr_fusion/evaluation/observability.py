@@ -214,7 +214,7 @@ def analyze_robot(robot: Robot, samples: int = 20, seed: int = 0, bend_deg: floa
     """
     if samples < 0:
         raise ValueError("samples must be >= 0")
-    layout = StateLayout(robot)
+    layout = StateLayout(robot, axial_strain=False)
     suite = SensorSuite(layout)
     Lam = prior_information(layout)
     if states is None:

@@ -25,7 +25,8 @@ TOP_KEYS = {"name", "base_frame", "topics", "chain", "motion"}
 TOPIC_KEYS = {"strings", "joints"}
 REVOLUTE_KEYS = {"type", "name", "axis", "origin", "encoder_sigma", "process_sigma", "prior_sigma"}
 CONTINUUM_KEYS = {"type", "name", "origin", "length", "modes", "prior_sigma", "process_sigma",
-                  "stiffness", "strings", "tendons", "magnus_order", "magnus_steps", "quadrature_order", "design"}
+                  "stiffness", "strings", "tendons", "magnus_order", "magnus_steps", "quadrature_order", "design",
+                  "axial_strain_sigma", "axial_strain_process_sigma"}
 PATH_KEYS = {"name", "routing", "radius", "phase_deg", "turns", "end", "sigma", "table"}
 TENDON_KEYS = PATH_KEYS | {"bias_sigma"}
 STIFFNESS_KEYS = {"EI", "GJ", "EA", "GA"}
@@ -36,6 +37,8 @@ DEFAULT_PRIOR_SIGMA = (10.0, 10.0, 2.0)
 """Prior std [1/m] of each coefficient of ``u_x, u_y, u_z`` when a segment gives none."""
 DEFAULT_PROCESS_SIGMA = (3.0, 3.0, 1.0)
 """Random-walk rate [(1/m)/sqrt(s)] of each coefficient of ``u_x, u_y, u_z`` when a segment gives none."""
+DEFAULT_AXIAL_STRAIN_PROCESS_SIGMA = 1e-4
+"""Random-walk rate [1/sqrt(s)] of a segment's mean axial strain when only ``axial_strain_sigma`` is given."""
 DEFAULT_JOINT_PROCESS_SIGMA = 1.0
 """Random-walk rate [rad/sqrt(s)] of a revolute joint that gives none."""
 DEFAULT_JOINT_PRIOR_SIGMA = float(np.pi)
@@ -260,6 +263,12 @@ def validate_description(d: Any) -> dict[str, Any]:
             "prior_sigma": _vector(e, "prior_sigma", where, 3, default=list(DEFAULT_PRIOR_SIGMA), positive=True),
             "process_sigma": _vector(e, "process_sigma", where, 3, default=list(DEFAULT_PROCESS_SIGMA), positive=True),
         }
+        if "axial_strain_sigma" in e:  # the segment's mean axial strain is estimated (datasets/README.md section 2)
+            seg["axial_strain_sigma"] = _number(e, "axial_strain_sigma", where, positive=True)
+            seg["axial_strain_process_sigma"] = _number(e, "axial_strain_process_sigma", where,
+                                                        default=DEFAULT_AXIAL_STRAIN_PROCESS_SIGMA, positive=True)
+        elif "axial_strain_process_sigma" in e:
+            _fail(f"{where}.axial_strain_process_sigma", "needs axial_strain_sigma (the prior std of the strain)")
         stiff = e.get("stiffness", {})
         _check_keys(stiff, STIFFNESS_KEYS, f"{where}.stiffness")
         seg["stiffness"] = {k: _number(stiff, k, f"{where}.stiffness", positive=True) for k in stiff}

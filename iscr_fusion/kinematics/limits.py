@@ -72,6 +72,11 @@ JOINT_PROCESS_SIGMA = Range(1e-9, 1e3, "rad/sqrt(s)")
 COEFF_PRIOR_SIGMA = Range(1e-9, 1e4, "1/m")
 """Prior std of a modal coefficient (1e4 1/m is a bend radius of 0.1 mm)."""
 COEFF_PROCESS_SIGMA = Range(1e-9, 1e4, "(1/m)/sqrt(s)")
+"""Random-walk rate of one modal coefficient."""
+STRAIN_SIGMA = Range(1e-9, 0.5)
+"""Prior std of a segment's mean axial strain (dimensionless)."""
+STRAIN_PROCESS_SIGMA = Range(1e-12, 0.5, "1/sqrt(s)")
+"""Random-walk rate of a segment's mean axial strain."""
 ORIGIN_XYZ = Symmetric(100.0, "m")
 ORIGIN_RPY = Symmetric(100.0, "rad")
 STIFFNESS = Range(1e-12, 1e12, "N m^2 or N")
@@ -178,6 +183,9 @@ def check_limits(d: dict[str, Any]) -> None:
             _fail(f"{where}.modes", f"at most {MAX_MODES} terms per component, got {e['modes']}")
         _values(f"{where}.prior_sigma", e["prior_sigma"], COEFF_PRIOR_SIGMA)
         _values(f"{where}.process_sigma", e["process_sigma"], COEFF_PROCESS_SIGMA)
+        if "axial_strain_sigma" in e:
+            _value(f"{where}.axial_strain_sigma", e["axial_strain_sigma"], STRAIN_SIGMA)
+            _value(f"{where}.axial_strain_process_sigma", e["axial_strain_process_sigma"], STRAIN_PROCESS_SIGMA)
         for k, v in e["stiffness"].items():
             _value(f"{where}.stiffness.{k}", v, STIFFNESS)
         if e["magnus_steps"] > MAX_MAGNUS_STEPS:

@@ -19,6 +19,7 @@ import numpy as np
 from .._typing import Array, IntArray
 from ..conventions import DEFAULT_TOPICS, POINTS_PER_SEGMENT
 from .description import (
+    DEFAULT_AXIAL_STRAIN_PROCESS_SIGMA,
     DEFAULT_JOINT_PRIOR_SIGMA,
     DEFAULT_JOINT_PROCESS_SIGMA,
     RobotDescriptionError,
@@ -163,7 +164,9 @@ class Robot:
                     [_path_spec(p, L) for p in e["strings"]], [_path_spec(p, L) for p in e["tendons"]],
                     per_coefficient(e["prior_sigma"], tuple(e["modes"])),
                     per_coefficient(e["process_sigma"], tuple(e["modes"])),
-                    e["stiffness"], e["magnus_order"], e["magnus_steps"], e["quadrature_order"]))
+                    e["stiffness"], e["magnus_order"], e["magnus_steps"], e["quadrature_order"],
+                    e.get("axial_strain_sigma"),
+                    e.get("axial_strain_process_sigma", DEFAULT_AXIAL_STRAIN_PROCESS_SIGMA)))
         return cls(v["name"], elements, v["base_frame"], v["topics"], v)
 
     @classmethod

@@ -16,6 +16,7 @@ import numpy as np
 from .._typing import Array
 from .basis import curvature_basis
 from .description import (
+    DEFAULT_AXIAL_STRAIN_PROCESS_SIGMA,
     DEFAULT_MAGNUS_ORDER,
     DEFAULT_MAGNUS_STEPS,
     DEFAULT_PRIOR_SIGMA,
@@ -48,6 +49,9 @@ class Segment:
         out (empty), the description's defaults (:data:`~iscr_fusion.kinematics.description.DEFAULT_PRIOR_SIGMA`,
         :data:`~iscr_fusion.kinematics.description.DEFAULT_PROCESS_SIGMA`).
     stiffness : ``{"EI": N m^2, "GJ": N m^2, "EA": N, "GA": N}`` (Cosserat simulator only).
+    axial_strain_sigma : prior std of the segment's mean axial strain ``eps`` (-); when given, the
+        estimators carry ``eps`` as a state (:mod:`iscr_fusion.estimation.models`).
+    axial_strain_process_sigma : its random-walk rate [1/sqrt(s)].
     magnus_order : 4 or 6.  magnus_steps : uniform steps over ``[0, L]``.
     quadrature_order : Gauss–Legendre nodes per panel for path lengths.
     """
@@ -64,6 +68,8 @@ class Segment:
     magnus_order: int = DEFAULT_MAGNUS_ORDER
     magnus_steps: int = DEFAULT_MAGNUS_STEPS
     quadrature_order: int = DEFAULT_QUADRATURE_ORDER
+    axial_strain_sigma: float | None = None
+    axial_strain_process_sigma: float = DEFAULT_AXIAL_STRAIN_PROCESS_SIGMA
 
     def __post_init__(self) -> None:
         m = tuple(int(k) for k in self.modes)

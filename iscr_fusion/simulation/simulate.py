@@ -115,7 +115,7 @@ def _smooth_trajectories(robot: Robot, t: Array, rng: np.random.Generator, bend_
 
 
 def _random_walk_trajectory(robot: Robot, t: Array, rng: np.random.Generator) -> Array:
-    layout = StateLayout(robot)
+    layout = StateLayout(robot, axial_strain=False)
     _, P0 = layout.prior()
     x = np.zeros((len(t), robot.state_size))
     x[0] = rng.normal(size=robot.state_size) * np.sqrt(np.diag(P0)) * 0.3

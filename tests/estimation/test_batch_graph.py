@@ -79,7 +79,8 @@ def test_batched_linearisation_equals_the_per_factor_one(iscr, recording, motion
     for k in range(len(times)):
         sl = slice(rows.state_start[k], rows.state_start[k + 1])
         Rk, dk = lin.R[k], lin.d[k]
-        assert np.allclose(Rk.T @ Rk, A_rows[sl].T @ A_rows[sl], rtol=1e-10, atol=1e-9)
+        N = A_rows[sl].T @ A_rows[sl]  # entries up to ~1e7 (the strain columns): round-off relative to them
+        assert np.allclose(Rk.T @ Rk, N, rtol=1e-10, atol=1e-13 * max(1.0, np.abs(N).max()))
         assert np.allclose(Rk.T @ dk, A_rows[sl].T @ b_rows[sl], rtol=1e-10, atol=1e-9)
     # the assembled linear system gives gtsam's Gauss-Newton step of the per-factor graph
     ref_delta = graph.linearize(values).optimize()

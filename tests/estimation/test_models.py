@@ -12,7 +12,7 @@ from iscr_fusion.estimation.models import EncoderModel, SensorSuite, StateLayout
 def random_state(layout, rng):
     x = rng.normal(scale=3.0, size=layout.size)
     x[: len(layout.robot.joints)] = rng.uniform(-0.5, 0.5, len(layout.robot.joints))
-    for i in layout.bias_index.values():
+    for i in list(layout.bias_index.values()) + list(layout.strain_index.values()):
         x[i] = rng.normal(scale=1e-3)
     return x
 
@@ -76,18 +76,22 @@ def test_process_models(iscr):
     dt = 0.02
     rw = StateLayout(iscr)
     F, Q = rw.process(dt)
+    n = iscr.state_size
     assert np.allclose(F, np.eye(rw.size))
-    assert np.allclose(np.diag(Q), iscr.process_sigma**2 * dt)
+    assert np.allclose(np.diag(Q)[:n], iscr.process_sigma**2 * dt)
+    strain = [iscr.segment(s).axial_strain_process_sigma ** 2 * dt for s in rw.strain_index]
+    assert list(rw.strain_index) == ["seg1", "seg2"] and np.allclose(np.diag(Q)[n:], strain)
     cv = StateLayout(iscr, motion="constant_velocity")
     F, Q = cv.process(dt)
-    n = iscr.state_size
-    assert cv.size == 2 * n
-    assert np.allclose(F[:n, n:], dt * np.eye(n))
+    assert cv.size == 2 * n + 2 and np.allclose(np.diag(Q)[2 * n:], strain)
+    assert StateLayout(iscr, axial_strain=False).size == n
+    assert np.allclose(F[:n, n:2 * n], dt * np.eye(n))
     s2 = iscr.process_sigma**2
-    assert np.allclose(np.diag(Q)[:n], s2 * dt**3 / 3) and np.allclose(np.diag(Q)[n:], s2 * dt)
-    assert np.allclose(Q[:n, n:], np.diag(s2 * dt**2 / 2))
+    assert np.allclose(np.diag(Q)[:n], s2 * dt**3 / 3) and np.allclose(np.diag(Q)[n:2 * n], s2 * dt)
+    assert np.allclose(Q[:n, n:2 * n], np.diag(s2 * dt**2 / 2))
     assert np.all(np.linalg.eigvalsh(Q) > 0)
     mu, P = cv.prior()
     assert np.allclose(mu, 0) and np.allclose(np.diag(P)[:n], iscr.prior_sigma**2)
+    assert np.allclose(np.diag(P)[2 * n:], [iscr.segment(s).axial_strain_sigma ** 2 for s in cv.strain_index])
     with pytest.raises(ValueError):
         StateLayout(iscr, motion="jerk")

@@ -134,8 +134,9 @@ def test_tip_nees_inside_band_on_matched_data(tame):
     res = Smoother(tame).smooth(rec)
     nees = []
     for x, m, P in zip(xs, res.means, res.covs):
-        T, J = tame.tip_and_jacobian(m)
-        Pp = (J @ P @ J.T)[:3, :3]
+        n = tame.state_size
+        T, J = tame.tip_and_jacobian(m[:n])
+        Pp = (J @ P[:n, :n] @ J.T)[:3, :3]
         e = tame.tip(x)[:3, 3] - T[:3, 3]
         nees.append(e @ np.linalg.solve(Pp, e))
     sub = np.array(nees[::10])

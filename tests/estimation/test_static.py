@@ -109,3 +109,42 @@ def test_closed_form_agrees_with_gauss_newton(rng):
     with pytest.raises(ValueError):
         solve_shape_linear(Robot.from_dict({"chain": [{"type": "continuum", "name": "s", "length": 0.2,
                                                        "modes": [1, 1, 1]}]}).segment("s"), np.zeros(0))
+
+
+def test_the_axial_strain_state_takes_the_rods_shortening_out_of_the_shape(iscr):
+    """A Cosserat rod shortens under its tendons' tension; every path of a segment reads the same
+    ``eps l(0)`` offset.  Without the strain state the static solve explains it by a wrong shape; with
+    it (the default robot's ``axial_strain_sigma``), it recovers the rod's mean strain and the tip
+    error on noise-free readings falls to the rod's own shear and shortening."""
+    from iscr_fusion.resources import scenario_file
+    from iscr_fusion.simulation.cosserat import CosseratRobot, path_lengths
+    from iscr_fusion.simulation.scenario import Scenario
+    sc = Scenario.from_yaml(scenario_file("unloaded_motion"))
+    t = np.linspace(1.0, 19.0, 12)
+    joints = sc.joints_at(iscr.joint_names, t)
+    tendons = [p.name for s in iscr.segments for p in s.tendons.paths]
+    rod = CosseratRobot(iscr, steps=200).solve(joints, sc.tensions_at(tendons, t), sc.force_at(t), sc.moment_at(t))
+    readings = [dict(zip(iscr.joint_names, j)) for j in joints]
+    for seg, s, u, v in zip(iscr.segments, rod.s, rod.u, rod.v):
+        straight_v = np.zeros_like(v)
+        straight_v[..., 2] = 1.0
+        for kind, paths in (("strings", seg.strings), ("tendons", seg.tendons)):
+            L = path_lengths(seg, kind, s, u, v) - path_lengths(seg, kind, s, 0 * u, straight_v)
+            for k in range(len(t)):
+                readings[k].update(zip(paths.names, L[k]))
+    plain = Robot.from_dict({**iscr.description, "chain": [
+        {k: v for k, v in e.items() if not k.startswith("axial_strain")} for e in iscr.description["chain"]]})
+    err = {"plain": [], "strain": []}
+    for k in range(len(t)):
+        for name, robot in (("plain", plain), ("strain", iscr)):
+            sol = solve_shape(robot, readings[k], prior=False)
+            err[name].append(np.linalg.norm(robot.tip(sol.mean)[:3, 3] - rod.tip[k, :3, 3]))
+        for seg, v in zip(iscr.segments, rod.v):
+            eps, sd = sol.strain[seg.name]
+            true = float(np.mean(v[k, :, 2] - 1.0))
+            assert true < -1e-4 and abs(eps - true) < 0.05 * abs(true), (seg.name, eps, true)
+            assert 0 < sd < 1e-3  # from one sample of 0.1 mm readings alone (no prior):
+            # about 7e-4, more than the strain itself; the estimators determine it over time
+    e0, e1 = 1e3 * np.sqrt(np.mean(np.square(err["plain"]))), 1e3 * np.sqrt(np.mean(np.square(err["strain"])))
+    print(f"static tip RMS on noise-free Cosserat readings: {e0:.2f} mm inextensible -> {e1:.2f} mm with the strain")
+    assert e0 > 0.8 and e1 < 0.4 * e0

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from helpers import chi2_band, matched_recording, tip_rms
+from helpers import chi2_band, matched_recording, tame_description, tip_rms
 from iscr_fusion.estimation.replay import run_tracker
 from iscr_fusion.estimation.tracker import Tracker
 from iscr_fusion.estimation.types import Measurement
@@ -29,6 +29,31 @@ def test_nees_and_nis_inside_95_percent_bands(tame, motion):
     sub = np.array(nees[::10])  # every 0.2 s: the estimation error decorrelates within a few steps
     lo, hi = chi2_band(n * len(sub), len(sub))
     assert lo < sub.mean() / n < hi, (sub.mean() / n, lo, hi)
+
+
+def test_nees_and_nis_with_axial_strain_states_inside_95_percent_bands():
+    """The model matches with the segments' axial strains in the state too (their prior, random walk
+    and reading rows ``eps l(0)``): NIS and NEES pooled over four recordings inside their bands."""
+    from iscr_fusion.kinematics.robot import Robot
+    robot = Robot.from_dict(tame_description(strain=True))
+    for motion in ("random_walk", "constant_velocity"):
+        nees, nis, dof = [], 0.0, 0
+        for seed in range(11, 15):
+            xs, zs, ts = matched_recording(robot, 1000, 0.02, seed=seed, motion=motion)
+            tr = Tracker(robot, motion=motion, gate=None)
+            assert list(tr.layout.strain_index) == ["seg1", "seg2"]
+            for k, (x, z, t) in enumerate(zip(xs, zs, ts)):
+                est = tr.update(t, strings=z)
+                nis += est.nis
+                dof += est.nis_dof
+                if k % 10 == 0:
+                    e = est.mean - x
+                    nees.append(e @ np.linalg.solve(est.cov, e))
+        n = tr.layout.size
+        lo, hi = chi2_band(dof, 1)
+        assert lo < nis / dof < hi, (motion, nis / dof, lo, hi)
+        lo, hi = chi2_band(n * len(nees), len(nees))
+        assert lo < np.mean(nees) / n < hi, (motion, np.mean(nees) / n, lo, hi)
 
 
 def run(robot, sim, tmp_path, name, **kw):
@@ -168,6 +193,7 @@ def test_stacked_sensors_equal_every_model_stacked(iscr, rng):
         layout = StateLayout(iscr, tendon_bias=bias)
         suite = SensorSuite(layout)
         x = rng.normal(scale=2.0, size=layout.size)
+        x[list(layout.strain_index.values())] = rng.normal(scale=1e-3, size=len(layout.strain_index))
         z = suite.predict(x)
         for names in (list(z), [n for n in z if "s" in n.split("/")[-1]], ["j2", "seg2/t1", "seg1/s3", "j1"]):
             groups = suite.split({n: z[n] for n in names}).groups

@@ -171,7 +171,9 @@ def test_sigmas_stay_positive_and_bounded_on_a_flat_likelihood(iscr):
 def test_tuned_smoother_beats_the_hand_set_noise_on_cosserat_truth(iscr):
     """A real elastic rod (Cosserat truth: shear, extension, tendon tensions) for the modal
     estimators: tuning on the recording itself (no truth) lowers the smoother's tip error and
-    keeps its tip covariance consistent (NEES of a 3D error: 3)."""
+    keeps its tip covariance consistent (NEES of a 3D error: 3) on 30 s at 25 Hz, long and dense
+    enough that an unmodelled bias would show (without the axial-strain states the tuned NEES was
+    8.3 on 60 s at 50 Hz)."""
     from helpers import SCENARIOS
     from iscr_fusion.conventions import DEFAULT_PROPAGATION
     from iscr_fusion.estimation.propagate import propagate_state
@@ -190,7 +192,7 @@ def test_tuned_smoother_beats_the_hand_set_noise_on_cosserat_truth(iscr):
 
     sc = Scenario.from_yaml(SCENARIOS / "unloaded_motion.yaml")
     for seed in range(3):
-        sim = simulate(iscr, duration=12.0, rate=10.0, seed=seed, truth="cosserat", scenario=sc)
+        sim = simulate(iscr, duration=30.0, rate=25.0, seed=seed, truth="cosserat", scenario=sc)
         ms = measurements(sim)
         res = tune(iscr, ms)
         tuned = res.tuned_robot()

@@ -94,3 +94,26 @@ def test_table_routing_from_yaml():
         "table": {"s": [0.0, 0.1, 0.25], "rx": [0.01, 0.011, 0.012], "ry": [0.0, 0.001, 0.0]}}))
     r = Robot.from_dict(d)
     assert r.segment("seg1").strings.paths[0].routing.kind == "table"
+
+
+def test_axial_strain_keys():
+    """``axial_strain_sigma`` puts a segment's strain in the estimation state; its process rate
+    defaults, needs the prior, and both are bounded."""
+    from iscr_fusion.estimation.models import StateLayout
+    base = Robot.from_yaml(ROBOTS / "iscr.yaml").description
+    d = copy.deepcopy(base)
+    d["chain"][3].pop("axial_strain_process_sigma")
+    r = Robot.from_dict(d)
+    assert r.segment("seg1").axial_strain_process_sigma == 1e-4 and r.segment("seg1").axial_strain_sigma == 5e-4
+    assert StateLayout(r).names[-2:] == ["seg1/strain", "seg2/strain"]
+    for key, value in (("axial_strain_sigma", 0.0), ("axial_strain_sigma", 2.0), ("axial_strain_process_sigma", -1.0)):
+        d = copy.deepcopy(base)
+        d["chain"][3][key] = value
+        with pytest.raises(RobotDescriptionError, match=key):
+            Robot.from_dict(d)
+    d = copy.deepcopy(base)
+    d["chain"][3].pop("axial_strain_sigma")
+    with pytest.raises(RobotDescriptionError, match="needs axial_strain_sigma"):
+        Robot.from_dict(d)
+    d["chain"][3].pop("axial_strain_process_sigma")
+    assert "seg1/strain" not in StateLayout(Robot.from_dict(d)).names

@@ -36,7 +36,8 @@ def matrix(p, q) -> np.ndarray:
 
 
 def test_estimate_messages_are_updated_in_place(iscr, estimates):
-    msgs = EstimateMessages("base", 42, iscr.state_names)
+    names = Tracker(iscr).layout.names  # q, then the strains
+    msgs = EstimateMessages("base", 42, names)
     for est in estimates[:3]:
         frames = iscr.backbone(est.q)
         msgs.update(est.t_ns, est.tip, est.tip_cov, frames, est.mean, est.cov)
@@ -48,7 +49,7 @@ def test_estimate_messages_are_updated_in_place(iscr, estimates):
         assert np.allclose(B, frames, atol=1e-12)
         n = len(est.mean)
         assert np.array_equal(np.asarray(msgs.state.data), np.concatenate([est.mean, est.cov.ravel()]))
-        assert [d.label for d in msgs.state.layout.dim] == ["state", "covariance", *iscr.state_names]
+        assert [d.label for d in msgs.state.layout.dim] == ["state", "covariance", *names]
         assert [d.size for d in msgs.state.layout.dim[:2]] == [n, n * n]
 
 

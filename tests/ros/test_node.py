@@ -19,6 +19,7 @@ import yaml
 from helpers import ROBOT, wait_for_line
 from iscr_fusion.cli import main as cli
 from iscr_fusion.conventions import POINTS_PER_SEGMENT
+from iscr_fusion.estimation.models import StateLayout
 from iscr_fusion.io.bags import read_estimates, write_simulation
 from iscr_fusion.kinematics.lie import rotation_from_quaternion
 from iscr_fusion.kinematics.robot import Robot
@@ -109,7 +110,7 @@ def test_ros_play_to_node_equals_track(procs, bags, tmp_path):
     robot = Robot.from_yaml(ROBOT)
     s0 = out["state"][0]
     assert s0["labels"][:2] == ["state", "covariance"] and s0["sizes"][:2] == [k, k * k]
-    assert s0["labels"][2:] == robot.state_names
+    assert s0["labels"][2:] == StateLayout(robot).names and StateLayout(robot).names[-1] == "seg2/strain"
 
     # markers: stamped like the estimate, in the base frame, every namespace; rejected readings highlighted
     previous: set[int] = set()
