@@ -259,14 +259,26 @@ class Linearization:
                 t_prev = t
         self.steps = steps
         self._process: dict[int, tuple[Array, Array, Array]] = {}
+        self._dt: dict[int, float] = {}
         for m in steps:
             if m.dt_key > 0 and m.dt_key not in self._process:
                 F, Q = self.layout.process(m.dt_key * 1e-9)
                 Qi = np.asarray(np.linalg.inv(Q), dtype=np.float64)
                 self._process[m.dt_key] = (F, Q, Qi)
+                self._dt[m.dt_key] = m.dt_key * 1e-9
         self.random_walk = self.layout.motion == "random_walk"
         self.readings = int(sum(len(m.z) for m in steps))
         self._gids = np.concatenate([m.gids for m in steps]) if steps else np.zeros(0, dtype=np.int64)
+
+    def _transition(self, X: Array, dt: float) -> Array:
+        """``F X F^T`` for the constant-velocity ``F = I + dt E`` (``E`` moves each rate onto its
+        state, :meth:`StateLayout.process`), for one covariance or a stack (..., n, n): two row and
+        column updates, ``O(n^2)`` instead of two ``O(n^3)`` products."""
+        n, r = self.layout.n_q, self.layout.rate_slice
+        Y = X.copy()
+        Y[..., :n, :] += dt * X[..., r, :]
+        Y[..., :, :n] += dt * Y[..., :, r]
+        return Y
 
     def windows(self, count: int, length: int) -> Linearization:
         """The same linear model observed only in ``count`` evenly spaced runs of ``length``
@@ -306,7 +318,7 @@ class Linearization:
                     P.flat[:: n + 1] += q
                 else:
                     x = F @ x
-                    P = F @ P @ F.T + Q * DD
+                    P = self._transition(P, self._dt[st.dt_key]) + Q * DD
             xp, Pp = x, P
             H = st.H
             HP = H @ P
@@ -413,10 +425,11 @@ class Linearization:
                 else:
                     if pre is None:
                         pre = grow[st.dt_key] = (Q * DD, Q[None] * dDD)
+                    dt = self._dt[st.dt_key]
                     x = F @ x
-                    P = F @ P @ F.T + pre[0]
+                    P = self._transition(P, dt) + pre[0]
                     dx = dx @ F.T
-                    dP = F @ dP @ F.T + pre[1]
+                    dP = self._transition(dP, dt) + pre[1]
             H = st.H
             m = len(st.z)
             rv = (st.sigma * r[st.gids]) ** 2
@@ -430,13 +443,14 @@ class Linearization:
             y = st.z - H @ x
             Sy = Sinv @ y
             ll -= 0.5 * (float(y @ Sy) + 2.0 * float(np.log(c.diagonal()).sum()) + m * LOG_2PI)
-            dS = H @ dP @ H.T
+            dS = ((H @ dP).reshape(p * m, n) @ H.T).reshape(p, m, m)
             dS[:, np.arange(m), np.arange(m)] += drv
             dy = -(dx @ H.T)                               # (p, m)
             dSSy = dS @ Sy                                 # (p, m)
-            g += -(dy @ Sy) + 0.5 * (dSSy @ Sy) - 0.5 * np.einsum("ij,pij->p", Sinv, dS)
+            g += -(dy @ Sy) + 0.5 * (dSSy @ Sy) - 0.5 * (dS.reshape(p, m * m) @ Sinv.ravel())  # tr(S^-1 dS_p)
             M = Sinv @ dS                                  # (p, m, m)
-            info += 0.5 * np.einsum("pij,qji->pq", M, M) + dy @ Sinv @ dy.T
+            Mt = M.transpose(0, 2, 1).reshape(p, m * m)
+            info += 0.5 * (M.reshape(p, m * m) @ Mt.T) + dy @ Sinv @ dy.T  # tr(M_p M_q) as one product
             K = HP.T @ Sinv                                # (n, m)
             A = eye_n - K @ H
             dKy = dP @ (H.T @ Sy) - dSSy @ K.T             # (p, n)
@@ -444,5 +458,7 @@ class Linearization:
             P = A @ P
             P = 0.5 * (P + P.T)
             dx = dx @ A.T + dKy
-            dP = A @ dP @ A.T + (K[None] * drv[:, None, :]) @ K.T
+            # A dP_p A^T + K dR_p K^T; the right products as one matrix product over the stack
+            dP = ((A @ dP).reshape(p * n, n) @ A.T + (K[None] * drv[:, None, :]).reshape(p * n, m) @ K.T
+                  ).reshape(p, n, n)
         return ll, g, 0.5 * (info + info.T)

@@ -344,8 +344,11 @@ class Robot:
                 lines.append(f"  [{sl.start}] revolute {e.name}: axis {np.round(e.axis, 3).tolist()}, "
                              f"encoder sigma {e.encoder_sigma:g} rad")
             else:
+                strain = "" if e.axial_strain_sigma is None else (
+                    f", axial strain estimated (prior std {e.axial_strain_sigma:g}, "
+                    f"random walk {e.axial_strain_process_sigma:g}/sqrt(s))")
                 lines.append(f"  [{sl.start}:{sl.stop}] continuum {e.name}: L = {e.length:g} m, modes {list(e.modes)}, "
-                             f"{len(e.strings)} string(s), {len(e.tendons)} tendon(s)")
+                             f"{len(e.strings)} string(s), {len(e.tendons)} tendon(s){strain}")
                 for kind, ps in (("string", e.strings), ("tendon", e.tendons)):
                     for p in ps.paths:
                         r = p.routing

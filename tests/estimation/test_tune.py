@@ -49,8 +49,17 @@ def wrong(d: dict) -> Robot:
     return Robot.from_dict(d)
 
 
+@pytest.fixture(scope="module")
+def strained(single) -> Robot:
+    """The single-segment robot with its axial strain in the estimation state too."""
+    d = copy.deepcopy(single.description)
+    d["chain"][0].update(axial_strain_sigma=5e-4, axial_strain_process_sigma=1e-4)
+    return Robot.from_dict(d)
+
+
 @pytest.mark.parametrize("motion", ["random_walk", "constant_velocity"])
-def test_the_likelihood_pass_is_the_trackers_ekf(single, motion):
+def test_the_likelihood_pass_is_the_trackers_ekf(strained, motion):
+    single = strained
     sim = simulate(single, duration=4.0, rate=20.0, seed=2, tendon_bias=True)
     ms = measurements(sim)
     layout = StateLayout(single, motion, tendon_bias=True)
@@ -70,14 +79,15 @@ def test_the_likelihood_pass_is_the_trackers_ekf(single, motion):
 
 
 @pytest.mark.parametrize("motion", ["random_walk", "constant_velocity"])
-def test_gradients_and_smoother_statistics_match_central_differences(single, motion, rng):
+def test_gradients_and_smoother_statistics_match_central_differences(strained, motion, rng):
+    single = strained
     sim = simulate(single, duration=3.0, rate=20.0, seed=1, tendon_bias=True)
     layout = StateLayout(single, motion, tendon_bias=True)
     prob = Problem.build(layout, measurements(sim))
     G = len(prob.group_names)
     lin = Linearization(prob, ekf_pass(prob, np.ones(layout.size), np.ones(G), record=True))
     n = layout.n_q
-    sets = [[0, 1], [6], list(layout.bias_index.values())]
+    sets = [[0, 1], [6], list(layout.bias_index.values()), [layout.strain_index["seg1"]]]
     if motion == "constant_velocity":
         sets = [s + [i + n for i in s if i < n] for s in sets]
     sm = np.zeros((len(sets) + G, layout.size))
