@@ -7,6 +7,7 @@ order) and the same segment with every string parallel (the twist is not seen to
 (``unloaded_motion``, seed = draw); the smoother with the hand-set noise, with the noise tuned on
 the recording, and with the twist mode dropped and the noise tuned again.  Prints the mean over
 the draws of the tip error [mm] and the tip NEES (unscented propagation; 3 is consistent).
+``--strain`` estimates the segment's axial strain too (``axial_strain_sigma``).
 """
 
 from __future__ import annotations
@@ -25,10 +26,11 @@ def main() -> None:
     ap.add_argument("--draws", type=int, default=10)
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--rate", type=float, default=20.0)
+    ap.add_argument("--strain", action="store_true", help="estimate the segment's axial strain too")
     a = ap.parse_args()
     import yaml
 
-    from iscr_fusion.estimation.propagate import propagate_state
+    from iscr_fusion.estimation.propagate import to_estimates
     from iscr_fusion.estimation.smoother import Smoother
     from iscr_fusion.estimation.tune import tune
     from iscr_fusion.estimation.types import Measurement, sorted_by_time
@@ -37,6 +39,8 @@ def main() -> None:
     from iscr_fusion.simulation.scenario import Scenario
     from iscr_fusion.simulation.simulate import simulate
     d = yaml.safe_load((ROOT / "datasets" / "robots" / "single_segment.yaml").read_text())
+    if a.strain:
+        d["chain"][0].update(axial_strain_sigma=5e-4, axial_strain_process_sigma=1e-4)
     par = copy.deepcopy(d)
     for p in par["chain"][0]["strings"]:
         if p["routing"] == "helical":
@@ -45,11 +49,10 @@ def main() -> None:
     sc = Scenario.from_yaml(ROOT / "datasets" / "scenarios" / "unloaded_motion.yaml")
 
     def stats(robot, res, truth):
-        n = robot.state_size
         err, nees = [], []
-        for x, P, T in zip(res.means, res.covs, truth):
-            Tq, C, _, _ = propagate_state(robot, x[:n], P[:n, :n], 2, "unscented")
-            e = T[:3, 3] - Tq[:3, 3]
+        for est, T in zip(to_estimates(robot, res, 2, "unscented"), truth):
+            C = est.tip_cov
+            e = T[:3, 3] - est.tip[:3, 3]
             err.append(np.linalg.norm(e))
             nees.append(float(e @ np.linalg.solve(C[:3, :3], e)))
         return 1e3 * float(np.mean(err)), float(np.mean(nees))

@@ -1,7 +1,7 @@
 """Noise tuning: its time, and the estimators' error and NEES with hand-set and tuned noise, in one run.
 
 ``python benchmarks/bench_tune.py [--robot R.yaml] [--bag BAG] [--duration 60] [--rate 50] [--seed 0]
-[--methods] [--pin] [--inextensible]``
+[--methods] [--pin] [--inextensible] [--modes 2,2,2]``
 
 Without ``--bag``, simulates a Cosserat-truth recording of the robot (default: the shipped
 ``iscr.yaml``, 60 s at 50 Hz, scenario ``unloaded_motion``).  Prints the tuning time and its
@@ -26,23 +26,16 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def evaluate(robot, res, truth_tip, propagation):
-    from iscr_fusion.estimation.propagate import propagate_state
-    n = res.n_q
+    from iscr_fusion.estimation.propagate import to_estimates
     err, nees = [], []
-    for t, x, P in zip(res.t_ns, res.means, res.covs):
-        if t not in truth_tip:
+    for est in to_estimates(robot, res, points_per_segment=2, propagation=propagation):
+        if est.t_ns not in truth_tip:
             continue
-        T, C, _, _ = propagate_state(robot, x[:n], P[:n, :n], 2, propagation) if propagation != "linear" else (
-            *_linear_tip(robot, x[:n], P[:n, :n]), None, None)
-        e = truth_tip[t][:3, 3] - T[:3, 3]
+        T, C = est.tip, est.tip_cov
+        e = truth_tip[est.t_ns][:3, 3] - T[:3, 3]
         err.append(np.linalg.norm(e))
         nees.append(float(e @ np.linalg.solve(C[:3, :3], e)))
     return 1e3 * float(np.mean(err)), 1e3 * float(np.sqrt(np.mean(np.square(err)))), float(np.mean(nees))
-
-
-def _linear_tip(robot, q, P):
-    from iscr_fusion.estimation.propagate import tip_with_covariance
-    return tip_with_covariance(robot, q, P)
 
 
 def main() -> None:
@@ -56,6 +49,7 @@ def main() -> None:
     ap.add_argument("--methods", action="store_true", help="also compare scoring, L-BFGS-B and EM")
     ap.add_argument("--pin", action="store_true", help="also the tuned description with weak directions pinned")
     ap.add_argument("--no-smoother", action="store_true")
+    ap.add_argument("--modes", default=None, help="Chebyshev terms n_x,n_y,n_z of every segment (e.g. 2,2,2)")
     ap.add_argument("--inextensible", action="store_true",
                     help="also tune and run the robot without its axial-strain states, side by side")
     a = ap.parse_args()
@@ -68,6 +62,11 @@ def main() -> None:
     from iscr_fusion.simulation.scenario import Scenario
     from iscr_fusion.simulation.simulate import simulate
     robot = Robot.from_yaml(a.robot)
+    if a.modes:
+        modes = [int(v) for v in a.modes.split(",")]
+        robot = Robot.from_dict({**robot.description, "chain": [
+            {**e, "modes": modes} if e["type"] == "continuum" else e for e in robot.description["chain"]]})
+        print(f"modes {modes} on every segment")
     with tempfile.TemporaryDirectory() as tmp:
         bag = a.bag
         if bag is None:

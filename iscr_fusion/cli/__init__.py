@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import sys
+from pathlib import Path
 
 from ..errors import IscrFusionError
 from .outputs import Terminated, committed_since, discard_open, install_signal_handlers
@@ -55,13 +56,23 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.write(f"{prog}: error: out of memory (the input is too large for this machine)\n")
         return 2
     except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM (Terminated)
-        done = committed_since(mark)
-        kept = f"; the outputs were complete and are kept ({', '.join(map(str, done))})" if done else \
-            "; nothing written"
-        sys.stderr.write(f"{prog}: {'terminated' if isinstance(exc, Terminated) else 'interrupted'}{kept}\n")
-        return EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED
+        return _interrupted(prog, mark, exc)
+    except SystemError as exc:  # a signal inside a C callback (numba loading a cached kernel) arrives wrapped
+        cause = exc.__cause__ or exc.__context__
+        if isinstance(cause, KeyboardInterrupt):
+            return _interrupted(prog, mark, cause)
+        raise
     finally:
         discard_open()
+
+
+def _interrupted(prog: str, mark: list[Path], exc: KeyboardInterrupt) -> int:
+    """The one line and exit status of a run stopped by Ctrl-C or SIGTERM."""
+    done = committed_since(mark)
+    kept = f"; the outputs were complete and are kept ({', '.join(map(str, done))})" if done else \
+        "; nothing written"
+    sys.stderr.write(f"{prog}: {'terminated' if isinstance(exc, Terminated) else 'interrupted'}{kept}\n")
+    return EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED
 
 
 def _one_line(exc: BaseException) -> str:

@@ -17,7 +17,7 @@ moved into place only when all are complete (:mod:`iscr_fusion.cli.outputs`), on
 from __future__ import annotations
 
 import argparse
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -102,23 +102,25 @@ def _require_strings(items: Iterable[Any], stream: SensorCounts, robot: Robot) -
 
 
 def write_stream(opts: OutputOptions, robot: Robot, stream: Any, estimates: Iterable[Any], n_q: int,
-                 require_strings: bool = True) -> int:
+                 require_strings: bool = True, names: Sequence[str] = ()) -> int:
     """Propagate a stream of estimates (``t_ns``, ``mean``, ``cov``) to the tip and backbone and
     write them as they come to the staged ``--out`` (or only consume them without ``--out``),
     then move the run's outputs into place; returns the number.  ``stream`` is the
     :class:`~iscr_fusion.io.bags.MeasurementStream` read (a recording without strings messages
-    is refused, its half-written output discarded, unless not ``require_strings``)."""
+    is refused, its half-written output discarded, unless not ``require_strings``); ``names`` the
+    estimation state's names (its axial strains stretch the outputs)."""
     items = _require_strings(estimates, stream, robot) if require_strings else iter(estimates)
     outs = opts.outputs
     with outs, writing():
         if opts.out is None:
             n = sum(1 for _ in items)
         else:
-            from ..estimation.propagate import propagate_stream
+            from ..estimation.propagate import propagate_stream, strain_columns
             from ..io.bags import write_estimates
             n = write_estimates(outs.staged(opts.out),
                                 propagate_stream(robot, items, n_q, opts.points_per_segment,
-                                                 propagation=opts.propagation),
+                                                 propagation=opts.propagation,
+                                                 strain=strain_columns(robot, names)),
                                 robot.base_frame, storage=opts.storage, robot=robot)
         outs.commit()
     return n

@@ -3,6 +3,14 @@
 ``tip_cov = J P_q J^T`` with ``J = robot.tip_jacobian(q)`` (rows ``dp/dq``, then ``dtheta/dq``;
 ``datasets/README.md`` section 4) and ``P_q`` the robot-state block of the estimation
 covariance.  A backbone point's 3x3 position covariance is ``J_p P_q J_p^T`` with ``J_p = dp/dq``.
+
+Axial strain
+------------
+A segment whose mean axial strain ``eps`` is in the estimation state (``axial_strain_sigma``) is the
+modal segment stretched by ``1 + eps`` about its base: its points move by ``eps (p(s) - p(0))``
+and everything after it by ``eps`` times its chord ``p(L) - p(0)``; rotations are unchanged.  The
+estimates (means) include it, and the Jacobians carry the columns ``dp/deps`` (their own change with
+``q``, of relative order ``eps``, is left out), so ``[J, G] P [J, G]^T`` over ``[q, eps]``.
 """
 
 from __future__ import annotations
@@ -25,10 +33,89 @@ def symmetrize(P: Array) -> Array:
     return out
 
 
+StrainColumns = Sequence[tuple[int, int]]
+"""Per estimated axial strain: (position of its segment in ``robot.segments``, its index in the
+estimation state)."""
+
+
+def strain_columns(robot: Robot, names: Sequence[str]) -> list[tuple[int, int]]:
+    """The :data:`StrainColumns` of an estimation state with state names ``names`` (``seg/strain``)."""
+    pos = {seg.name: k for k, seg in enumerate(robot.segments)}
+    return [(pos[nm[: -len("/strain")]], i) for i, nm in enumerate(names)
+            if nm.endswith("/strain") and nm[: -len("/strain")] in pos]
+
+
+def stretch_jacobians(robot: Robot, F: Array, segments: Sequence[int]) -> tuple[Array, Array]:
+    """``dp/deps`` of the tip (B, 3, E) and of the backbone points (B, N, 3, E) for the strains of
+    ``segments`` (positions in ``robot.segments``), from unstretched backbone frames ``F``
+    (B, N, 4, 4), ``N = Q S`` with ``Q >= 2`` points per segment from its base to its end."""
+    B, N = F.shape[:2]
+    S = len(robot.segments)
+    Q = N // S
+    p = F[..., :3, 3].reshape(B, S, Q, 3)
+    start = p[:, :, 0]
+    chord = p[:, :, -1] - start  # (B, S, 3)
+    Gt = np.zeros((B, 3, len(segments)))
+    Gb = np.zeros((B, S, Q, 3, len(segments)))
+    for e, j in enumerate(segments):
+        Gt[:, :, e] = chord[:, j]
+        Gb[:, j, :, :, e] = p[:, j] - start[:, j, None]
+        Gb[:, j + 1:, :, :, e] = chord[:, j, None, None, :]
+    return Gt, Gb.reshape(B, N, 3, len(segments))
+
+
+def stretched_frames(robot: Robot, q: Array, eps: Array, segments: Sequence[int],
+                     points_per_segment: int = POINTS_PER_SEGMENT) -> Array:
+    """Backbone frames (N, 4, 4) of ``q`` with the segments ``segments`` stretched by ``eps``
+    (module docstring), without covariances."""
+    Q = max(int(points_per_segment), 2)
+    F = robot.backbone(q, Q)
+    _, Gb = stretch_jacobians(robot, F[None], segments)
+    F[:, :3, 3] += Gb[0] @ np.asarray(eps, dtype=float)
+    if Q != points_per_segment:  # one point per segment: its base
+        F = F.reshape(len(robot.segments), Q, 4, 4)[:, 0]
+    return F
+
+
+def _stretched(robot: Robot, X: Array, P: Array, n_q: int, strain: StrainColumns, T: Array, J: Array,
+               F: Array, Jp: Array, Fs: Array | None = None) -> tuple[Array, Array, Array, Array, Array]:
+    """Means and Jacobians over ``[q, eps]`` with the strains of ``strain`` (module docstring):
+    the stretched tip and backbone, ``[J, G]``, ``[J_p, G_p]`` and the covariance ``P`` over
+    ``[q, eps]`` (B, n_q + E, n_q + E); ``Fs`` backbone frames with both ends of every segment
+    when ``F`` lacks them (one point per segment)."""
+    idx = np.array(list(range(n_q)) + [i for _, i in strain], dtype=int)
+    eps = X[:, [i for _, i in strain]]
+    Gt, Gb = stretch_jacobians(robot, F if Fs is None else Fs, [j for j, _ in strain])
+    if Fs is not None:  # the points of F (segment bases) move only with the segments before them
+        B, S = F.shape[0], len(robot.segments)
+        Gb = Gb.reshape(B, S, -1, 3, len(strain))[:, :, :1].reshape(B, S, 3, len(strain))
+    T = T.copy()
+    T[:, :3, 3] += np.einsum("bie,be->bi", Gt, eps)
+    F = F.copy()
+    F[..., :3, 3] += np.einsum("bnie,be->bni", Gb, eps)
+    Ja = np.concatenate([J, np.concatenate([Gt, np.zeros_like(Gt)], axis=1)], axis=-1)
+    Jpa = np.concatenate([Jp, Gb], axis=-1)
+    return T, F, Ja, Jpa, P[:, idx][:, :, idx]
+
+
 def tip_with_covariance(robot: Robot, q: Array, P_q: Array) -> tuple[Array, Array]:
     """Tip pose (4x4) and its 6x6 covariance over (x, y, z, rot x, rot y, rot z), base frame."""
     T, J = robot.tip_and_jacobian(q)
     return T, symmetrize(J @ P_q @ J.T)
+
+
+def stretched_tip_with_covariance(robot: Robot, x: Array, P: Array, n_q: int,
+                                  strain: StrainColumns) -> tuple[Array, Array]:
+    """Tip pose and 6x6 covariance of an estimation state ``x``, ``P`` whose segments are stretched by
+    the strains ``strain`` (module docstring): ``[J, G] P [J, G]^T`` over ``[q, eps]``."""
+    q = np.asarray(x[:n_q], dtype=float)
+    T, J = robot.tip_and_jacobian(q)
+    Gt, _ = stretch_jacobians(robot, robot.backbone(q, 2)[None], [j for j, _ in strain])
+    idx = list(range(n_q)) + [i for _, i in strain]
+    T = T.copy()
+    T[:3, 3] += Gt[0] @ np.asarray(x)[idx[n_q:]]
+    Ja = np.hstack([J, np.vstack([Gt[0], np.zeros_like(Gt[0])])])
+    return T, symmetrize(Ja @ np.asarray(P)[np.ix_(idx, idx)] @ Ja.T)
 
 
 def backbone_with_covariance(robot: Robot, q: Array, P_q: Array,
@@ -44,35 +131,40 @@ PROPAGATE_CHUNK = 256
 
 
 def propagate(robot: Robot, t_ns: Sequence[int], means: Sequence[Array] | Array, covs: Sequence[Array] | Array,
-              n_q: int, points_per_segment: int = POINTS_PER_SEGMENT, propagation: str = "linear") -> list[Estimate]:
+              n_q: int, points_per_segment: int = POINTS_PER_SEGMENT, propagation: str = "linear",
+              strain: StrainColumns = ()) -> list[Estimate]:
     """Tip pose and covariance, backbone frames and covariances of a batch of estimates: ``linear``
     in one batched kinematics call (``J P_q J^T`` for all of them at once), ``unscented`` by
-    :func:`propagate_state` for each."""
+    :func:`propagate_state` for each; with the axial strains ``strain`` (module docstring)."""
     if not len(t_ns):
         return []
     X = np.asarray(means, dtype=float)
     P = np.asarray(covs, dtype=float)
     q, Pq = X[:, :n_q], P[:, :n_q, :n_q]
     if propagation != "linear":
-        return [Estimate(int(t), X[k], P[k], *propagate_state(robot, q[k], Pq[k], points_per_segment, propagation))
+        return [Estimate(int(t), X[k], P[k], *propagate_state(robot, q[k], Pq[k], points_per_segment, propagation,
+                                                              strain_part(X[k], P[k], n_q, strain)))
                 for k, t in enumerate(t_ns)]
     T, J, F, Jp = robot.tip_and_backbone(q, points_per_segment)
+    if strain:
+        Fs = robot.backbone(q, 2) if points_per_segment < 2 else None
+        T, F, J, Jp, Pq = _stretched(robot, X, P, n_q, strain, T, J, F, Jp, Fs)
     C = symmetrize(J @ Pq @ np.swapaxes(J, -1, -2))
     B, N = Jp.shape[:2]
-    JpP = (Jp.reshape(B, N * 3, n_q) @ Pq).reshape(Jp.shape)  # one product per estimate, then 3x3 blocks
+    JpP = (Jp.reshape(B, N * 3, -1) @ Pq).reshape(Jp.shape)  # one product per estimate, then 3x3 blocks
     Fc = symmetrize(JpP @ np.swapaxes(Jp, -1, -2))
     return [Estimate(int(t), X[k], P[k], T[k], C[k], F[k], Fc[k]) for k, t in enumerate(t_ns)]
 
 
 def propagate_stream(robot: Robot, estimates: Iterable[Any], n_q: int,
                      points_per_segment: int = POINTS_PER_SEGMENT, chunk: int = PROPAGATE_CHUNK,
-                     propagation: str = "linear") -> Iterator[Estimate]:
+                     propagation: str = "linear", strain: StrainColumns = ()) -> Iterator[Estimate]:
     """:func:`propagate` over a stream of estimates (anything with ``t_ns``, ``mean`` and ``cov``,
     e.g. :class:`~iscr_fusion.estimation.tracker.TrackEstimate`), ``chunk`` at a time: constant memory."""
     it = iter(estimates)
     while batch := list(itertools.islice(it, chunk)):
         yield from propagate(robot, [e.t_ns for e in batch], [e.mean for e in batch], [e.cov for e in batch], n_q,
-                             points_per_segment, propagation)
+                             points_per_segment, propagation, strain)
 
 
 def to_estimates(robot: Robot, res: RunResult, points_per_segment: int = POINTS_PER_SEGMENT,
@@ -83,7 +175,7 @@ def to_estimates(robot: Robot, res: RunResult, points_per_segment: int = POINTS_
     for k in range(0, len(res.t_ns), PROPAGATE_CHUNK):
         sl = slice(k, k + PROPAGATE_CHUNK)
         out += propagate(robot, res.t_ns[sl], res.means[sl], res.covs[sl], res.n_q, points_per_segment,
-                         propagation)
+                         propagation, strain_columns(robot, res.state_names))
     return out
 
 
@@ -128,9 +220,26 @@ def backbone_with_covariance_unscented(robot: Robot, q: Array, P_q: Array,
     return F, symmetrize(np.einsum("kni,knj->nij", e, e) / len(pts))
 
 
+StrainPart = tuple[Array, Array, Array, list[int]]
+"""The strains of one estimate: ``eps`` (E,), ``Cov(eps)`` (E, E), ``Cov(q, eps)`` (n_q, E) and
+their segments' positions in ``robot.segments``."""
+
+
+def strain_part(x: Array, P: Array, n_q: int, strain: StrainColumns) -> StrainPart | None:
+    """The :data:`StrainPart` of an estimate ``x``, ``P`` (None without strains)."""
+    if not strain:
+        return None
+    i = [k for _, k in strain]
+    return x[i], P[np.ix_(i, i)], P[:n_q, i], [j for j, _ in strain]
+
+
 def propagate_state(robot: Robot, q: Array, P_q: Array, points_per_segment: int = POINTS_PER_SEGMENT,
-                    propagation: str = "linear") -> tuple[Array, Array, Array, Array]:
-    """Tip pose and covariance, backbone frames and covariances of one state by ``propagation``."""
+                    propagation: str = "linear", strain: StrainPart | None = None
+                    ) -> tuple[Array, Array, Array, Array]:
+    """Tip pose and covariance, backbone frames and covariances of one state by ``propagation``;
+    ``strain``: the estimate's axial strains (module docstring)."""
+    if strain is not None:
+        return _propagate_stretched(robot, q, P_q, points_per_segment, propagation, strain)
     if propagation == "unscented":
         T, C = tip_with_covariance_unscented(robot, q, P_q)
         F, Fc = backbone_with_covariance_unscented(robot, q, P_q, points_per_segment)
@@ -140,3 +249,35 @@ def propagate_state(robot: Robot, q: Array, P_q: Array, points_per_segment: int 
     else:
         raise ValueError(f"propagation must be one of {', '.join(PROPAGATIONS)}, not {propagation!r}")
     return T, C, F, Fc
+
+
+def _propagate_stretched(robot: Robot, q: Array, P_q: Array, points_per_segment: int, propagation: str,
+                         strain: StrainPart) -> tuple[Array, Array, Array, Array]:
+    """:func:`propagate_state` over ``[q, eps]``: linear as :func:`propagate`; unscented with the
+    sigma points of ``[q, eps]``, each mapped to its stretched tip and backbone."""
+    eps, Pe, Pqe, segs = strain
+    n = len(q)
+    E = len(eps)
+    x = np.concatenate([q, eps])
+    P = np.block([[P_q, Pqe], [Pqe.T, Pe]])
+    cols = list(zip(segs, range(n, n + E)))
+    if propagation == "linear":
+        (est,) = propagate(robot, [0], x[None], P[None], n, points_per_segment, "linear", cols)
+        assert est.backbone_cov is not None
+        return est.tip, est.tip_cov, est.backbone, est.backbone_cov
+    if propagation != "unscented":
+        raise ValueError(f"propagation must be one of {', '.join(PROPAGATIONS)}, not {propagation!r}")
+    from ..kinematics.lie import so3_log
+    pts = np.concatenate([x[None], sigma_points(x, P)])
+    Q = max(points_per_segment, 2)
+    Fq = robot.backbone(pts[:, :n], Q)
+    Gt, Gb = stretch_jacobians(robot, Fq, segs)
+    Ts = robot.tip(pts[:, :n])
+    Ts[:, :3, 3] += np.einsum("bie,be->bi", Gt, pts[:, n:])
+    Fq[..., :3, 3] += np.einsum("bnie,be->bni", Gb, pts[:, n:])
+    if Q != points_per_segment:  # one point per segment: the bases
+        Fq = Fq.reshape(len(pts), len(robot.segments), Q, 4, 4)[:, :, 0]
+    T, F = Ts[0], Fq[0]
+    e = np.concatenate([Ts[1:, :3, 3] - T[:3, 3], so3_log(Ts[1:, :3, :3] @ T[:3, :3].T)], axis=1)
+    d = Fq[1:, :, :3, 3] - F[None, :, :3, 3]
+    return T, symmetrize(e.T @ e / len(e)), F, symmetrize(np.einsum("kni,knj->nij", d, d) / len(d))

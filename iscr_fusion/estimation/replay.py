@@ -86,7 +86,7 @@ class EstimateRecorder:
             o.n_estimates = (o.n_estimates or 0) + 1
         self.pending = None
         return TrackEstimate(ms.t_ns, mean, cov, es.robot, es.n_q, es.nis, es.nis_dof, es.rejected, es.skipped,
-                             False, es.innovations, es.predicted)
+                             False, es.innovations, es.predicted, es.strain)
 
 
 def track_stream(tracker: Tracker, measurements: Iterable[Measurement], out: RunResult,

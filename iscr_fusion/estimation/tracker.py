@@ -46,7 +46,17 @@ from ..kinematics.robot import Robot
 from .adaptive import AdaptiveProcessNoise
 from .health import HealthMonitor
 from .models import Evaluation, SensorSuite, StackedSensors, StateLayout
-from .propagate import backbone_with_covariance, symmetrize, tip_with_covariance
+from .propagate import (
+    StrainColumns,
+    backbone_with_covariance,
+    propagate_state,
+    strain_columns,
+    strain_part,
+    stretched_frames,
+    stretched_tip_with_covariance,
+    symmetrize,
+    tip_with_covariance,
+)
 from .types import Measurement
 
 IEKF_STEP_TOL = 1e-10
@@ -80,6 +90,8 @@ class TrackEstimate:
     refused: bool = False
     innovations: dict[str, float] = field(default_factory=dict)
     predicted: dict[str, float] = field(default_factory=dict)
+    strain: StrainColumns = ()
+    """The axial strains in the state (:data:`~iscr_fusion.estimation.propagate.StrainColumns`)."""
     _tip: tuple[Array, Array] | None = field(default=None, repr=False)
 
     @property
@@ -89,22 +101,38 @@ class TrackEstimate:
 
     def _tip_pair(self) -> tuple[Array, Array]:
         if self._tip is None:
-            self._tip = tip_with_covariance(self.robot, self.q, self.cov[: self.n_q, : self.n_q])
+            n = self.n_q
+            if not self.strain:
+                self._tip = tip_with_covariance(self.robot, self.q, self.cov[:n, :n])
+            else:  # the segments stretched by their strains (estimation.propagate)
+                self._tip = stretched_tip_with_covariance(self.robot, self.mean, self.cov, n, self.strain)
         return self._tip
 
     @property
     def tip(self) -> Array:
         """Tip pose (4x4), base frame."""
-        return self.robot.tip(self.q) if self._tip is None else self._tip[0]
+        return self.robot.tip(self.q) if self._tip is None and not self.strain else self._tip_pair()[0]
 
     @property
     def tip_cov(self) -> Array:
         """6x6 tip covariance (``datasets/README.md`` section 4)."""
         return self._tip_pair()[1]
 
+    def frames(self, points_per_segment: int = POINTS_PER_SEGMENT) -> Array:
+        """Backbone frames (N, 4, 4), without their covariances (stretched by the strains)."""
+        if not self.strain:
+            return self.robot.backbone(self.q, points_per_segment)
+        return stretched_frames(self.robot, self.q, self.mean[[i for _, i in self.strain]],
+                                [j for j, _ in self.strain], points_per_segment)
+
     def backbone(self, points_per_segment: int = POINTS_PER_SEGMENT) -> tuple[Array, Array]:
         """Backbone frames (N, 4, 4) and 3x3 position covariances (N, 3, 3)."""
-        return backbone_with_covariance(self.robot, self.q, self.cov[: self.n_q, : self.n_q], points_per_segment)
+        n = self.n_q
+        if not self.strain:
+            return backbone_with_covariance(self.robot, self.q, self.cov[:n, :n], points_per_segment)
+        part = strain_part(self.mean, self.cov, n, self.strain)
+        _, _, F, Fc = propagate_state(self.robot, self.q, self.cov[:n, :n], points_per_segment, "linear", part)
+        return F, Fc
 
 
 _NONE = np.zeros(0)
@@ -129,6 +157,7 @@ class Tracker:
                  gate: float | None = DEFAULT_GATE, iterations: int = 1, adaptive: bool = False) -> None:
         self.robot = robot
         self.layout = StateLayout(robot, motion, tendon_bias)
+        self.strain = strain_columns(robot, self.layout.names)
         self.suite = SensorSuite(self.layout)
         self.gate = gate
         self.iterations = max(1, int(iterations))
@@ -164,7 +193,7 @@ class Tracker:
                   predicted: dict[str, float] | None = None) -> TrackEstimate:
         return TrackEstimate(t_ns, np.array(self.ekf.x, dtype=float), np.array(self.ekf.P, dtype=float), self.robot,
                              self.layout.n_q, nis, nis_dof, rejected or [], skipped, refused, innovations or {},
-                             predicted or {})
+                             predicted or {}, self.strain)
 
     def _gate(self, sizes: list[int], names: list[list[str]], S: Array, y: Array) -> tuple[NDArray[np.bool_] | None,
                                                                                           list[str]]:

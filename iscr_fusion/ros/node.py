@@ -232,7 +232,7 @@ class EstimatorNode:
             return
         t = est.t_ns
         pps = self.config.points_per_segment
-        frames = self.robot.backbone(est.q, pps)
+        frames = est.frames(pps)
         msgs = self.messages
         msgs.update(t, est.tip, est.tip_cov, frames, est.mean, est.cov)
         self.pub_tip.publish(msgs.tip)

@@ -32,6 +32,9 @@ def test_demo_end_to_end_under_five_minutes(tmp_path):
     side = [ln for ln in text.splitlines() if ln.startswith("| factor-graph smoother (gtsam) |")]
     assert side and float(side[0].split("|")[3]) < float(side[0].split("|")[2])  # tuned beats hand-set
     assert not (tmp_path / ".demo.partial").exists()
+    # a second demo replaces the first: every entry it writes is one the pre-flight recognises
+    from iscr_fusion.cli.preflight import DEMO_ENTRIES, earlier_demo_folder
+    assert {e.name for e in d.iterdir()} <= DEMO_ENTRIES and earlier_demo_folder(d)
     other = tmp_path / "mine"
     other.mkdir()
     (other / "precious.txt").write_text("keep")

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from iscr_fusion.cli.outputs import Terminated
 from iscr_fusion.io.bags import read_estimates
 from reliability import EXE, TIME_LIMIT_S, fresh_copy, leftovers, limits, tracebacks, tree_digest
 
@@ -79,3 +80,38 @@ def test_a_signal_at_more_instants_leaves_all_or_nothing(work, name, signals, st
     before = tree_digest(root)
     seen = [check(root, before, *interrupt(root, f * duration, signals), status) for f in SLOW]
     print(f"\n{name} at {SLOW} of {duration:.1f} s: {seen}")
+
+
+@pytest.mark.parametrize("inner, status", [(KeyboardInterrupt, 130), (Terminated, 143)])
+def test_a_signal_inside_a_c_callback_is_still_one_line(monkeypatch, capsys, inner, status):
+    """Ctrl-C while numba unpickles a cached kernel reaches Python as a SystemError whose cause is the
+    KeyboardInterrupt: still the interrupted line and status, no traceback; other SystemErrors propagate."""
+    import argparse
+
+    import iscr_fusion.cli as cli_module
+
+    def wrapped(_args):
+        try:
+            raise inner()
+        except KeyboardInterrupt as exc:
+            raise SystemError("returned a result with an exception set") from exc
+
+    class Parser:
+        def parse_args(self, _argv):
+            return argparse.Namespace(command="track", func=wrapped)
+
+    monkeypatch.setattr(cli_module, "build_parser", Parser)
+    assert cli_module.main([]) == status
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and ("terminated" if inner is Terminated else "interrupted") in err
+
+    def other(_args):
+        raise SystemError("a real one")
+
+    class Other(Parser):
+        def parse_args(self, _argv):
+            return argparse.Namespace(command="track", func=other)
+
+    monkeypatch.setattr(cli_module, "build_parser", Other)
+    with pytest.raises(SystemError):
+        cli_module.main([])

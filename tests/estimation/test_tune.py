@@ -186,16 +186,15 @@ def test_tuned_smoother_beats_the_hand_set_noise_on_cosserat_truth(iscr):
     8.3 on 60 s at 50 Hz)."""
     from helpers import SCENARIOS
     from iscr_fusion.conventions import DEFAULT_PROPAGATION
-    from iscr_fusion.estimation.propagate import propagate_state
+    from iscr_fusion.estimation.propagate import to_estimates
     from iscr_fusion.estimation.smoother import Smoother
     from iscr_fusion.simulation.scenario import Scenario
 
     def tip_stats(robot, res, truth):
         err, nees = [], []
-        n = robot.state_size
-        for x, P, T in zip(res.means, res.covs, truth):
-            Tq, C, _, _ = propagate_state(robot, x[:n], P[:n, :n], 2, DEFAULT_PROPAGATION)
-            e = T[:3, 3] - Tq[:3, 3]
+        for est, T in zip(to_estimates(robot, res, 2, DEFAULT_PROPAGATION), truth):  # the strains stretch the tip
+            C = est.tip_cov
+            e = T[:3, 3] - est.tip[:3, 3]
             err.append(np.linalg.norm(e))
             nees.append(e @ np.linalg.solve(C[:3, :3], e))
         return float(np.mean(err)), float(np.mean(nees))

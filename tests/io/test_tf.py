@@ -11,6 +11,8 @@ import yaml
 from helpers import ROBOT
 from iscr_fusion.cli import main as cli
 from iscr_fusion.errors import OutputError
+from iscr_fusion.estimation.models import StateLayout
+from iscr_fusion.estimation.propagate import propagate, strain_columns
 from iscr_fusion.io.bags import read_estimates, write_simulation
 from iscr_fusion.io.tf import write_urdf
 from iscr_fusion.kinematics.lie import rotation_from_quaternion
@@ -73,7 +75,12 @@ def test_tf_in_estimate_bags_round_trips(recording, tmp_path, storage):
         disks = [f.name for f in tree.frames if f.kind == "floating"]
         assert np.allclose(np.stack([world[n] for n in disks]), backbone, atol=1e-9)
         assert np.allclose(world["tip"], tip, atol=1e-9)
-        assert np.allclose(np.stack([world[n] for n in disks]), robot.backbone(mean[: robot.state_size]), atol=1e-9)
+        # the modal backbone of the estimate's q, stretched by its axial strains (estimation.propagate)
+        nq = robot.state_size
+        (modal,) = propagate(robot, [t], [mean], [np.eye(len(mean))], nq, len(disks) // len(robot.segments),
+                             strain=strain_columns(robot, StateLayout(robot).names))
+        assert np.allclose(np.stack([world[n] for n in disks]), modal.backbone, atol=1e-9)
+        assert not np.allclose(modal.backbone, robot.backbone(mean[:nq], len(disks) // len(robot.segments)), atol=1e-9)
 
 
 def test_urdf_links_are_the_tf_frames(recording, tmp_path):

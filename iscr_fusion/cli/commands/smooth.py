@@ -63,7 +63,7 @@ def run_one(args: argparse.Namespace) -> RunReport:
         with Progress("smooth", quiet=opts.quiet, unit="state") as bar, open_stream(args, robot, custom) as stream, \
                 gtsam_errors():
             ests = sm.smooth_stream(watch.measurements(checked(robot, stream)), args.window, res, bar.callback)
-            n = write_stream(opts, robot, stream, watch.estimates(ests), sm.layout.n_q)
+            n = write_stream(opts, robot, stream, watch.estimates(ests), sm.layout.n_q, names=sm.layout.names)
         res.info.update(watch.info())
         if n:
             res.info["tip and backbone covariance"] = f"{opts.propagation} propagation"

@@ -119,7 +119,7 @@ def run_one(args: argparse.Namespace) -> RunReport:
     watch = WeakWatch(robot)
     with Progress("track", quiet=opts.quiet, unit="msg") as bar, open_stream(args, robot, custom) as stream:
         ests = track_stream(tracker, watch.measurements(checked(robot, stream)), res, bar.callback, stream.total)
-        n = write_stream(opts, robot, stream, watch.estimates(ests), tracker.layout.n_q)
+        n = write_stream(opts, robot, stream, watch.estimates(ests), tracker.layout.n_q, names=tracker.layout.names)
     if tracker.adaptive is not None:
         res.info["adaptive process noise (last scales)"] = tracker.adaptive.summary()
     res.info |= tracker.health.info()
@@ -212,7 +212,7 @@ def run_live(args: argparse.Namespace, opts: OutputOptions) -> int:
                     res = RunResult("ekf (live udp)", [], [], [], tr.layout.n_q, tr.layout.names)
                     ms = audited(rx.measurements(args.max_packets, args.idle_timeout, stop))
                     n = write_stream(opts, robot, rx.recording, shown(track_stream(tr, ms, res)), tr.layout.n_q,
-                                     require_strings=False)
+                                     require_strings=False, names=tr.layout.names)
                     rx.finish(res)
                     _warn_empty(opts, rx)
                     report = RunReport(res, rx.recording, n if opts.out is not None else None)
