@@ -67,28 +67,28 @@ def stretch_jacobians(robot: Robot, F: Array, segments: Sequence[int]) -> tuple[
 def stretched_frames(robot: Robot, q: Array, eps: Array, segments: Sequence[int],
                      points_per_segment: int = POINTS_PER_SEGMENT) -> Array:
     """Backbone frames (N, 4, 4) of ``q`` with the segments ``segments`` stretched by ``eps``
-    (module docstring), without covariances."""
-    Q = max(int(points_per_segment), 2)
-    F = robot.backbone(q, Q)
+    (module docstring), without covariances; ``points_per_segment >= 2``."""
+    _check_points(points_per_segment)
+    F = robot.backbone(q, points_per_segment)
     _, Gb = stretch_jacobians(robot, F[None], segments)
     F[:, :3, 3] += Gb[0] @ np.asarray(eps, dtype=float)
-    if Q != points_per_segment:  # one point per segment: its base
-        F = F.reshape(len(robot.segments), Q, 4, 4)[:, 0]
     return F
 
 
+def _check_points(points_per_segment: int) -> None:
+    if points_per_segment < 2:
+        raise ValueError(f"the axial strains stretch the backbone from both ends of every segment: "
+                         f"points_per_segment must be >= 2, got {points_per_segment}")
+
+
 def _stretched(robot: Robot, X: Array, P: Array, n_q: int, strain: StrainColumns, T: Array, J: Array,
-               F: Array, Jp: Array, Fs: Array | None = None) -> tuple[Array, Array, Array, Array, Array]:
+               F: Array, Jp: Array) -> tuple[Array, Array, Array, Array, Array]:
     """Means and Jacobians over ``[q, eps]`` with the strains of ``strain`` (module docstring):
     the stretched tip and backbone, ``[J, G]``, ``[J_p, G_p]`` and the covariance ``P`` over
-    ``[q, eps]`` (B, n_q + E, n_q + E); ``Fs`` backbone frames with both ends of every segment
-    when ``F`` lacks them (one point per segment)."""
+    ``[q, eps]`` (B, n_q + E, n_q + E)."""
     idx = np.array(list(range(n_q)) + [i for _, i in strain], dtype=int)
     eps = X[:, [i for _, i in strain]]
-    Gt, Gb = stretch_jacobians(robot, F if Fs is None else Fs, [j for j, _ in strain])
-    if Fs is not None:  # the points of F (segment bases) move only with the segments before them
-        B, S = F.shape[0], len(robot.segments)
-        Gb = Gb.reshape(B, S, -1, 3, len(strain))[:, :, :1].reshape(B, S, 3, len(strain))
+    Gt, Gb = stretch_jacobians(robot, F, [j for j, _ in strain])
     T = T.copy()
     T[:, :3, 3] += np.einsum("bie,be->bi", Gt, eps)
     F = F.copy()
@@ -143,17 +143,17 @@ def propagate(robot: Robot, t_ns: Sequence[int], means: Sequence[Array] | Array,
     q, Pq = X[:, :n_q], P[:, :n_q, :n_q]
     if propagation != "linear":
         return [Estimate(int(t), X[k], P[k], *propagate_state(robot, q[k], Pq[k], points_per_segment, propagation,
-                                                              strain_part(X[k], P[k], n_q, strain)))
+                                                              strain_part(X[k], P[k], n_q, strain)), tuple(strain))
                 for k, t in enumerate(t_ns)]
     T, J, F, Jp = robot.tip_and_backbone(q, points_per_segment)
     if strain:
-        Fs = robot.backbone(q, 2) if points_per_segment < 2 else None
-        T, F, J, Jp, Pq = _stretched(robot, X, P, n_q, strain, T, J, F, Jp, Fs)
+        _check_points(points_per_segment)
+        T, F, J, Jp, Pq = _stretched(robot, X, P, n_q, strain, T, J, F, Jp)
     C = symmetrize(J @ Pq @ np.swapaxes(J, -1, -2))
     B, N = Jp.shape[:2]
     JpP = (Jp.reshape(B, N * 3, -1) @ Pq).reshape(Jp.shape)  # one product per estimate, then 3x3 blocks
     Fc = symmetrize(JpP @ np.swapaxes(Jp, -1, -2))
-    return [Estimate(int(t), X[k], P[k], T[k], C[k], F[k], Fc[k]) for k, t in enumerate(t_ns)]
+    return [Estimate(int(t), X[k], P[k], T[k], C[k], F[k], Fc[k], tuple(strain)) for k, t in enumerate(t_ns)]
 
 
 def propagate_stream(robot: Robot, estimates: Iterable[Any], n_q: int,
@@ -268,15 +268,13 @@ def _propagate_stretched(robot: Robot, q: Array, P_q: Array, points_per_segment:
     if propagation != "unscented":
         raise ValueError(f"propagation must be one of {', '.join(PROPAGATIONS)}, not {propagation!r}")
     from ..kinematics.lie import so3_log
+    _check_points(points_per_segment)
     pts = np.concatenate([x[None], sigma_points(x, P)])
-    Q = max(points_per_segment, 2)
-    Fq = robot.backbone(pts[:, :n], Q)
+    Fq = robot.backbone(pts[:, :n], points_per_segment)
     Gt, Gb = stretch_jacobians(robot, Fq, segs)
     Ts = robot.tip(pts[:, :n])
     Ts[:, :3, 3] += np.einsum("bie,be->bi", Gt, pts[:, n:])
     Fq[..., :3, 3] += np.einsum("bnie,be->bni", Gb, pts[:, n:])
-    if Q != points_per_segment:  # one point per segment: the bases
-        Fq = Fq.reshape(len(pts), len(robot.segments), Q, 4, 4)[:, :, 0]
     T, F = Ts[0], Fq[0]
     e = np.concatenate([Ts[1:, :3, 3] - T[:3, 3], so3_log(Ts[1:, :3, :3] @ T[:3, :3].T)], axis=1)
     d = Fq[1:, :, :3, 3] - F[None, :, :3, 3]

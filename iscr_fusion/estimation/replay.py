@@ -158,7 +158,7 @@ def run_static(robot: Robot, measurements: Sequence[Measurement], prior: bool = 
     previous solution; no motion model links the samples.
     """
     layout = StateLayout(robot)
-    out = RunResult("static", [], [], [], layout.n_q, layout.names[: layout.n_q])  # q (strains solved, not kept)
+    out = RunResult("static", [], [], [], layout.n_q, layout.names)  # q and the strains (the outputs stretch)
     t0 = time.perf_counter()
     joints = [m for m in measurements if m.kind == "joints"]
     tj = np.array([m.t_ns for m in joints], dtype=np.int64)
@@ -169,11 +169,11 @@ def run_static(robot: Robot, measurements: Sequence[Measurement], prior: bool = 
     for i, m in enumerate(strings):
         latest = joints[nearest_index(tj, m.t_ns)].readings if len(tj) else {}
         sol = solve_shape(robot, {**latest, **m.readings}, prior=prior, x0=x)
-        x = sol.mean
+        x = sol.state
         iters += sol.iterations
         out.t_ns.append(m.t_ns)
-        out.means.append(sol.mean)
-        out.covs.append(sol.cov)
+        out.means.append(sol.state)
+        out.covs.append(sol.state_cov)
         w = sol.whitened_residual
         out.nis.append((float(w @ w), len(w)))
         if progress and (i % PROGRESS_EVERY == 0 or i == n - 1):

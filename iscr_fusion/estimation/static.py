@@ -53,7 +53,8 @@ class ShapeSolution:
     names), ``cost`` is ``f`` at the solution and ``whitened_residual`` the noise-whitened reading
     residual ``R^-1/2 (z - h)``.  ``strain`` holds, per segment whose axial strain is estimated
     (``axial_strain_sigma``), its mean and std (-); they are solved for with ``q`` (the marginal
-    ``cov`` of ``q`` includes their uncertainty).
+    ``cov`` of ``q`` includes their uncertainty).  ``state``, ``state_cov``, ``state_names``: the
+    whole solved state ``[q, eps]`` (equal to ``mean``, ``cov``, ``names`` without strains).
     """
 
     mean: Array
@@ -64,6 +65,13 @@ class ShapeSolution:
     names: list[str]
     whitened_residual: Array
     strain: dict[str, tuple[float, float]] = field(default_factory=dict)
+    state: Array = field(default_factory=lambda: np.zeros(0))
+    state_cov: Array = field(default_factory=lambda: np.zeros((0, 0)))
+    state_names: list[str] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        if not self.state.size:  # no strains: the state is q
+            self.state, self.state_cov, self.state_names = self.mean, self.cov, list(self.names)
 
 
 def _as_robot(target: Segment | Robot) -> Robot:
@@ -172,7 +180,8 @@ def solve_shape(target: Segment | Robot, readings: Mapping[str, float] | Array, 
     cov = 0.5 * (cov + cov.T)
     n = layout.n_q
     strain = {nm: (float(x[i]), float(np.sqrt(cov[i, i]))) for nm, i in layout.strain_index.items()}
-    return ShapeSolution(x[:n], cov[:n, :n], it, converged, f, layout.names[:n], (z - h) / sig, strain)
+    return ShapeSolution(x[:n], cov[:n, :n], it, converged, f, layout.names[:n], (z - h) / sig, strain,
+                         x, cov, list(layout.names))
 
 
 def is_linear(segment: Segment) -> bool:

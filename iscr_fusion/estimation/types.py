@@ -65,7 +65,8 @@ def check_increasing(times: Sequence[int]) -> None:
 class Estimate:
     """One estimate at ``t_ns``: state mean (n,) and covariance (n, n), tip pose and 6x6
     covariance (``datasets/README.md`` section 4), backbone frames (N, 4, 4) and their 3x3
-    position covariances (N, 3, 3)."""
+    position covariances (N, 3, 3).  ``strain``: (segment position, state index) of each axial strain
+    of the state, which the tip and backbone are stretched by (:mod:`iscr_fusion.estimation.propagate`)."""
 
     t_ns: int
     mean: Array
@@ -74,6 +75,7 @@ class Estimate:
     tip_cov: Array
     backbone: Array
     backbone_cov: Array | None = None
+    strain: tuple[tuple[int, int], ...] = ()
 
 
 @dataclass

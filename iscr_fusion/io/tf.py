@@ -97,6 +97,10 @@ class TfWriter:
                 w.ts.register(get_types_from_msg(TF_MESSAGE_DEFINITION, TF_MESSAGE))
         q = np.asarray(est.mean[: self.robot.state_size], dtype=float)
         backbone = est.backbone if len(est.backbone) == self.tree.disks * len(self.robot.segments) else None
+        if backbone is None and est.strain:  # the disks of the stretched robot, like the estimate's backbone
+            from ..estimation.propagate import stretched_frames
+            backbone = stretched_frames(self.robot, q, np.asarray(est.mean)[[i for _, i in est.strain]],
+                                        [j for j, _ in est.strain], self.tree.disks)
         rows = matrices_to_poses(self.tree.transforms(q, backbone))
         seqs = [w.next_seq() for _ in self.tree.edges] if w.ros1 else None
         w.write_raw(TF, TF_MESSAGE, encode_tf_message(est.t_ns, self.tree.edges, rows, w.ros1, seqs), est.t_ns)

@@ -239,7 +239,8 @@ class EstimatorNode:
         self.pub_backbone.publish(msgs.backbone)
         self.pub_state.publish(msgs.state)
         if self.pub_tf is not None and self.tf_class is not None:
-            bb = frames if self.config.points_per_segment == self.tree.disks else None
+            bb = frames if self.config.points_per_segment == self.tree.disks else \
+                (est.frames(self.tree.disks) if est.strain else None)
             self.pub_tf.publish(self.tf_class(transforms=transforms(t, self.tree.edges,
                                                                     self.tree.transforms(est.q, bb))))
         self.health.counts["estimates"] += 1

@@ -84,3 +84,28 @@ def test_the_trackers_estimate_is_stretched_like_the_written_one(iscr, bent):
     assert np.allclose(F, written.backbone, rtol=0, atol=1e-14) and np.allclose(Fc, written.backbone_cov, atol=1e-18)
     plain = TrackEstimate(0, x, P, iscr, n)
     assert np.abs(plain.tip[:3, 3] - est.tip[:3, 3]).max() > 1e-5  # the strain moved the tip
+
+
+def test_the_strains_need_both_ends_of_every_segment(iscr, bent):
+    layout, x, P = bent
+    n = iscr.state_size
+    cols = strain_columns(iscr, layout.names)
+    with pytest.raises(ValueError, match="points_per_segment must be >= 2"):
+        propagate(iscr, [0], x[None], P[None], n, 1, "linear", cols)
+    (plain,) = propagate(iscr, [0], x[None], P[None], n, 1, "linear")  # without strains: as before
+    assert plain.backbone.shape == (2, 4, 4)
+
+
+def test_the_static_solve_keeps_its_strains_and_its_outputs_stretch(iscr):
+    from iscr_fusion.estimation.propagate import to_estimates
+    from iscr_fusion.estimation.replay import run_static
+    from iscr_fusion.estimation.types import Measurement
+    from iscr_fusion.simulation.simulate import simulate
+    sim = simulate(iscr, duration=0.5, rate=10.0, seed=1)
+    ms = [Measurement(t, "strings", d) for t, d in sim.strings] + [Measurement(t, "joints", d) for t, d in sim.joints]
+    res = run_static(iscr, sorted(ms, key=lambda m: m.t_ns))
+    assert res.state_names[-2:] == ["seg1/strain", "seg2/strain"] and len(res.means[0]) == iscr.state_size + 2
+    for est, x in zip(to_estimates(iscr, res, PPS), res.means):
+        F = iscr.backbone(x[: iscr.state_size], PPS)[None]
+        Gt, _ = stretch_jacobians(iscr, F, [0, 1])
+        assert np.allclose(est.tip[:3, 3], iscr.tip(x[: iscr.state_size])[:3, 3] + Gt[0] @ x[-2:], atol=1e-14)

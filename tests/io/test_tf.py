@@ -132,3 +132,18 @@ def test_tf_messages_encode_as_rosbags_serialises_them(iscr, tmp_path, storage):
         seqs = list(range(seq0 + 1, seq0 + 1 + len(tree.edges))) if storage == "ros1" else None
         got = encode_tf_message(1_700_000_000_123_456_789, tree.edges, matrices_to_poses(M), storage == "ros1", seqs)
     assert bytes(ref) == got
+
+
+def test_tf_of_a_backbone_with_other_points_than_disks_is_stretched_too(recording, tmp_path):
+    """With ``--points-per-segment`` other than the URDF's disks, /tf builds its disk frames itself:
+    stretched by the axial strains like the estimate, so its tip frame is the estimate's tip."""
+    out = tmp_path / "est"
+    assert cli(["track", str(recording), "--robot", ROBOT, "--out", str(out), "--points-per-segment", "10",
+                "--quiet"]) == 0
+    est = read_estimates(out)
+    tf, _, _ = read_tf(out)
+    for (_, msg), tip in zip(tf, est.tip):
+        world = {"base": np.eye(4)}
+        for x in msg.transforms:
+            world[x.child_frame_id] = world[x.header.frame_id] @ as_matrix(x.transform)
+        assert np.allclose(world["tip"], tip, atol=1e-9)
