@@ -259,13 +259,11 @@ class Linearization:
                 t_prev = t
         self.steps = steps
         self._process: dict[int, tuple[Array, Array, Array]] = {}
-        self._dt: dict[int, float] = {}
         for m in steps:
             if m.dt_key > 0 and m.dt_key not in self._process:
                 F, Q = self.layout.process(m.dt_key * 1e-9)
                 Qi = np.asarray(np.linalg.inv(Q), dtype=np.float64)
                 self._process[m.dt_key] = (F, Q, Qi)
-                self._dt[m.dt_key] = m.dt_key * 1e-9
         self.random_walk = self.layout.motion == "random_walk"
         self.readings = int(sum(len(m.z) for m in steps))
         self._gids = np.concatenate([m.gids for m in steps]) if steps else np.zeros(0, dtype=np.int64)
@@ -318,7 +316,7 @@ class Linearization:
                     P.flat[:: n + 1] += q
                 else:
                     x = F @ x
-                    P = self._transition(P, self._dt[st.dt_key]) + Q * DD
+                    P = self._transition(P, st.dt_key * 1e-9) + Q * DD
             xp, Pp = x, P
             H = st.H
             HP = H @ P
@@ -425,7 +423,7 @@ class Linearization:
                 else:
                     if pre is None:
                         pre = grow[st.dt_key] = (Q * DD, Q[None] * dDD)
-                    dt = self._dt[st.dt_key]
+                    dt = st.dt_key * 1e-9
                     x = F @ x
                     P = self._transition(P, dt) + pre[0]
                     dx = dx @ F.T

@@ -202,12 +202,8 @@ def tip_with_covariance_unscented(robot: Robot, q: Array, P_q: Array) -> tuple[A
     it equals ``J P_q J^T``; where the shape is nonlinear in the state (a bend shortens the robot
     along its base-to-tip direction to second order) it keeps what the linearisation drops.
     """
-    from ..kinematics.lie import so3_log
     T = robot.tip(q)
-    pts = sigma_points(q, P_q)
-    Ts = robot.tip(pts)  # one batched call over the sigma points
-    e = np.concatenate([Ts[:, :3, 3] - T[:3, 3], so3_log(Ts[:, :3, :3] @ T[:3, :3].T)], axis=1)
-    return T, symmetrize(e.T @ e / len(pts))
+    return T, _tip_spread(robot.tip(sigma_points(q, P_q)), T)  # one batched call over the sigma points
 
 
 def backbone_with_covariance_unscented(robot: Robot, q: Array, P_q: Array,
@@ -215,9 +211,22 @@ def backbone_with_covariance_unscented(robot: Robot, q: Array, P_q: Array,
     """Backbone frames (N, 4, 4) at the mean ``q`` and their 3x3 position covariances (N, 3, 3) by
     the unscented transform (as :func:`tip_with_covariance_unscented`, positions only)."""
     F = robot.backbone(q, points_per_segment)
-    pts = sigma_points(q, P_q)
-    e = robot.backbone(pts, points_per_segment)[..., :3, 3] - F[None, :, :3, 3]
-    return F, symmetrize(np.einsum("kni,knj->nij", e, e) / len(pts))
+    return F, _position_spread(robot.backbone(sigma_points(q, P_q), points_per_segment), F)
+
+
+def _tip_spread(Ts: Array, T: Array) -> Array:
+    """The 6x6 mean of ``e_i e_i^T`` over the sigma points' tips ``Ts`` (K, 4, 4) about the reported
+    tip ``T``, ``e_i = [p_i - p; log(R_i R^T)]`` (equal weights)."""
+    from ..kinematics.lie import so3_log
+    e = np.concatenate([Ts[:, :3, 3] - T[:3, 3], so3_log(Ts[:, :3, :3] @ T[:3, :3].T)], axis=1)
+    return symmetrize(e.T @ e / len(e))
+
+
+def _position_spread(Fs: Array, F: Array) -> Array:
+    """The 3x3 mean spread (N, 3, 3) of the sigma points' backbone positions ``Fs`` (K, N, 4, 4)
+    about the reported frames ``F`` (N, 4, 4) (equal weights)."""
+    d = Fs[..., :3, 3] - F[None, :, :3, 3]
+    return symmetrize(np.einsum("kni,knj->nij", d, d) / len(d))
 
 
 StrainPart = tuple[Array, Array, Array, list[int]]
@@ -267,7 +276,6 @@ def _propagate_stretched(robot: Robot, q: Array, P_q: Array, points_per_segment:
         return est.tip, est.tip_cov, est.backbone, est.backbone_cov
     if propagation != "unscented":
         raise ValueError(f"propagation must be one of {', '.join(PROPAGATIONS)}, not {propagation!r}")
-    from ..kinematics.lie import so3_log
     _check_points(points_per_segment)
     pts = np.concatenate([x[None], sigma_points(x, P)])
     Fq = robot.backbone(pts[:, :n], points_per_segment)
@@ -275,7 +283,4 @@ def _propagate_stretched(robot: Robot, q: Array, P_q: Array, points_per_segment:
     Ts = robot.tip(pts[:, :n])
     Ts[:, :3, 3] += np.einsum("bie,be->bi", Gt, pts[:, n:])
     Fq[..., :3, 3] += np.einsum("bnie,be->bni", Gb, pts[:, n:])
-    T, F = Ts[0], Fq[0]
-    e = np.concatenate([Ts[1:, :3, 3] - T[:3, 3], so3_log(Ts[1:, :3, :3] @ T[:3, :3].T)], axis=1)
-    d = Fq[1:, :, :3, 3] - F[None, :, :3, 3]
-    return T, symmetrize(e.T @ e / len(e)), F, symmetrize(np.einsum("kni,knj->nij", d, d) / len(d))
+    return Ts[0], _tip_spread(Ts[1:], Ts[0]), Fq[0], _position_spread(Fq[1:], Fq[0])
