@@ -1,22 +1,33 @@
-# make test:      create .venv if missing, install the project, run pytest.
+# make test:      create .venv if missing, install the locked dependencies and the project, run pytest.
 # make test-fast: the same without the tests marked slow.
-# make check:     ruff (lint + import order) and mypy (strict on kinematics and estimation).
+# make check:     ruff (lint + import order) and mypy (strict on the whole package).
 # make demo:      the same set-up, then the end-to-end demo on the default robot (demo_output/).
 # make bench:     every benchmark in benchmarks/, one table (BASELINE=<git ref> adds that tree's
 #                 figures side by side, QUICK=1 the short version); benchmarks/README.md keeps it.
+# make lock:      re-resolve requirements/lock.txt from pyproject.toml (exact versions and hashes).
+# make wheel:     build dist/iscr_fusion-<version>-py3-none-any.whl.
+#
+# Every install comes from requirements/lock.txt (CPython 3.11, Linux x86_64): pip installs exactly
+# those versions, checked against their hashes, then the project itself without dependencies.
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+LOCK := requirements/lock.txt
+LOCK_PYTHON := 3.11
+EXTRAS := test,dev,ros
+export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
-.PHONY: test test-fast check demo bench clean venv
+.PHONY: test test-fast check demo bench clean venv lock wheel
 
 venv: $(STAMP)
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml $(LOCK)
+	@$(PYTHON) -c 'import sys; v = "%d.%d" % sys.version_info[:2]; sys.exit(0 if v == "$(LOCK_PYTHON)" else \
+		"$(LOCK) is for CPython $(LOCK_PYTHON) and $(PYTHON) is " + v + ": run make PYTHON=python$(LOCK_PYTHON)")'
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[test,dev,ros]'
+	$(PY) -m pip install -q --require-hashes --no-deps -r $(LOCK)
+	$(PY) -m pip install -q --no-deps --no-build-isolation -e .
 	touch $(STAMP)
 
 test: $(STAMP)
@@ -39,5 +50,16 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_pin.py
 	$(PY) benchmarks/bench_health.py
 
+lock: $(STAMP)
+	$(VENV)/bin/uv pip compile pyproject.toml $(foreach e,$(subst $(comma), ,$(EXTRAS)),--extra $(e)) \
+		--generate-hashes --python-version $(LOCK_PYTHON) --python-platform x86_64-manylinux_2_28 \
+		--upgrade --quiet -o $(LOCK)
+
+wheel: $(STAMP)
+	rm -rf dist
+	$(PY) -m pip wheel -q --no-deps --no-build-isolation -w dist .
+
 clean:
-	rm -rf $(VENV) demo_output .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) demo_output dist .pytest_cache .mypy_cache .ruff_cache
+
+comma := ,

@@ -143,10 +143,8 @@ class SegmentProblem:
         """The criterion for :meth:`jacobians` ``Gd`` of shape (..., K, m, n_c + 1); shape (...)."""
         G, d = Gd[..., :-1], Gd[..., -1]
         info = self.fixed + np.einsum("...kin,...kim->...knm", G, G)
-        out: Array
         if self.criterion == "D":
-            out = -np.mean(np.linalg.slogdet(info)[1], axis=-1)
-            return out
+            return np.asarray(-np.mean(np.linalg.slogdet(info)[1], axis=-1), dtype=np.float64)
         if self.criterion == "A":
             n = info.shape[-1]
             P = np.linalg.solve(info, np.broadcast_to(np.eye(n), info.shape))
@@ -154,19 +152,16 @@ class SegmentProblem:
             if self.strain.any():
                 y = np.einsum("...kin,...ki->...kn", G, d) + self.tendon_bias
                 a = a + self.strain**2 * np.sum(np.einsum("...knm,...km->...kn", P, y) ** 2, axis=-1)
-            out = np.mean(a, axis=-1)
-            return out
+            return np.asarray(np.mean(a, axis=-1), dtype=np.float64)
         assert self.weights is not None
         At = np.broadcast_to(np.swapaxes(self.weights, -1, -2), info.shape[:-1] + (3,))
         X = np.linalg.solve(info, At)
         var = np.einsum("kan,...kna->...k", self.weights, X)
         if not self.strain.any():
-            out = np.mean(var, axis=-1)
-            return out
+            return np.asarray(np.mean(var, axis=-1), dtype=np.float64)
         y = np.einsum("...kin,...ki->...kn", G, d) + self.tendon_bias  # sum_i g_ik d_i + tendons
         bias = np.einsum("...kna,...kn->...ka", X, y)  # A_k I_k^-1 y_k, per unit strain [m]
-        out = np.mean(var + self.strain**2 * np.sum(bias**2, axis=-1), axis=-1)
-        return out
+        return np.asarray(np.mean(var + self.strain**2 * np.sum(bias**2, axis=-1), axis=-1), dtype=np.float64)
 
     def value(self, strings: Sequence[StringRouting]) -> float:
         """The criterion of a design."""

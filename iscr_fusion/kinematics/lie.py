@@ -136,7 +136,8 @@ def so3_left_jacobian_inv(w: Array) -> Array:
         1.0 / ts**2 - (1.0 + np.cos(ts)) / (2.0 * ts * np.sin(ts)),
     )
     W = hat(w)
-    return np.eye(3) - 0.5 * W + d[..., None, None] * (W @ W)
+    out: Array = np.eye(3) - 0.5 * W + d[..., None, None] * (W @ W)
+    return out
 
 
 def so3_right_jacobian_inv(w: Array) -> Array:
