@@ -45,8 +45,8 @@ chain:
       - {name: seg1/s1, routing: helical, radius: 0.01, phase_deg: 133.996, turns: 1.0, end: 0.243485, sigma: 0.0001}
       - {name: seg1/s2, routing: helical, radius: 0.01, phase_deg: 240.933, turns: 1.0, sigma: 0.0001}
       - {name: seg1/s3, routing: helical, radius: 0.01, phase_deg: 255.943, turns: 1.0, sigma: 0.0001}
-      - {name: seg1/s4, routing: helical, radius: 0.01, phase_deg: 6.67504, turns: 0.380143, end: 0.10724, sigma: 0.0001}
-      - {name: seg1/s5, routing: helical, radius: 0.01, phase_deg: 21.685, turns: 0.380143, end: 0.124056, sigma: 0.0001}
+      - {name: seg1/s4, routing: helical, radius: 0.01, phase_deg: 6.67506, turns: 0.380143, end: 0.10724, sigma: 0.0001}
+      - {name: seg1/s5, routing: helical, radius: 0.01, phase_deg: 21.6851, turns: 0.380143, end: 0.124056, sigma: 0.0001}
       - {name: seg1/s6, routing: helical, radius: 0.01, phase_deg: 38.042, turns: 0.372603, end: 0.14067, sigma: 0.0001}
       - {name: seg1/s7, routing: helical, radius: 0.01, phase_deg: 73.9559, turns: 0.321759, end: 0.166897, sigma: 0.0001}
       - {name: seg1/s8, routing: helical, radius: 0.01, phase_deg: 88.9659, turns: 0.321759, end: 0.182265, sigma: 0.0001}
@@ -68,16 +68,16 @@ chain:
     axial_strain_process_sigma: 0.0001
     stiffness: {EI: 0.012, GJ: 0.009, EA: 40000, GA: 16000}
     strings:
-      - {name: seg2/s1, routing: helical, radius: 0.008, phase_deg: 103.416, turns: 0.0434332, end: 0.1677, sigma: 0.0001}
-      - {name: seg2/s2, routing: helical, radius: 0.008, phase_deg: 198.016, turns: -0.473374, end: 0.0855576, sigma: 0.0001}
-      - {name: seg2/s3, routing: helical, radius: 0.008, phase_deg: 213.026, turns: -0.473374, end: 0.101693, sigma: 0.0001}
-      - {name: seg2/s4, routing: helical, radius: 0.008, phase_deg: 228.036, turns: -0.473374, end: 0.117828, sigma: 0.0001}
-      - {name: seg2/s5, routing: helical, radius: 0.008, phase_deg: 243.046, turns: -0.215268, end: 0.124133, sigma: 0.0001}
-      - {name: seg2/s6, routing: helical, radius: 0.008, phase_deg: 258.056, turns: 0.177719, end: 0.0756311, sigma: 0.0001}
-      - {name: seg2/s7, routing: helical, radius: 0.008, phase_deg: 273.066, turns: 0.177719, end: 0.0685505, sigma: 0.0001}
-      - {name: seg2/s8, routing: helical, radius: 0.008, phase_deg: 288.076, turns: 0.177719, end: 0.06147, sigma: 0.0001}
-      - {name: seg2/s9, routing: helical, radius: 0.008, phase_deg: 73.396, turns: -1.0, sigma: 0.0001}
-      - {name: seg2/s10, routing: helical, radius: 0.008, phase_deg: 88.406, turns: -0.264124, sigma: 0.0001}
+      - {name: seg2/s1, routing: helical, radius: 0.008, phase_deg: 103.417, turns: 0.0434334, end: 0.1677, sigma: 0.0001}
+      - {name: seg2/s2, routing: helical, radius: 0.008, phase_deg: 198.018, turns: -0.473374, end: 0.0855576, sigma: 0.0001}
+      - {name: seg2/s3, routing: helical, radius: 0.008, phase_deg: 213.028, turns: -0.473374, end: 0.101693, sigma: 0.0001}
+      - {name: seg2/s4, routing: helical, radius: 0.008, phase_deg: 228.038, turns: -0.473374, end: 0.117828, sigma: 0.0001}
+      - {name: seg2/s5, routing: helical, radius: 0.008, phase_deg: 243.048, turns: -0.21527, end: 0.124133, sigma: 0.0001}
+      - {name: seg2/s6, routing: helical, radius: 0.008, phase_deg: 258.058, turns: 0.177715, end: 0.0756312, sigma: 0.0001}
+      - {name: seg2/s7, routing: helical, radius: 0.008, phase_deg: 273.068, turns: 0.177715, end: 0.0685507, sigma: 0.0001}
+      - {name: seg2/s8, routing: helical, radius: 0.008, phase_deg: 288.078, turns: 0.177715, end: 0.0614701, sigma: 0.0001}
+      - {name: seg2/s9, routing: helical, radius: 0.008, phase_deg: 73.3972, turns: -1.0, sigma: 0.0001}
+      - {name: seg2/s10, routing: helical, radius: 0.008, phase_deg: 88.4072, turns: -0.264125, sigma: 0.0001}
     tendons:
       - {name: seg2/t1, routing: parallel, radius: 0.012, phase_deg: 45, sigma: 0.0005}
       - {name: seg2/t2, routing: parallel, radius: 0.012, phase_deg: 135, sigma: 0.0005}

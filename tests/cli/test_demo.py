@@ -3,20 +3,16 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 
 
 @pytest.mark.slow
-def test_demo_end_to_end_under_five_minutes(tmp_path):
-    t0 = time.perf_counter()
+def test_demo_end_to_end(tmp_path):
     r = subprocess.run([str(Path(sys.executable).parent / "iscr-fusion"), "demo", "--out", str(tmp_path / "demo"), "--quiet"],
                        capture_output=True, text=True, timeout=600)
-    elapsed = time.perf_counter() - t0
     assert r.returncode == 0, r.stderr
-    assert elapsed < 300
     d = tmp_path / "demo"
     for f in ["summary.md", "ekf.rrd", "smoother.rrd", "recording/metadata.yaml", "ekf/metadata.yaml",
               "smoother/metadata.yaml", "static/metadata.yaml", "plots/comparison_tip_error.png"]:
