@@ -68,12 +68,12 @@ def main() -> None:
                                 + [Measurement(t, "joints", x) for t, x in sim.joints])
             rows["hand-set"].append(stats(robot, Smoother(robot).smooth(ms), sim.truth_tip))
             res = tune(robot, ms)
-            tuned = res.tuned_robot()
+            tuned = res.tuned_robot
             rows["tuned"].append(stats(tuned, Smoother(tuned, motion=res.motion).smooth(ms), sim.truth_tip))
             dd = copy.deepcopy(tuned.description)
             dd["chain"][0]["modes"][2] = 0
             res2 = tune(Robot.from_dict(dd), ms, params=("process", "sensors"), motion=res.motion)
-            t2 = res2.tuned_robot()
+            t2 = res2.tuned_robot
             rows["tuned, twist dropped"].append(stats(t2, Smoother(t2, motion=res.motion).smooth(ms), sim.truth_tip))
         print(f"  {'smoother noise':24s} {'tip error [mm]':>15s} {'tip NEES':>9s}   ({a.draws} draws)")
         for k, v in rows.items():

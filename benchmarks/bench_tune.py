@@ -53,6 +53,7 @@ def main() -> None:
     ap.add_argument("--inextensible", action="store_true",
                     help="also tune and run the robot without its axial-strain states, side by side")
     a = ap.parse_args()
+    from iscr_fusion.cli.tuning import format_result
     from iscr_fusion.estimation.replay import run_tracker
     from iscr_fusion.estimation.smoother import Smoother
     from iscr_fusion.estimation.tune import tune
@@ -84,8 +85,8 @@ def main() -> None:
     res = tune(robot, ms)
     t_tune = time.perf_counter() - t0
     print(f"tune: {t_tune:.1f} s for {len(ms)} messages (aim < 30 s)")
-    print(res.format())
-    tuned = res.tuned_robot()
+    print(format_result(res))
+    tuned = res.tuned_robot
     variants = [("hand-set", robot, str(robot.description.get("motion", "random_walk"))),
                 ("tuned", tuned, res.motion)]
     if a.inextensible:
@@ -95,7 +96,7 @@ def main() -> None:
         res_plain = tune(plain, ms)
         print(f"tune without the axial-strain states: {time.perf_counter() - t1:.1f} s")
         variants += [("hand-set, inextensible", plain, variants[0][2]),
-                     ("tuned, inextensible", res_plain.tuned_robot(), res_plain.motion)]
+                     ("tuned, inextensible", res_plain.tuned_robot, res_plain.motion)]
     if a.pin:
         from iscr_fusion.estimation.weak import mean_state, pin_weak_directions
         ekf0 = run_tracker(tuned, ms, motion=res.motion)

@@ -56,7 +56,7 @@ def tuned_runs(robot: Robot, msgs: list[Any], say: Callable[[str], None]) -> lis
     from ..estimation.tune import tune
     t0 = time.perf_counter()
     res = tune(robot, msgs)
-    tuned = res.tuned_robot()
+    tuned = res.tuned_robot
     say(f"      tuned the noise on the recording in {time.perf_counter() - t0:.1f} s: motion {res.motion}, "
         f"innovation log-likelihood {res.loglik_before:.0f} -> {res.loglik_after:.0f}")
     tuned_robots.clear()

@@ -1,12 +1,13 @@
-"""Glue between ``tune`` and the estimator commands: the tuned description as a YAML edit, and
-``track --tune`` / ``smooth --tune`` (tune on the same recording, then estimate)."""
+"""``tune`` on the command line: its flags, its words (the summary, the JSON output, the notes and
+the header of a tuned description), and ``track --tune`` / ``smooth --tune`` (tune on the same
+recording, then estimate)."""
 
 from __future__ import annotations
 
 import argparse
 import json
 import sys
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -14,7 +15,7 @@ from ..conventions import MOTIONS
 from ..conventions import TUNE_PARAMS as PARAMS
 
 if TYPE_CHECKING:  # the command modules import this one at --help: nothing heavy at import
-    from ..estimation.tune import TuneResult
+    from ..estimation.tuning.result import Method, ParameterResult, TuneResult
     from ..estimation.types import Measurement
     from ..io.bags import Recording
     from ..kinematics.robot import Robot
@@ -38,59 +39,91 @@ def add_tune_flag(p: argparse.ArgumentParser) -> None:
                    help=f"with --tune: what to tune (default {','.join(PARAMS)})")
 
 
-ELEMENT_KEYS = ("modes", "prior_sigma", "process_sigma", "encoder_sigma", "axial_strain_process_sigma")
-SENSOR_KEYS = ("sigma", "bias_sigma")
-
-
-def description_edits(before: dict[str, Any], after: dict[str, Any]) -> list[tuple[tuple[str, str], Any]]:
-    """The values ``tune`` (and ``--pin``) may change that differ between two validated descriptions."""
-    out: list[tuple[tuple[str, str], Any]] = []
-    if before.get("motion") != after.get("motion"):
-        out.append((("", "motion"), after["motion"]))
-    for e0, e1 in zip(before["chain"], after["chain"]):
-        for key in ELEMENT_KEYS:
-            if key in e1 and e0.get(key) != e1[key]:
-                out.append(((e1["name"], key), e1[key]))
-        for kind in ("strings", "tendons"):
-            for p0, p1 in zip(e0.get(kind, []), e1.get(kind, [])):
-                for key in SENSOR_KEYS:
-                    if key in p1 and p0.get(key) != p1[key]:
-                        out.append(((p1["name"], key), p1[key]))
+def notes(result: TuneResult) -> list[str]:
+    """The notes of a tuning: the motion model not tuned, a gate that rejected other readings at
+    the tuned noise, the weakly observable directions (and the flag that pins them)."""
+    out = [] if result.motion_tuned else ["the motion model was not tuned (add motion to --params to compare both)"]
+    if result.rejected_hand_set != result.rejected:
+        out.append(f"the gate rejected {result.rejected_hand_set} readings at the hand-set noise and "
+                   f"{result.rejected} at the tuned noise; both likelihoods are over the latter's readings")
+    out += [f"weakly observable: {wd.describe()} (pin it in the description: iscr-fusion tune --pin)"
+            for wd in result.weak]
     return out
 
 
-def yaml_edit(result: TuneResult, final: dict[str, Any] | None = None) -> Any:
-    """The edit of the description document that writes the tuned values (``final``: the whole
-    tuned description, e.g. pinned too; default the result's)."""
-    from ..io.descriptions import element, flow_list, number, sensor
-    edits = description_edits(result.robot.description, final if final is not None else result.description())
+def parameter_note(pr: ParameterResult) -> str:
+    """Why a parameter has its status, in words (empty for a tuned one)."""
+    from ..estimation.tuning.parameters import BOUND
+    from ..estimation.tuning.result import Reason
+    words = {
+        Reason.FIT: "",
+        Reason.ABOVE_BOUND: f"the recording asks for more than x{BOUND:g}",
+        Reason.BELOW_BOUND: f"the recording asks for less than x{BOUND:g}",
+        Reason.BOUNDED_ABOVE: "the recording bounds it from above only (the likelihood is flat below); "
+                              "set at its one-sided limit",
+        Reason.BOUNDED_BELOW: "the recording bounds it from below only (the likelihood is flat above); "
+                              "set at its one-sided limit",
+        Reason.FLAT: "the recording does not determine it (a factor e either way changes the likelihood too "
+                     "little); left unchanged",
+        Reason.NO_READINGS: f"no {pr.missing}; left unchanged",
+        Reason.NOT_ESTIMATED: "biases are not estimated (no tendon_bias / --tendon-bias); left unchanged",
+    }
+    return words[pr.reason]
 
-    def edit(doc: Any) -> None:
-        for (name, key), value in edits:
-            if name == "":
-                doc[key] = value
-            elif key in ("sigma", "bias_sigma"):
-                sensor(doc, name)[key] = number(value)
-            elif key == "modes":
-                seq = flow_list([int(v) for v in value])
-                element(doc, name)[key] = seq
-            elif isinstance(value, list):
-                element(doc, name)[key] = flow_list(value)
-            else:
-                element(doc, name)[key] = number(value)
-    return edit
+
+def format_result(result: TuneResult, extra_notes: Sequence[str] = ()) -> str:
+    """The terminal summary: likelihoods per motion model, parameters before and after with their
+    uncertainty and status, NIS per sensor group against its 95% band, notes (then ``extra_notes``)."""
+    import numpy as np
+    from scipy.stats import chi2
+    lines = [f"tune: {result.readings} readings ({result.rejected} rejected by the gate), "
+             f"method {result.method}, {result.elapsed_s:.1f} s"]
+    for m, f in result.fits.items():
+        hand = f"{f.loglik_before:.1f} (hand-set) -> " if np.isfinite(f.loglik_before) else ""
+        lines.append(f"  motion {m}: log-likelihood {hand}{f.loglik:.1f} tuned "
+                     f"({f.passes} EKF passes, {f.evaluations} linearised evaluations)")
+    chosen = "chosen by likelihood" if result.motion_tuned else "as given"
+    lines.append(f"  motion model: {result.motion} ({chosen}); log-likelihood {result.loglik_before:.1f} -> "
+                 f"{result.loglik_after:.1f} (+{result.loglik_after - result.loglik_before:.1f})")
+    lines.append(f"  {'parameter':34s} {'hand-set':>12s} {'tuned':>12s} {'scale':>8s} {'+-1 sd':>8s}  status")
+    for pr in result.params:
+        p = pr.parameter
+        sd = f"{100 * pr.std:.1f}%" if np.isfinite(pr.std) else "-"
+        note = parameter_note(pr)
+        lines.append(f"  {p.name:34s} {_sigmas(p.sigmas):>12s} {_sigmas(pr.after):>12s} {pr.scale:8.3g} {sd:>8s}  "
+                     f"{pr.status.value}{': ' + note if note else ''}")
+    lines.append(f"  NIS per dof by sensor group (hand-set {result.motion_before} -> tuned {result.motion}):")
+    for g, nm in enumerate(result.group_names):
+        if result.dof[g] == 0:
+            lines.append(f"    {nm:20s} no readings")
+            continue
+        lo, hi = (float(v) for v in np.asarray(chi2.ppf([0.025, 0.975], result.dof[g])) / result.dof[g])
+        ok = "inside" if lo <= result.nis_after[g] <= hi else "outside"
+        lines.append(f"    {nm:20s} {result.nis_before[g]:8.3f} -> {result.nis_after[g]:8.3f}  "
+                     f"(95% band {lo:.3f}..{hi:.3f}, {ok}; {result.dof[g]} readings)")
+    lines += [f"  note: {n}" for n in [*notes(result), *extra_notes]]
+    return "\n".join(lines)
+
+
+def _sigmas(v: Any) -> str:
+    """Sigmas of a parameter: one value when equal, else their range."""
+    import numpy as np
+    v = np.atleast_1d(v)
+    if np.allclose(v, v[0], rtol=1e-9):
+        return f"{v[0]:.4g}"
+    return f"{v.min():.3g}..{v.max():.3g}"
 
 
 def header(result: TuneResult, bag: Path) -> str:
     """The comment block a tuned description starts with."""
-    changed = ", ".join(p.parameter.name for p in result.tuned) or "nothing"
+    changed = ", ".join(p.parameter.name for p in result.params if p.status.changed) or "nothing"
     return (f"tuned by iscr-fusion tune on {bag.name} ({result.readings} readings): motion {result.motion}, "
             f"innovation log-likelihood {result.loglik_before:.1f} -> {result.loglik_after:.1f}\n"
             f"tuned: {changed}")
 
 
-def to_json(result: TuneResult) -> str:
-    """The result as JSON (values in the description's units)."""
+def to_json(result: TuneResult, extra_notes: Sequence[str] = ()) -> str:
+    """The result as JSON (values in the description's units; ``status`` the :class:`Status` value)."""
     import numpy as np
     def num(v: float) -> float | None:
         return float(v) if np.isfinite(v) else None
@@ -102,15 +135,16 @@ def to_json(result: TuneResult) -> str:
         "elapsed_s": result.elapsed_s,
         "parameters": [{"name": pr.parameter.name, "kind": pr.parameter.kind, "unit": pr.parameter.unit,
                         "before": [num(v) for v in pr.before], "after": [num(v) for v in pr.after],
-                        "scale": pr.scale, "relative_std": num(pr.std), "status": pr.status, "note": pr.note}
+                        "scale": pr.scale, "relative_std": num(pr.std), "status": pr.status.value,
+                        "note": parameter_note(pr)}
                        for pr in result.params],
         "nis_per_dof": {g: {"before": num(b), "after": num(a), "readings": int(d)}
                         for g, b, a, d in zip(result.group_names, result.nis_before, result.nis_after, result.dof)},
-        "notes": result.notes}, indent=2)
+        "notes": [*notes(result), *extra_notes]}, indent=2)
 
 
 def run_tune(robot: Robot, rec: Recording, params: list[str], motion: str | None, tendon_bias: bool,
-             gate: float | None, method: str = "scoring", quiet: bool = False) -> TuneResult:
+             gate: float | None, method: Method = "scoring", quiet: bool = False) -> TuneResult:
     """Tune on ``rec`` with progress lines on stderr."""
     from ..estimation.tune import tune
     say = (lambda m: None) if quiet else (lambda m: print(f"  tune: {m}", file=sys.stderr, flush=True))
@@ -122,6 +156,7 @@ def tuned_for_estimator(args: argparse.Namespace, robot: Robot, rec: Recording, 
                         ) -> tuple[Robot, str, dict[str, object]]:
     """``--tune`` of ``track``/``smooth``: the tuned robot, its motion model and the summary entry
     ``noise`` (which parameters the estimate used)."""
+    from ..estimation.tuning.result import Status
     params = list(args.tune_params)
     if args.motion is not None and "motion" in params:
         params.remove("motion")  # an explicit --motion is kept
@@ -129,12 +164,12 @@ def tuned_for_estimator(args: argparse.Namespace, robot: Robot, rec: Recording, 
     lines = [f"tuned on this recording ({res.elapsed_s:.1f} s, innovation log-likelihood "
              f"{res.loglik_before:.1f} -> {res.loglik_after:.1f}), motion {res.motion}"]
     for pr in res.params:
-        if pr.status in ("tuned", "at bound"):
+        if pr.status in (Status.TUNED, Status.AT_BOUND):
             lines.append(f"    {pr.parameter.name}: {_fmt(pr.before)} -> {_fmt(pr.after)} {pr.parameter.unit}")
-    kept = [pr.parameter.name for pr in res.params if pr.status not in ("tuned", "at bound")]
+    kept = [pr.parameter.name for pr in res.params if pr.status not in (Status.TUNED, Status.AT_BOUND)]
     if kept:
         lines.append("    hand-set (not determined by this recording): " + ", ".join(kept))
-    return res.tuned_robot(), res.motion, {"noise": "\n".join(lines)}
+    return res.tuned_robot, res.motion, {"noise": "\n".join(lines)}
 
 
 def motion_of(args: argparse.Namespace, robot: Robot) -> str:

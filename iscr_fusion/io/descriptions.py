@@ -2,9 +2,10 @@
 
 ``tune`` and ``design`` write a new YAML that differs from its input only in the values they
 set; every other key, every comment, the key order, flow style and indentation stay as written
-(ruamel.yaml round trip).  The result is validated as a description before it is written,
-atomically (a temporary sibling renamed into place), and an existing output is refused unless
-``force``; the output may never be the input.
+(ruamel.yaml round trip).  ``tune`` hands over typed edits (:func:`write_edits`); ``design`` an
+edit of the document (:func:`write_edited` with ``io.routing_edit``).  The result is validated as
+a description before it is written, atomically (a temporary sibling renamed into place), and an
+existing output is refused unless ``force``; the output may never be the input.
 """
 
 from __future__ import annotations
@@ -12,9 +13,9 @@ from __future__ import annotations
 import difflib
 import io
 import itertools
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ruamel.yaml import YAML
 from ruamel.yaml.comments import CommentedMap, CommentedSeq
@@ -22,6 +23,9 @@ from ruamel.yaml.comments import CommentedMap, CommentedSeq
 from ..errors import OutputError, RobotDescriptionError
 from ..kinematics.description import validate_description
 from ..safeio import read_text, write_text_atomic
+
+if TYPE_CHECKING:
+    from ..estimation.tuning.result import DescriptionEdit
 
 DIGITS = 6
 """Significant digits of the numbers an edit writes."""
@@ -140,6 +144,27 @@ def write_edited(src: str | Path, dst: str | Path, edit: Callable[[CommentedMap]
     if header:
         text = "".join(f"# {line}\n" if line else "#\n" for line in header.splitlines()) + text
     write_text_atomic(dst, text, OutputError)
+
+
+def write_edits(src: str | Path, dst: str | Path, edits: Sequence[DescriptionEdit], force: bool = False,
+                header: str | None = None) -> None:
+    """Write ``dst``: the description ``src`` with ``edits`` set, every other line unchanged.
+
+    Numbers are rounded to :data:`DIGITS` significant digits and vectors written as flow sequences
+    (``[a, b, c]``); see :func:`write_edited` for ``force``, ``header`` and the errors raised.
+    """
+    from ..estimation.tuning.edits import apply_edits
+    write_edited(src, dst, lambda doc: apply_edits(doc, edits, _node), force=force, header=header)
+
+
+def _node(edit: DescriptionEdit) -> Any:
+    """An edit's value as the document holds it: a string, a rounded number or a flow sequence."""
+    v = edit.value
+    if isinstance(v, str):
+        return v
+    if isinstance(v, tuple):
+        return flow_list(list(v))
+    return number(v)
 
 
 def check_output(src: Path, dst: Path, force: bool) -> None:

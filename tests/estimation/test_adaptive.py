@@ -37,7 +37,7 @@ def test_adaptive_noise_follows_a_tenfold_speed_up(iscr):
                         + [Measurement(t, "joints", d) for t, d in sim.joints])
     t0 = ms[0].t_ns
     slow = [m for m in ms if m.t_ns - t0 < SPEEDUP_S * 1e9]
-    robot = tune(iscr, slow, params=("process", "sensors")).tuned_robot()  # the noise of the slow half
+    robot = tune(iscr, slow, params=("process", "sensors")).tuned_robot  # the noise of the slow half
     after = slice(int(SPEEDUP_S + SETTLE_S), None)
     stats = {}
     for adaptive in (False, True):

@@ -8,10 +8,12 @@ import numpy as np
 import pytest
 
 from helpers import tame_description
+from iscr_fusion.cli.tuning import format_result
 from iscr_fusion.estimation.likelihood import Linearization, Problem, ekf_pass
 from iscr_fusion.estimation.models import StateLayout
 from iscr_fusion.estimation.replay import run_tracker
 from iscr_fusion.estimation.tune import tune
+from iscr_fusion.estimation.tuning.result import Reason, Status
 from iscr_fusion.estimation.types import Measurement, sorted_by_time
 from iscr_fusion.kinematics.robot import Robot
 from iscr_fusion.simulation.simulate import simulate
@@ -121,7 +123,7 @@ def test_tune_recovers_known_process_and_sensor_noise():
     checked = 0
     for pr in res.params:
         p = pr.parameter
-        assert pr.status == "tuned", (p.name, pr.status, pr.note)
+        assert pr.status is Status.TUNED, (p.name, pr.status, pr.reason)
         if p.kind == "process":
             want = true.process_sigma[p.states[0]]
             tol = 0.15
@@ -147,12 +149,13 @@ def test_no_information_leaves_a_parameter_unchanged_and_says_so(iscr):
     by_name = {pr.parameter.name: pr for pr in res.params}
     for name in ("seg1 tendons sigma", "seg2 tendons sigma", "encoders encoder_sigma", "j1 process_sigma"):
         pr = by_name[name]
-        assert pr.status == "no information" and "no" in pr.note and pr.scale == 1.0
+        assert pr.status is Status.NO_INFORMATION and pr.reason is Reason.NO_READINGS and pr.scale == 1.0
         assert np.allclose(pr.after, pr.before)
-    assert by_name["seg1 strings sigma"].status in ("tuned", "bounded")
-    text = res.format()
+    assert by_name["seg1 tendons sigma"].missing == "readings of seg1 tendons"
+    assert by_name["seg1 strings sigma"].status in (Status.TUNED, Status.BOUNDED)
+    text = format_result(res)
     assert "no information: no readings of seg1 tendons" in text
-    tuned = res.tuned_robot()
+    tuned = res.tuned_robot
     assert tuned.segment("seg1").tendons.sigmas.tolist() == iscr.segment("seg1").tendons.sigmas.tolist()
     assert all(j.encoder_sigma == k.encoder_sigma for j, k in zip(tuned.joints, iscr.joints))
     assert np.all(tuned.process_sigma > 0) and np.all(tuned.segment("seg2").strings.sigmas > 0)
@@ -161,7 +164,8 @@ def test_no_information_leaves_a_parameter_unchanged_and_says_so(iscr):
     sim = simulate(single, duration=4.0, rate=10.0, seed=0)
     res = tune(single, measurements(sim), params=("bias",))
     (pr,) = res.params
-    assert pr.status == "no information" and "tendon_bias" in pr.note and res.edits() == []
+    assert pr.status is Status.NO_INFORMATION and pr.reason is Reason.NOT_ESTIMATED and res.edits == []
+    assert "(no tendon_bias / --tendon-bias)" in format_result(res)
 
 
 def iscr_fusion_robot(name: str) -> str:
@@ -204,7 +208,7 @@ def test_tuned_smoother_beats_the_hand_set_noise_on_cosserat_truth(iscr):
         sim = simulate(iscr, duration=30.0, rate=25.0, seed=seed, truth="cosserat", scenario=sc)
         ms = measurements(sim)
         res = tune(iscr, ms)
-        tuned = res.tuned_robot()
+        tuned = res.tuned_robot
         e0, n0 = tip_stats(iscr, Smoother(iscr).smooth(ms), sim.truth_tip)
         e1, n1 = tip_stats(tuned, Smoother(tuned, motion=res.motion).smooth(ms), sim.truth_tip)
         print(f"seed {seed}: smoother tip error {1e3 * e0:.2f} mm hand-set -> {1e3 * e1:.2f} mm tuned "

@@ -4,12 +4,16 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ...conventions import DEFAULT_GATE, MOTIONS
 from .. import arguments
 from ..options import probability, within
 from ..tuning import parse_params
+
+if TYPE_CHECKING:
+    from ...estimation.tuning.result import DescriptionEdit, TuneResult
+    from ...io.bags import Recording
 
 
 def register(sub: Any) -> None:
@@ -52,34 +56,43 @@ def register(sub: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     from ...errors import BagError
     from ...io.bags import read_for_robot
-    from ...io.descriptions import check_output, write_edited
+    from ...io.descriptions import check_output, write_edits
     from ...kinematics.robot import Robot
-    from ..tuning import header, run_tune, to_json, yaml_edit
+    from ..tuning import format_result, header, run_tune, to_json
     robot = Robot.from_yaml(args.robot)
     check_output(args.robot, args.out, args.force)
     rec = read_for_robot(args.bag, robot, args.start, args.end)
     if not rec.measurements:
         raise BagError(f"{args.bag}: no sensor messages of {robot.name} (in the time window)")
-    res = run_tune(robot, rec, args.params, args.motion, args.tendon_bias, None if args.no_gating else args.gate,
-                   args.method, quiet=args.quiet or args.json)
-    final = res.description()
-    pins: list[str] = []
-    if args.pin:
-        from ...estimation.replay import run_tracker
-        from ...estimation.weak import mean_state, pin_weak_directions
-        tuned = res.tuned_robot()
-        ekf = run_tracker(tuned, rec.measurements, motion=res.motion, tendon_bias=args.tendon_bias)
-        pinned, pins = pin_weak_directions(tuned, rec.measurements, mean_state(ekf.means, ekf.n_q), args.pin)
-        if pins and pinned.description != tuned.description:
-            again = run_tune(pinned, rec, [p for p in args.params if p != "motion"], res.motion, args.tendon_bias,
-                             None if args.no_gating else args.gate, args.method, quiet=args.quiet or args.json)
-            final = again.description()
-            res.notes += [f"pinned: {n}" for n in pins]
-            res.notes.append(f"tuned again on the pinned model: log-likelihood {again.loglik_after:.1f}")
-    write_edited(args.robot, args.out, yaml_edit(res, final), force=args.force, header=header(res, args.bag))
+    gate = None if args.no_gating else args.gate
+    quiet = args.quiet or args.json
+    res = run_tune(robot, rec, args.params, args.motion, args.tendon_bias, gate, args.method, quiet=quiet)
+    edits, pin_notes = _pinned(args, res, rec, gate, quiet) if args.pin else (res.edits, [])
+    write_edits(args.robot, args.out, edits, force=args.force, header=header(res, args.bag))
     if args.json:
-        print(to_json(res))
+        print(to_json(res, pin_notes))
     elif not args.quiet:
-        print(res.format())
+        print(format_result(res, pin_notes))
         print(f"  wrote {args.out}")
     return 0
+
+
+def _pinned(args: argparse.Namespace, res: TuneResult, rec: Recording, gate: float | None, quiet: bool
+            ) -> tuple[list[DescriptionEdit], list[str]]:
+    """``--pin``: pin the weakly observable directions of the tuned description and tune again on
+    the pinned model (the motion model kept); the edits from the hand-set description to that one,
+    and the notes.  Without a direction to pin, the tuning's own edits and no notes."""
+    from ...estimation.replay import run_tracker
+    from ...estimation.tuning.edits import description_edits
+    from ...estimation.weak import mean_state, pin_weak_directions
+    from ..tuning import run_tune
+    tuned = res.tuned_robot
+    ekf = run_tracker(tuned, rec.measurements, motion=res.motion, tendon_bias=args.tendon_bias)
+    pinned, pins = pin_weak_directions(tuned, rec.measurements, mean_state(ekf.means, ekf.n_q), args.pin)
+    if not pins or pinned.description == tuned.description:
+        return res.edits, []
+    again = run_tune(pinned, rec, [p for p in args.params if p != "motion"], res.motion, args.tendon_bias, gate,
+                     args.method, quiet=quiet)
+    notes = [f"pinned: {n}" for n in pins]
+    notes.append(f"tuned again on the pinned model: log-likelihood {again.loglik_after:.1f}")
+    return description_edits(res.robot.description, again.tuned_robot.description), notes
