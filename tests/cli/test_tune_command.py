@@ -9,6 +9,7 @@ import pytest
 
 from helpers import ROBOT, ROBOTS
 from iscr_fusion.cli import main
+from iscr_fusion.estimation.tuning.result import Status
 from iscr_fusion.kinematics.robot import Robot
 
 
@@ -47,6 +48,7 @@ def test_tuned_description_keeps_every_other_line(bag, tmp_path, capsys):
                  "--params", "sensors"]) == 0
     d = json.loads(capsys.readouterr().out)
     assert {p["kind"] for p in d["parameters"]} == {"sensors"} and d["motion"] == d["motion_before"]
+    assert {Status(p["status"]) for p in d["parameters"]} <= set(Status)
     assert all(p["after"][0] > 0 for p in d["parameters"])
     with pytest.raises(SystemExit) as exc:
         main(["tune", str(bag), "--robot", ROBOT, "--out", str(tmp_path / "x.yaml"), "--params", "nope"])
@@ -82,3 +84,42 @@ def test_pin_drops_a_twist_the_strings_cannot_see(tmp_path, capsys):
     assert Robot.from_yaml(out).segment("seg1").modes == (3, 3, 0)
     assert main(["track", str(bag), "--robot", str(robot), "--out", str(tmp_path / "t")]) == 0
     assert "weakly observable: seg1: twist u_z-dominated" in capsys.readouterr().out  # the estimators say so too
+
+
+def test_every_status_round_trips_through_the_json_and_reads_in_the_summary():
+    """``to_json`` and ``format_result`` (the words live in the command line): each parameter's
+    status is its Enum's value and reads back as that Enum, its note says why; the notes that name
+    flags are the command line's."""
+    import numpy as np
+
+    from iscr_fusion.cli.tuning import format_result, parameter_note, to_json
+    from iscr_fusion.estimation.tuning.parameters import NoiseParameter
+    from iscr_fusion.estimation.tuning.result import MotionFit, ParameterResult, Reason, Status, TuneResult
+    robot = Robot.from_yaml(ROBOT)
+    params = [ParameterResult(NoiseParameter(f"p {r.value}", "process", "seg1", -1, np.array([0]), -1,
+                                             np.array([0.5]), "rad/sqrt(s)", "process_sigma", ("seg1",)),
+                              1.0 if r in (Reason.FLAT, Reason.NO_READINGS, Reason.NOT_ESTIMATED) else 2.0,
+                              np.inf if r in (Reason.NO_READINGS, Reason.NOT_ESTIMATED) else 0.1, r,
+                              "readings of seg1 tendons" if r is Reason.NO_READINGS else "")
+              for r in Reason]
+    res = TuneResult(robot=robot, tuned_robot=robot, edits=[], motion_before="random_walk", motion="random_walk",
+                     motion_tuned=False, tendon_bias=False, method="em", params=params,
+                     fits={"random_walk": MotionFit("random_walk", 1.0, 2.0, np.zeros(len(params)), 2, 9)},
+                     loglik_before=1.0, loglik_after=2.0, group_names=["encoders"], nis_before=np.array([0.5]),
+                     nis_after=np.array([1.0]), dof=np.array([100]), readings=100, rejected=3, rejected_hand_set=5,
+                     weak=[], elapsed_s=0.5)
+    d = json.loads(to_json(res, ["pinned: nothing"]))
+    assert [Status(p["status"]) for p in d["parameters"]] == [pr.status for pr in params]
+    assert [p["note"] for p in d["parameters"]] == [parameter_note(pr) for pr in params]
+    assert d["method"] == "em" and d["parameters"][1]["relative_std"] == 0.1 and d["parameters"][-1]["relative_std"] is None
+    assert d["notes"] == ["the motion model was not tuned (add motion to --params to compare both)",
+                          "the gate rejected 5 readings at the hand-set noise and 3 at the tuned noise; both "
+                          "likelihoods are over the latter's readings", "pinned: nothing"]
+    notes = {pr.reason: parameter_note(pr) for pr in params}
+    assert notes[Reason.FIT] == "" and notes[Reason.NO_READINGS] == "no readings of seg1 tendons; left unchanged"
+    assert "--tendon-bias" in notes[Reason.NOT_ESTIMATED] and notes[Reason.ABOVE_BOUND] == "the recording asks for more than x1000"
+    assert len(set(notes.values())) == len(Reason)
+    text = format_result(res, ["pinned: nothing"])
+    for pr in params:
+        assert f"{pr.status.value}: {parameter_note(pr)}" in text if parameter_note(pr) else f"  {pr.status.value}" in text
+    assert text.splitlines()[-1] == "  note: pinned: nothing"

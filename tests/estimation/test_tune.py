@@ -215,3 +215,98 @@ def test_tuned_smoother_beats_the_hand_set_noise_on_cosserat_truth(iscr):
               f"(ratio {e1 / e0:.2f}), tip NEES {n0:.2f} -> {n1:.2f} ({res.motion})")
         assert e1 < e0
         assert 2.0 <= n1 <= 4.5
+
+
+def test_statuses_reasons_and_methods():
+    """Every reason gives one status; the written statuses are tuned, at bound and bounded; the
+    optimisers' names are the command line's."""
+    import typing
+
+    from iscr_fusion.conventions import TUNE_METHODS
+    from iscr_fusion.estimation.tuning.result import Method
+    assert {r.status for r in Reason} == set(Status)
+    assert {s for s in Status if s.changed} == {Status.TUNED, Status.AT_BOUND, Status.BOUNDED}
+    assert typing.get_args(Method) == TUNE_METHODS
+    assert [Status(s.value) for s in Status] == list(Status)
+
+
+def test_edits_are_what_the_scales_change(iscr):
+    """``noise_edits``: one edit per value that changes (a segment's process_sigma as its 3-vector,
+    the encoder group as one edit per joint, ``motion`` where it differs), none for a scale of 1;
+    ``edited`` applies them; ``description_edits`` finds the same edits between the descriptions."""
+    from iscr_fusion.estimation.tuning.edits import apply_edits, description_edits, edited, noise_edits
+    from iscr_fusion.estimation.tuning.parameters import parameters
+    from iscr_fusion.estimation.tuning.result import DescriptionEdit
+    sim = simulate(iscr, duration=1.0, rate=10.0, seed=0)
+    layout = StateLayout(iscr, "random_walk")
+    ps, unseen = parameters(layout, Problem.build(layout, measurements(sim)), {"process", "sensors"})
+    assert unseen == []
+    by = {p.name: p for p in ps}
+    scaled = [(by["seg1 process_sigma u_y"], 2.0), (by["encoders encoder_sigma"], 0.5), (by["seg2 strings sigma"], 1.0),
+              (by["j3 process_sigma"], 0.25)]
+    edits = noise_edits(iscr, scaled, "constant_velocity")
+    assert set(edits) == {DescriptionEdit("seg1", "process_sigma", (3.0, 6.0, 1.0)),
+                          DescriptionEdit("j1", "encoder_sigma", 0.00025), DescriptionEdit("j2", "encoder_sigma", 0.00025),
+                          DescriptionEdit("j3", "encoder_sigma", 0.00025), DescriptionEdit("j3", "process_sigma", 0.125),
+                          DescriptionEdit("", "motion", "constant_velocity")}
+    assert len(edits) == len(set(edits))
+    tuned = edited(iscr, edits)
+    u_y = by["seg1 process_sigma u_y"].states
+    assert np.allclose(tuned.process_sigma[u_y], 2.0 * iscr.process_sigma[u_y])
+    others = np.setdiff1d(np.arange(iscr.state_size), np.concatenate([u_y, by["j3 process_sigma"].states]))
+    assert np.array_equal(tuned.process_sigma[others], iscr.process_sigma[others])
+    assert [j.encoder_sigma for j in tuned.joints] == [0.00025] * 3
+    assert tuned.segment("seg2").strings.sigmas.tolist() == iscr.segment("seg2").strings.sigmas.tolist()
+    assert set(description_edits(iscr.description, tuned.description)) == set(edits)
+    d = copy.deepcopy(iscr.description)
+    apply_edits(d, description_edits(iscr.description, tuned.description))
+    assert d == tuned.description
+    assert noise_edits(iscr, [(p, 1.0) for p in ps], "random_walk") == []
+
+
+def test_standard_deviations_from_an_information_matrix():
+    from iscr_fusion.estimation.tuning.uncertainty import std
+    info = np.array([[2.0, 1.0], [1.0, 2.0]])
+    assert np.allclose(std(info), np.sqrt(np.diag(np.linalg.inv(info))))
+    assert std(np.array([[4.0, 0.0], [0.0, 0.0]])).tolist() == [0.5, np.inf]  # no information
+    assert std(np.array([[4.0, 2.0], [2.0, 1.0]])).tolist() == [0.5, np.inf]  # singular: the least informed dropped
+
+
+def test_uncertainty_on_a_known_likelihood():
+    """``assess`` on a likelihood whose shape is known: a sharp peak (tuned), a flat one (not
+    determined, back to scale 1), one flat below and steep above (bounded from above: set where
+    the likelihood is ``ONE_SIDED_DROP`` below its maximum), one at the bound (at bound)."""
+    from iscr_fusion.estimation.tuning.parameters import BOUND, NoiseParameter
+    from iscr_fusion.estimation.tuning.uncertainty import ONE_SIDED_DROP, ONE_SIDED_STEPS, assess
+    lim = np.log(BOUND)
+
+    def f(u):
+        return -0.5 * ((u[0] - 0.3) / 0.05) ** 2 - 10.0 * max(u[2], 0.0) ** 2 - 100.0 * (u[3] - 8.0) ** 2
+
+    class Lin:
+        def loglik(self, d, r):
+            return f(np.log(d))
+
+        def score(self, d, r, sm, gm):
+            return f(np.log(d)), np.zeros(4), np.diag([400.0, 1e-6, 1e-4, 200.0])
+
+    class Obj:
+        def __init__(self):
+            self.lin, self.masks = Lin(), (None, None)
+            self.params = [NoiseParameter(f"p{i}", "process", "seg1", -1, np.array([i]), -1, np.ones(1), "1",
+                                          "process_sigma", ("seg1",)) for i in range(4)]
+
+        def scales(self, u):
+            return np.exp(u), np.ones(1)
+
+    u = np.array([0.3, 0.0, 0.0, lim])
+    results, u_after = assess(Obj(), u)
+    assert [r.reason for r in results] == [Reason.FIT, Reason.FLAT, Reason.BOUNDED_ABOVE, Reason.ABOVE_BOUND]
+    assert [r.status for r in results] == [Status.TUNED, Status.NOT_DETERMINED, Status.BOUNDED, Status.AT_BOUND]
+    assert np.isclose(results[0].scale, np.exp(0.3)) and np.isclose(results[0].std, 0.05)
+    assert results[1].scale == 1.0 and np.isclose(results[1].std, 1e3)
+    edge = np.sqrt(ONE_SIDED_DROP / 10.0)  # 10 u^2 = ONE_SIDED_DROP
+    assert edge - lim / 2**ONE_SIDED_STEPS <= u_after[2] <= edge
+    assert np.isclose(results[2].scale, np.exp(u_after[2]))
+    assert np.isclose(results[3].scale, BOUND)
+    assert u[2] == 0.0  # the input is not modified

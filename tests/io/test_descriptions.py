@@ -7,7 +7,7 @@ import pytest
 
 from helpers import ROBOTS
 from iscr_fusion.errors import OutputError, RobotDescriptionError
-from iscr_fusion.io.descriptions import element, flow_list, number, sensor, write_edited
+from iscr_fusion.io.descriptions import element, flow_list, number, sensor, write_edited, write_edits
 from iscr_fusion.kinematics.robot import Robot
 
 
@@ -50,3 +50,36 @@ def test_header_refusals_and_atomicity(tmp_path):
     with pytest.raises(RobotDescriptionError, match="sigma"):
         write_edited(src, tmp_path / "bad.yaml", lambda d: sensor(d, "seg1/s1").__setitem__("sigma", -1.0))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["o.yaml"]  # nothing half-written
+
+
+def test_typed_edits_change_only_their_values(tmp_path):
+    """``write_edits`` (what ``tune`` writes): the edited values and nothing else; comments (also
+    one on an edited line), flow style, key order and every other byte kept; no edits: the same file."""
+    from iscr_fusion.estimation.tuning.result import DescriptionEdit as Edit
+    text = (ROBOTS / "iscr.yaml").read_text()
+    text = text.replace("    process_sigma: 0.5\n", "    process_sigma: 0.5      # rad/sqrt(s), hand-set\n", 1)
+    src = tmp_path / "in.yaml"
+    src.write_text(text)
+    write_edits(src, tmp_path / "same.yaml", [])
+    assert (tmp_path / "same.yaml").read_bytes() == src.read_bytes()
+    edits = [Edit("j1", "process_sigma", 0.0269512345), Edit("seg1", "process_sigma", (0.123456789, 3.0, 1.0)),
+             Edit("seg2/s3", "sigma", 1.5e-4), Edit("j2", "encoder_sigma", 4e-4), Edit("", "motion", "constant_velocity")]
+    write_edits(src, tmp_path / "out.yaml", edits, header="tuned by a test")
+    after = (tmp_path / "out.yaml").read_text()
+    assert after.startswith("# tuned by a test\n")
+    out = after.splitlines()[1:]
+    removed = [ln[2:] for ln in difflib.ndiff(text.splitlines(), out) if ln.startswith("- ")]
+    added = [ln[2:] for ln in difflib.ndiff(text.splitlines(), out) if ln.startswith("+ ")]
+    assert removed == ["    process_sigma: 0.5      # rad/sqrt(s), hand-set", "    encoder_sigma: 0.0005",
+                       "    process_sigma: [3.0, 3.0, 1.0]",
+                       "      - {name: seg2/s3, routing: parallel, radius: 0.008, phase_deg: 180, end: 0.10, sigma: 0.0001}"]
+    assert added == ["    process_sigma: 0.0269512 # rad/sqrt(s), hand-set", "    encoder_sigma: 0.0004",
+                     "    process_sigma: [0.123457, 3.0, 1.0]",
+                     "      - {name: seg2/s3, routing: parallel, radius: 0.008, phase_deg: 180, end: 0.10, sigma: 0.00015}",
+                     "motion: constant_velocity"]
+    assert sum(ln.lstrip().startswith("#") for ln in out) == sum(ln.lstrip().startswith("#") for ln in text.splitlines())
+    robot = Robot.from_yaml(tmp_path / "out.yaml")
+    assert robot.element("j1").process_sigma == 0.0269512 and robot.description["motion"] == "constant_velocity"
+    with pytest.raises(KeyError, match="no string or tendon named 'seg9/s1'"):
+        write_edits(src, tmp_path / "bad.yaml", [Edit("seg9/s1", "sigma", 1e-4)])
+    assert not (tmp_path / "bad.yaml").exists()

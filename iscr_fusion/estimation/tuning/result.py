@@ -72,6 +72,7 @@ _STATUS = {Reason.FIT: Status.TUNED, Reason.ABOVE_BOUND: Status.AT_BOUND, Reason
            Reason.BOUNDED_ABOVE: Status.BOUNDED, Reason.BOUNDED_BELOW: Status.BOUNDED,
            Reason.FLAT: Status.NOT_DETERMINED, Reason.NO_READINGS: Status.NO_INFORMATION,
            Reason.NOT_ESTIMATED: Status.NO_INFORMATION}
+"""The status each reason gives (:attr:`Reason.status`)."""
 
 
 @dataclass(frozen=True, eq=False)
