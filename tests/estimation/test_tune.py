@@ -8,10 +8,12 @@ import numpy as np
 import pytest
 
 from helpers import tame_description
+from iscr_fusion.cli.tuning import format_result
 from iscr_fusion.estimation.likelihood import Linearization, Problem, ekf_pass
 from iscr_fusion.estimation.models import StateLayout
 from iscr_fusion.estimation.replay import run_tracker
 from iscr_fusion.estimation.tune import tune
+from iscr_fusion.estimation.tuning.result import Reason, Status
 from iscr_fusion.estimation.types import Measurement, sorted_by_time
 from iscr_fusion.kinematics.robot import Robot
 from iscr_fusion.simulation.simulate import simulate
@@ -121,7 +123,7 @@ def test_tune_recovers_known_process_and_sensor_noise():
     checked = 0
     for pr in res.params:
         p = pr.parameter
-        assert pr.status == "tuned", (p.name, pr.status, pr.note)
+        assert pr.status is Status.TUNED, (p.name, pr.status, pr.reason)
         if p.kind == "process":
             want = true.process_sigma[p.states[0]]
             tol = 0.15
@@ -147,12 +149,13 @@ def test_no_information_leaves_a_parameter_unchanged_and_says_so(iscr):
     by_name = {pr.parameter.name: pr for pr in res.params}
     for name in ("seg1 tendons sigma", "seg2 tendons sigma", "encoders encoder_sigma", "j1 process_sigma"):
         pr = by_name[name]
-        assert pr.status == "no information" and "no" in pr.note and pr.scale == 1.0
+        assert pr.status is Status.NO_INFORMATION and pr.reason is Reason.NO_READINGS and pr.scale == 1.0
         assert np.allclose(pr.after, pr.before)
-    assert by_name["seg1 strings sigma"].status in ("tuned", "bounded")
-    text = res.format()
+    assert by_name["seg1 tendons sigma"].missing == "readings of seg1 tendons"
+    assert by_name["seg1 strings sigma"].status in (Status.TUNED, Status.BOUNDED)
+    text = format_result(res)
     assert "no information: no readings of seg1 tendons" in text
-    tuned = res.tuned_robot()
+    tuned = res.tuned_robot
     assert tuned.segment("seg1").tendons.sigmas.tolist() == iscr.segment("seg1").tendons.sigmas.tolist()
     assert all(j.encoder_sigma == k.encoder_sigma for j, k in zip(tuned.joints, iscr.joints))
     assert np.all(tuned.process_sigma > 0) and np.all(tuned.segment("seg2").strings.sigmas > 0)
@@ -161,7 +164,8 @@ def test_no_information_leaves_a_parameter_unchanged_and_says_so(iscr):
     sim = simulate(single, duration=4.0, rate=10.0, seed=0)
     res = tune(single, measurements(sim), params=("bias",))
     (pr,) = res.params
-    assert pr.status == "no information" and "tendon_bias" in pr.note and res.edits() == []
+    assert pr.status is Status.NO_INFORMATION and pr.reason is Reason.NOT_ESTIMATED and res.edits == []
+    assert "(no tendon_bias / --tendon-bias)" in format_result(res)
 
 
 def iscr_fusion_robot(name: str) -> str:
@@ -204,10 +208,105 @@ def test_tuned_smoother_beats_the_hand_set_noise_on_cosserat_truth(iscr):
         sim = simulate(iscr, duration=30.0, rate=25.0, seed=seed, truth="cosserat", scenario=sc)
         ms = measurements(sim)
         res = tune(iscr, ms)
-        tuned = res.tuned_robot()
+        tuned = res.tuned_robot
         e0, n0 = tip_stats(iscr, Smoother(iscr).smooth(ms), sim.truth_tip)
         e1, n1 = tip_stats(tuned, Smoother(tuned, motion=res.motion).smooth(ms), sim.truth_tip)
         print(f"seed {seed}: smoother tip error {1e3 * e0:.2f} mm hand-set -> {1e3 * e1:.2f} mm tuned "
               f"(ratio {e1 / e0:.2f}), tip NEES {n0:.2f} -> {n1:.2f} ({res.motion})")
         assert e1 < e0
         assert 2.0 <= n1 <= 4.5
+
+
+def test_statuses_reasons_and_methods():
+    """Every reason gives one status; the written statuses are tuned, at bound and bounded; the
+    optimisers' names are the command line's."""
+    import typing
+
+    from iscr_fusion.conventions import TUNE_METHODS
+    from iscr_fusion.estimation.tuning.result import Method
+    assert {r.status for r in Reason} == set(Status)
+    assert {s for s in Status if s.changed} == {Status.TUNED, Status.AT_BOUND, Status.BOUNDED}
+    assert typing.get_args(Method) == TUNE_METHODS
+    assert [Status(s.value) for s in Status] == list(Status)
+
+
+def test_edits_are_what_the_scales_change(iscr):
+    """``noise_edits``: one edit per value that changes (a segment's process_sigma as its 3-vector,
+    the encoder group as one edit per joint, ``motion`` where it differs), none for a scale of 1;
+    ``edited`` applies them; ``description_edits`` finds the same edits between the descriptions."""
+    from iscr_fusion.estimation.tuning.edits import apply_edits, description_edits, edited, noise_edits
+    from iscr_fusion.estimation.tuning.parameters import parameters
+    from iscr_fusion.estimation.tuning.result import DescriptionEdit
+    sim = simulate(iscr, duration=1.0, rate=10.0, seed=0)
+    layout = StateLayout(iscr, "random_walk")
+    ps, unseen = parameters(layout, Problem.build(layout, measurements(sim)), {"process", "sensors"})
+    assert unseen == []
+    by = {p.name: p for p in ps}
+    scaled = [(by["seg1 process_sigma u_y"], 2.0), (by["encoders encoder_sigma"], 0.5), (by["seg2 strings sigma"], 1.0),
+              (by["j3 process_sigma"], 0.25)]
+    edits = noise_edits(iscr, scaled, "constant_velocity")
+    assert set(edits) == {DescriptionEdit("seg1", "process_sigma", (3.0, 6.0, 1.0)),
+                          DescriptionEdit("j1", "encoder_sigma", 0.00025), DescriptionEdit("j2", "encoder_sigma", 0.00025),
+                          DescriptionEdit("j3", "encoder_sigma", 0.00025), DescriptionEdit("j3", "process_sigma", 0.125),
+                          DescriptionEdit("", "motion", "constant_velocity")}
+    assert len(edits) == len(set(edits))
+    tuned = edited(iscr, edits)
+    u_y = by["seg1 process_sigma u_y"].states
+    assert np.allclose(tuned.process_sigma[u_y], 2.0 * iscr.process_sigma[u_y])
+    others = np.setdiff1d(np.arange(iscr.state_size), np.concatenate([u_y, by["j3 process_sigma"].states]))
+    assert np.array_equal(tuned.process_sigma[others], iscr.process_sigma[others])
+    assert [j.encoder_sigma for j in tuned.joints] == [0.00025] * 3
+    assert tuned.segment("seg2").strings.sigmas.tolist() == iscr.segment("seg2").strings.sigmas.tolist()
+    assert set(description_edits(iscr.description, tuned.description)) == set(edits)
+    d = copy.deepcopy(iscr.description)
+    apply_edits(d, description_edits(iscr.description, tuned.description))
+    assert d == tuned.description
+    assert noise_edits(iscr, [(p, 1.0) for p in ps], "random_walk") == []
+
+
+def test_standard_deviations_from_an_information_matrix():
+    from iscr_fusion.estimation.tuning.uncertainty import std
+    info = np.array([[2.0, 1.0], [1.0, 2.0]])
+    assert np.allclose(std(info), np.sqrt(np.diag(np.linalg.inv(info))))
+    assert std(np.array([[4.0, 0.0], [0.0, 0.0]])).tolist() == [0.5, np.inf]  # no information
+    assert std(np.array([[4.0, 2.0], [2.0, 1.0]])).tolist() == [0.5, np.inf]  # singular: the least informed dropped
+
+
+def test_uncertainty_on_a_known_likelihood():
+    """``assess`` on a likelihood whose shape is known: a sharp peak (tuned), a flat one (not
+    determined, back to scale 1), one flat below and steep above (bounded from above: set where
+    the likelihood is ``ONE_SIDED_DROP`` below its maximum), one at the bound (at bound)."""
+    from iscr_fusion.estimation.tuning.parameters import BOUND, NoiseParameter
+    from iscr_fusion.estimation.tuning.uncertainty import ONE_SIDED_DROP, ONE_SIDED_STEPS, assess
+    lim = np.log(BOUND)
+
+    def f(u):
+        return -0.5 * ((u[0] - 0.3) / 0.05) ** 2 - 10.0 * max(u[2], 0.0) ** 2 - 100.0 * (u[3] - 8.0) ** 2
+
+    class Lin:
+        def loglik(self, d, r):
+            return f(np.log(d))
+
+        def score(self, d, r, sm, gm):
+            return f(np.log(d)), np.zeros(4), np.diag([400.0, 1e-6, 1e-4, 200.0])
+
+    class Obj:
+        def __init__(self):
+            self.lin, self.masks = Lin(), (None, None)
+            self.params = [NoiseParameter(f"p{i}", "process", "seg1", -1, np.array([i]), -1, np.ones(1), "1",
+                                          "process_sigma", ("seg1",)) for i in range(4)]
+
+        def scales(self, u):
+            return np.exp(u), np.ones(1)
+
+    u = np.array([0.3, 0.0, 0.0, lim])
+    results, u_after = assess(Obj(), u)
+    assert [r.reason for r in results] == [Reason.FIT, Reason.FLAT, Reason.BOUNDED_ABOVE, Reason.ABOVE_BOUND]
+    assert [r.status for r in results] == [Status.TUNED, Status.NOT_DETERMINED, Status.BOUNDED, Status.AT_BOUND]
+    assert np.isclose(results[0].scale, np.exp(0.3)) and np.isclose(results[0].std, 0.05)
+    assert results[1].scale == 1.0 and np.isclose(results[1].std, 1e3)
+    edge = np.sqrt(ONE_SIDED_DROP / 10.0)  # 10 u^2 = ONE_SIDED_DROP
+    assert edge - lim / 2**ONE_SIDED_STEPS <= u_after[2] <= edge
+    assert np.isclose(results[2].scale, np.exp(u_after[2]))
+    assert np.isclose(results[3].scale, BOUND)
+    assert u[2] == 0.0  # the input is not modified
