@@ -1,4 +1,4 @@
-"""Measurement factors: ``e(x) = h(x) - z`` whitened by ``diag(sigma)``, optionally robust."""
+"""Measurement factors: the whitened rows ``r = (h(x) - z) / sigma``, ``A = H / sigma``, optionally robust."""
 
 from __future__ import annotations
 
@@ -7,60 +7,38 @@ from typing import Any
 
 import gtsam
 import numpy as np
-from numpy.typing import NDArray
 
+from iscr_fusion._typing import Array
+from iscr_fusion.estimation.factor_rows import ROBUST_K, ROBUST_LOSSES, measurement_rows
 from iscr_fusion.estimation.models import EncoderModel, StringModel, TendonModel
 
-Array = NDArray[np.float64]
 
-ROBUST = ("huber", "cauchy")
-DEFAULT_K = {"huber": 1.345, "cauchy": 2.3849}  # 95% efficiency constants
-
-
-def noise_model(sigma: Array, robust: str | None = None, k: float | None = None) -> Any:
-    """``Diagonal.Sigmas(sigma)``, wrapped in a Huber or Cauchy m-estimator when ``robust``."""
-    base = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigma, dtype=float))
+def _noise_model(dim: int, robust: str | None = None) -> Any:
+    """The unit noise model of ``dim`` whitened rows, wrapped in gtsam's Huber or Cauchy
+    m-estimator (constant :data:`~iscr_fusion.estimation.factor_rows.ROBUST_K`) when ``robust``."""
+    unit = gtsam.noiseModel.Unit.Create(dim)
     if robust is None:
-        return base
-    if robust not in ROBUST:
-        raise ValueError(f"robust must be one of {', '.join(ROBUST)}, not {robust!r}")
+        return unit
+    if robust not in ROBUST_K:
+        raise ValueError(f"robust must be one of {', '.join(ROBUST_LOSSES)}, not {robust!r}")
     est = gtsam.noiseModel.mEstimator.Huber if robust == "huber" else gtsam.noiseModel.mEstimator.Cauchy
-    return gtsam.noiseModel.Robust.Create(est.Create(k if k is not None else DEFAULT_K[robust]), base)
+    return gtsam.noiseModel.Robust.Create(est.Create(ROBUST_K[robust]), unit)
 
 
 def measurement_factor(model: StringModel | TendonModel | EncoderModel, key: int, names: Sequence[str],
-                       z: Array, robust: str | None = None, k: float | None = None) -> gtsam.CustomFactor:
-    """One vector factor on the state ``key`` for the readings ``z`` of ``names``.
-
-    Error ``h(x) - z`` [m or rad] with the model's analytic Jacobian ``H(x)`` (m, n).
-    """
+                       z: Array, robust: str | None = None) -> gtsam.CustomFactor:
+    """One vector factor on the state ``key`` for the readings ``z`` of ``names`` [m or rad]:
+    :func:`~iscr_fusion.estimation.factor_rows.measurement_rows` of the model's ``h(x)`` and
+    analytic Jacobian ``H(x)`` (m, n)."""
     names = list(names)
     z = np.asarray(z, dtype=float)
     sigma = model.sigma[model.indices(names)]
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list[Array] | None) -> Array:
         ev = model.evaluate(values.atVector(key), names)
+        r, A = measurement_rows(ev.h, z, ev.H, sigma)
         if jacobians is not None:
-            jacobians[0] = ev.H
-        return ev.h - z
+            jacobians[0] = A
+        return r
 
-    return gtsam.CustomFactor(noise_model(sigma, robust, k), [key], error)
-
-
-def string_factor(model: StringModel, key: int, names: Sequence[str], z: Array,
-                  robust: str | None = None, k: float | None = None) -> gtsam.CustomFactor:
-    """String readings of one segment (eqs. 4 and 6 of the seed paper: A. L. Orekhov, J. Seo,
-    N. Simaan, *Kinematics and Shape Sensing of a Collaborative Continuum Robot*)."""
-    return measurement_factor(model, key, names, z, robust, k)
-
-
-def tendon_factor(model: TendonModel, key: int, names: Sequence[str], z: Array,
-                  robust: str | None = None, k: float | None = None) -> gtsam.CustomFactor:
-    """Actuation-tendon readings of one segment, plus their bias when it is in the state."""
-    return measurement_factor(model, key, names, z, robust, k)
-
-
-def encoder_factor(model: EncoderModel, key: int, names: Sequence[str], z: Array,
-                   robust: str | None = None, k: float | None = None) -> gtsam.CustomFactor:
-    """Revolute-joint encoder readings."""
-    return measurement_factor(model, key, names, z, robust, k)
+    return gtsam.CustomFactor(_noise_model(len(names), robust), [key], error)

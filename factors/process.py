@@ -1,67 +1,58 @@
-"""Process and prior factors over the estimation state."""
+"""Process factors between consecutive states, and the priors (on the first state, and the
+conditioning prior on every state): the whitened rows of :mod:`iscr_fusion.estimation.factor_rows`."""
 
 from __future__ import annotations
 
-from typing import Any
-
 import gtsam
 import numpy as np
-from numpy.typing import NDArray
 
+from iscr_fusion._typing import Array
+from iscr_fusion.estimation.factor_rows import (
+    conditioning_residual,
+    prior_matrices,
+    prior_residual,
+    process_jacobians,
+    process_matrices,
+    process_residual,
+)
 from iscr_fusion.estimation.models import StateLayout
-
-Array = NDArray[np.float64]
-
-MIN_DT = 1e-6  # s: messages with equal stamps still get a (tiny) positive-definite Q
+from iscr_fusion.estimation.weak import Conditioning
 
 
-def _covariance_noise(Q: Array) -> Any:
-    d = np.diag(Q)
-    if np.allclose(Q, np.diag(d)):
-        return gtsam.noiseModel.Diagonal.Sigmas(np.sqrt(d))
-    return gtsam.noiseModel.Gaussian.Covariance(Q)
-
-
-def process_factor(layout: StateLayout, k0: int, k1: int, dt: float) -> Any:
-    """``x_1 = F x_0 + w``, ``w ~ N(0, Q(dt))`` between consecutive states.
-
-    Random walk (``F = I``): gtsam's native ``BetweenFactorVector`` with zero measurement.
-    Constant velocity: a ``CustomFactor`` with error ``x_1 - F x_0`` and Jacobians ``-F``, ``I``.
-    """
-    F, Q = layout.process(max(float(dt), MIN_DT))
-    noise = _covariance_noise(Q)
-    n = layout.size
-    if layout.motion == "random_walk":
-        return gtsam.BetweenFactorVector(k0, k1, np.zeros(n), noise)
-    I = np.eye(n)
-
-    def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list[Array] | None) -> Array:
-        x0, x1 = values.atVector(k0), values.atVector(k1)
-        if jacobians is not None:
-            jacobians[0] = -F
-            jacobians[1] = I
-        return x1 - F @ x0
-
-    return gtsam.CustomFactor(noise, [k0, k1], error)
-
-
-def prior_factor(layout: StateLayout, key: int, mean: Array | None = None, cov: Array | None = None) -> Any:
-    """Gaussian prior on a state (default: the layout's prior)."""
-    mu0, P0 = layout.prior()
-    mean = mu0 if mean is None else np.asarray(mean, dtype=float)
-    cov = P0 if cov is None else np.asarray(cov, dtype=float)
-    return gtsam.PriorFactorVector(key, mean, _covariance_noise(cov))
-
-
-def direction_prior_factor(key: int, V: Array, sigma: Array) -> Any:
-    """Zero-mean prior on the components ``V^T x`` of a state along the columns of ``V``
-    (``sigma`` their standard deviations): error ``V^T x``, Jacobian ``V^T``."""
-    Vt = np.ascontiguousarray(np.asarray(V, dtype=float).T)
+def process_factor(layout: StateLayout, k0: int, k1: int, dt: float) -> gtsam.CustomFactor:
+    """``x_1 = F x_0 + w``, ``w ~ N(0, Q(dt))`` between the states ``k0`` and ``k1``, ``dt`` [s] apart:
+    ``r = R (x_1 - F x_0)``, Jacobians ``-R F`` and ``R`` (``R^T R = Q^-1``)."""
+    F, R = process_matrices(layout, dt)
+    A0, A1 = process_jacobians(F, R)
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list[Array] | None) -> Array:
         if jacobians is not None:
-            jacobians[0] = Vt
-        out: Array = Vt @ values.atVector(key)
-        return out
+            jacobians[0] = A0
+            jacobians[1] = A1
+        return process_residual(F, R, values.atVector(k0), values.atVector(k1))
 
-    return gtsam.CustomFactor(gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigma, dtype=float)), [key], error)
+    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(layout.size), [k0, k1], error)
+
+
+def prior_factor(layout: StateLayout, key: int) -> gtsam.CustomFactor:
+    """The layout's Gaussian prior on the state ``key``: ``r = R_0 (x - mu_0)``, Jacobian ``R_0``."""
+    mu0, R0 = prior_matrices(layout)
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list[Array] | None) -> Array:
+        if jacobians is not None:
+            jacobians[0] = R0
+        return prior_residual(mu0, R0, values.atVector(key))
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(layout.size), [key], error)
+
+
+def conditioning_factor(key: int, conditioning: Conditioning) -> gtsam.CustomFactor:
+    """The conditioning prior on the state ``key``: ``r = C x``, Jacobian ``C = diag(1/sigma) V^T``."""
+    C = np.ascontiguousarray(conditioning.C)
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list[Array] | None) -> Array:
+        if jacobians is not None:
+            jacobians[0] = C
+        return conditioning_residual(C, values.atVector(key))
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(len(C)), [key], error)

@@ -1,22 +1,17 @@
 """The smoothing problem linearised at every state at once, handed to gtsam as a linear system.
 
 The factors are those of :mod:`factors` (the fixed-lag smoother uses them as gtsam
-``CustomFactor`` s): a prior on ``x_0``, a process factor between consecutive states and, per
-attached message, one measurement factor per model group (a segment's strings, its tendons, the
-encoders).  Instead of one Python callback per factor, every measurement factor is a set of rows
-of flat arrays (:class:`MeasurementRows`, built once) and each model is evaluated for all
-states in one batched call (:meth:`~iscr_fusion.estimation.models.StringModel.evaluate_all`).
+``CustomFactor`` s): a prior on ``x_0``, a process factor between consecutive states, per
+attached message one measurement factor per model group (a segment's strings, its tendons, the
+encoders) and, where there is one, the conditioning prior at every state.  Both forms evaluate
+the same whitened rows (:mod:`~iscr_fusion.estimation.factor_rows`); here every measurement
+factor is a set of rows of flat arrays (:class:`MeasurementRows`, built once), each model is
+evaluated for all states in one batched call
+(:meth:`~iscr_fusion.estimation.models.StringModel.evaluate_all`) and the process rows are
+formed once per distinct time step, instead of one Python callback per factor.
 
-Whitened rows, as gtsam's ``NoiseModelFactor.linearize`` forms them (tested equal to it):
-
-* measurement ``e = h(x) - z``, ``A = H / sigma``, ``b = -e / sigma``; with a robust loss
-  ``rho`` the factor's rows are scaled by ``sqrt(w(|b|))`` (gtsam's block reweighting), and the
-  factor costs ``rho(|b|)`` instead of ``|b|^2 / 2``;
-* prior ``A = R_0``, ``b = -R_0 (x_0 - mu_0)`` with ``R_0^T R_0 = P_0^-1``;
-* process ``A_0 = -R F``, ``A_1 = R``, ``b = -R (x_1 - F x_0)`` with ``R^T R = Q(dt)^-1``
-  (``dt`` at least :data:`factors.process.MIN_DT`); ``R`` upper triangular, as gtsam's;
-* conditioning prior (``factors.direction_prior_factor``, constant velocity with an unobserved
-  direction): ``A = diag(1/sigma) V^T``, ``b = -A x_k`` at every state.
+With a robust loss the rows of each measurement factor are scaled by ``sqrt(w(|r|))`` and the
+factor costs ``rho(|r|)`` (gtsam's block reweighting, :func:`~iscr_fusion.estimation.factor_rows.robust_loss`).
 
 :meth:`BatchProblem.gaussian_graph` turns them into a ``gtsam.GaussianFactorGraph`` of one
 ``JacobianFactor`` per state (its measurement rows, compressed by a QR to at most ``n`` rows, and
@@ -34,16 +29,25 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .._typing import Array, IntArray
+from .factor_rows import (
+    conditioning_residual,
+    measurement_rows,
+    prior_matrices,
+    prior_residual,
+    process_jacobians,
+    process_matrices,
+    process_residual,
+    robust_loss,
+)
 from .models import SensorSuite, StateLayout
+from .weak import Conditioning
 
 I32 = NDArray[np.int32]
 
-MIN_DT = 1e-6
-"""s: messages with equal stamps still get a (tiny) positive-definite ``Q`` (as :mod:`factors.process`)."""
-ROBUST_K = {"huber": 1.345, "cauchy": 2.3849}
-"""95%-efficiency constants of the robust losses (as :mod:`factors.measurement`)."""
 LINEARIZE_CHUNK = 4096
 """States evaluated per batched model call (bounds the temporary arrays)."""
+DISTINCT_STEPS = 64
+"""Above this many distinct time steps (a jittery clock) the process rows are gathered per link."""
 
 
 def X(k: int) -> int:
@@ -51,33 +55,10 @@ def X(k: int) -> int:
     return int(gtsam.symbol("x", k))
 
 
-def sqrt_information(cov: Array) -> Array:
-    """gtsam's square-root information of a Gaussian noise model: the upper-triangular ``R`` with
-    ``R^T R = cov^-1`` (the Cholesky factor of the information matrix)."""
-    out: Array = np.linalg.cholesky(np.linalg.inv(cov)).T
-    return out
-
-
-def robust_loss(kind: str, r: Array, k: float | None = None) -> tuple[Array, Array]:
-    """Loss ``rho(r)`` and weight ``w(r)`` of gtsam's m-estimators at whitened error norms ``r``.
-
-    Huber: ``rho = r^2/2`` for ``r <= k``, else ``k (r - k/2)``; ``w = min(1, k/r)``.
-    Cauchy: ``rho = k^2/2 log(1 + r^2/k^2)``; ``w = k^2 / (k^2 + r^2)``.
-    """
-    c = ROBUST_K[kind] if k is None else k
-    r = np.abs(np.asarray(r, dtype=float))
-    if kind == "huber":
-        inside = r <= c
-        return np.where(inside, 0.5 * r * r, c * (r - 0.5 * c)), np.where(inside, 1.0, c / np.where(inside, 1.0, r))
-    if kind == "cauchy":
-        return 0.5 * c * c * np.log1p(r * r / (c * c)), c * c / (c * c + r * r)
-    raise ValueError(f"robust must be huber or cauchy, not {kind!r}")
-
-
 @dataclass
 class MeasurementRows:
     """Every measurement factor of a recording as rows of flat arrays, in the factor order of
-    :meth:`~iscr_fusion.estimation.smoother.Smoother.build_graph` (state, message, model group).
+    :meth:`~iscr_fusion.estimation.smoother.Smoother.state_factors` (state, message, model group).
 
     Per row: ``state``, ``model`` (index into the suite's models), ``sensor`` (index in its
     model), reading ``z`` and ``sigma``, and its ``factor``.  Per factor: ``factor_dof``.
@@ -146,84 +127,88 @@ class Linearization:
 
 
 class BatchProblem:
-    """The smoothing problem over states ``X`` (T, n), as
-    :func:`~iscr_fusion.estimation.optimizer.levenberg_marquardt` takes it."""
+    """The smoothing problem of one recording over states ``X`` (T, n), as
+    :func:`~iscr_fusion.estimation.optimizer.levenberg_marquardt` takes it.
 
-    def __init__(self, layout: StateLayout, suite: SensorSuite, rows: MeasurementRows, times: Sequence[int],
-                 robust: str | None = None, conditioning: tuple[Array, Array] | None = None) -> None:
+    Parameters
+    ----------
+    layout, suite : the estimation state and its sensor models.
+    times : the state times [ns] (T,).
+    attached : per state, the readings attached to it (its strings message, the nearest joints).
+    robust : None, ``huber`` or ``cauchy``.
+    conditioning : the conditioning prior at every state, or None.
+    """
+
+    def __init__(self, layout: StateLayout, suite: SensorSuite, times: Sequence[int],
+                 attached: Sequence[Sequence[dict[str, float]]], robust: str | None = None,
+                 conditioning: Conditioning | None = None) -> None:
         self.layout = layout
         self.suite = suite
-        self.rows = rows
+        self.times = list(times)
+        self.attached = attached
+        self.rows = MeasurementRows.build(suite, attached)
         self.robust = robust
+        self.conditioning = conditioning
         self.T = len(times)
         n = layout.size
         self.n = n
-        mu0, P0 = layout.prior()
-        self.mu0 = mu0
-        self.W0 = sqrt_information(P0)
+        self.mu0, self.W0 = prior_matrices(layout)
         dt_ns = np.diff(np.asarray(times, dtype=np.int64))
         uniq, inv = np.unique(dt_ns, return_inverse=True)
         F = np.empty((len(uniq), n, n))
         W = np.empty((len(uniq), n, n))
         for i, d in enumerate(uniq):  # one (F, R) per distinct time step
-            F[i], Q = layout.process(max(float(d) * 1e-9, MIN_DT))
-            W[i] = sqrt_information(Q)
+            F[i], W[i] = process_matrices(layout, float(d) * 1e-9)
         self._F, self._W, self._link = F, W, inv.astype(np.int64).ravel()
-        self._A_prev = -(W @ F)  # per distinct time step: A_prev = -R F, A_next = R
-        self._identity_F = bool(np.all(F == np.eye(n)))
+        self._A_prev = process_jacobians(F, W)[0]  # per distinct time step: A_prev = -R F, A_next = R
         self._by_model = []
         for i in range(len(suite.models)):
-            sel = np.flatnonzero(rows.model == i)
-            states, where = np.unique(rows.state[sel], return_inverse=True)
+            sel = np.flatnonzero(self.rows.model == i)
+            states, where = np.unique(self.rows.state[sel], return_inverse=True)
             self._by_model.append((sel, states, where.ravel()))
         self._unit: dict[int, Any] = {}
-        # the conditioning prior (weak.conditioning_directions): A_c = diag(1/sigma) V^T at every state
-        self._A_cond = None if conditioning is None else \
-            np.ascontiguousarray((np.asarray(conditioning[0], dtype=float) / np.asarray(conditioning[1])).T)
+        self._C = None if conditioning is None else np.ascontiguousarray(conditioning.C)
 
     # ------------------------------------------------------------------ linearisation
-    def residuals(self, X: Array) -> tuple[Array, Array]:
-        """Unwhitened measurement errors ``e = h(x) - z`` (R,) and Jacobian rows ``H`` (R, n) at ``X``,
-        each model evaluated for its states in batched calls of :data:`LINEARIZE_CHUNK` states."""
+    def predictions(self, X: Array) -> tuple[Array, Array]:
+        """Predicted readings ``h`` (R,) and Jacobian rows ``H`` (R, n) of every measurement row at
+        ``X``, each model evaluated for its states in batched calls of :data:`LINEARIZE_CHUNK` states."""
         rows = self.rows
-        e = np.empty(len(rows))
+        h = np.empty(len(rows))
         H = np.empty((len(rows), self.n))
         for model, (sel, states, where) in zip(self.suite.models, self._by_model):
             if not len(sel):
                 continue
             for c0 in range(0, len(states), LINEARIZE_CHUNK):
-                h, Hm = model.evaluate_all(X[states[c0:c0 + LINEARIZE_CHUNK]])
+                hm, Hm = model.evaluate_all(X[states[c0:c0 + LINEARIZE_CHUNK]])
                 part = (where >= c0) & (where < c0 + LINEARIZE_CHUNK)
                 r = sel[part]
                 s_loc = where[part] - c0
-                e[r] = h[s_loc, rows.sensor[r]] - rows.z[r]
+                h[r] = hm[s_loc, rows.sensor[r]]
                 H[r] = Hm[s_loc, rows.sensor[r]]
-        return e, H
+        return h, H
 
     def linearize(self, X: Array) -> tuple[Linearization, float]:
         """The whitened (robust-weighted) system at ``X``, compressed per state, and the cost there."""
         A, b, whitened, meas_cost = self.whitened_rows(X)
         R, d = self._compress(A, b)
         del A
-        b0 = -self.W0 @ (X[0] - self.mu0)
+        b0 = -prior_residual(self.mu0, self.W0, X[0])
         b_proc = self._process_rhs(X)
         cost = meas_cost + 0.5 * float(b0 @ b0) + 0.5 * float(np.sum(b_proc * b_proc))
         b_cond = None
-        if self._A_cond is not None:
-            b_cond = -(X @ self._A_cond.T)
+        if self._C is not None:
+            b_cond = -conditioning_residual(self._C, X)
             cost += 0.5 * float(np.sum(b_cond * b_cond))
         return Linearization(R, d, b0, b_proc, cost, whitened, b_cond), cost
 
     def whitened_rows(self, X: Array) -> tuple[Array, Array, Array, float]:
-        """Every measurement factor's whitened rows at ``X`` as gtsam forms them: ``A`` (R, n) and
-        ``b`` (R,) (robust-weighted), the unweighted whitened error, and the measurements' cost."""
+        """Every measurement factor's rows at ``X`` as gtsam forms them: ``A`` (R, n) and ``b = -r``
+        (R,) (robust-weighted), the unweighted whitened error ``r``, and the measurements' cost."""
         rows = self.rows
-        e, H = self.residuals(X)
-        inv_sigma = 1.0 / rows.sigma
-        b = -e * inv_sigma
-        A = H
-        A *= inv_sigma[:, None]
-        whitened = b.copy()
+        h, H = self.predictions(X)
+        whitened, A = measurement_rows(h, rows.z, H, rows.sigma, out=H)
+        b = -whitened
         if self.robust is not None:
             norms = np.sqrt(np.bincount(rows.factor, weights=b * b, minlength=len(rows.factor_dof)))
             loss, w = robust_loss(self.robust, norms)
@@ -263,22 +248,17 @@ class BatchProblem:
 
     def _process_rhs(self, X: Array) -> Array:
         """``b = -R (x_k - F x_{k-1})`` of every link, (T-1, n), one product per distinct time step."""
-        r = X[1:] - X[:-1] if self._identity_F else np.empty((max(self.T - 1, 0), self.n))
-        b = np.empty_like(r)
+        x0, x1 = X[:-1], X[1:]
+        b = np.empty_like(x1)
         link = self._link
-        groups = range(len(self._W)) if len(self._W) <= 64 else None
-        if groups is None:  # every step distinct (a jittery clock): gather in chunks
+        if len(self._W) > DISTINCT_STEPS:  # gather each link's (F, R), a chunk of links at a time
             for c0 in range(0, len(link), LINEARIZE_CHUNK):
                 sl = slice(c0, c0 + LINEARIZE_CHUNK)
-                if not self._identity_F:
-                    r[sl] = X[1:][sl] - np.einsum("kij,kj->ki", self._F[link[sl]], X[:-1][sl])
-                b[sl] = -np.einsum("kij,kj->ki", self._W[link[sl]], r[sl])
+                b[sl] = -process_residual(self._F[link[sl]], self._W[link[sl]], x0[sl], x1[sl])
             return b
-        for u in groups:
+        for u in range(len(self._W)):
             idx = np.flatnonzero(link == u)
-            if not self._identity_F:
-                r[idx] = X[1:][idx] - X[:-1][idx] @ self._F[u].T
-            b[idx] = -(r[idx] @ self._W[u].T)
+            b[idx] = -process_residual(self._F[u], self._W[u], x0[idx], x1[idx])
         return b
 
     def _unit_noise(self, m: int) -> Any:
@@ -302,10 +282,10 @@ class BatchProblem:
             elif not has_rows:
                 continue
             g.push_back(gtsam.JacobianFactor(X(k), a, b, self._unit_noise(len(b) if k == 0 else r)))
-        if self._A_cond is not None and lin.b_cond is not None:
-            cu = self._unit_noise(len(self._A_cond))
+        if self._C is not None and lin.b_cond is not None:
+            cu = self._unit_noise(len(self._C))
             for k in range(self.T):
-                g.push_back(gtsam.JacobianFactor(X(k), self._A_cond, lin.b_cond[k], cu))
+                g.push_back(gtsam.JacobianFactor(X(k), self._C, lin.b_cond[k], cu))
         unit = self._unit_noise(n)
         link, W, AP = self._link, self._W, self._A_prev
         for k in range(1, self.T):
@@ -359,4 +339,4 @@ class BatchProblem:
     @property
     def n_factors(self) -> int:
         """Factors of the equivalent gtsam graph: the prior, the process links, the measurement factors."""
-        return 1 + max(self.T - 1, 0) + len(self.rows.factor_dof) + (self.T if self._A_cond is not None else 0)
+        return 1 + max(self.T - 1, 0) + len(self.rows.factor_dof) + (self.T if self._C is not None else 0)

@@ -1,14 +1,9 @@
 """Gauss–Newton with Levenberg–Marquardt damping, driven from Python, over a linearisable problem.
 
-One loop (:func:`levenberg_marquardt`) serves two problems:
-
-* the batched smoothing problem (:class:`~iscr_fusion.estimation.batch_graph.BatchProblem`):
-  every state linearised in vectorised model calls, the linear system solved by gtsam;
-* any gtsam ``NonlinearFactorGraph`` (:func:`optimize`, :class:`GraphProblem`): linearised with
-  ``graph.linearize`` (gtsam's C++ optimisers copy all values into every Python factor call,
-  so one linearisation would be quadratic in the number of states), solved as a
-  ``GaussianFactorGraph``.  The smoother's per-factor graph is kept for the fixed-lag path and
-  as the reference the batched problem is tested against.
+:func:`levenberg_marquardt` minimises any :class:`Problem`: the smoother's batched problem
+(:class:`~iscr_fusion.estimation.batch_graph.BatchProblem`: every state linearised in vectorised
+model calls, the linear system solved by gtsam); the tests drive the per-factor gtsam graph of
+the same factors through the same loop to check the batched one against it.
 
 Every trial point is linearised once: without a robust loss the linearisation also gives the
 cost ``1/2 |b|^2`` at ``delta = 0``.  A step is accepted when it does not raise the cost; each
@@ -21,10 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Generic, Protocol, TypeVar
-
-import gtsam
-import numpy as np
+from typing import Generic, Protocol, TypeVar
 
 from ..conventions import SMOOTHER_MAX_ITERATIONS as MAX_ITERATIONS
 
@@ -103,63 +95,3 @@ def levenberg_marquardt(problem: Problem[P, L, D], x0: P, max_iterations: int = 
             converged = True
             break
     return Solution(values, lin, it, float(cost), converged)
-
-
-class GraphProblem:
-    """A gtsam ``NonlinearFactorGraph`` over vector keys of size ``dim`` as a :class:`Problem`."""
-
-    def __init__(self, graph: gtsam.NonlinearFactorGraph, keys: list[int], dim: int, robust: bool = False) -> None:
-        self.graph = graph
-        self.keys = keys
-        self.dim = dim
-        self.robust = robust
-        self.zero = gtsam.VectorValues()
-        for key in keys:
-            self.zero.insert(key, np.zeros(dim))
-        self.unit = gtsam.noiseModel.Unit.Create(dim)
-
-    def linearize(self, x: gtsam.Values) -> tuple[gtsam.GaussianFactorGraph, float]:
-        gfg = self.graph.linearize(x)
-        # with robust losses the cost is evaluated exactly (the linearised one is IRLS-weighted)
-        return gfg, float(self.graph.error(x) if self.robust else gfg.error(self.zero))
-
-    def solve(self, lin: gtsam.GaussianFactorGraph, lam: float) -> gtsam.VectorValues:
-        if lam > 0:
-            lin = lin.clone()
-            s = np.sqrt(lam) * np.eye(self.dim)
-            for key in self.keys:
-                lin.add(key, s, np.zeros(self.dim), self.unit)
-        try:
-            return lin.optimize()
-        except RuntimeError:  # Cholesky finds it indeterminate: QR, which does not square the condition
-            return lin.optimize(gtsam.EliminateQR)
-
-    def retract(self, x: gtsam.Values, delta: gtsam.VectorValues) -> gtsam.Values:
-        return x.retract(delta)
-
-    def step_size(self, delta: gtsam.VectorValues) -> float:
-        return float(np.max(np.abs(delta.vector()))) if delta.size() else 0.0
-
-
-@dataclass
-class OptimizerResult:
-    """The optimum ``values``, its linearisation ``linear`` (for the marginals), the number of
-    ``iterations``, the final ``cost`` and whether it ``converged``."""
-
-    values: gtsam.Values
-    linear: gtsam.GaussianFactorGraph
-    iterations: int
-    cost: float
-    converged: bool
-
-
-def optimize(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, keys: list[int], dim: int,
-             robust: bool = False, max_iterations: int = MAX_ITERATIONS, tol: float = RELATIVE_TOL,
-             progress: Callable[[int, int], None] | None = None) -> OptimizerResult:
-    """Minimise ``graph.error`` from ``values`` over the vector keys ``keys`` (each of size ``dim``).
-
-    With ``robust`` losses the cost is evaluated exactly (the linearised one is IRLS-weighted).
-    """
-    sol: Solution[Any, Any] = levenberg_marquardt(GraphProblem(graph, keys, dim, robust), values,
-                                                  max_iterations, tol, progress)
-    return OptimizerResult(sol.values, sol.linear, sol.iterations, sol.cost, sol.converged)

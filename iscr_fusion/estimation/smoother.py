@@ -12,17 +12,28 @@ per iteration (:mod:`iscr_fusion.estimation.batch_graph`) and hands gtsam the li
 (a ``GaussianFactorGraph`` of one ``JacobianFactor`` per state and per process link), which
 gtsam solves and whose marginal covariances it gives; Gauss–Newton with Levenberg–Marquardt
 damping is driven from Python (:mod:`iscr_fusion.estimation.optimizer`); the initial values
-are an EKF pass over the same messages.  The same graph built of :mod:`factors`
-(``gtsam.CustomFactor`` s, :meth:`Smoother.build_graph`) gives the same answer (tested).
+are an EKF pass over the same messages.  Both forms of the graph, batched and of :mod:`factors`
+(``gtsam.CustomFactor`` s, :meth:`Smoother.state_factors`), evaluate the same whitened rows
+(:mod:`iscr_fusion.estimation.factor_rows`) and give the same answer (tested).
 
 For recordings too long for one batch, ``window_s`` selects gtsam's
 ``IncrementalFixedLagSmoother`` over those factors: each state's estimate is taken when it is
 about to leave the window (a fixed-lag smoothed estimate), and the rest at the end;
 :meth:`Smoother.smooth_stream` does it in one pass over a stream of messages.
+
+With the constant-velocity model, a direction the readings do not see to first order gets the
+conditioning prior at every state (:func:`~iscr_fusion.estimation.weak.conditioning_directions`),
+decided from the sensors that report: in the whole recording (batch), in the stream's first
+``window_s`` seconds (fixed lag, :meth:`Smoother.stream_conditioning`).
+
+A :class:`Smoother` holds only its configuration: everything a recording decides (its states,
+attached readings, conditioning prior, how its marginals were computed) is computed per call and
+reported in the result's ``info``.
 """
 
 from __future__ import annotations
 
+import itertools
 import time
 import warnings
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -38,7 +49,7 @@ from .._typing import Array
 from ..conventions import SMOOTHER_MAX_ITERATIONS as MAX_ITERATIONS
 from ..errors import EstimationError
 from ..kinematics.robot import Robot
-from .batch_graph import LINEARIZE_CHUNK, BatchProblem, MeasurementRows
+from .batch_graph import LINEARIZE_CHUNK, BatchProblem
 from .batch_graph import X as X
 from .chain import chain_marginals
 from .models import SensorSuite, StateLayout, as_reading
@@ -47,7 +58,7 @@ from .propagate import symmetrize
 from .replay import EstimateRecorder, track_stream
 from .tracker import Tracker
 from .types import Measurement, RunResult, check_increasing, nearest_index, strings_of
-from .weak import conditioning_directions, indeterminate_message
+from .weak import Conditioning, conditioning_directions, indeterminate_message
 
 PROGRESS_EVERY = 100
 """States between two progress callbacks of the fixed-lag smoother."""
@@ -84,9 +95,6 @@ class Smoother:
         self.tol = tol
         self.motion = motion
         self.tendon_bias = tendon_bias
-        self.conditioning: tuple[Array, Array] | None = None  # weak.conditioning_directions, set per recording
-        self._attached: list[list[dict[str, float]]] | None = None
-        self.marginals_by = "gtsam.Marginals"
 
     # ------------------------------------------------------------------ graph
     def attach(self, measurements: Sequence[Measurement]) -> tuple[list[int], list[list[dict[str, float]]]]:
@@ -101,15 +109,16 @@ class Smoother:
                 attached[nearest_index(t, m.t_ns)].append(m.readings)
         return times, attached
 
-    def state_factors(self, k: int, times: list[int], readings: list[dict[str, float]]
-                      ) -> tuple[list[Any], list[int]]:
+    def state_factors(self, k: int, times: list[int], readings: list[dict[str, float]],
+                      conditioning: Conditioning | None = None) -> tuple[list[Any], list[int]]:
         """The factors that state ``k`` brings: the prior (``k = 0``) or the process factor from
-        state ``k - 1``, then its measurement factors; and the dof of each measurement factor."""
+        state ``k - 1``, the conditioning prior (when there is one), then its measurement factors;
+        and the dof of each factor after the first (0 for the conditioning prior)."""
         fs: list[Any] = [factors.prior_factor(self.layout, X(0)) if k == 0 else
                          factors.process_factor(self.layout, X(k - 1), X(k), (times[k] - times[k - 1]) * 1e-9)]
         dofs: list[int] = []
-        if self.conditioning is not None:
-            fs.append(factors.direction_prior_factor(X(k), *self.conditioning))
+        if conditioning is not None:
+            fs.append(factors.conditioning_factor(X(k), conditioning))
             dofs.append(0)
         for r in readings:
             for model, names, z in self.suite.split(r).groups:
@@ -117,32 +126,12 @@ class Smoother:
                 dofs.append(len(names))
         return fs, dofs
 
-    def build_graph(self, measurements: Sequence[Measurement]
-                    ) -> tuple[gtsam.NonlinearFactorGraph, list[int], list[tuple[int, int]]]:
-        """The whole-recording factor graph of gtsam ``CustomFactor`` s (the per-factor form of the
-        batched problem), the state times, and (factor index, dof) of every measurement factor."""
+    def batch_problem(self, measurements: Sequence[Measurement]) -> BatchProblem:
+        """The whole recording's problem in batched form: its states, attached readings and
+        conditioning prior (:func:`~iscr_fusion.estimation.weak.conditioning_directions`)."""
         times, attached = self.attach(measurements)
-        self._attached = attached
-        self.conditioning = conditioning_directions(self.layout, measurements)
-        g = gtsam.NonlinearFactorGraph()
-        meas: list[tuple[int, int]] = []
-        for k, readings in enumerate(attached):
-            fs, dofs = self.state_factors(k, times, readings)
-            g.add(fs[0])
-            for f, dof in zip(fs[1:], dofs):
-                if dof:  # not the conditioning prior
-                    meas.append((g.size(), dof))
-                g.add(f)
-        return g, times, meas
-
-    def batch_problem(self, measurements: Sequence[Measurement]) -> tuple[BatchProblem, list[int]]:
-        """The batched form of :meth:`build_graph` (its rows built once) and the state times."""
-        times, attached = self.attach(measurements)
-        self._attached = attached
-        self.conditioning = conditioning_directions(self.layout, measurements)
-        self.marginals_by = "gtsam (the Bayes tree of the batched linear system)"
-        return BatchProblem(self.layout, self.suite, MeasurementRows.build(self.suite, attached), times,
-                            self.robust, self.conditioning), times
+        return BatchProblem(self.layout, self.suite, times, attached, self.robust,
+                            conditioning_directions(self.layout, measurements))
 
     def initial_means(self, measurements: Iterable[Measurement], times: Sequence[int]) -> Array:
         """EKF means at the state times (T, n): the gated EKF runs causally over the same messages."""
@@ -156,54 +145,49 @@ class Smoother:
             X0[k] = last
         return X0
 
-    def initial_values(self, measurements: Sequence[Measurement], times: list[int]) -> gtsam.Values:
-        """:meth:`initial_means` as gtsam ``Values``."""
-        v = gtsam.Values()
-        for k, x in enumerate(self.initial_means(measurements, times)):
-            v.insert(X(k), x)
-        return v
-
-    def marginals(self, lin: gtsam.GaussianFactorGraph, values: gtsam.Values, n: int,
-                  times: list[int] | None = None) -> list[Array]:
-        """Marginal covariance of every state (symmetrised) from a linearisation of the per-factor
-        graph at ``values`` (the fixed-lag path and the tests); see :meth:`_marginals_failed`."""
-        try:
-            m = gtsam.Marginals(lin, values)
-            return [symmetrize(m.marginalCovariance(X(k))) for k in range(n)]
-        except RuntimeError as exc:
-            return self._marginals_failed(exc, times or [], [values.atVector(X(k)) for k in range(n)])
-
-    def _marginals_failed(self, exc: RuntimeError, times: list[int], means: list[Array]) -> list[Array]:
+    def _marginals_failed(self, exc: RuntimeError, problem: BatchProblem, means: list[Array]
+                          ) -> tuple[list[Array], str]:
         """Where gtsam finds the information form indeterminate: without a robust loss or a
         conditioning prior, the chain's RTS smoother in covariance form (well conditioned for a tiny
-        ``Q``, :mod:`.chain`); otherwise ``EstimationError`` naming the state."""
-        if self.robust is None and self._attached is not None and self.conditioning is None and times:
+        ``Q``, :mod:`.chain`) and how the marginals were computed; otherwise ``EstimationError``
+        naming the state."""
+        if problem.robust is None and problem.conditioning is None and problem.times:
             try:
-                out = chain_marginals(self.layout, times, self._attached, means)
-                self.marginals_by = "RTS in covariance form (gtsam's information form was ill-conditioned)"
-                return out
+                return (chain_marginals(self.layout, problem.times, problem.attached, means),
+                        "RTS in covariance form (gtsam's information form was ill-conditioned)")
             except np.linalg.LinAlgError:
                 pass
-        raise EstimationError(indeterminate_message(str(exc), times, self.motion)) from None
+        raise EstimationError(indeterminate_message(str(exc), problem.times, self.motion)) from None
 
-    def whitened_residuals(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
-                           meas: list[tuple[int, int]]) -> list[tuple[float, int]]:
-        """Per measurement factor of the per-factor graph: (sum of squared whitened residuals, dof)."""
-        out = []
-        for idx, dof in meas:
-            f: Any = graph.at(idx)  # a NoiseModelFactor (the stubs type it as its base)
-            e = f.unwhitenedError(values)
-            nm = f.noiseModel()
-            w = nm.whiten(e) if not isinstance(nm, gtsam.noiseModel.Robust) else nm.noise().whiten(e)
-            out.append((float(w @ w), dof))
-        return out
+    def stream_conditioning(self, measurements: Iterable[Measurement], window_s: float
+                            ) -> tuple[Conditioning | None, Iterator[Measurement]]:
+        """The conditioning prior of a streamed (fixed-lag) run, and the stream to read on.
+
+        The rule of the batch smoother (:func:`~iscr_fusion.estimation.weak.conditioning_directions`)
+        applied to the sensors that report in the stream's first ``window_s`` seconds (stamps at
+        most ``window_s`` after the first message's): a stream cannot know the whole recording's,
+        and its first state is added to the window before any later one.  With the random-walk
+        model nothing is read ahead; otherwise the messages of the first window are read, and
+        given back first.
+        """
+        it = iter(measurements)
+        if self.layout.motion != "constant_velocity":
+            return None, it
+        head: list[Measurement] = []
+        for m in it:
+            head.append(m)
+            if m.t_ns - head[0].t_ns > window_s * 1e9:
+                break
+        first = [m for m in head if m.t_ns - head[0].t_ns <= window_s * 1e9]
+        return conditioning_directions(self.layout, first), itertools.chain(head, it)
 
     # ------------------------------------------------------------------ entry points
     def smooth(self, measurements: Sequence[Measurement],
                progress: Callable[[int, int], None] | None = None) -> RunResult:
         """Batch smoothing of a whole recording: means and marginal covariances at every strings message."""
         t0 = time.perf_counter()
-        problem, times = self.batch_problem(measurements)
+        problem = self.batch_problem(measurements)
+        times = problem.times
         n = len(times)
         X0 = self.initial_means(measurements, times)
         cost0 = problem.linearize(X0)[1]
@@ -213,10 +197,11 @@ class Smoother:
         nis = problem.whitened_residuals(opt.linear)
         means, lin, info = list(opt.values), opt.linear, (opt.iterations, opt.converged, opt.cost)
         del opt  # free the linear system as soon as gtsam holds its copy
+        marginals_by = "gtsam (the Bayes tree of the batched linear system)"
         try:
             covs = problem.marginals(lin)
         except RuntimeError as exc:
-            covs = self._marginals_failed(exc, times, means)
+            covs, marginals_by = self._marginals_failed(exc, problem, means)
         del lin
         res = RunResult("smoother", times, means, covs, self.layout.n_q, self.layout.names)
         res.nis = nis
@@ -232,10 +217,9 @@ class Smoother:
                             f"{res.elapsed_s - t_build - t_opt:.2f} s"}
         if self.robust:
             res.info["robust"] = self.robust
-        if self.conditioning is not None:
-            res.info["conditioning"] = (f"prior along {self.conditioning[0].shape[1] // 2} direction(s) the readings "
-                                        "do not see to first order, and their rates, at every state")
-        res.info["marginals"] = self.marginals_by
+        if problem.conditioning is not None:
+            res.info["conditioning"] = problem.conditioning.describe()
+        res.info["marginals"] = marginals_by
         res.counts = {"readings": dof}
         del problem
         self._attach_readings(res, measurements)
@@ -284,6 +268,7 @@ class Smoother:
         is about to leave the window.  Memory is bounded by the window.  ``out`` gets ``info``,
         ``n_estimates`` and, in ``elapsed_s``, the time spent smoothing.
         """
+        conditioning, measurements = self.stream_conditioning(measurements, window_s)
         prm = gtsam.ISAM2Params()
         prm.setRelinearizeThreshold(RELINEARIZE_THRESHOLD)
         prm.relinearizeSkip = 1
@@ -321,7 +306,7 @@ class Smoother:
                 while live and (times[live[0]] - (t_first or 0)) * 1e-9 < tk - window_s:
                     yield take(live.pop(0))
                 g = gtsam.NonlinearFactorGraph()
-                for f in self.state_factors(k, times, readings)[0]:
+                for f in self.state_factors(k, times, readings, conditioning)[0]:
                     g.add(f)
                 last_mean = ekf_mean.pop(times[k], last_mean)
                 v = gtsam.Values()
@@ -371,6 +356,8 @@ class Smoother:
             yield from rest
         out.elapsed_s = busy
         out.info = {"states": len(times), "window": f"{window_s:g} s"}
+        if conditioning is not None:
+            out.info["conditioning"] = conditioning.describe()
 
 
 def attach_joints_with(pending: list[tuple[int, list[dict[str, float]]]], new: tuple[int, list[dict[str, float]]],

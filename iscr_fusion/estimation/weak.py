@@ -178,10 +178,37 @@ def mean_state(means: Sequence[Array], n_q: int) -> Array:
     return out
 
 
-def conditioning_directions(layout: StateLayout, measurements: Sequence[Measurement]) -> tuple[Array, Array] | None:
+@dataclass(frozen=True)
+class Conditioning:
+    """The constant-velocity smoother's conditioning prior: zero mean along the columns of ``V``
+    (n, m), with standard deviations ``sigma`` (m,) (the layout's prior along each): per direction
+    the readings do not see, that direction of ``q`` and the same direction of its rate."""
+
+    V: Array
+    sigma: Array
+
+    @property
+    def C(self) -> Array:
+        """The prior's whitened rows ``diag(1/sigma) V^T`` (m, n)."""
+        out: Array = (self.V / self.sigma).T
+        return out
+
+    @property
+    def directions(self) -> int:
+        """Unobserved directions of ``q`` (each comes with its rate)."""
+        return int(self.V.shape[1]) // 2
+
+    def describe(self) -> str:
+        """The summary's line."""
+        return (f"prior along {self.directions} direction(s) the readings do not see to first order, and their "
+                "rates, at every state")
+
+
+def conditioning_directions(layout: StateLayout, measurements: Sequence[Measurement]) -> Conditioning | None:
     """For the constant-velocity smoother: the directions of the estimation state (an unobserved
-    direction of ``q`` and the same direction of its rate) with the prior's standard deviation
-    along each, or None when the readings see every direction to first order.
+    direction of ``q``, to first order, by the sensors that report in ``measurements``, and the same
+    direction of its rate) with the prior's standard deviation along each, or None when the
+    readings see every direction to first order (or the motion is a random walk).
 
     A prior factor along them at every state keeps each state determined: without it an
     unobserved mode and its rate are tied only by the process factors to the prior of the first
@@ -200,7 +227,7 @@ def conditioning_directions(layout: StateLayout, measurements: Sequence[Measurem
             v[off:off + n] = d.vector
             cols.append(v)
             sig.append(float(np.sqrt(v @ P0 @ v)))
-    return np.stack(cols, axis=1), np.array(sig)
+    return Conditioning(np.stack(cols, axis=1), np.array(sig))
 
 
 def indeterminate_message(gtsam_message: str, times: Sequence[int], motion: str) -> str:

@@ -12,7 +12,8 @@ from helpers import SCENARIOS, chi2_band, matched_recording
 from iscr_fusion.estimation.models import SensorSuite, StateLayout
 from iscr_fusion.estimation.replay import run_static, run_tracker
 from iscr_fusion.estimation.smoother import Smoother, X
-from iscr_fusion.estimation.types import Measurement, strings_of
+from iscr_fusion.estimation.types import Measurement, sorted_by_time, strings_of
+from iscr_fusion.estimation.weak import Conditioning
 from iscr_fusion.io.bags import read_for_robot, write_simulation
 from iscr_fusion.kinematics.robot import Robot
 from iscr_fusion.simulation.scenario import Scenario
@@ -62,10 +63,25 @@ def test_process_and_prior_factor_jacobians(iscr, motion, rng):
     assert np.allclose(A0, numericalDerivative21(err, x0, x1, 1e-6), atol=1e-4 * np.abs(A0).max())
     assert np.allclose(A1, numericalDerivative22(err, x0, x1, 1e-6), atol=1e-4 * np.abs(A1).max())
     F, Q = layout.process(0.03)
-    e = f.unwhitenedError(v)
-    assert np.allclose(e, x1 - F @ x0)
+    d = x1 - F @ x0
+    assert np.isclose(f.error(v), 0.5 * d @ np.linalg.solve(Q, d), rtol=1e-9)  # the whitened residual R d
     p = factors.prior_factor(layout, X(0))
-    assert np.isclose(p.error(v), 0.5 * x0 @ np.linalg.solve(layout.prior()[1], x0))
+    assert np.isclose(p.error(v), 0.5 * x0 @ np.linalg.solve(layout.prior()[1], x0), rtol=1e-9)
+    Ap = p.linearize(v).jacobian()[0]
+    assert np.allclose(Ap, numericalDerivative11(lambda xx: whitened(p, X(0), xx), x0, 1e-6), atol=1e-4 * np.abs(Ap).max())
+
+
+def test_conditioning_factor_is_the_prior_along_its_directions(iscr, rng):
+    layout = StateLayout(iscr, motion="constant_velocity")
+    V = np.linalg.qr(rng.normal(size=(layout.size, 4)))[0]
+    cond = Conditioning(V, np.array([0.5, 2.0, 1.0, 3.0]))
+    f = factors.conditioning_factor(X(2), cond)
+    x = rng.normal(size=layout.size)
+    v = gtsam.Values(); v.insert(X(2), x)
+    c = V.T @ x
+    assert np.isclose(f.error(v), 0.5 * np.sum((c / cond.sigma) ** 2), rtol=1e-12)
+    A = f.linearize(v).jacobian()[0]
+    assert np.allclose(A, numericalDerivative11(lambda xx: whitened(f, X(2), xx), x, 1e-6), atol=1e-6 * np.abs(A).max())
 
 
 def linear_robot() -> Robot:
@@ -202,3 +218,30 @@ def test_fixed_lag_mode_is_close_to_batch(iscr, cosserat_bag):
     e_b, e_l = tip_rms(iscr, batch, sim), tip_rms(iscr, lag, sim)
     assert e_l < 1.2 * e_b
     assert all(np.all(np.linalg.eigvalsh(P) > 0) for P in lag.covs)
+
+
+def test_a_reused_smoother_gives_what_a_fresh_one_gives(iscr):
+    """A Smoother keeps nothing of a recording: smoothing A (strings only: a conditioning prior) first
+    changes nothing of B (every sensor: none), batch or fixed lag, and leaves the Smoother as it was."""
+    sim = simulate(iscr, duration=2.0, rate=20.0, seed=4)
+    b = sorted_by_time([Measurement(t, "strings", d) for t, d in sim.strings]
+                       + [Measurement(t, "joints", d) for t, d in sim.joints])
+    a = [m if m.kind == "strings" else Measurement(m.t_ns, m.kind, {k: v for k, v in m.readings.items() if "/t" not in k})
+         for m in b]  # the tendons left out
+    sm = Smoother(iscr, motion="constant_velocity")
+    before = dict(vars(sm))
+    runs = {"A": sm.smooth(a)}
+    runs["B lag"] = sm.smooth_incremental(b, 1.0)  # right after A's batch run (which once left its prior set)
+    runs["A lag"] = sm.smooth_incremental(a, 1.0)
+    runs["B"] = sm.smooth(b)
+    assert "conditioning" in runs["A"].info and "conditioning" in runs["A lag"].info
+    assert vars(sm).keys() == before.keys() and all(vars(sm)[k] is v for k, v in before.items())
+    fresh = {"B": Smoother(iscr, motion="constant_velocity").smooth(b),
+             "B lag": Smoother(iscr, motion="constant_velocity").smooth_incremental(b, 1.0)}
+    for name, res in fresh.items():
+        again = runs[name]
+        assert "conditioning" not in again.info
+        assert again.t_ns == res.t_ns
+        assert np.array_equal(np.array(again.means), np.array(res.means))
+        assert np.array_equal(np.array(again.covs), np.array(res.covs))
+        assert {k: v for k, v in again.info.items() if k != "time"} == {k: v for k, v in res.info.items() if k != "time"}
