@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def one(n: int) -> dict:
     from iscr_fusion.estimation.models import SensorSuite, StateLayout
-    from iscr_fusion.estimation.propagate import tip_with_covariance
+    from iscr_fusion.estimation.propagate import strain_columns, stretched_tip_with_covariance
     from iscr_fusion.estimation.smoother import Smoother
     from iscr_fusion.estimation.types import Measurement
     from iscr_fusion.kinematics.robot import Robot
@@ -54,8 +54,9 @@ def one(n: int) -> dict:
     res = Smoother(robot).smooth(meas)
     t_smooth = time.perf_counter() - t0
     t0 = time.perf_counter()
+    strain = strain_columns(robot, res.state_names)  # the tip stretched by the axial strains, as the outputs are
     for m, P in zip(res.means, res.covs):
-        tip_with_covariance(robot, m, P)
+        stretched_tip_with_covariance(robot, m, P, res.n_q, strain)
     t_tip = time.perf_counter() - t0
     return {"n": n, "smooth_s": t_smooth, "tip_cov_s": t_tip, "iterations": res.info["iterations"],
             "breakdown": res.info["time"], "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,

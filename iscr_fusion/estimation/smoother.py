@@ -266,7 +266,8 @@ class Smoother:
         strings message with a later stamp arrives (the joints messages between are then attached
         to the nearer state, as :meth:`attach` does), and its fixed-lag estimate is yielded when it
         is about to leave the window.  Memory is bounded by the window.  ``out`` gets ``info``,
-        ``n_estimates`` and, in ``elapsed_s``, the time spent smoothing.
+        ``n_estimates`` and, in ``elapsed_s``, the time spent smoothing.  Every state gets the
+        conditioning prior decided on the stream's first window (:meth:`stream_conditioning`).
         """
         conditioning, measurements = self.stream_conditioning(measurements, window_s)
         prm = gtsam.ISAM2Params()
