@@ -74,7 +74,8 @@ def long_recording(seconds: int) -> Path:
     from iscr_fusion.io.bags import BagWriter
     from iscr_fusion.kinematics.robot import Robot
     robot = Robot.from_yaml(ROBOT)
-    suite = SensorSuite(StateLayout(robot))
+    layout = StateLayout(robot)
+    suite = SensorSuite(layout)
     rng = np.random.default_rng(7)
     n = seconds * 50
     t = np.arange(n) * 0.02
@@ -88,7 +89,8 @@ def long_recording(seconds: int) -> Path:
     with BagWriter(tmp) as w:
         for c0 in range(0, n, 4096):
             tt = t[c0:c0 + 4096]
-            X = (amp[:, None] * np.sin(2 * np.pi * freq[:, :, None] * tt).sum(axis=1) / 3).T
+            X = np.zeros((len(tt), layout.size))  # the axial strains (if estimated) stay zero
+            X[:, : robot.state_size] = (amp[:, None] * np.sin(2 * np.pi * freq[:, :, None] * tt).sum(axis=1) / 3).T
             vals, names = [], []
             for m in suite.models:
                 h, _ = m.evaluate_all(X)

@@ -29,7 +29,8 @@ from .preflight import bag_input, file_input
 
 if TYPE_CHECKING:
     from ..estimation.types import Measurement, RunResult
-    from ..io.bags import CustomStrings, MeasurementStream, Recording, SensorCounts
+    from ..io.reader import CustomStrings, Recording, SensorCounts
+    from ..io.stream import MeasurementStream
     from ..kinematics.robot import Robot
 
 
@@ -47,7 +48,7 @@ def prepare(args: argparse.Namespace, opts: OutputOptions) -> tuple[Robot, Custo
     the custom strings message."""
     opts.check([bag_input(args.bag), file_input(args.robot, "robot description"),
                 file_input(args.strings_msg, "message definition")])
-    from ..io.bags import CustomStrings
+    from ..io.reader import CustomStrings
     from ..kinematics.robot import Robot
     robot = Robot.from_yaml(args.robot)
     custom = None
@@ -78,8 +79,8 @@ def read_prepared(args: argparse.Namespace, opts: OutputOptions, robot: Robot,
 
 
 def open_stream(args: argparse.Namespace, robot: Robot, custom: CustomStrings | None) -> MeasurementStream:
-    """The recording as a :class:`~iscr_fusion.io.bags.MeasurementStream` (open it with ``with``)."""
-    from ..io.bags import stream_for_robot
+    """The recording as a :class:`~iscr_fusion.io.stream.MeasurementStream` (open it with ``with``)."""
+    from ..io.stream import stream_for_robot
     return stream_for_robot(args.bag, robot, args.start, args.end, custom)
 
 
@@ -106,7 +107,7 @@ def write_stream(opts: OutputOptions, robot: Robot, stream: Any, estimates: Iter
     """Propagate a stream of estimates (``t_ns``, ``mean``, ``cov``) to the tip and backbone and
     write them as they come to the staged ``--out`` (or only consume them without ``--out``),
     then move the run's outputs into place; returns the number.  ``stream`` is the
-    :class:`~iscr_fusion.io.bags.MeasurementStream` read (a recording without strings messages
+    :class:`~iscr_fusion.io.stream.MeasurementStream` read (a recording without strings messages
     is refused, its half-written output discarded, unless not ``require_strings``); ``names`` the
     estimation state's names (its axial strains stretch the outputs)."""
     items = _require_strings(estimates, stream, robot) if require_strings else iter(estimates)
@@ -116,7 +117,7 @@ def write_stream(opts: OutputOptions, robot: Robot, stream: Any, estimates: Iter
             n = sum(1 for _ in items)
         else:
             from ..estimation.propagate import propagate_stream, strain_columns
-            from ..io.bags import write_estimates
+            from ..io.writer import write_estimates
             n = write_estimates(outs.staged(opts.out),
                                 propagate_stream(robot, items, n_q, opts.points_per_segment,
                                                  propagation=opts.propagation,
@@ -145,7 +146,7 @@ def finish_report(opts: OutputOptions, robot: Robot, rec: Recording, res: RunRes
     outs = opts.outputs
     with outs, writing():
         if opts.out is not None:
-            from ..io.bags import write_estimates
+            from ..io.writer import write_estimates
             write_estimates(outs.staged(opts.out), ests, robot.base_frame, storage=opts.storage, robot=robot)
         if viewer or opts.rrd is not None:
             from ..viz.rerun_log import log_run

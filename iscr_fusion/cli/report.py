@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from ..estimation.types import RunResult
 from ..evaluation.consistency import nis_statistics
-from ..io.bags import SensorCounts
 from ..io.checks import FAULT_LABELS
+from ..io.reader import SensorCounts
 
 LIVE_LABELS = {"packets": "datagrams received", "malformed": "malformed (dropped)",
                "lost": "lost (sequence numbers that never arrived intact)", "duplicate": "duplicated (dropped)",

@@ -8,16 +8,13 @@
 * :func:`audit_stamps`: the stamp policy (section 3) -- a stamp outside ``[0, 2^31 s)`` cannot
   be written to a ROS bag and is dropped; a stamp its topic already had is a duplicate and is
   dropped; a stamp earlier than the latest of its topic is kept and replayed in stamp order;
-  each is counted for the summary;
-* :func:`damaged_bag_errors`: what the readers raise on a truncated or corrupt file.
+  each is counted for the summary.
 """
 
 from __future__ import annotations
 
 import math
 import stat
-import struct
-import zlib
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -203,24 +200,9 @@ def reading_faults(robot: Robot, measurements: Iterable[Measurement]) -> tuple[d
 
 
 def check_readings(robot: Robot, rec: Any) -> None:
-    """Count the faults of a :class:`~iscr_fusion.io.bags.Recording`'s readings into its ``faults``
+    """Count the faults of a :class:`~iscr_fusion.io.reader.Recording`'s readings into its ``faults``
     and refuse (``BagError``) one in which no reading is usable."""
     audit = ReadingAudit(robot)
     for m in rec.measurements:
         audit.add(m)
     audit.finish(rec)
-
-
-def damaged_bag_errors() -> tuple[type[BaseException], ...]:
-    """Exceptions of the bag readers and decoders on a truncated, flipped or corrupt file."""
-    from rosbags.serde import SerdeError
-    from rosbags.typesys.base import TypesysError
-    errs: list[type[BaseException]] = [SerdeError, TypesysError, struct.error, zlib.error, MemoryError,
-                                       OverflowError, TypeError, RecursionError]
-    for mod, name in (("zstandard", "ZstdError"), ("lz4.frame", "LZ4FrameError"), ("apsw", "Error"),
-                      ("sqlite3", "Error")):
-        try:
-            errs.append(getattr(__import__(mod, fromlist=[name]), name))
-        except (ImportError, AttributeError):
-            pass
-    return tuple(errs)

@@ -24,7 +24,7 @@ from pathlib import Path
 
 from ..errors import BagError, OutputError
 from ..kinematics.robot import Robot
-from .bags import CustomStrings, Recording, read_for_robot
+from .reader import CustomStrings, Recording, read_for_robot
 from .udp import PacketDecoder
 
 MAGIC = b"ISCRJNL1"
@@ -129,7 +129,7 @@ def read_journal(path: Path, robot: Robot) -> Recording:
 
 def read_bag_or_journal(path: Path, robot: Robot, start_s: float | None = None, end_s: float | None = None,
                         custom: CustomStrings | None = None, truth: bool = True) -> Recording:
-    """:func:`~iscr_fusion.io.bags.read_for_robot` (``truth``: read the truth topics), or
+    """:func:`~iscr_fusion.io.reader.read_for_robot` (``truth``: read the truth topics), or
     :func:`read_journal` for a journal (whole)."""
     if is_journal(path):
         if start_s is not None or end_s is not None or custom is not None:

@@ -16,24 +16,25 @@ A viewer that opens the bag (Foxglove, RViz through ``ros2 bag play``) shows the
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
 
-from .._typing import Array
-from ..conventions import DISKS_PER_SEGMENT, ROBOT_DESCRIPTION, TF
+from .._typing import Array, IntArray
+from ..conventions import DISKS_PER_SEGMENT, ROBOT_DESCRIPTION
 from ..errors import OutputError
 from ..estimation.types import Estimate
 from ..kinematics.lie import quaternion_xyzw
 from ..kinematics.robot import Robot
 from ..kinematics.urdf import FrameTree, urdf_xml
 from ..safeio import write_text_atomic
-from .wire import encode_tf_message, matrices_to_poses
+from .wire import Layout, matrices_to_poses, tf_layout
 
 
 class BagWriter(Protocol):
-    """What this module needs of :class:`iscr_fusion.io.bags.BagWriter` (no import: ``bags`` calls here)."""
+    """What this module needs of :class:`iscr_fusion.io.writer.BagWriter` (no import: the writer calls here)."""
 
     ts: Any
     T: Any
@@ -44,12 +45,9 @@ class BagWriter(Protocol):
 
     def write(self, topic: str, msg: Any, t_ns: int) -> None: ...
 
-    def write_raw(self, topic: str, msgtype: str, data: bytes, t_ns: int) -> None: ...
-
-    def next_seq(self) -> int: ...
-
     @property
     def ros1(self) -> bool: ...
+
 
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 STRING = "std_msgs/msg/String"
@@ -57,11 +55,16 @@ TF_MESSAGE_DEFINITION = "geometry_msgs/TransformStamped[] transforms\n"
 """``tf2_msgs/TFMessage``, registered where a type store lacks it (rosbags' ROS 1 store)."""
 
 
-def tf_message(w: BagWriter, t_ns: int, edges: list[tuple[str, str]], transforms: Array) -> Any:
-    """A ``tf2_msgs/msg/TFMessage`` of ``(parent, child)`` edges and their transforms (K, 4, 4), stamped ``t_ns``."""
-    if TF_MESSAGE not in w.ts.types:
+def _register_tf(ts: Any) -> None:
+    if TF_MESSAGE not in ts.types:
         from rosbags.typesys import get_types_from_msg
-        w.ts.register(get_types_from_msg(TF_MESSAGE_DEFINITION, TF_MESSAGE))
+        ts.register(get_types_from_msg(TF_MESSAGE_DEFINITION, TF_MESSAGE))
+
+
+def tf_message(w: BagWriter, t_ns: int, edges: list[tuple[str, str]], transforms: Array) -> Any:
+    """A ``tf2_msgs/msg/TFMessage`` of ``(parent, child)`` edges and their transforms (K, 4, 4), stamped
+    ``t_ns``, as rosbags message objects (the reference the bytes of :class:`TfWriter` are tested against)."""
+    _register_tf(w.ts)
     T = w.ts.types
     quats = quaternion_xyzw(transforms[:, :3, :3])
     out = []
@@ -76,34 +79,63 @@ def tf_message(w: BagWriter, t_ns: int, edges: list[tuple[str, str]], transforms
 
 
 class TfWriter:
-    """Adds ``/robot_description`` (once) and ``/tf`` (per estimate) to an estimate bag being written."""
+    """``/robot_description`` (once, :meth:`describe`) and ``/tf`` (per estimate, :meth:`messages`)
+    of an estimate bag being written.
+
+    The ``/tf`` messages of a chunk of estimates are made together: the frames of every estimate
+    of the chunk in one batched :meth:`~iscr_fusion.kinematics.urdf.FrameTree.transforms`, their
+    pose rows in one :func:`~iscr_fusion.io.wire.matrices_to_poses`, and the messages filled into
+    one byte array (:class:`~iscr_fusion.io.wire.Layout`), byte-identical to :func:`tf_message`
+    serialised by rosbags (tested).
+    """
 
     def __init__(self, robot: Robot, disks: int = DISKS_PER_SEGMENT) -> None:
         self.robot = robot
         self.tree = FrameTree(robot, disks)
-        self.urdf = urdf_xml(robot, disks)
+        self.edges = self.tree.edges
+        self._layouts: dict[bool, Layout] = {}
         self._described = False
 
-    def write(self, w: BagWriter, est: Estimate) -> None:
-        """Write the frames of ``est`` (and, the first time, the URDF) into ``w``: the ``/tf``
-        message encoded in one pass from its pose rows (:func:`iscr_fusion.io.wire.encode_tf_message`,
-        byte-identical to :func:`tf_message` serialised by rosbags)."""
-        if not self._described:
-            w.latch(ROBOT_DESCRIPTION, STRING)
-            w.write(ROBOT_DESCRIPTION, w.T[STRING](data=self.urdf), est.t_ns)
-            self._described = True
-            if TF_MESSAGE not in w.ts.types:  # rosbags' ROS 1 store lacks it: needed for the connection
-                from rosbags.typesys import get_types_from_msg
-                w.ts.register(get_types_from_msg(TF_MESSAGE_DEFINITION, TF_MESSAGE))
-        q = np.asarray(est.mean[: self.robot.state_size], dtype=float)
-        backbone = est.backbone if len(est.backbone) == self.tree.disks * len(self.robot.segments) else None
-        if backbone is None and est.strain:  # the disks of the stretched robot, like the estimate's backbone
-            from ..estimation.propagate import stretched_frames
-            backbone = stretched_frames(self.robot, q, np.asarray(est.mean)[[i for _, i in est.strain]],
-                                        [j for j, _ in est.strain], self.tree.disks)
-        rows = matrices_to_poses(self.tree.transforms(q, backbone))
-        seqs = [w.next_seq() for _ in self.tree.edges] if w.ros1 else None
-        w.write_raw(TF, TF_MESSAGE, encode_tf_message(est.t_ns, self.tree.edges, rows, w.ros1, seqs), est.t_ns)
+    def describe(self, w: BagWriter, t_ns: int) -> None:
+        """Write the URDF on the latched ``/robot_description``, stamped ``t_ns``, the first time only
+        (and register ``tf2_msgs/msg/TFMessage`` where the type store lacks it)."""
+        if self._described:
+            return
+        w.latch(ROBOT_DESCRIPTION, STRING)
+        w.write(ROBOT_DESCRIPTION, w.T[STRING](data=urdf_xml(self.robot, self.tree.disks)), t_ns)
+        self._described = True
+        _register_tf(w.ts)  # rosbags' ROS 1 store lacks it: needed for the connection
+
+    def rows(self, chunk: Sequence[Estimate]) -> Array:
+        """Pose rows (M, K, 7) of the :attr:`edges` transforms of each estimate: its backbone where it
+        has the URDF's disks, else the disks of its state (stretched by its axial strains)."""
+        robot, disks = self.robot, self.tree.disks
+        n_disks = disks * len(robot.segments)
+        Q = np.stack([np.asarray(e.mean[: robot.state_size], dtype=float) for e in chunk])
+        B = np.empty((len(chunk), n_disks, 4, 4))
+        missing = []
+        for i, e in enumerate(chunk):
+            if len(e.backbone) == n_disks:
+                B[i] = e.backbone
+            elif e.strain:  # the disks of the stretched robot, like the estimate's backbone
+                from ..estimation.propagate import stretched_frames
+                B[i] = stretched_frames(robot, Q[i], np.asarray(e.mean)[[k for _, k in e.strain]],
+                                        [j for j, _ in e.strain], disks)
+            else:
+                missing.append(i)
+        if missing:
+            B[missing] = robot.backbone(Q[missing], disks)
+        return matrices_to_poses(self.tree.transforms(Q, B))
+
+    def messages(self, chunk: Sequence[Estimate], t_ns: IntArray, ros1: bool, seqs: IntArray | None = None
+                 ) -> list[bytes]:
+        """The ``/tf`` message of each estimate of ``chunk`` (stamped ``t_ns`` (M,); ROS 1 header
+        ``seqs`` (M, K), one per transform)."""
+        layout = self._layouts.get(ros1)
+        if layout is None:
+            layout = self._layouts[ros1] = tf_layout(self.edges, ros1)
+        rows = self.rows(chunk)
+        return layout.encode(t_ns, rows.reshape(len(chunk), -1), seqs)
 
 
 def write_urdf(robot: Robot, source: str | Path, path: str | Path, disks: int = DISKS_PER_SEGMENT,

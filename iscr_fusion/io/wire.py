@@ -20,8 +20,9 @@ import struct
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
-from .._typing import Array
+from .._typing import Array, IntArray
 from ..kinematics.lie import quaternion_xyzw, rotation_from_quaternion
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
@@ -261,12 +262,13 @@ def decode_float64_array(raw: bytes | memoryview, ros1: bool) -> tuple[list[tupl
 
 
 # ----------------------------------------------------------------------------- encoding
+#
+# Each message type's layout is written once, as a function filling a write cursor: the
+# one-message encoders run it with the values, and :class:`Layout` runs it once with zeros to
+# find where the stamps, sequence numbers and values of every message of that shape go.
 
 
-def encode_joint_state(t_ns: int, frame_id: str, names: list[str], position: Array, ros1: bool,
-                       seq: int = 0) -> bytes:
-    """A ``sensor_msgs/msg/JointState`` with positions only (empty velocity and effort)."""
-    w = _Out(ros1)
+def _joint_state(w: _Out, t_ns: int, frame_id: str, names: list[str], position: Array, seq: int) -> None:
     w.header(t_ns, frame_id, seq)
     w.u32(len(names))
     for n in names:
@@ -274,40 +276,27 @@ def encode_joint_state(t_ns: int, frame_id: str, names: list[str], position: Arr
     w.f64(position)
     w.u32(0)
     w.u32(0)
-    return bytes(w.buf)
 
 
-def encode_pose_stamped(t_ns: int, frame_id: str, pose: Array, ros1: bool, seq: int = 0) -> bytes:
-    """A ``geometry_msgs/msg/PoseStamped`` from a 7-vector ``[x y z qx qy qz qw]``."""
-    w = _Out(ros1)
+def _pose_stamped(w: _Out, t_ns: int, frame_id: str, pose: Array, seq: int) -> None:
     w.header(t_ns, frame_id, seq)
     w.f64(pose, counted=False)
-    return bytes(w.buf)
 
 
-def encode_pose_array(t_ns: int, frame_id: str, poses: Array, ros1: bool, seq: int = 0) -> bytes:
-    """A ``geometry_msgs/msg/PoseArray`` from (N, 7) pose rows, in one ``tobytes``."""
-    w = _Out(ros1)
+def _pose_array(w: _Out, t_ns: int, frame_id: str, poses: Array, seq: int) -> None:
     w.header(t_ns, frame_id, seq)
     p = np.asarray(poses, dtype=float).reshape(-1, 7)
     w.u32(len(p))
     w.f64(p, counted=False)
-    return bytes(w.buf)
 
 
-def encode_pose_with_covariance(t_ns: int, frame_id: str, pose: Array, cov: Array, ros1: bool,
-                                seq: int = 0) -> bytes:
-    """A ``geometry_msgs/msg/PoseWithCovarianceStamped`` (covariance 6x6, row-major)."""
-    w = _Out(ros1)
+def _pose_with_covariance(w: _Out, t_ns: int, frame_id: str, pose: Array, cov: Array, seq: int) -> None:
     w.header(t_ns, frame_id, seq)
     w.f64(pose, counted=False)
     w.f64(np.asarray(cov, dtype=float).reshape(36), counted=False)
-    return bytes(w.buf)
 
 
-def encode_float64_array(labels_sizes: list[tuple[str, int]], data: Array, ros1: bool) -> bytes:
-    """A ``std_msgs/msg/Float64MultiArray`` with one dimension per ``(label, size)`` (stride = size)."""
-    w = _Out(ros1)
+def _float64_array(w: _Out, labels_sizes: list[tuple[str, int]], data: Array) -> None:
     w.u32(len(labels_sizes))
     for label, n in labels_sizes:
         w.string(label)
@@ -315,6 +304,51 @@ def encode_float64_array(labels_sizes: list[tuple[str, int]], data: Array, ros1:
         w.u32(int(n))
     w.u32(0)  # data_offset
     w.f64(data)
+
+
+def _tf_message(w: _Out, t_ns: int, edges: list[tuple[str, str]], poses: Array, seqs: list[int] | None) -> None:
+    p = np.asarray(poses, dtype=float).reshape(-1, 7)
+    w.u32(len(edges))
+    for k, ((parent, child), row) in enumerate(zip(edges, p)):
+        w.header(t_ns, parent, seqs[k] if seqs is not None else 0)
+        w.string(child)
+        w.f64(row, counted=False)
+
+
+def encode_joint_state(t_ns: int, frame_id: str, names: list[str], position: Array, ros1: bool,
+                       seq: int = 0) -> bytes:
+    """A ``sensor_msgs/msg/JointState`` with positions only (empty velocity and effort)."""
+    w = _Out(ros1)
+    _joint_state(w, t_ns, frame_id, names, position, seq)
+    return bytes(w.buf)
+
+
+def encode_pose_stamped(t_ns: int, frame_id: str, pose: Array, ros1: bool, seq: int = 0) -> bytes:
+    """A ``geometry_msgs/msg/PoseStamped`` from a 7-vector ``[x y z qx qy qz qw]``."""
+    w = _Out(ros1)
+    _pose_stamped(w, t_ns, frame_id, pose, seq)
+    return bytes(w.buf)
+
+
+def encode_pose_array(t_ns: int, frame_id: str, poses: Array, ros1: bool, seq: int = 0) -> bytes:
+    """A ``geometry_msgs/msg/PoseArray`` from (N, 7) pose rows, in one ``tobytes``."""
+    w = _Out(ros1)
+    _pose_array(w, t_ns, frame_id, poses, seq)
+    return bytes(w.buf)
+
+
+def encode_pose_with_covariance(t_ns: int, frame_id: str, pose: Array, cov: Array, ros1: bool,
+                                seq: int = 0) -> bytes:
+    """A ``geometry_msgs/msg/PoseWithCovarianceStamped`` (covariance 6x6, row-major)."""
+    w = _Out(ros1)
+    _pose_with_covariance(w, t_ns, frame_id, pose, cov, seq)
+    return bytes(w.buf)
+
+
+def encode_float64_array(labels_sizes: list[tuple[str, int]], data: Array, ros1: bool) -> bytes:
+    """A ``std_msgs/msg/Float64MultiArray`` with one dimension per ``(label, size)`` (stride = size)."""
+    w = _Out(ros1)
+    _float64_array(w, labels_sizes, data)
     return bytes(w.buf)
 
 
@@ -324,11 +358,137 @@ def encode_tf_message(t_ns: int, edges: list[tuple[str, str]], poses: Array, ros
     edge, all stamped ``t_ns``, with (K, 7) pose rows ``[x, y, z, qx, qy, qz, qw]`` as the
     translation and rotation; ``seqs`` the ROS 1 header sequence numbers (one per transform)."""
     w = _Out(ros1)
-    p = np.asarray(poses, dtype=float).reshape(-1, 7)
-    w.u32(len(edges))
-    for k, ((parent, child), row) in enumerate(zip(edges, p)):
-        w.header(t_ns, parent, seqs[k] if seqs is not None else 0)
-        w.string(child)
-        w.f64(row, counted=False)
+    _tf_message(w, t_ns, edges, poses, seqs)
     return bytes(w.buf)
 
+
+# ----------------------------------------------------------------------------- many messages at once
+
+
+class _Marks(_Out):
+    """A write cursor that also notes where each header's stamp and seq and each float64 value go."""
+
+    __slots__ = ("seqs", "stamps", "values")
+
+    def __init__(self, ros1: bool) -> None:
+        super().__init__(ros1)
+        self.stamps: list[int] = []
+        self.seqs: list[int] = []
+        self.values: list[tuple[int, int]] = []  # (first byte, count) of each run of float64
+
+    def f64(self, values: Array, counted: bool = True) -> None:
+        v = np.asarray(values, dtype=float).ravel()
+        if counted:
+            self.u32(len(v))
+        if len(v):
+            self.align(8)
+            self.values.append((len(self.buf), len(v)))
+            self.buf += bytes(8 * len(v))
+
+    def header(self, t_ns: int, frame_id: str, seq: int = 0) -> None:
+        if self.ros1:
+            self.seqs.append(len(self.buf))
+            self.stamps.append(len(self.buf) + 4)
+            self.buf += bytes(12)
+        else:
+            self.stamps.append(len(self.buf))
+            self.buf += bytes(8)
+        self.string(frame_id)
+
+
+def _byte_indexes(starts: list[int], width: int) -> IntArray:
+    return (np.asarray(starts, dtype=np.int64)[:, None] + np.arange(width)).ravel()
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Where the variable bytes of every message of one shape sit (its strings, sequence lengths
+    and frame names fixed): each header's stamp (``sec``, ``nanosec``: 8 bytes) and, in ROS 1,
+    its ``seq`` (4 bytes), and each ``float64`` value (8 bytes), as byte indexes into a message
+    whose every such field is zero (:attr:`template`).
+
+    :meth:`encode` then writes M messages of that shape as one (M, L) byte array filled by
+    three fancy-indexed assignments, instead of field by field through Python: the bytes are
+    those of the one-message encoders (tested).  Built with :func:`pose_array_layout`,
+    :func:`pose_with_covariance_layout`, :func:`float64_array_layout`, :func:`tf_layout`.
+    """
+
+    ros1: bool
+    template: NDArray[np.uint8]
+    stamp_at: IntArray
+    seq_at: IntArray
+    value_at: IntArray
+
+    @classmethod
+    def of(cls, w: _Marks) -> Layout:
+        """The layout noted by a :class:`_Marks` cursor that ran a message's structure."""
+        value_at = np.concatenate([_byte_indexes([s], 8 * c) for s, c in w.values]) if w.values \
+            else np.zeros(0, dtype=np.int64)
+        return cls(w.ros1, np.frombuffer(bytes(w.buf), dtype=np.uint8), _byte_indexes(w.stamps, 8),
+                   _byte_indexes(w.seqs, 4), value_at)
+
+    @property
+    def n_headers(self) -> int:
+        """Headers per message."""
+        return len(self.stamp_at) // 8
+
+    @property
+    def n_values(self) -> int:
+        """``float64`` values per message."""
+        return len(self.value_at) // 8
+
+    def encode(self, t_ns: IntArray, values: Array, seqs: IntArray | None = None) -> list[bytes]:
+        """M messages: every header stamped ``t_ns[i]`` [ns] (M,), the float64 values of message
+        ``i`` from ``values[i]`` (M, :attr:`n_values`) in the order the one-message encoder writes
+        them, and (ROS 1) the header sequence numbers ``seqs`` (M, :attr:`n_headers`)."""
+        t = np.asarray(t_ns, dtype=np.int64).reshape(-1)
+        m = len(t)
+        buf = np.empty((m, len(self.template)), dtype=np.uint8)
+        buf[:] = self.template
+        if len(self.value_at):
+            v = np.ascontiguousarray(values, dtype="<f8").reshape(m, self.n_values)
+            buf[:, self.value_at] = v.view(np.uint8)
+        h = self.n_headers
+        if h:
+            sec, nsec = np.divmod(t, 1_000_000_000)
+            lo, hi = (0, 1 << 32) if self.ros1 else (-(1 << 31), 1 << 31)
+            if m and (sec.min() < lo or sec.max() >= hi):
+                raise WireError(f"a stamp is outside the {'uint32' if self.ros1 else 'int32'} seconds of a header")
+            stamp = np.empty((m, 2), dtype="<u4")
+            stamp[:, 0] = sec.astype(np.uint32) if self.ros1 else sec.astype(np.int32).view(np.uint32)
+            stamp[:, 1] = nsec
+            buf[:, self.stamp_at] = np.tile(stamp.view(np.uint8), (1, h))
+            if self.ros1:
+                s = np.zeros((m, h), dtype=np.int64) if seqs is None else np.asarray(seqs, dtype=np.int64).reshape(m, h)
+                buf[:, self.seq_at] = (s & 0xFFFFFFFF).astype("<u4").view(np.uint8)
+        return [row.tobytes() for row in buf]
+
+
+def pose_array_layout(frame_id: str, n_poses: int, ros1: bool) -> Layout:
+    """:class:`Layout` of a ``geometry_msgs/msg/PoseArray`` of ``n_poses`` poses (values: the (N, 7) rows)."""
+    w = _Marks(ros1)
+    _pose_array(w, 0, frame_id, np.zeros((n_poses, 7)), 0)
+    return Layout.of(w)
+
+
+def pose_with_covariance_layout(frame_id: str, ros1: bool) -> Layout:
+    """:class:`Layout` of a ``geometry_msgs/msg/PoseWithCovarianceStamped`` (values: the pose row, then
+    the 36 covariance entries)."""
+    w = _Marks(ros1)
+    _pose_with_covariance(w, 0, frame_id, np.zeros(7), np.zeros(36), 0)
+    return Layout.of(w)
+
+
+def float64_array_layout(labels_sizes: list[tuple[str, int]], n_values: int, ros1: bool) -> Layout:
+    """:class:`Layout` of a ``std_msgs/msg/Float64MultiArray`` with these dimensions and ``n_values`` data."""
+    w = _Marks(ros1)
+    _float64_array(w, labels_sizes, np.zeros(n_values))
+    return Layout.of(w)
+
+
+def tf_layout(edges: list[tuple[str, str]], ros1: bool) -> Layout:
+    """:class:`Layout` of a ``tf2_msgs/msg/TFMessage`` of these ``(parent, child)`` edges (values: the
+    (K, 7) pose rows; one header, so one seq, per transform)."""
+    w = _Marks(ros1)
+    _tf_message(w, 0, edges, np.zeros((len(edges), 7)), None)
+    return Layout.of(w)

@@ -129,32 +129,33 @@ class FrameTree:
 
     def world(self, q: Array, backbone: Array | None = None) -> Array:
         """Every frame (:attr:`names` order) in the base frame, (K + 1, 4, 4), at robot state ``q``
-        (joint angles [rad], coefficients [1/m]).
+        (joint angles [rad], coefficients [1/m]); a batch of states (..., n) gives (..., K + 1, 4, 4).
 
-        The disk frames are ``robot.backbone(q, disks)``; pass them as ``backbone`` when already
-        computed (an estimate's backbone with ``disks`` points per segment).
+        The disk frames are ``robot.backbone(q, disks)``; pass them as ``backbone`` ((..., D, 4, 4))
+        when already computed (an estimate's backbone with ``disks`` points per segment).
         """
         q = np.asarray(q, dtype=float)
-        if backbone is None:
-            backbone = self.robot.backbone(q, self.disks)
-        if len(backbone) != self.disks * len(self.robot.segments):
-            raise ValueError(f"backbone has {len(backbone)} frames, expected {self.disks} per segment")
-        W = [np.eye(4)]
+        B = self.robot.backbone(q, self.disks) if backbone is None else np.asarray(backbone, dtype=float)
+        if B.ndim < 3 or B.shape[-3] != self.disks * len(self.robot.segments):
+            raise ValueError(f"backbone has {B.shape[-3] if B.ndim >= 3 else 0} frames, expected {self.disks} "
+                             "per segment")
+        W = [np.broadcast_to(np.eye(4), q.shape[:-1] + (4, 4))]
         b = 0
         for e in self.robot.elements:
             if isinstance(e, Revolute):
-                W.append(W[-1] @ e.local(float(q[self.robot.slices[e.name].start])))
+                W.append(W[-1] @ e.local(q[..., self.robot.slices[e.name].start]))
             else:
-                W.extend(backbone[b:b + self.disks])
+                W.extend(B[..., b + k, :, :] for k in range(self.disks))
                 b += self.disks
         W.append(W[-1])  # the tip: the end of the last element
-        return np.stack(W)
+        return np.stack(W, axis=-3)
 
     def transforms(self, q: Array, backbone: Array | None = None) -> Array:
         """Parent-to-child transforms (K, 4, 4) of every non-root frame, in :attr:`edges` order:
-        ``W_parent^-1 W_child`` of :meth:`world` (``backbone`` as there)."""
+        ``W_parent^-1 W_child`` of :meth:`world` (``q``, ``backbone`` and batches as there:
+        (..., K, 4, 4))."""
         W = self.world(q, backbone)
-        return _relative(W[self._parents], W[1:])
+        return _relative(W[..., self._parents, :, :], W[..., 1:, :, :])
 
     def disk_radius(self, seg: Segment, s: float) -> float:
         """:data:`DISK_MARGIN` times the largest routing radius of ``seg``'s paths at ``s`` [m]."""
@@ -164,12 +165,12 @@ class FrameTree:
 
 
 def _relative(A: Array, B: Array) -> Array:
-    """``A_i^-1 B_i`` for stacks of rigid transforms (K, 4, 4)."""
-    Rt = np.swapaxes(A[:, :3, :3], 1, 2)
-    out = np.zeros_like(B)
-    out[:, :3, :3] = Rt @ B[:, :3, :3]
-    out[:, :3, 3] = np.einsum("kij,kj->ki", Rt, B[:, :3, 3] - A[:, :3, 3])
-    out[:, 3, 3] = 1.0
+    """``A_i^-1 B_i`` for stacks of rigid transforms (..., 4, 4)."""
+    Rt = np.swapaxes(A[..., :3, :3], -1, -2)
+    out = np.zeros(np.broadcast_shapes(A.shape, B.shape))
+    out[..., :3, :3] = Rt @ B[..., :3, :3]
+    out[..., :3, 3] = np.einsum("...ij,...j->...i", Rt, B[..., :3, 3] - A[..., :3, 3])
+    out[..., 3, 3] = 1.0
     return out
 
 

@@ -1,6 +1,6 @@
 """Simulated recordings: scenarios (loads and motions), the Cosserat-rod truth, sensor readings.
 
-Writing a simulation as a bag is :func:`iscr_fusion.io.bags.write_simulation`.
+Writing a simulation as a bag is :func:`iscr_fusion.io.writer.write_simulation`.
 """
 
 from __future__ import annotations

@@ -2,6 +2,8 @@
 ones in bounded memory, and many recordings in parallel equal one at a time."""
 from __future__ import annotations
 
+import subprocess
+import sys
 import tracemalloc
 
 import numpy as np
@@ -12,8 +14,9 @@ from rosbags.typesys import Stores, get_typestore
 from helpers import ROBOT
 from iscr_fusion.cli import main
 from iscr_fusion.conventions import TRUTH_BACKBONE, TRUTH_STATE, TRUTH_TIP
-from iscr_fusion.io import bags, wire
-from iscr_fusion.io.bags import read_estimates, read_for_robot, stream_for_robot
+from iscr_fusion.io import reader, wire
+from iscr_fusion.io.reader import BagQuery, read_estimates, read_for_robot
+from iscr_fusion.io.stream import MeasurementStream, stream_for_robot
 from iscr_fusion.kinematics.robot import Robot
 
 
@@ -38,7 +41,7 @@ def spy(monkeypatch):
     decoded: dict[str, int] = {}
     deser: list[str] = []
     messages = AnyReader.messages
-    decode = bags._Source.decode
+    decode = reader.Decoder.decode
 
     def counting_messages(self, connections=(), *a, **k):
         for conn, t, data in messages(self, connections, *a, **k):
@@ -54,7 +57,7 @@ def spy(monkeypatch):
         raise AssertionError("rosbags deserialised a message the numpy decoder reads")
 
     monkeypatch.setattr(AnyReader, "messages", counting_messages)
-    monkeypatch.setattr(bags._Source, "decode", counting_decode)
+    monkeypatch.setattr(reader.Decoder, "decode", counting_decode)
     monkeypatch.setattr(AnyReader, "deserialize", counting_deserialize)
     return seen, decoded, deser
 
@@ -103,14 +106,13 @@ def test_streamed_fixed_lag_equals_the_held_one(recs):
 
 
 def test_stream_puts_messages_in_stamp_order_within_its_window(iscr, tmp_path):
-    from iscr_fusion.io.bags import BagWriter
+    from iscr_fusion.io.writer import BagWriter
     with BagWriter(tmp_path / "b") as w:
         for k, st in enumerate([3, 4, 5, 1, 2]):  # received in this order, stamps in seconds
             w.write("/iscr/strings", w.joint_state(st * 10**9, ["seg1/s1"], [0.1 * k]), (10 + k) * 10**9)
     with stream_for_robot(tmp_path / "b", iscr) as s:
         assert [m.t_ns // 10**9 for m in s] == [1, 2, 3, 4, 5]
-    from iscr_fusion.io.bags import MeasurementStream
-    with MeasurementStream(tmp_path / "b", iscr.sensor_names, reorder=1) as s:  # a window of one message
+    with MeasurementStream(tmp_path / "b", BagQuery(iscr.sensor_names), reorder=1) as s:  # a window of one message
         assert [m.t_ns // 10**9 for m in s] == [3, 4, 1, 2, 5]  # later than the window: passed on late
         assert s.n_messages == 5 and s.n_strings == 5
 
@@ -118,7 +120,7 @@ def test_stream_puts_messages_in_stamp_order_within_its_window(iscr, tmp_path):
 def synthetic(path, robot, seconds):
     """A recording without truth topics: strings and joints messages at 50 Hz (a straight robot)."""
     from iscr_fusion.estimation.models import SensorSuite, StateLayout
-    from iscr_fusion.io.bags import BagWriter
+    from iscr_fusion.io.writer import BagWriter
     suite = SensorSuite(StateLayout(robot))
     rng = np.random.default_rng(1)
     s_names, j_names = robot.string_names, robot.joint_names + robot.tendon_names
@@ -214,3 +216,28 @@ def test_job_processes_get_one_blas_thread_and_the_environment_is_restored(monke
     assert seen == ("1", "3")
     assert "OPENBLAS_NUM_THREADS" not in os.environ and "OMP_NUM_THREADS" not in os.environ
     assert os.environ["MKL_NUM_THREADS"] == "3"
+
+
+def modules_after(argv: list[str]) -> set[str]:
+    """Every module imported by a fresh interpreter that ran ``iscr-fusion ARGV``."""
+    code = f"import sys\nfrom iscr_fusion.cli import main\nassert main({argv!r}) == 0\nprint(' '.join(sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=600).stdout
+    return set(out.split())
+
+
+def test_track_imports_only_what_it_uses(recs, tmp_path):
+    """track (streamed) imports no gtsam, matplotlib or rerun, and no type store of rosbags' (the bag
+    carries its message definitions, the writer holds the types it writes); without --out no URDF
+    tree or /tf writer; rerun only with --rrd."""
+    def heavy(mods: set[str]) -> set[str]:
+        return {m.split(".")[0] for m in mods} & {"gtsam", "matplotlib", "rerun"}
+
+    stores = {"rosbags.typesys.stores.ros2_humble", "rosbags.typesys.stores.ros1_noetic"}
+    track = ["track", str(recs / "r0"), "--robot", ROBOT, "--quiet"]
+    bare = modules_after(track)
+    assert not heavy(bare) and not bare & stores
+    assert "iscr_fusion.estimation.tracker" in bare and "iscr_fusion.kinematics.urdf" not in bare
+    written = modules_after(track + ["--out", str(tmp_path / "o")])
+    assert not heavy(written) and not written & stores and "iscr_fusion.io.tf" in written
+    drawn = modules_after(track + ["--rrd", str(tmp_path / "o.rrd")])
+    assert heavy(drawn) == {"rerun"}

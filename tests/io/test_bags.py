@@ -1,5 +1,10 @@
-"""Bags: round trips in every storage, odd inputs, errors, atomic outputs."""
+"""Bags: round trips in every storage, odd inputs, errors (only the readers' own), atomic outputs."""
 from __future__ import annotations
+
+import sqlite3
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -7,8 +12,13 @@ import pytest
 from helpers import ROBOT
 from iscr_fusion.errors import BagError
 from iscr_fusion.estimation.types import Estimate
-from iscr_fusion.io.bags import BagWriter, read_estimates, read_for_robot, write_estimates, write_simulation
+from iscr_fusion.io import reader, wire
+from iscr_fusion.io.reader import BagQuery, read_estimates, read_for_robot, read_recording
+from iscr_fusion.io.stream import MeasurementStream, stream_for_robot
+from iscr_fusion.io.writer import BagWriter, write_estimates, write_simulation
 from iscr_fusion.simulation.simulate import simulate
+
+CLI = str(Path(sys.executable).with_name("iscr-fusion"))
 
 
 @pytest.fixture(scope="module")
@@ -121,7 +131,7 @@ def test_custom_strings_message_with_field_mapping(iscr, tmp_path, capsys):
     from rosbags.typesys import get_types_from_msg
 
     from iscr_fusion.cli import main
-    from iscr_fusion.io.bags import CustomStrings
+    from iscr_fusion.io.reader import CustomStrings
     msgdef = "std_msgs/Header header\nfloat64[] lengths\nuint32 n_modes\n"
     (tmp_path / "StringLengths.msg").write_text(msgdef)
     order = [n for s in iscr.segments for n in s.strings.names]
@@ -142,3 +152,145 @@ def test_custom_strings_message_with_field_mapping(iscr, tmp_path, capsys):
     assert main(args) == 0
     assert main(args[:-1] + ["--force", "--values-field", "nope"]) == 2
     assert "has no field 'nope'" in capsys.readouterr().err
+
+
+def test_the_old_module_still_exports_the_bag_api():
+    """``iscr_fusion.io.bags`` re-exports the names of the modules it was split into."""
+    from iscr_fusion.io import bags, messages, stream, writer
+    assert bags.read_for_robot is reader.read_for_robot and bags.BagQuery is reader.BagQuery
+    assert bags.MeasurementStream is stream.MeasurementStream and bags.BagWriter is writer.BagWriter
+    assert bags.write_estimates is writer.write_estimates and bags.MessageBuilder is messages.MessageBuilder
+
+
+def test_the_query_reads_what_it_names(iscr, small_sim, tmp_path):
+    write_simulation(small_sim, tmp_path / "q")
+    truth = read_recording(tmp_path / "q", BagQuery.truth_only())
+    assert not truth.measurements and len(truth.truth_tip) == len(small_sim.strings)
+    none = read_recording(tmp_path / "q", BagQuery.for_robot(iscr, truth=False))
+    assert not none.truth_tip and len(none.strings) == len(small_sim.strings)
+    absolute = BagQuery.for_robot(iscr)
+    t0 = small_sim.strings[0][0]
+    window = read_recording(tmp_path / "q", BagQuery(absolute.sensor_names, start_ns=t0 + 250_000_000,
+                                                     end_ns=t0 + 500_000_000, relative_window=False))
+    assert [m.t_ns for m in window.strings] == [t for t, _ in small_sim.strings if t0 + 2.5e8 <= t <= t0 + 5e8]
+    assert window.strings[0].readings == dict(small_sim.strings[5][1]) and not window.unknown_names
+    nameless = read_recording(tmp_path / "q", BagQuery())  # knows no reading name: every reading is unknown
+    assert not any(m.readings for m in nameless.measurements)
+    assert sum(nameless.unknown_names.values()) == sum(len(d) for _, d in small_sim.strings + small_sim.joints)
+
+
+def damaged_copies(small_sim, tmp_path) -> list[Path]:
+    """A truncated mcap folder, a ROS 1 bag cut short and a file of random bytes named .bag."""
+    write_simulation(small_sim, tmp_path / "cut")
+    data = tmp_path / "cut" / "cut.mcap"
+    data.write_bytes(data.read_bytes()[:-1000])
+    write_simulation(small_sim, tmp_path / "whole.bag", storage="ros1")
+    (tmp_path / "short.bag").write_bytes((tmp_path / "whole.bag").read_bytes()[:3000])
+    (tmp_path / "whole.bag").unlink()
+    (tmp_path / "junk.bag").write_bytes(np.random.default_rng(5).bytes(4096))
+    return [tmp_path / "cut", tmp_path / "short.bag", tmp_path / "junk.bag"]
+
+
+def test_a_damaged_bag_is_one_line_and_exit_2_through_the_cli(small_sim, tmp_path):
+    for bag in damaged_copies(small_sim, tmp_path):
+        p = subprocess.run([CLI, "track", str(bag), "--robot", ROBOT, "--out", str(tmp_path / "est"), "--quiet"],
+                           capture_output=True, text=True, timeout=300)
+        assert p.returncode == 2, p.stderr
+        assert p.stderr.count("\n") == 1 and "Traceback" not in p.stderr, p.stderr
+        assert f"{bag}: cannot read bag (" in p.stderr, p.stderr
+        assert not (tmp_path / "est").exists()
+
+
+@pytest.mark.parametrize("error", [KeyError("seg1/s1"), ValueError("bad value"), IndexError("index 3"),
+                                   AssertionError("invariant")])
+def test_a_programming_error_in_the_read_loop_is_not_reported_as_a_damaged_bag(iscr, small_sim, tmp_path,
+                                                                               monkeypatch, error):
+    """An exception the readers do not raise (here from the decoder of this package, inside the read
+    loop) propagates as it is, held, streamed and through the CLI: never "cannot read bag"."""
+    write_simulation(small_sim, tmp_path / "rec")
+    calls = []
+
+    def broken(raw, ros1):
+        calls.append(1)
+        if len(calls) == 3:
+            raise error
+        return decode(raw, ros1)
+
+    decode = wire.decode_joint_state
+    monkeypatch.setattr(wire, "decode_joint_state", broken)
+    with pytest.raises(type(error)) as held:
+        read_for_robot(tmp_path / "rec", iscr)
+    assert held.value is error
+    calls.clear()
+    with pytest.raises(type(error)), stream_for_robot(tmp_path / "rec", iscr) as s:
+        list(s)
+    calls.clear()
+    from iscr_fusion.cli import main
+    with pytest.raises(type(error)):
+        main(["track", str(tmp_path / "rec"), "--robot", ROBOT, "--out", str(tmp_path / "est"), "--quiet"])
+    assert not (tmp_path / "est").exists()
+
+
+def test_only_the_readers_own_errors_become_bag_errors(iscr, small_sim, tmp_path, monkeypatch, rng):
+    """rosbags' message iterator: its ReaderError is a damaged bag (one line); a KeyError raised
+    there is not one of the readers' errors and propagates (recordings and estimate bags)."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.rosbag2 import ReaderError
+
+    from iscr_fusion.kinematics.lie import se3_exp
+    write_simulation(small_sim, tmp_path / "rec")
+    ests = [Estimate(1_000 + k, np.zeros(4), np.eye(4), se3_exp(rng.normal(size=6)), np.eye(6), np.zeros((0, 4, 4)))
+            for k in range(8)]
+    write_estimates(tmp_path / "est", ests, "base")
+    messages = AnyReader.messages
+    raised: list[BaseException] = []
+
+    def failing(self, *a, **k):
+        for i, item in enumerate(messages(self, *a, **k)):
+            if i == 4:
+                raise raised[0]
+            yield item
+
+    monkeypatch.setattr(AnyReader, "messages", failing)
+    raised.append(ReaderError("chunk 3 is damaged"))
+    with pytest.raises(BagError, match=r"rec: cannot read bag \(ReaderError: chunk 3 is damaged\)"):
+        read_for_robot(tmp_path / "rec", iscr)
+    with pytest.raises(BagError, match="chunk 3 is damaged"), MeasurementStream(
+            tmp_path / "rec", BagQuery.for_robot(iscr)) as s:
+        list(s)
+    with pytest.raises(BagError, match=r"est: cannot read bag \(ReaderError: chunk 3 is damaged\)"):
+        read_estimates(tmp_path / "est")
+    raised[0] = KeyError("not a reader error")
+    for read in (lambda: read_for_robot(tmp_path / "rec", iscr), lambda: read_estimates(tmp_path / "est")):
+        with pytest.raises(KeyError, match="not a reader error"):
+            read()
+
+
+def test_a_bag_without_message_definitions_is_read_with_rosbags_ros2_types(iscr, small_sim, tmp_path):
+    """A rosbag2 sqlite3 bag of ROS 2 before Iron embeds no message definitions: it is read with
+    rosbags' ROS 2 Humble types (every other bag with the definitions it carries)."""
+    from rosbags.highlevel import AnyReader, AnyReaderError
+    write_simulation(small_sim, tmp_path / "old", storage="sqlite3")
+    before = read_for_robot(tmp_path / "old", iscr)
+    with sqlite3.connect(tmp_path / "old" / "old.db3") as c:
+        c.execute("delete from message_definitions")
+    with pytest.raises(AnyReaderError, match=reader.NO_DEFINITIONS), AnyReader([tmp_path / "old"]):
+        pass
+    after = read_for_robot(tmp_path / "old", iscr)
+    assert [(m.t_ns, m.kind, m.readings) for m in after.measurements] == \
+        [(m.t_ns, m.kind, m.readings) for m in before.measurements]
+    assert after.truth_tip.keys() == before.truth_tip.keys()
+
+
+def test_an_exception_rosbags_raises_inside_its_parser_is_a_damaged_bag(iscr, small_sim, tmp_path):
+    """Not every failure of rosbags on damaged bytes is one of its declared errors: its ROS 1 reader
+    asserts that a message record's time equals its index entry.  Raised inside rosbags, that is
+    the reader's error: one line."""
+    write_simulation(small_sim, tmp_path / "t.bag", storage="ros1")
+    data = bytearray((tmp_path / "t.bag").read_bytes())
+    at = data.index(b"time=", data.index(b"op=\x02")) + len("time=") + 5  # the first message record's nanoseconds
+    data[at] ^= 0x01
+    (tmp_path / "bad.bag").write_bytes(bytes(data))
+    with pytest.raises(BagError, match=r"bad.bag: cannot read bag \(AssertionError"):
+        read_for_robot(tmp_path / "bad.bag", iscr)
+    assert reader.raised_by_reader(AssertionError()) is False  # the same type raised here: not the reader's

@@ -13,8 +13,9 @@ from iscr_fusion.cli import main as cli
 from iscr_fusion.errors import OutputError
 from iscr_fusion.estimation.models import StateLayout
 from iscr_fusion.estimation.propagate import propagate, strain_columns
-from iscr_fusion.io.bags import read_estimates, write_simulation
+from iscr_fusion.io.reader import read_estimates
 from iscr_fusion.io.tf import write_urdf
+from iscr_fusion.io.writer import write_simulation
 from iscr_fusion.kinematics.lie import rotation_from_quaternion
 from iscr_fusion.kinematics.robot import Robot
 from iscr_fusion.kinematics.urdf import FrameTree, urdf_xml
@@ -117,9 +118,9 @@ def test_write_urdf_is_atomic_and_refuses(tmp_path):
 def test_tf_messages_encode_as_rosbags_serialises_them(iscr, tmp_path, storage):
     """The /tf bytes written from pose rows equal rosbags' serialisation of the same message
     (CDR and ROS 1, with the ROS 1 header sequence numbers)."""
-    from iscr_fusion.io.bags import BagWriter
     from iscr_fusion.io.tf import TF_MESSAGE, tf_message
     from iscr_fusion.io.wire import encode_tf_message, matrices_to_poses
+    from iscr_fusion.io.writer import BagWriter
     from iscr_fusion.kinematics.urdf import FrameTree
     tree = FrameTree(iscr, 5)
     rng = np.random.default_rng(3)
@@ -147,3 +148,43 @@ def test_tf_of_a_backbone_with_other_points_than_disks_is_stretched_too(recordin
         for x in msg.transforms:
             world[x.child_frame_id] = world[x.header.frame_id] @ as_matrix(x.transform)
         assert np.allclose(world["tip"], tip, atol=1e-9)
+
+
+@pytest.mark.parametrize("ros1", [False, True])
+def test_tf_of_a_chunk_equals_tf_estimate_by_estimate(iscr, single, ros1):
+    """TfWriter encodes the /tf of a chunk of estimates at once (batched frames, one byte array):
+    the bytes of each are those of its own transforms encoded alone (which are rosbags', above),
+    whether its backbone has the URDF's disks, has other points (its disks then computed, stretched
+    by its strains), or it has no backbone; the batched frame tree equals the per-state one."""
+    from iscr_fusion.estimation.propagate import strain_columns, stretched_frames
+    from iscr_fusion.estimation.types import Estimate
+    from iscr_fusion.io.tf import TfWriter
+    from iscr_fusion.io.wire import encode_tf_message, matrices_to_poses
+    rng = np.random.default_rng(8)
+    for robot in (iscr, single):
+        names = StateLayout(robot).names
+        strain = tuple(strain_columns(robot, names))
+        tfw = TfWriter(robot)
+        tree, disks = tfw.tree, tfw.tree.disks
+        chunk = []
+        for k in range(9):
+            x = rng.normal(scale=0.4, size=len(names))
+            q = x[: robot.state_size]
+            backbone = [robot.backbone(q, disks), robot.backbone(q, 5), np.zeros((0, 4, 4))][k % 3]
+            chunk.append(Estimate(10**9 + k, x, np.eye(len(x)), np.eye(4), np.eye(6), backbone, strain=strain))
+        t = np.array([e.t_ns for e in chunk], dtype=np.int64)
+        seqs = np.arange(len(chunk) * len(tree.edges)).reshape(len(chunk), -1) + 7
+        got = tfw.messages(chunk, t, ros1, seqs)
+        for e, data, sq in zip(chunk, got, seqs):
+            q = e.mean[: robot.state_size]
+            if len(e.backbone) == disks * len(robot.segments):
+                bb = e.backbone
+            elif strain:
+                bb = stretched_frames(robot, q, e.mean[[i for _, i in strain]], [j for j, _ in strain], disks)
+            else:
+                bb = None
+            assert data == encode_tf_message(e.t_ns, tree.edges, matrices_to_poses(tree.transforms(q, bb)), ros1,
+                                             sq.tolist())
+        Q = np.stack([e.mean[: robot.state_size] for e in chunk])
+        assert np.array_equal(tree.transforms(Q), np.stack([tree.transforms(q) for q in Q]))
+        assert np.array_equal(tree.world(Q), np.stack([tree.world(q) for q in Q]))

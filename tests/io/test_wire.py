@@ -9,7 +9,8 @@ from rosbags.typesys import Stores, get_typestore
 
 from iscr_fusion.estimation.types import Estimate
 from iscr_fusion.io import wire
-from iscr_fusion.io.bags import read_for_robot, write_estimates, write_simulation
+from iscr_fusion.io.reader import read_for_robot
+from iscr_fusion.io.writer import write_estimates, write_simulation
 from iscr_fusion.kinematics.lie import rotation_from_quaternion, se3_exp
 from iscr_fusion.simulation.simulate import simulate
 
@@ -155,7 +156,7 @@ def raw_messages(path):
 def test_bags_written_and_read_vectorised_equal_the_per_pose_code(iscr, tmp_path, storage, rng):
     """write_simulation and write_estimates write the bytes the per-pose writer wrote, and reading
     gives the truth poses the per-pose reader gave."""
-    from iscr_fusion.io.bags import BagWriter
+    from iscr_fusion.io.writer import BagWriter
     sim = simulate(iscr, duration=0.5, rate=20.0, seed=4)
     ext = ".bag" if storage == "ros1" else ""
     new, old = tmp_path / f"new{ext}", tmp_path / f"old{ext}"
@@ -197,3 +198,35 @@ def test_bags_written_and_read_vectorised_equal_the_per_pose_code(iscr, tmp_path
             w.write("/iscr/estimate/state", w.float_array([("state", 4), ("covariance", 16)],
                                                           np.concatenate([e.mean, e.cov.ravel()])), e.t_ns)
     assert raw_messages(tmp_path / f"e{ext}") == raw_messages(tmp_path / f"e_old{ext}")
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_layouts_encode_many_messages_as_the_one_message_encoders(fmt, rng):
+    """A chunk of messages filled into one byte array (wire.Layout) equals the same messages encoded
+    one at a time, for every string padding, stamp and (ROS 1) sequence number."""
+    ros1 = fmt == "ros1"
+    m = 7
+    t = np.array([0, 1, 999_999_999, 1_000_000_000, 1_700_000_000_123_456_789, (1 << 31) * 10**9 - 1,
+                  12_345_678_901], dtype=np.int64)
+    seqs = rng.integers(0, 1 << 33, size=(m, 3))  # beyond 2^32: wrapped, as the one-message encoder does
+    for frame in ("", "b", "base", "a_frame"):
+        rows = wire.matrices_to_poses(frames(rng, m))
+        cov = rng.normal(size=(m, 36))
+        got = wire.pose_with_covariance_layout(frame, ros1).encode(t, np.c_[rows, cov], seqs[:, 0])
+        assert got == [wire.encode_pose_with_covariance(int(t[i]), frame, rows[i], cov[i], ros1, int(seqs[i, 0]))
+                       for i in range(m)]
+        for n in (0, 1, 5):
+            poses = rng.normal(size=(m, n, 7))
+            got = wire.pose_array_layout(frame, n, ros1).encode(t, poses.reshape(m, -1), seqs[:, 1])
+            assert got == [wire.encode_pose_array(int(t[i]), frame, poses[i], ros1, int(seqs[i, 1])) for i in range(m)]
+        edges = [(frame, "c"), ("c", "child_2"), ("child_2", frame + "x")]
+        poses = rng.normal(size=(m, 3, 7))
+        got = wire.tf_layout(edges, ros1).encode(t, poses.reshape(m, -1), seqs)
+        assert got == [wire.encode_tf_message(int(t[i]), edges, poses[i], ros1, seqs[i].tolist()) for i in range(m)]
+    for dims, k in (([("state", 3)], 3), ([("state", 4), ("covariance", 16)], 20), ([], 0)):
+        data = rng.normal(size=(m, k))
+        got = wire.float64_array_layout(dims, k, ros1).encode(t, data)
+        assert got == [wire.encode_float64_array(dims, data[i], ros1) for i in range(m)]
+    with pytest.raises(wire.WireError, match="stamp"):
+        wire.pose_array_layout("b", 1, ros1).encode(np.array([(1 << 32) * 10**9]), np.zeros((1, 7)),
+                                                np.zeros(1, dtype=np.int64))

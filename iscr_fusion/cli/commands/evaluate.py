@@ -55,12 +55,12 @@ def evaluate_bags(est_bag: Path, truth_bag: Path | None = None, robot: Robot | N
                   propagation: str = "linear") -> Evaluation:
     """Read an estimate bag (and a truth bag: else the estimate bag's own truth topics) and evaluate."""
     from ...evaluation.metrics import evaluate_track, guess_segments
-    from ...io.bags import read_estimates, read_recording
+    from ...io.reader import BagQuery, read_estimates, read_recording
     track = read_estimates(est_bag)
     if not len(track.t_ns):
         raise IscrFusionError(f"{est_bag}: holds no estimates (a session that received no valid packet?)")
     if truth_bag is not None:
-        rec = read_recording(truth_bag, set(), require_sensors=False, sensors=False)
+        rec = read_recording(truth_bag, BagQuery.truth_only())
         truth_tip, truth_bb = rec.truth_tip, rec.truth_backbone
     else:
         truth_tip, truth_bb = track.truth_tip, track.truth_backbone

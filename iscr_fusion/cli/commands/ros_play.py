@@ -44,13 +44,13 @@ class _AllNames(set[str]):
 
 
 def run(args: argparse.Namespace) -> int:
-    from ...io.bags import read_recording
+    from ...io.reader import BagQuery, read_recording
     from ...kinematics.robot import Robot
     from ...ros.play import play
     from ...ros.runtime import require_rclpy
     topics = Robot.from_yaml(args.robot).topics if args.robot is not None else dict(DEFAULT_TOPICS)
     require_rclpy()
-    rec = read_recording(args.bag, _AllNames(), topics["strings"], topics["joints"])
+    rec = read_recording(args.bag, BagQuery(_AllNames(), topics["strings"], topics["joints"]))
     if not rec.measurements:
         raise BagError(f"{args.bag}: no messages on {topics['strings']} or {topics['joints']}")
     res = play(rec.measurements, topics, rate=args.rate, wait_s=args.wait, reliability=args.qos_reliability,

@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     opts = OutputOptions.from_args(args)
     robot_path = arguments.robot_path(args.robot)
     outs = opts.check([file_input(robot_path, "robot description"), file_input(args.scenario, "scenario")])
-    from ...io.bags import write_simulation
+    from ...io.writer import write_simulation
     from ...kinematics.robot import Robot
     from ...simulation.scenario import Scenario
     from ...simulation.simulate import check_size, simulate

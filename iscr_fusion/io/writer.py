@@ -1,0 +1,256 @@
+"""Writing bags (``datasets/README.md`` sections 3, 4 and 8), with rosbags: estimate bags and
+simulated recordings.
+
+Every bag is written to a temporary path beside the target and moved into place only when
+complete (:class:`BagWriter`); an existing output is refused unless ``force``; a failed run
+leaves no partial file.  Messages are written as bytes: the estimate topics and ``/tf`` a chunk
+of :data:`WRITE_CHUNK` estimates at a time (:class:`~iscr_fusion.io.messages.EstimateEncoder`,
+:class:`~iscr_fusion.io.tf.TfWriter`), a simulated recording's messages from their pose rows
+(:mod:`iscr_fusion.io.wire`).
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import shutil
+import uuid
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Literal, Protocol, TypeVar
+
+import numpy as np
+
+from .._typing import Array, IntArray
+from ..conventions import EST_BACKBONE, EST_STATE, EST_TIP, STORAGES, TF, TRUTH_BACKBONE, TRUTH_STATE, TRUTH_TIP
+from ..errors import BagError
+from ..estimation.types import Estimate
+from ..kinematics.robot import Robot
+from . import wire
+from .checks import ESTIMATE_TYPES
+from .messages import EstimateEncoder, MessageBuilder, typestore
+
+ROS2_BAG_VERSION: Literal[9] = 9
+"""rosbag2 metadata version written."""
+
+
+class BagWriter(MessageBuilder):
+    """Atomic bag writer (context manager) for ROS 2 mcap / sqlite3 folders and ROS 1 files.
+
+    Messages are written as bytes (:meth:`write_raw`) or as message objects (:meth:`write`),
+    built with :meth:`header`, :meth:`joint_state`, :meth:`pose_stamped`, ... from this
+    writer's type store (:class:`~iscr_fusion.io.messages.MessageBuilder`; ROS 1 headers carry
+    ``seq``), which holds the types the writers write (:func:`~iscr_fusion.io.messages.typestore`;
+    register others with ``ts.register``).  On a clean exit the temporary output is renamed to
+    ``path``; on an exception it is deleted.
+    """
+
+    def __init__(self, path: str | Path, storage: str = "mcap", force: bool = False) -> None:
+        if storage not in STORAGES:
+            raise BagError(f"unknown storage {storage!r} (expected one of {', '.join(STORAGES)})")
+        self.path = Path(path)
+        self.storage = storage
+        self.force = force
+        if self.path.exists() and not force:
+            raise BagError(f"{self.path}: exists already (use --force to replace it)")
+        if not self.path.parent.exists():
+            raise BagError(f"{self.path.parent}: no such directory")
+        super().__init__(typestore(storage == "ros1"), storage == "ros1")
+        self._tmp = self.path.parent / f".{self.path.name}.partial-{uuid.uuid4().hex[:8]}"
+        self._writer: Any = None
+        self._conns: dict[str, Any] = {}
+
+    def __enter__(self) -> BagWriter:
+        if self.storage == "ros1":
+            from rosbags.rosbag1 import Writer as Writer1
+            self._writer = Writer1(self._tmp)
+        else:
+            from rosbags.rosbag2 import StoragePlugin, Writer
+            plugin = StoragePlugin.MCAP if self.storage == "mcap" else StoragePlugin.SQLITE3
+            self._writer = Writer(self._tmp, version=ROS2_BAG_VERSION, storage_plugin=plugin)
+        self._writer.open()
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        try:
+            self._writer.close()
+        except Exception:
+            if exc_type is None:
+                self._discard()
+                raise
+        if exc_type is not None:
+            self._discard()
+            return
+        if self.path.exists():
+            if not self.force:
+                self._discard()
+                raise BagError(f"{self.path}: appeared while writing; not replaced")
+            shutil.rmtree(self.path) if self.path.is_dir() else self.path.unlink()
+        if self.storage != "ros1":
+            self._fix_metadata_name()
+        os.replace(self._tmp, self.path)
+
+    def _fix_metadata_name(self) -> None:
+        """ROS 2 storage files carry the folder's name: rename them to the final name."""
+        meta = self._tmp / "metadata.yaml"
+        if not meta.exists():
+            return
+        text = meta.read_text()
+        for f in self._tmp.iterdir():
+            if f.name.startswith(self._tmp.name):
+                new = self.path.name + f.name[len(self._tmp.name):]
+                f.rename(self._tmp / new)
+                text = text.replace(f.name, new)
+        meta.write_text(text)
+
+    def _discard(self) -> None:
+        if self._tmp.is_dir():
+            shutil.rmtree(self._tmp, ignore_errors=True)
+        elif self._tmp.exists():
+            self._tmp.unlink()
+
+    def _connection(self, topic: str, msgtype: str) -> Any:
+        conn = self._conns.get(topic)
+        if conn is None:
+            conn = self._conns[topic] = self._writer.add_connection(topic, msgtype, typestore=self.ts)
+        return conn
+
+    def declare(self, topic: str, msgtype: str) -> None:
+        """Add ``topic`` (of ``msgtype``) now, so that it is in the bag even without messages."""
+        self._connection(topic, msgtype)
+
+    def write_raw(self, topic: str, msgtype: str, data: bytes, t_ns: int) -> None:
+        """Write an already serialised message (:mod:`iscr_fusion.io.wire`) on ``topic``."""
+        self._writer.write(self._connection(topic, msgtype), int(t_ns), data)
+
+    def write(self, topic: str, msg: Any, t_ns: int) -> None:
+        """Serialise and write ``msg`` on ``topic`` with receive time ``t_ns``."""
+        data = self.ts.serialize_ros1(msg, msg.__msgtype__) if self.ros1 else \
+            self.ts.serialize_cdr(msg, msg.__msgtype__)
+        self.write_raw(topic, msg.__msgtype__, data, t_ns)
+
+    def latch(self, topic: str, msgtype: str) -> None:
+        """Open ``topic`` as latched, before its first message: transient-local durability in ROS 2
+        (``ros2 bag play`` then serves it to late subscribers), ``latching=1`` in ROS 1."""
+        if self.ros1:
+            self._conns[topic] = self._writer.add_connection(topic, msgtype, typestore=self.ts, latching=1)
+            return
+        from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+        zero = QosTime(0, 0)
+        qos = Qos(QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL, zero, zero,
+                  QosLiveliness.AUTOMATIC, zero, False)
+        self._conns[topic] = self._writer.add_connection(topic, msgtype, typestore=self.ts,
+                                                         offered_qos_profiles=[qos])
+
+
+WRITE_CHUNK = 256
+"""Estimates (or simulated samples) encoded together."""
+
+_T = TypeVar("_T")
+
+
+def _chunks(items: Iterable[_T], n: int) -> Iterator[list[_T]]:
+    it = iter(items)
+    while chunk := list(itertools.islice(it, n)):
+        yield chunk
+
+
+def write_estimates(path: str | Path, estimates: Iterable[Estimate], base_frame: str,
+                    storage: str = "mcap", force: bool = False, robot: Robot | None = None) -> int:
+    """Write estimates as in ``datasets/README.md`` section 4; returns the number written.
+
+    With ``robot``, also ``/robot_description`` and ``/tf`` (section 8, :mod:`iscr_fusion.io.tf`).
+
+    ``estimates`` may be a generator: it is consumed in chunks of :data:`WRITE_CHUNK`, each
+    chunk's poses converted to pose rows in one vectorised call and each topic's messages of the
+    chunk encoded together, and nothing else is kept, so a stream of any length is written in
+    constant memory.  Per estimate, in this order: ``/tf``, tip, backbone, state (ROS 1 header
+    ``seq`` numbers run in that order).
+    """
+    tf = None
+    if robot is not None:
+        from .tf import TF_MESSAGE, TfWriter
+        tf = TfWriter(robot)
+    n = 0
+    with BagWriter(path, storage, force) as w:
+        enc = EstimateEncoder(base_frame, w.ros1)
+        for topic, types in ESTIMATE_TYPES.items():  # every topic, so that an empty run reads back
+            if topic in (EST_TIP, EST_BACKBONE, EST_STATE):
+                w.declare(topic, next(iter(types)))
+        k = len(tf.edges) if tf is not None else 0
+        for chunk in _chunks(estimates, WRITE_CHUNK):
+            m = len(chunk)
+            t = np.array([int(e.t_ns) for e in chunk], dtype=np.int64)
+            counts = [len(e.backbone) for e in chunk]
+            frames = np.concatenate([np.stack([e.tip for e in chunk])] + [e.backbone for e in chunk if len(e.backbone)])
+            rows = wire.matrices_to_poses(frames)
+            bbs = np.split(rows[m:], np.cumsum(counts)[:-1])
+            seqs = w.take_seqs(m * (k + 2)).reshape(m, k + 2)
+            tips = enc.tips(t, chunk, rows[:m], seqs[:, k])
+            backbones = enc.backbones(t, bbs, seqs[:, k + 1])
+            states = enc.states(chunk)
+            tfs: list[bytes] = []
+            if tf is not None:
+                tf.describe(w, int(t[0]))
+                tfs = tf.messages(chunk, t, w.ros1, seqs[:, :k])
+            for i, ti in enumerate(t.tolist()):
+                if tfs:
+                    w.write_raw(TF, TF_MESSAGE, tfs[i], ti)
+                w.write_raw(EST_TIP, wire.POSE_WITH_COVARIANCE, tips[i], ti)
+                w.write_raw(EST_BACKBONE, wire.POSE_ARRAY, backbones[i], ti)
+                w.write_raw(EST_STATE, wire.FLOAT64_ARRAY, states[i], ti)
+            n += m
+    return n
+
+
+class SimulatedRecording(Protocol):
+    """What :func:`write_simulation` needs of a simulation
+    (:class:`iscr_fusion.simulation.simulate.Simulation` has it)."""
+
+    robot: Robot
+    strings: list[tuple[int, dict[str, float]]]
+    joints: list[tuple[int, dict[str, float]]]
+    string_times: IntArray
+    truth_tip: Array
+    truth_backbone: Array
+    truth_state: Array | None
+
+
+SIMULATED_LATENCY_NS = 1_000_000
+"""Receive time = stamp + 1 ms in simulated bags."""
+
+
+def write_simulation(sim: SimulatedRecording, path: str | Path, storage: str = "mcap", force: bool = False) -> None:
+    """Write a simulated recording as a bag (``datasets/README.md`` section 3), atomically: the
+    sensor topics in stamp order (strings before joints at equal stamps) and, with every strings
+    message, the truth tip, backbone and (modal truth) state (poses converted a chunk at a time)."""
+    robot = sim.robot
+    frame = robot.base_frame
+    events: list[tuple[int, int, dict[str, float]]] = [(t, 0, d) for t, d in sim.strings]
+    events += [(t, 1, d) for t, d in sim.joints]
+    events.sort(key=lambda e: (e[0], e[1]))
+    truth_at = {int(t): k for k, t in enumerate(sim.string_times)}
+    topics = (robot.topics["strings"], robot.topics["joints"])
+    with BagWriter(path, storage, force) as w:
+        ros1 = w.ros1
+        for chunk in _chunks(events, WRITE_CHUNK):
+            ks = [truth_at[t] for t, kind, _ in chunk if kind == 0]
+            tip_rows = wire.matrices_to_poses(sim.truth_tip[ks]) if ks else np.zeros((0, 7))
+            bb_rows = wire.matrices_to_poses(sim.truth_backbone[ks]) if ks else np.zeros((0, 0, 7))
+            i = 0
+            for t, kind, d in chunk:
+                t_rx = t + SIMULATED_LATENCY_NS
+                w.write_raw(topics[kind], wire.JOINT_STATE,
+                            wire.encode_joint_state(t, frame, list(d), np.fromiter(d.values(), float, len(d)), ros1,
+                                                    w.next_seq()), t_rx)
+                if kind == 0:
+                    w.write_raw(TRUTH_TIP, wire.POSE_STAMPED,
+                                wire.encode_pose_stamped(t, frame, tip_rows[i], ros1, w.next_seq()), t_rx)
+                    w.write_raw(TRUTH_BACKBONE, wire.POSE_ARRAY,
+                                wire.encode_pose_array(t, frame, bb_rows[i], ros1, w.next_seq()), t_rx)
+                    if sim.truth_state is not None:
+                        w.write_raw(TRUTH_STATE, wire.FLOAT64_ARRAY, wire.encode_float64_array(
+                            [("state", robot.state_size)], sim.truth_state[ks[i]], ros1), t_rx)
+                    i += 1
