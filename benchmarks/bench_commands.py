@@ -15,9 +15,16 @@ summary reports (``... in X s``).  Rows:
 * ``track`` of a one-minute and of a one-hour recording (3,000 and 180,000 strings messages,
   no truth topics: written here in numpy): peak memory, and their ratio (aim <= 1.2);
 * four recordings of 60 s smoothed with ``--jobs 1`` and ``--jobs 2``: wall of each (each job is
-  a process that imports the estimators: about a second before it starts).
+  a process that imports the estimators: about a second before it starts);
+* the aims of issue 20 (recordings at 50 Hz without truth topics, written here in numpy; every
+  run writes its estimate bag, ``/tf`` included): ``track`` of a 1 s recording against
+  ``python -c "import numpy"`` (best of 3 each, interleaved; aim: at most 1.0 s more), with the
+  import of ``scipy.stats`` alone beside it (filterpy's EKF module imports it); ``track`` of a
+  10-minute recording against its EKF's own time (aim <= 1.2x); ``smooth`` of 10,000 states
+  (200 s) against the smoother's own time, its initialisation included (aim <= 1.3x).
 
-With ``--quick`` the one-hour recording and the ``--jobs`` rows are left out.
+With ``--quick`` the one-hour recording and the ``--jobs`` rows are left out; ``--aims`` runs only
+the aims' rows.
 """
 
 from __future__ import annotations
@@ -110,11 +117,13 @@ def long_recording(seconds: int) -> Path:
     return path
 
 
-def importtime_us(*modules: str) -> float:
-    """Cumulative import time [us] of ``modules`` from ``python -X importtime`` (best of 3)."""
+def importtime_us(*modules: str, after: str = "") -> float:
+    """Cumulative import time [us] of ``modules`` from ``python -X importtime`` (best of 3), imported
+    after the module ``after`` (if given)."""
     best = float("inf")
+    code = (f"import {after}; " if after else "") + "import " + ", ".join(modules)
     for _ in range(3):
-        _, _, _, err = run_measured([sys.executable, "-X", "importtime", "-c", "import " + ", ".join(modules)])
+        _, _, _, err = run_measured([sys.executable, "-X", "importtime", "-c", code])
         total = 0
         for line in err.splitlines():
             m = re.match(r"import time:\s+\d+ \|\s+(\d+) \| (\S+)$", line.rstrip())
@@ -122,6 +131,36 @@ def importtime_us(*modules: str) -> float:
                 total += int(m.group(1))
         best = min(best, total)
     return best
+
+
+def aims() -> list[dict]:
+    """The rows of the aims (module docstring)."""
+    rows = []
+    g = "aims"
+    short, ten, states = long_recording(1), long_recording(600), long_recording(200)
+    numpy_walls, track_walls = [], []
+    with tempfile.TemporaryDirectory() as d:
+        for i in range(3):  # interleaved: the machine's load moves both alike
+            numpy_walls.append(run_measured([sys.executable, "-c", "import numpy"])[0])
+            track_walls.append(run_measured(cli("track", str(short), "--robot", ROBOT, "--out", str(Path(d) / f"s{i}"),
+                                                "--quiet"))[0])
+        numpy_s, track_s = min(numpy_walls), min(track_walls)
+        rows.append(row("aim.start", g, "track of a 1 s recording (50 strings messages): wall - that of "
+                        "python -c 'import numpy'", track_s - numpy_s, "s", "<= 1.0",
+                        f"track {track_s:.2f} s, numpy {numpy_s:.2f} s"))
+        stats_s = importtime_us("scipy.stats", after="numpy") / 1e6
+        rows.append(row("aim.start.scipy_stats", g, "  of it: import scipy.stats after numpy (filterpy's EKF module "
+                        "imports it; python -X importtime, cumulative)", stats_s, "s"))
+        for key, what, cmd, rec, aim in (("aim.track600", "track of a 10-minute recording (30,000 strings messages)",
+                                          "track", ten, "<= 1.2"),
+                                         ("aim.smooth10k", "smooth of 10,000 states (200 s), initialisation included",
+                                          "smooth", states, "<= 1.3")):
+            wall, peak, stdout, _ = run_measured(cli(cmd, str(rec), "--robot", ROBOT, "--out", str(Path(d) / key)),
+                                                 timeout=7200)
+            est = estimator_s(stdout)
+            rows.append(row(key, g, f"{what}: wall / the estimator's own time", wall / est, "x", aim,
+                            f"wall {wall:.1f} s, estimator {est:.1f} s, peak RSS {peak:.0f} MB"))
+    return rows
 
 
 def measure(quick: bool = False) -> list[dict]:
@@ -188,9 +227,9 @@ def measure(quick: bool = False) -> list[dict]:
                 w1 = w2 = None
         rows.append(row("jobs.1", "many recordings", "smooth 4 recordings of 60 s, --jobs 1: wall", w1, "s"))
         rows.append(row("jobs.2", "many recordings", "  the same with --jobs 2 (2 cores)", w2, "s"))
-    return rows
+    return rows + aims()
 
 
 if __name__ == "__main__":
     os.environ.setdefault("PYTHONWARNINGS", "ignore")
-    emit(measure("--quick" in sys.argv), "end-to-end commands")
+    emit(aims() if "--aims" in sys.argv else measure("--quick" in sys.argv), "end-to-end commands")

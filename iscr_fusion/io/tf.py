@@ -51,20 +51,12 @@ class BagWriter(Protocol):
 
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 STRING = "std_msgs/msg/String"
-TF_MESSAGE_DEFINITION = "geometry_msgs/TransformStamped[] transforms\n"
-"""``tf2_msgs/TFMessage``, registered where a type store lacks it (rosbags' ROS 1 store)."""
-
-
-def _register_tf(ts: Any) -> None:
-    if TF_MESSAGE not in ts.types:
-        from rosbags.typesys import get_types_from_msg
-        ts.register(get_types_from_msg(TF_MESSAGE_DEFINITION, TF_MESSAGE))
 
 
 def tf_message(w: BagWriter, t_ns: int, edges: list[tuple[str, str]], transforms: Array) -> Any:
     """A ``tf2_msgs/msg/TFMessage`` of ``(parent, child)`` edges and their transforms (K, 4, 4), stamped
-    ``t_ns``, as rosbags message objects (the reference the bytes of :class:`TfWriter` are tested against)."""
-    _register_tf(w.ts)
+    ``t_ns``, as rosbags message objects (the reference the bytes of :class:`TfWriter` are tested against;
+    ``w``'s type store must hold ``tf2_msgs/msg/TFMessage``, as a :class:`~iscr_fusion.io.writer.BagWriter`'s does)."""
     T = w.ts.types
     quats = quaternion_xyzw(transforms[:, :3, :3])
     out = []
@@ -97,14 +89,12 @@ class TfWriter:
         self._described = False
 
     def describe(self, w: BagWriter, t_ns: int) -> None:
-        """Write the URDF on the latched ``/robot_description``, stamped ``t_ns``, the first time only
-        (and register ``tf2_msgs/msg/TFMessage`` where the type store lacks it)."""
+        """Write the URDF on the latched ``/robot_description``, stamped ``t_ns``, the first time only."""
         if self._described:
             return
         w.latch(ROBOT_DESCRIPTION, STRING)
         w.write(ROBOT_DESCRIPTION, w.T[STRING](data=urdf_xml(self.robot, self.tree.disks)), t_ns)
         self._described = True
-        _register_tf(w.ts)  # rosbags' ROS 1 store lacks it: needed for the connection
 
     def rows(self, chunk: Sequence[Estimate]) -> Array:
         """Pose rows (M, K, 7) of the :attr:`edges` transforms of each estimate: its backbone where it

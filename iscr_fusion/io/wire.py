@@ -183,6 +183,9 @@ class JointStateData:
 _NAMES_CACHE: dict[bytes, list[str]] = {}
 NAMES_CACHE_SIZE = 1024
 """Distinct name lists (as raw bytes) a process keeps decoded: a topic repeats the same names."""
+_LAST_NAMES: dict[tuple[bool, str, int, int], bytes] = {}
+"""The names bytes last decoded per (ROS 1, byte order, alignment offset, count): the same bytes at
+the same alignment parse to the same names, so a message repeating them is not walked name by name."""
 
 
 def decode_joint_state(raw: bytes | memoryview, ros1: bool) -> JointStateData:
@@ -193,13 +196,21 @@ def decode_joint_state(raw: bytes | memoryview, ros1: bool) -> JointStateData:
         count = r.u32()
         start = r.pos
         buf, pos, unpack = r.buf, start, _U32[r.end].unpack_from
-        for _ in range(count):  # skip over the names: their bytes are the cache key
-            if not ros1:
-                pos = 4 + (pos - 4 + 3) // 4 * 4
-            pos += 4 + unpack(buf, pos)[0]
-        if pos > len(buf):
-            raise WireError("names run past the end")
-        key = bytes(buf[start:pos])
+        layout = (ros1, r.end, start % 4, count)
+        key = _LAST_NAMES.get(layout)
+        if key is not None and buf[start:start + len(key)] == key:
+            pos = start + len(key)
+        else:
+            for _ in range(count):  # skip over the names: their bytes are the cache key
+                if not ros1:
+                    pos = 4 + (pos - 4 + 3) // 4 * 4
+                pos += 4 + unpack(buf, pos)[0]
+            if pos > len(buf):
+                raise WireError("names run past the end")
+            key = bytes(buf[start:pos])
+            if len(_LAST_NAMES) >= NAMES_CACHE_SIZE:
+                _LAST_NAMES.clear()
+            _LAST_NAMES[layout] = key
         names = _NAMES_CACHE.get(key)
         if names is None:
             names = [r.string() for _ in range(count)]

@@ -230,3 +230,46 @@ def test_layouts_encode_many_messages_as_the_one_message_encoders(fmt, rng):
     with pytest.raises(wire.WireError, match="stamp"):
         wire.pose_array_layout("b", 1, ros1).encode(np.array([(1 << 32) * 10**9]), np.zeros((1, 7)),
                                                 np.zeros(1, dtype=np.int64))
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_the_writers_types_are_defined_as_in_rosbags_stores(fmt):
+    """The bag writer's type store (only the types it writes) defines each of them as rosbags' ROS 2
+    Humble / ROS 1 Noetic store does: the same fields, so the same message definitions and hashes in
+    the bags' connections."""
+    from rosbags.typesys import get_types_from_msg
+
+    from iscr_fusion.io.messages import DEFINITIONS, typestore
+    from iscr_fusion.io.tf import TF_MESSAGE
+    ros1 = fmt == "ros1"
+    ours, ref = typestore(ros1), store(fmt)
+    if TF_MESSAGE not in ref.fielddefs:  # rosbags' ROS 1 store lacks it: written from its definition
+        ref.register(get_types_from_msg(DEFINITIONS[TF_MESSAGE], TF_MESSAGE))
+    assert set(ours.fielddefs) == set(DEFINITIONS) | {"builtin_interfaces/msg/Duration"}
+    for name in DEFINITIONS:
+        assert ours.fielddefs[name] == ref.fielddefs[name], name
+        assert ours.generate_msgdef(name, ros_version=1 if ros1 else 2) == \
+            ref.generate_msgdef(name, ros_version=1 if ros1 else 2)
+        if not ros1:
+            assert ours.hash_rihs01(name) == ref.hash_rihs01(name)
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_joint_states_repeating_or_changing_their_names_decode_as_rosbags(fmt, rng):
+    """The decoder skips names it saw in the previous message of the same shape: messages that
+    repeat, change (same count, other names or lengths) or shift (another frame id: another
+    alignment) their names all decode as rosbags decodes them."""
+    st = store(fmt)
+    T = st.types
+    lists = [["a", "bb"], ["a", "bc"], ["ab", "c"], ["seg1/s1", "x"], ["a", "bb"]]
+    msgs = []
+    for k in range(40):
+        names = lists[k % len(lists)] if k % 7 else lists[(k // 7) % len(lists)]
+        h = header(T, fmt, 10**9 + k, "b" * (k % 5), k)
+        msgs.append(serialize(st, fmt, T["sensor_msgs/msg/JointState"](header=h, name=names,
+                              position=rng.normal(size=2), velocity=np.zeros(0), effort=np.zeros(0))))
+    for raw in msgs + msgs[::-1]:
+        ref = st.deserialize_ros1(raw, "sensor_msgs/msg/JointState") if fmt == "ros1" else \
+            st.deserialize_cdr(raw, "sensor_msgs/msg/JointState")
+        d = wire.decode_joint_state(raw, fmt == "ros1")
+        assert d.names == ref.name and np.array_equal(d.position, ref.position) and d.frame_id == ref.header.frame_id
