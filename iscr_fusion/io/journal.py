@@ -25,7 +25,6 @@ from pathlib import Path
 from ..errors import BagError, OutputError
 from ..kinematics.robot import Robot
 from .reader import CustomStrings, Recording, read_for_robot
-from .udp import PacketDecoder
 
 MAGIC = b"ISCRJNL1"
 """First bytes of a journal."""
@@ -96,6 +95,7 @@ def read_journal(path: Path, robot: Robot) -> Recording:
     A message stamped before the latest one (the live EKF refused it) is left out and counted
     ``older``, so the messages are in time order for every estimator and the EKF gives the
     live session's estimates."""
+    from .udp import PacketDecoder  # the live receiver's rules: imported when a journal is read
     dec = PacketDecoder(robot)
     rec = Recording(path)
     latest = -1

@@ -2,8 +2,9 @@
 
 Their types (:data:`DEFINITIONS`) make the type store of a bag being written (:func:`typestore`):
 the definitions of the types written, and nothing else, so that writing a bag loads no other
-(rosbags' full stores define some 600 types; their definitions of these are the same, tested).
-Two ways to make the messages:
+(rosbags' ROS 2 Humble store defines some 150, built on the stores of four earlier
+distributions; its definitions of these types are the same, tested).  Two ways to make the
+messages:
 
 * :class:`MessageBuilder`: rosbags message objects from one type store (``header``,
   ``joint_state``, ``pose_stamped``, ...; ROS 1 headers carry the writer's running ``seq``), for

@@ -234,7 +234,7 @@ NO_DEFINITIONS = "Bag contains no type definitions"
 def _any_reader(path: Path, custom: CustomStrings | None) -> Any:
     """An opened ``AnyReader``: with the message definitions the bag embeds (every bag iscr-fusion
     writes, ROS 1 bags, mcap, rosbag2 from Iron on), else with rosbags' ROS 2 Humble types and
-    ``custom``'s (older sqlite3 bags), whose ~600 definitions are then the only ones loaded."""
+    ``custom``'s (older sqlite3 bags): only then is that store (some 150 types) loaded."""
     from rosbags.highlevel import AnyReader, AnyReaderError
     reader = AnyReader([path])
     try:

@@ -116,6 +116,7 @@ class FrameTree:
         self.frames = frames
         index = {f.name: i for i, f in enumerate(frames)}
         self._parents = np.array([index[str(f.parent)] for f in frames[1:]], dtype=np.intp)
+        self._chain = bool(np.array_equal(self._parents, np.arange(len(frames) - 1)))  # parent: the frame before
 
     @property
     def names(self) -> list[str]:
@@ -155,7 +156,8 @@ class FrameTree:
         ``W_parent^-1 W_child`` of :meth:`world` (``q``, ``backbone`` and batches as there:
         (..., K, 4, 4))."""
         W = self.world(q, backbone)
-        return _relative(W[..., self._parents, :, :], W[..., 1:, :, :])
+        parents = W[..., :-1, :, :] if self._chain else W[..., self._parents, :, :]
+        return _relative(parents, W[..., 1:, :, :])
 
     def disk_radius(self, seg: Segment, s: float) -> float:
         """:data:`DISK_MARGIN` times the largest routing radius of ``seg``'s paths at ``s`` [m]."""
@@ -165,11 +167,13 @@ class FrameTree:
 
 
 def _relative(A: Array, B: Array) -> Array:
-    """``A_i^-1 B_i`` for stacks of rigid transforms (..., 4, 4)."""
+    """``A_i^-1 B_i = [R_A^T R_B, R_A^T (p_B - p_A)]`` for stacks of rigid transforms (..., 4, 4)
+    (``R_A^T d`` summed term by term: the rounding of a row-by-vector product)."""
     Rt = np.swapaxes(A[..., :3, :3], -1, -2)
+    d = B[..., :3, 3] - A[..., :3, 3]
     out = np.zeros(np.broadcast_shapes(A.shape, B.shape))
     out[..., :3, :3] = Rt @ B[..., :3, :3]
-    out[..., :3, 3] = np.einsum("...ij,...j->...i", Rt, B[..., :3, 3] - A[..., :3, 3])
+    out[..., :3, 3] = Rt[..., 0] * d[..., 0, None] + Rt[..., 1] * d[..., 1, None] + Rt[..., 2] * d[..., 2, None]
     out[..., 3, 3] = 1.0
     return out
 
