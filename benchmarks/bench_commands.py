@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import os
 import re
+import resource
 import shutil
 import sys
 import tempfile
@@ -133,21 +134,31 @@ def importtime_us(*modules: str, after: str = "") -> float:
     return best
 
 
+def wall_and_cpu(cmd: list[str]) -> tuple[float, float]:
+    """Wall time and CPU time (user + system) [s] of a child process running ``cmd``."""
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    wall = run_measured(cmd)[0]
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+
+
 def aims() -> list[dict]:
     """The rows of the aims (module docstring)."""
     rows = []
     g = "aims"
     short, ten, states = long_recording(1), long_recording(600), long_recording(200)
-    numpy_walls, track_walls = [], []
+    numpy_runs, track_runs = [], []
     with tempfile.TemporaryDirectory() as d:
         for i in range(3):  # interleaved: the machine's load moves both alike
-            numpy_walls.append(run_measured([sys.executable, "-c", "import numpy"])[0])
-            track_walls.append(run_measured(cli("track", str(short), "--robot", ROBOT, "--out", str(Path(d) / f"s{i}"),
-                                                "--quiet"))[0])
-        numpy_s, track_s = min(numpy_walls), min(track_walls)
+            numpy_runs.append(wall_and_cpu([sys.executable, "-c", "import numpy"]))
+            track_runs.append(wall_and_cpu(cli("track", str(short), "--robot", ROBOT, "--out", str(Path(d) / f"s{i}"),
+                                               "--quiet")))
+        (numpy_s, numpy_cpu), (track_s, track_cpu) = min(numpy_runs), min(track_runs)
         rows.append(row("aim.start", g, "track of a 1 s recording (50 strings messages): wall - that of "
                         "python -c 'import numpy'", track_s - numpy_s, "s", "<= 1.0",
                         f"track {track_s:.2f} s, numpy {numpy_s:.2f} s"))
+        rows.append(row("aim.start.cpu", g, "  the same in CPU time (user + system)", track_cpu - numpy_cpu, "s", None,
+                        f"track {track_cpu:.2f} s, numpy {numpy_cpu:.2f} s"))
         stats_s = importtime_us("scipy.stats", after="numpy") / 1e6
         rows.append(row("aim.start.scipy_stats", g, "  of it: import scipy.stats after numpy (filterpy's EKF module "
                         "imports it; python -X importtime, cumulative)", stats_s, "s"))
