@@ -134,6 +134,25 @@ def importtime_us(*modules: str, after: str = "") -> float:
     return best
 
 
+def imports_by_package(cmd: list[str]) -> tuple[float, list[tuple[str, float]]]:
+    """``cmd`` (a ``python -m ...`` command) run under ``-X importtime`` (least total of 3): the
+    import time [s] and its split by top-level package, largest first."""
+    best: tuple[float, list[tuple[str, float]]] | None = None
+    for _ in range(3):
+        _, _, _, err = run_measured([cmd[0], "-X", "importtime", *cmd[1:]])
+        by: dict[str, float] = {}
+        for line in err.splitlines():
+            m = re.match(r"import time:\s+(\d+) \|\s+\d+ \| *(\S+)$", line.rstrip())
+            if m:
+                top = m.group(2).split(".")[0]
+                by[top] = by.get(top, 0.0) + int(m.group(1)) / 1e6
+        total = sum(by.values())
+        if best is None or total < best[0]:
+            best = (total, sorted(by.items(), key=lambda kv: -kv[1]))
+    assert best is not None
+    return best
+
+
 def wall_and_cpu(cmd: list[str]) -> tuple[float, float]:
     """Wall time and CPU time (user + system) [s] of a child process running ``cmd``."""
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -162,6 +181,10 @@ def aims() -> list[dict]:
         stats_s = importtime_us("scipy.stats", after="numpy") / 1e6
         rows.append(row("aim.start.scipy_stats", g, "  of it: import scipy.stats after numpy (filterpy's EKF module "
                         "imports it; python -X importtime, cumulative)", stats_s, "s"))
+        total, by = imports_by_package(cli("track", str(short), "--robot", ROBOT, "--out", str(Path(d) / "imp"),
+                                           "--force", "--quiet"))
+        rows.append(row("aim.start.imports", g, "  its imports (python -X importtime, self times summed)", total, "s",
+                        None, ", ".join(f"{k} {v:.2f}" for k, v in by[:6])))
         for key, what, cmd, rec, aim in (("aim.track600", "track of a 10-minute recording (30,000 strings messages)",
                                           "track", ten, "<= 1.2"),
                                          ("aim.smooth10k", "smooth of 10,000 states (200 s), initialisation included",
