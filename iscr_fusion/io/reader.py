@@ -255,7 +255,7 @@ def _any_reader(path: Path, custom: CustomStrings | None) -> Any:
 @contextmanager
 def open_reader(path: Path, custom: CustomStrings | None = None) -> Iterator[Any]:
     """An open ``AnyReader`` of ``path`` (:func:`_any_reader`); a missing or damaged bag is a
-    :class:`BagError` (:func:`reader_errors`, raised while opening)."""
+    :class:`BagError` (what the reader raises while opening it, :func:`raised_by_reader`)."""
     if not path.exists():
         raise BagError(f"{path}: no such bag")
     check_bag_path(path)
@@ -273,7 +273,7 @@ def open_reader(path: Path, custom: CustomStrings | None = None) -> Iterator[Any
 
 def messages(path: Path, reader: Any, connections: list[Any]) -> Iterator[tuple[Any, int, bytes]]:
     """``reader.messages(connections)``: ``(connection, receive time [ns], bytes)``; what the
-    reader raises on a bag damaged past its start (:func:`reader_errors`) is a :class:`BagError`,
+    reader raises on a bag damaged past its start (:func:`raised_by_reader`) is a :class:`BagError`,
     and nothing raised by the caller between two messages is touched."""
     it = iter(reader.messages(connections=connections))
     while True:

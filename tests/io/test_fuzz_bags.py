@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 from fuzzing import FAST, Tally, drive
 from helpers import ROBOT
 from iscr_fusion.cli import main
-from iscr_fusion.io.bags import read_estimates
+from iscr_fusion.io.reader import read_estimates
 from reliability import leftovers
 
 STORAGES = {"mcap": "rec", "sqlite3": "rec_sq", "ros1": "rec.bag"}

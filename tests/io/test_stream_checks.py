@@ -7,8 +7,10 @@ import pytest
 
 from iscr_fusion.errors import BagError
 from iscr_fusion.io import wire
-from iscr_fusion.io.bags import BagWriter, read_for_robot, stream_for_robot
 from iscr_fusion.io.checks import MAX_STAMP_NS
+from iscr_fusion.io.reader import read_for_robot
+from iscr_fusion.io.stream import stream_for_robot
+from iscr_fusion.io.writer import BagWriter
 
 
 def _write(iscr, path, stamps, storage="mcap", joints_type=wire.JOINT_STATE):
