@@ -15,15 +15,23 @@ summary reports (``... in X s``).  Rows:
 * ``track`` of a one-minute and of a one-hour recording (3,000 and 180,000 strings messages,
   no truth topics: written here in numpy): peak memory, and their ratio (aim <= 1.2);
 * four recordings of 60 s smoothed with ``--jobs 1`` and ``--jobs 2``: wall of each (each job is
-  a process that imports the estimators: about a second before it starts).
+  a process that imports the estimators: about a second before it starts);
+* the aims of issue 20 (recordings at 50 Hz without truth topics, written here in numpy; every
+  run writes its estimate bag, ``/tf`` included): ``track`` of a 1 s recording against
+  ``python -c "import numpy"`` (best of 3 each, interleaved; aim: at most 1.0 s more), with the
+  import of ``scipy.stats`` alone beside it (filterpy's EKF module imports it); ``track`` of a
+  10-minute recording against its EKF's own time (aim <= 1.2x); ``smooth`` of 10,000 states
+  (200 s) against the smoother's own time, its initialisation included (aim <= 1.3x).
 
-With ``--quick`` the one-hour recording and the ``--jobs`` rows are left out.
+With ``--quick`` the one-hour recording and the ``--jobs`` rows are left out; ``--aims`` runs only
+the aims' rows.
 """
 
 from __future__ import annotations
 
 import os
 import re
+import resource
 import shutil
 import sys
 import tempfile
@@ -74,7 +82,8 @@ def long_recording(seconds: int) -> Path:
     from iscr_fusion.io.bags import BagWriter
     from iscr_fusion.kinematics.robot import Robot
     robot = Robot.from_yaml(ROBOT)
-    suite = SensorSuite(StateLayout(robot))
+    layout = StateLayout(robot)
+    suite = SensorSuite(layout)
     rng = np.random.default_rng(7)
     n = seconds * 50
     t = np.arange(n) * 0.02
@@ -88,7 +97,8 @@ def long_recording(seconds: int) -> Path:
     with BagWriter(tmp) as w:
         for c0 in range(0, n, 4096):
             tt = t[c0:c0 + 4096]
-            X = (amp[:, None] * np.sin(2 * np.pi * freq[:, :, None] * tt).sum(axis=1) / 3).T
+            X = np.zeros((len(tt), layout.size))  # the axial strains (if estimated) stay zero
+            X[:, : robot.state_size] = (amp[:, None] * np.sin(2 * np.pi * freq[:, :, None] * tt).sum(axis=1) / 3).T
             vals, names = [], []
             for m in suite.models:
                 h, _ = m.evaluate_all(X)
@@ -108,11 +118,13 @@ def long_recording(seconds: int) -> Path:
     return path
 
 
-def importtime_us(*modules: str) -> float:
-    """Cumulative import time [us] of ``modules`` from ``python -X importtime`` (best of 3)."""
+def importtime_us(*modules: str, after: str = "") -> float:
+    """Cumulative import time [us] of ``modules`` from ``python -X importtime`` (best of 3), imported
+    after the module ``after`` (if given)."""
     best = float("inf")
+    code = (f"import {after}; " if after else "") + "import " + ", ".join(modules)
     for _ in range(3):
-        _, _, _, err = run_measured([sys.executable, "-X", "importtime", "-c", "import " + ", ".join(modules)])
+        _, _, _, err = run_measured([sys.executable, "-X", "importtime", "-c", code])
         total = 0
         for line in err.splitlines():
             m = re.match(r"import time:\s+\d+ \|\s+(\d+) \| (\S+)$", line.rstrip())
@@ -120,6 +132,69 @@ def importtime_us(*modules: str) -> float:
                 total += int(m.group(1))
         best = min(best, total)
     return best
+
+
+def imports_by_package(cmd: list[str]) -> tuple[float, list[tuple[str, float]]]:
+    """``cmd`` (a ``python -m ...`` command) run under ``-X importtime`` (least total of 3): the
+    import time [s] and its split by top-level package, largest first."""
+    best: tuple[float, list[tuple[str, float]]] | None = None
+    for _ in range(3):
+        _, _, _, err = run_measured([cmd[0], "-X", "importtime", *cmd[1:]])
+        by: dict[str, float] = {}
+        for line in err.splitlines():
+            m = re.match(r"import time:\s+(\d+) \|\s+\d+ \| *(\S+)$", line.rstrip())
+            if m:
+                top = m.group(2).split(".")[0]
+                by[top] = by.get(top, 0.0) + int(m.group(1)) / 1e6
+        total = sum(by.values())
+        if best is None or total < best[0]:
+            best = (total, sorted(by.items(), key=lambda kv: -kv[1]))
+    assert best is not None
+    return best
+
+
+def wall_and_cpu(cmd: list[str]) -> tuple[float, float]:
+    """Wall time and CPU time (user + system) [s] of a child process running ``cmd``."""
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    wall = run_measured(cmd)[0]
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+
+
+def aims() -> list[dict]:
+    """The rows of the aims (module docstring)."""
+    rows = []
+    g = "aims"
+    short, ten, states = long_recording(1), long_recording(600), long_recording(200)
+    numpy_runs, track_runs = [], []
+    with tempfile.TemporaryDirectory() as d:
+        for i in range(3):  # interleaved: the machine's load moves both alike
+            numpy_runs.append(wall_and_cpu([sys.executable, "-c", "import numpy"]))
+            track_runs.append(wall_and_cpu(cli("track", str(short), "--robot", ROBOT, "--out", str(Path(d) / f"s{i}"),
+                                               "--quiet")))
+        (numpy_s, numpy_cpu), (track_s, track_cpu) = min(numpy_runs), min(track_runs)
+        rows.append(row("aim.start", g, "track of a 1 s recording (50 strings messages): wall - that of "
+                        "python -c 'import numpy'", track_s - numpy_s, "s", "<= 1.0",
+                        f"track {track_s:.2f} s, numpy {numpy_s:.2f} s"))
+        rows.append(row("aim.start.cpu", g, "  the same in CPU time (user + system)", track_cpu - numpy_cpu, "s", None,
+                        f"track {track_cpu:.2f} s, numpy {numpy_cpu:.2f} s"))
+        stats_s = importtime_us("scipy.stats", after="numpy") / 1e6
+        rows.append(row("aim.start.scipy_stats", g, "  of it: import scipy.stats after numpy (filterpy's EKF module "
+                        "imports it; python -X importtime, cumulative)", stats_s, "s"))
+        total, by = imports_by_package(cli("track", str(short), "--robot", ROBOT, "--out", str(Path(d) / "imp"),
+                                           "--force", "--quiet"))
+        rows.append(row("aim.start.imports", g, "  its imports (python -X importtime, self times summed)", total, "s",
+                        None, ", ".join(f"{k} {v:.2f}" for k, v in by[:6])))
+        for key, what, cmd, rec, aim in (("aim.track600", "track of a 10-minute recording (30,000 strings messages)",
+                                          "track", ten, "<= 1.2"),
+                                         ("aim.smooth10k", "smooth of 10,000 states (200 s), initialisation included",
+                                          "smooth", states, "<= 1.3")):
+            wall, peak, stdout, _ = run_measured(cli(cmd, str(rec), "--robot", ROBOT, "--out", str(Path(d) / key)),
+                                                 timeout=7200)
+            est = estimator_s(stdout)
+            rows.append(row(key, g, f"{what}: wall / the estimator's own time", wall / est, "x", aim,
+                            f"wall {wall:.1f} s, estimator {est:.1f} s, peak RSS {peak:.0f} MB"))
+    return rows
 
 
 def measure(quick: bool = False) -> list[dict]:
@@ -186,9 +261,9 @@ def measure(quick: bool = False) -> list[dict]:
                 w1 = w2 = None
         rows.append(row("jobs.1", "many recordings", "smooth 4 recordings of 60 s, --jobs 1: wall", w1, "s"))
         rows.append(row("jobs.2", "many recordings", "  the same with --jobs 2 (2 cores)", w2, "s"))
-    return rows
+    return rows + aims()
 
 
 if __name__ == "__main__":
     os.environ.setdefault("PYTHONWARNINGS", "ignore")
-    emit(measure("--quick" in sys.argv), "end-to-end commands")
+    emit(aims() if "--aims" in sys.argv else measure("--quick" in sys.argv), "end-to-end commands")

@@ -24,8 +24,7 @@ from pathlib import Path
 
 from ..errors import BagError, OutputError
 from ..kinematics.robot import Robot
-from .bags import CustomStrings, Recording, read_for_robot
-from .udp import PacketDecoder
+from .reader import CustomStrings, Recording, read_for_robot
 
 MAGIC = b"ISCRJNL1"
 """First bytes of a journal."""
@@ -96,6 +95,7 @@ def read_journal(path: Path, robot: Robot) -> Recording:
     A message stamped before the latest one (the live EKF refused it) is left out and counted
     ``older``, so the messages are in time order for every estimator and the EKF gives the
     live session's estimates."""
+    from .udp import PacketDecoder  # the live receiver's rules: imported when a journal is read
     dec = PacketDecoder(robot)
     rec = Recording(path)
     latest = -1
@@ -129,7 +129,7 @@ def read_journal(path: Path, robot: Robot) -> Recording:
 
 def read_bag_or_journal(path: Path, robot: Robot, start_s: float | None = None, end_s: float | None = None,
                         custom: CustomStrings | None = None, truth: bool = True) -> Recording:
-    """:func:`~iscr_fusion.io.bags.read_for_robot` (``truth``: read the truth topics), or
+    """:func:`~iscr_fusion.io.reader.read_for_robot` (``truth``: read the truth topics), or
     :func:`read_journal` for a journal (whole)."""
     if is_journal(path):
         if start_s is not None or end_s is not None or custom is not None:
