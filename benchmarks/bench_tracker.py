@@ -10,7 +10,12 @@ Printed side by side, measured in one run (best of 3 runs each, CPU time of this
   separate updates), with the tip covariance after every message: updates per second;
 * the static solve's samples per second, and each method's tip-position RMS error;
 * encoders only (no tendons): each segment's 4 strings leave one of its 5 modes unobservable
-  (``iscr-fusion analyze``) and the EKF's random walk lets it drift.
+  (``iscr-fusion analyze``) and the EKF's random walk lets it drift;
+* the measurement update alone, on the stacked model of the same messages (both segments'
+  strings and the joints message, 19 readings, 15 states), side by side, alternating batches:
+  filterpy's ``ExtendedKalmanFilter.update`` as the tracker calls it (with its NIS and the
+  symmetrised covariance) against the hand-written Joseph update the tracker ran before issue 20
+  (:func:`~iscr_fusion.estimation.kalman.joseph_update`, one Cholesky solve), and their ratio.
 """
 
 from __future__ import annotations
@@ -75,6 +80,7 @@ def measure(n: int = 2000) -> list[dict]:
     def best(fn, *a) -> tuple[float, float]:
         return max((fn(*a) for _ in range(3)), key=lambda r: r[0])  # best of 3: the machine is shared
 
+    fp, hw = update_forms(robot, sim)
     tip = best(run, all_steps, "tip")
     cov = best(run, all_steps, "cov")
     msg = best(run, all_steps, "messages")
@@ -94,7 +100,58 @@ def measure(n: int = 2000) -> list[dict]:
             f"tip RMS {enc_cov[1] * 1e3:.2f} mm"),
         row("ekf.enc_static", g, "encoders only: static solve per sample", enc_sta[0], "smp/s", None,
             f"tip RMS {enc_sta[1] * 1e3:.2f} mm"),
+        row("ekf.update_filterpy", g, "measurement update alone: filterpy ExtendedKalmanFilter.update (+ NIS)",
+            fp, "upd/s"),
+        row("ekf.update_joseph", g, "  the same: the hand-written Joseph update (kalman.joseph_update)", hw, "upd/s"),
+        row("ekf.update_ratio", g, "  filterpy / hand-written (updates per second)", fp / hw, "x"),
     ]
+
+
+def update_forms(robot, sim, batches: int = 15) -> tuple[float, float]:
+    """Updates per second of filterpy's update and of the hand-written Joseph update on the same
+    inputs: the stacked model of 200 messages of the recording, evaluated at the tracker's priors
+    (best batch of each, the two alternating so that both see the same load)."""
+    from filterpy.kalman import ExtendedKalmanFilter
+
+    from iscr_fusion.estimation.kalman import innovation_covariance, joseph_update
+    from iscr_fusion.estimation.propagate import symmetrize
+    from iscr_fusion.estimation.tracker import Tracker
+    tr = Tracker(robot)
+    cases = []
+    for (t, s), (_, j) in list(zip(sim.strings, sim.joints))[:200]:
+        tr.predict(t)
+        x, P = tr.ekf.x.copy(), tr.ekf.P.copy()
+        groups = tr.suite.split({**s, **j}).groups
+        stack = tr.suite.stacked(groups)
+        h, H = stack.evaluate(x)
+        z = np.concatenate([g[2] for g in groups])
+        r = stack.sigma ** 2
+        cases.append((x, P, z, h, H, r, np.diag(r), innovation_covariance(P, H, r)[1]))
+        tr.update(t, strings=s, joints=j)
+    ekf = ExtendedKalmanFilter(dim_x=len(cases[0][0]), dim_z=1)
+
+    def filterpy_pass() -> None:
+        for x, P, z, h, H, _, R, _ in cases:
+            ekf.x, ekf.P = x, P
+            ekf.update(z, HJacobian=lambda _x, H=H: H, Hx=lambda _x, h=h: h, R=R)
+            float(ekf.y @ ekf.SI @ ekf.y)
+            symmetrize(ekf.P)
+
+    def joseph_pass() -> None:
+        for x, P, z, h, H, r, _, S in cases:
+            joseph_update(x, P, H, r, z - h, S)
+
+    best_fp = best_hw = float("inf")
+    for _ in range(batches):
+        for fn in (filterpy_pass, joseph_pass):
+            t0 = time.perf_counter()
+            fn()
+            dt = time.perf_counter() - t0
+            if fn is filterpy_pass:
+                best_fp = min(best_fp, dt)
+            else:
+                best_hw = min(best_hw, dt)
+    return len(cases) / best_fp, len(cases) / best_hw
 
 
 if __name__ == "__main__":

@@ -55,6 +55,7 @@ def main() -> None:
     a = ap.parse_args()
     from iscr_fusion.estimation.replay import run_tracker
     from iscr_fusion.estimation.smoother import Smoother
+    from iscr_fusion.estimation.tracker import TrackerParams
     from iscr_fusion.estimation.tune import tune
     from iscr_fusion.io.bags import read_for_robot, write_simulation
     from iscr_fusion.kinematics.robot import Robot
@@ -98,14 +99,14 @@ def main() -> None:
                      ("tuned, inextensible", res_plain.tuned_robot(), res_plain.motion)]
     if a.pin:
         from iscr_fusion.estimation.weak import mean_state, pin_weak_directions
-        ekf0 = run_tracker(tuned, ms, motion=res.motion)
+        ekf0 = run_tracker(tuned, ms, TrackerParams(motion=res.motion))
         pinned, notes = pin_weak_directions(tuned, ms, mean_state(ekf0.means, ekf0.n_q))
         print("pinned: " + "; ".join(notes))
         variants.append(("tuned + pinned", pinned, res.motion))
     rows = []
     for label, rb, motion in variants:
         t1 = time.perf_counter()
-        ekf = run_tracker(rb, ms, motion=motion)
+        ekf = run_tracker(rb, ms, TrackerParams(motion=motion))
         rows.append((f"EKF, {label} ({motion})", ekf, rb, time.perf_counter() - t1))
         if not a.no_smoother:
             t1 = time.perf_counter()

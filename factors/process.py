@@ -8,11 +8,10 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
+from iscr_fusion.estimation.kalman import MIN_DT
 from iscr_fusion.estimation.models import StateLayout
 
 Array = NDArray[np.float64]
-
-MIN_DT = 1e-6  # s: messages with equal stamps still get a (tiny) positive-definite Q
 
 
 def _covariance_noise(Q: Array) -> Any:

@@ -26,6 +26,7 @@ _PUBLIC = {
     "StringModel": "iscr_fusion.estimation.models",
     "TendonModel": "iscr_fusion.estimation.models",
     "Measurement": "iscr_fusion.estimation.types",
+    "OnlineSession": "iscr_fusion.estimation.online",
     "Revolute": "iscr_fusion.kinematics.robot",
     "Robot": "iscr_fusion.kinematics.robot",
     "Segment": "iscr_fusion.kinematics.segment",
@@ -34,6 +35,7 @@ _PUBLIC = {
     "solve_shape_linear": "iscr_fusion.estimation.static",
     "TrackEstimate": "iscr_fusion.estimation.tracker",
     "Tracker": "iscr_fusion.estimation.tracker",
+    "TrackerParams": "iscr_fusion.estimation.tracker",
 }
 
 __all__ = sorted(_PUBLIC) + ["__version__"]
@@ -41,8 +43,9 @@ __all__ = sorted(_PUBLIC) + ["__version__"]
 if TYPE_CHECKING:
     from .errors import BagError, IscrFusionError, RobotDescriptionError
     from .estimation.models import EncoderModel, SensorSuite, StateLayout, StringModel, TendonModel
+    from .estimation.online import OnlineSession
     from .estimation.static import ShapeSolution, solve_shape, solve_shape_linear
-    from .estimation.tracker import Tracker, TrackEstimate
+    from .estimation.tracker import Tracker, TrackerParams, TrackEstimate
     from .estimation.types import Measurement
     from .kinematics.robot import Revolute, Robot
     from .kinematics.segment import Segment

@@ -93,7 +93,7 @@ def test_the_api_in_the_readme_example_in_detail():
     readings = isf.SensorSuite(isf.StateLayout(robot)).predict(x)
     sol = isf.solve_shape(robot, readings)
     assert sol.converged and abs(sol.mean[robot.slices["seg1"].start] - 4.0) < 1e-2
-    tracker = isf.Tracker(robot, motion="constant_velocity")
+    tracker = isf.Tracker(robot, isf.TrackerParams(motion="constant_velocity"))
     est = tracker.update(0, strings={"seg1/s1": 0.0012}, joints={"j1": 0.1})
     assert est.t_ns == 0 and est.tip_cov.shape == (6, 6) and est.nis is not None and est.rejected == []
     frames, covs = est.backbone(5)

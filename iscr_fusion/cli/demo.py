@@ -26,6 +26,7 @@ from ..conventions import DEFAULT_PROPAGATION
 from ..estimation.propagate import to_estimates
 from ..estimation.replay import run_static, run_tracker
 from ..estimation.smoother import Smoother
+from ..estimation.tracker import TrackerParams
 from ..estimation.types import RunResult
 from ..evaluation.metrics import Evaluation
 from ..io.bags import read_for_robot, write_estimates, write_simulation
@@ -61,7 +62,7 @@ def tuned_runs(robot: Robot, msgs: list[Any], say: Callable[[str], None]) -> lis
         f"innovation log-likelihood {res.loglik_before:.0f} -> {res.loglik_after:.0f}")
     tuned_robots.clear()
     tuned_robots.update(ekf_tuned=tuned, smoother_tuned=tuned)
-    return [("ekf_tuned", lambda: run_tracker(tuned, msgs, motion=res.motion)),
+    return [("ekf_tuned", lambda: run_tracker(tuned, msgs, TrackerParams(motion=res.motion))),
             ("smoother_tuned", lambda: Smoother(tuned, motion=res.motion).smooth(msgs))]
 
 

@@ -14,7 +14,7 @@ Whitened rows, as gtsam's ``NoiseModelFactor.linearize`` forms them (tested equa
   factor costs ``rho(|b|)`` instead of ``|b|^2 / 2``;
 * prior ``A = R_0``, ``b = -R_0 (x_0 - mu_0)`` with ``R_0^T R_0 = P_0^-1``;
 * process ``A_0 = -R F``, ``A_1 = R``, ``b = -R (x_1 - F x_0)`` with ``R^T R = Q(dt)^-1``
-  (``dt`` at least :data:`factors.process.MIN_DT`); ``R`` upper triangular, as gtsam's;
+  (``dt`` at least :data:`~iscr_fusion.estimation.kalman.MIN_DT`); ``R`` upper triangular, as gtsam's;
 * conditioning prior (``factors.direction_prior_factor``, constant velocity with an unobserved
   direction): ``A = diag(1/sigma) V^T``, ``b = -A x_k`` at every state.
 
@@ -34,12 +34,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .._typing import Array, IntArray
+from .kalman import MIN_DT
 from .models import SensorSuite, StateLayout
 
 I32 = NDArray[np.int32]
 
-MIN_DT = 1e-6
-"""s: messages with equal stamps still get a (tiny) positive-definite ``Q`` (as :mod:`factors.process`)."""
 ROBUST_K = {"huber": 1.345, "cauchy": 2.3849}
 """95%-efficiency constants of the robust losses (as :mod:`factors.measurement`)."""
 LINEARIZE_CHUNK = 4096

@@ -13,29 +13,27 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.linalg import lapack
 
 from .._typing import Array
+from .kalman import MIN_DT, joseph_update, predict, rts_step
 from .models import SensorSuite, StateLayout
-from .propagate import symmetrize
-
-MIN_DT = 1e-6
-"""Seconds: states with equal stamps still get a positive-definite ``Q`` (as the process factor)."""
 
 
 def chain_marginals(layout: StateLayout, times: Sequence[int], attached: Sequence[Sequence[dict[str, float]]],
                     means: Sequence[Array]) -> list[Array]:
-    """Marginal covariance of every state of the chain (see the module docstring)."""
+    """Marginal covariance of every state of the chain (see the module docstring): the Kalman filter
+    (:func:`~iscr_fusion.estimation.kalman.predict`, :func:`~iscr_fusion.estimation.kalman.joseph_update`)
+    forward and the RTS smoother (:func:`~iscr_fusion.estimation.kalman.rts_step`) back, covariances only
+    (``numpy.linalg.LinAlgError`` where a covariance is not positive definite)."""
     suite = SensorSuite(layout)
-    _, P0 = layout.prior()
+    x, P = layout.prior()  # x stays zero: only the covariances are wanted
     pred: list[tuple[Array, Array]] = []
     filt: list[Array] = []
-    P = P0
     for k, t in enumerate(times):
         F = np.eye(layout.size)
         if k:
             F, Q = layout.process(max((t - times[k - 1]) * 1e-9, MIN_DT))
-            P = symmetrize(F @ P @ F.T + Q)
+            x, P = predict(x, P, F, Q)
         pred.append((F, P))
         rows_H, rows_s = [], []
         for readings in attached[k]:
@@ -45,19 +43,12 @@ def chain_marginals(layout: StateLayout, times: Sequence[int], attached: Sequenc
                 rows_s.append(ev.sigma)
         if rows_H:
             H = np.vstack(rows_H)
-            R = np.diag(np.concatenate(rows_s) ** 2)
-            HP = H @ P
-            _, W, info = lapack.dposv(HP @ H.T + R, HP, lower=1)
-            if info:
-                raise np.linalg.LinAlgError(f"innovation covariance of state {k} not positive definite")
-            K = W.T
-            A = np.eye(layout.size) - K @ H
-            P = symmetrize(A @ P @ A.T + K @ R @ K.T)
+            r = np.concatenate(rows_s) ** 2
+            P = joseph_update(x, P, H, r, np.zeros(len(r))).P
         filt.append(P)
     out = [filt[-1]]
     for k in range(len(times) - 2, -1, -1):
         F, Pp = pred[k + 1]
         Pf = filt[k]
-        G = np.linalg.solve(Pp, F @ Pf).T  # Pf F^T Pp^-1
-        out.append(symmetrize(Pf + G @ (out[-1] - Pp) @ G.T))
+        out.append(rts_step(Pf, Pp, F @ Pf, out[-1])[1])
     return out[::-1]

@@ -15,15 +15,18 @@ the encoders).
 Two evaluations:
 
 * :func:`ekf_pass` runs the EKF itself (the tracker's prediction and Joseph-form update, message
-  by message, no gate) and records, at every update, the prior mean, ``h`` and ``H``: its
-  likelihood is the exact one, and it gives the NIS of every sensor group.
+  by message, no gate: :func:`~iscr_fusion.estimation.kalman.predict`,
+  :func:`~iscr_fusion.estimation.kalman.joseph_update`) and records, at every update, the prior
+  mean, ``h`` and ``H``: its likelihood is the exact one, and it gives the NIS of every sensor group.
 * :class:`Linearization` keeps those records: with ``h(x) ~ h(x_ref) + H (x - x_ref)`` the
   filter becomes a linear Kalman filter whose matrices do not depend on ``theta``;
   :meth:`Linearization.loglik` runs it for a whole batch of parameter vectors at once (one
   numpy call per operation for all of them, messages with one stamp merged into one update,
-  which is exact for a linear model).  At the recording's own ``theta`` it equals the exact
-  likelihood; elsewhere it differs by the second-order change of ``h`` between the two filters'
-  means (re-linearising at the optimum closes the gap, :mod:`iscr_fusion.estimation.tune`).
+  which is exact for a linear model; :func:`~iscr_fusion.estimation.kalman.simple_update`, and
+  :func:`~iscr_fusion.estimation.kalman.rts_step` for its smoother).  At the recording's own
+  ``theta`` it equals the exact likelihood; elsewhere it differs by the second-order change of
+  ``h`` between the two filters' means (re-linearising at the optimum closes the gap,
+  :mod:`iscr_fusion.estimation.tune`).
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ import numpy as np
 from scipy.linalg import lapack
 
 from .._typing import Array, IntArray
+from .kalman import joseph_update, predict, rts_step, simple_update
 from .models import Model, SensorSuite, StateLayout
 from .propagate import symmetrize
 from .types import Measurement
@@ -155,7 +159,6 @@ def ekf_pass(problem: Problem, d: Array, r: Array, record: bool = False) -> Pass
     nis = np.zeros(G)
     dof = np.zeros(G, dtype=np.int64)
     out = PassResult(0.0, nis, dof, 0)
-    I = np.eye(layout.size)
     for st in problem.steps:
         if t_prev is not None and st.t_ns > t_prev:
             key = st.t_ns - t_prev
@@ -163,9 +166,7 @@ def ekf_pass(problem: Problem, d: Array, r: Array, record: bool = False) -> Pass
             if FQ is None:
                 F, Q = layout.process(key * 1e-9)
                 FQ = cache[key] = (F, Q * DD)
-            F, Q = FQ
-            x = F @ x
-            P = symmetrize(F @ P @ F.T + Q)
+            x, P = predict(x, P, *FQ)
         t_prev = st.t_ns
         if not st.groups:
             if record:
@@ -177,13 +178,11 @@ def ekf_pass(problem: Problem, d: Array, r: Array, record: bool = False) -> Pass
         H = np.vstack([e.H for e in evs])
         gids = np.concatenate([np.full(len(g[1]), g[3]) for g in st.groups])
         sig = np.concatenate([e.sigma for e in evs])
-        R = np.diag((sig * r[gids]) ** 2)
+        rv = (sig * r[gids]) ** 2
         y = z - h
-        HP = H @ P
-        S = symmetrize(HP @ H.T + R)
-        L = np.linalg.cholesky(S)
-        Sinv_y = np.linalg.solve(S, y)
-        ll -= 0.5 * (float(y @ Sinv_y) + 2.0 * float(np.log(np.diag(L)).sum()) + len(y) * LOG_2PI)
+        S = H @ P @ H.T
+        S.flat[:: len(rv) + 1] += rv
+        S = symmetrize(S)
         start = 0
         for (_, names, _, g) in st.groups:
             k = slice(start, start + len(names))
@@ -192,10 +191,9 @@ def ekf_pass(problem: Problem, d: Array, r: Array, record: bool = False) -> Pass
             start = k.stop
         if record:
             out.records.append((st.t_ns, x.copy(), y + H @ x, H, sig, gids))
-        K = np.linalg.solve(S, HP).T
-        x = x + K @ y
-        A = I - K @ H
-        P = symmetrize(A @ P @ A.T + K @ R @ K.T)
+        upd = joseph_update(x, P, H, rv, y, S)
+        ll -= 0.5 * (upd.nis + upd.log_det_s + len(y) * LOG_2PI)
+        x, P = upd.x, upd.P
         out.updates += 1
         if record:
             out.means.append(x.copy())
@@ -318,22 +316,9 @@ class Linearization:
                     x = F @ x
                     P = self._transition(P, st.dt_key * 1e-9) + Q * DD
             xp, Pp = x, P
-            H = st.H
-            HP = H @ P
-            S = HP @ H.T
-            m = len(st.z)
-            S.flat[:: m + 1] += (st.sigma * r[st.gids]) ** 2
-            b = np.empty((m, n + 1), order="F")
-            b[:, 0] = st.z - H @ x
-            b[:, 1:] = HP
-            c, W, info = lapack.dposv(S, b, lower=1, overwrite_a=1, overwrite_b=0)
-            if info:
-                raise np.linalg.LinAlgError("innovation covariance not positive definite")
-            Sy = W[:, 0]
-            ll -= 0.5 * (float(b[:, 0] @ Sy) + 2.0 * float(np.log(c.diagonal()).sum()) + m * LOG_2PI)
-            x = x + HP.T @ Sy
-            P = P - HP.T @ W[:, 1:]
-            P = 0.5 * (P + P.T)
+            upd = simple_update(x, P, st.H, (st.sigma * r[st.gids]) ** 2, st.z - st.H @ x)
+            ll -= 0.5 * (upd.nis + upd.log_det_s + len(st.z) * LOG_2PI)
+            x, P = upd.x, upd.P
             if keep:
                 kept.append((xp, Pp, x, P))
         return ll, kept
@@ -355,14 +340,9 @@ class Linearization:
             xf, Pf = kept[k - 1][2], kept[k - 1][3]  # filtered at k - 1
             xp, Pp = kept[k][0], kept[k][1]          # predicted at k
             F, _, Qi = self._process[st.dt_key]
-            FPf = Pf if self.random_walk else F @ Pf
-            _, Gt, info = lapack.dposv(Pp, FPf, lower=1)  # G^T = (P_k^-)^-1 F P_{k-1}
-            if info:
-                raise np.linalg.LinAlgError("predicted covariance not positive definite")
+            xs_prev, Ps_prev, Gt = rts_step(Pf, Pp, Pf if self.random_walk else F @ Pf, Ps, xf, xp, xs)
+            assert xs_prev is not None
             G = Gt.T
-            xs_prev = xf + G @ (xs - xp)
-            Ps_prev = Pf + G @ (Ps - Pp) @ Gt
-            Ps_prev = 0.5 * (Ps_prev + Ps_prev.T)
             if self.random_walk:  # Q diagonal: only the diagonal of E[w w^T] is needed
                 delta = xs - xs_prev
                 A += np.diagonal(Qi) * (delta**2 + np.diagonal(Ps) + np.diagonal(Ps_prev) - 2.0 * (Ps * G).sum(axis=1))

@@ -101,11 +101,14 @@ class StateLayout:
         self.names += [f"{nm}/strain" for nm in self.strain_index]
 
     def full(self, x: Array) -> Array:
-        """An estimation state from ``x``: ``x`` itself, or a robot state ``q`` padded with zero rates,
-        biases and strains."""
+        """An estimation state from ``x`` (..., size) or (..., n_q): ``x`` itself, or a robot state ``q``
+        padded with zero rates, biases and strains; ``ValueError`` for any other size."""
         x = np.asarray(x, dtype=float)
-        if x.shape[-1] == self.size or x.shape[-1] != self.n_q:
+        if x.shape[-1:] == (self.size,):
             return x
+        if x.shape[-1:] != (self.n_q,):
+            raise ValueError(f"a state of {x.shape[-1] if x.ndim else 'no'} values: this layout's estimation "
+                             f"state has {self.size} and its robot state {self.n_q}")
         out = np.zeros(x.shape[:-1] + (self.size,))
         out[..., : self.n_q] = x
         return out

@@ -24,7 +24,6 @@ about to leave the window (a fixed-lag smoothed estimate), and the rest at the e
 from __future__ import annotations
 
 import time
-import warnings
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -42,11 +41,11 @@ from .batch_graph import LINEARIZE_CHUNK, BatchProblem, MeasurementRows
 from .batch_graph import X as X
 from .chain import chain_marginals
 from .models import SensorSuite, StateLayout, as_reading
+from .online import OnlineSession
 from .optimizer import RELATIVE_TOL, levenberg_marquardt
 from .propagate import symmetrize
-from .replay import EstimateRecorder, track_stream
-from .tracker import Tracker
-from .types import Measurement, RunResult, check_increasing, nearest_index, strings_of
+from .tracker import TrackerParams
+from .types import Measurement, RunResult, attach_nearest, check_increasing, strings_of
 from .weak import conditioning_directions, indeterminate_message
 
 PROGRESS_EVERY = 100
@@ -95,10 +94,7 @@ class Smoother:
         times = [m.t_ns for m in strings]
         check_increasing(times)
         attached: list[list[dict[str, float]]] = [[m.readings] for m in strings]
-        t = np.array(times, dtype=np.int64)
-        for m in measurements:
-            if m.kind == "joints":
-                attached[nearest_index(t, m.t_ns)].append(m.readings)
+        attach_nearest(times, (m for m in measurements if m.kind == "joints"), attached)
         return times, attached
 
     def state_factors(self, k: int, times: list[int], readings: list[dict[str, float]]
@@ -144,11 +140,14 @@ class Smoother:
         return BatchProblem(self.layout, self.suite, MeasurementRows.build(self.suite, attached), times,
                             self.robust, self.conditioning), times
 
+    def _ekf(self) -> OnlineSession:
+        """The online session whose EKF gives the initial values (gated, this smoother's motion
+        and biases), holding nothing."""
+        return OnlineSession(self.robot, TrackerParams(motion=self.motion, tendon_bias=self.tendon_bias), keep=False)
+
     def initial_means(self, measurements: Iterable[Measurement], times: Sequence[int]) -> Array:
         """EKF means at the state times (T, n): the gated EKF runs causally over the same messages."""
-        tr = Tracker(self.robot, self.motion, self.tendon_bias)
-        out = RunResult("ekf", [], [], [], tr.layout.n_q, tr.layout.names)
-        by_t = {e.t_ns: e.mean for e in track_stream(tr, measurements, out)}
+        by_t = {e.t_ns: e.mean for e in self._ekf().run(measurements)}
         last, _ = self.layout.prior()
         X0 = np.empty((len(times), self.layout.size))
         for k, t in enumerate(times):
@@ -288,9 +287,7 @@ class Smoother:
         prm.setRelinearizeThreshold(RELINEARIZE_THRESHOLD)
         prm.relinearizeSkip = 1
         fls = gtsam.IncrementalFixedLagSmoother(float(window_s), prm)
-        tracker = Tracker(self.robot, self.motion, self.tendon_bias)
-        ekf = EstimateRecorder(RunResult("ekf", [], [], [], tracker.layout.n_q, tracker.layout.names), tracker,
-                               keep=False)
+        ekf = self._ekf()
         ekf_mean: dict[int, Array] = {}
         last_mean, _ = self.layout.prior()
         times: list[int] = []  # the times of every state added (ints: small)
@@ -306,13 +303,11 @@ class Smoother:
             return SmoothedState(times[j], np.asarray(fls.calculateEstimateVector(X(j))),
                                  symmetrize(fls.marginalCovariance(X(j))))
 
-        def attach_joints() -> None:
-            if not pending:
-                return
-            tp = np.array([times[k] for k, _ in pending], dtype=np.int64)
-            for m in joints:
-                pending[nearest_index(tp, m.t_ns)][1].append(m.readings)
-            joints.clear()
+        def attach_joints(states: list[tuple[int, list[dict[str, float]]]]) -> None:
+            """The buffered joints messages onto the nearest of ``states`` (as :meth:`attach`)."""
+            if states:
+                attach_nearest([times[k] for k, _ in states], joints, [r for _, r in states])
+                joints.clear()
 
         def add_pending() -> Iterator[SmoothedState]:
             nonlocal last_mean
@@ -332,53 +327,39 @@ class Smoother:
                     progress(k + 1, k + 1)
             pending.clear()
 
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            for m in measurements:
-                c0 = time.perf_counter()
-                done = ekf.before(m.t_ns)
-                if done is not None:
-                    ekf_mean[done.t_ns] = done.mean
-                ekf.after(m, tracker.fuse(m))
-                ready: list[SmoothedState] = []
-                if m.kind == "joints":
-                    joints.append(m)
-                else:
-                    if t_first is None:
-                        t_first = m.t_ns
-                    if pending and m.t_ns > times[pending[-1][0]]:
-                        times.append(m.t_ns)
-                        pending.append((len(times) - 1, [m.readings]))
-                        new = pending.pop()
-                        attach_joints_with(pending, new, joints, times)
-                        ready = list(add_pending())
-                        pending.append(new)
-                    else:
-                        times.append(m.t_ns)
-                        pending.append((len(times) - 1, [m.readings]))
-                        if len(pending) == 1 and joints:
-                            attach_joints()  # joints before the first strings message: the first state
-                busy += time.perf_counter() - c0
-                yield from ready
+        for m in measurements:
             c0 = time.perf_counter()
-            done = ekf.flush()
+            done = ekf.feed(m).final
             if done is not None:
                 ekf_mean[done.t_ns] = done.mean
-            attach_joints()
-            rest = list(add_pending())
-            rest += [take(j) for j in live]
+            ready: list[SmoothedState] = []
+            if m.kind == "joints":
+                joints.append(m)
+            else:
+                if t_first is None:
+                    t_first = m.t_ns
+                if pending and m.t_ns > times[pending[-1][0]]:
+                    times.append(m.t_ns)
+                    new = (len(times) - 1, [m.readings])
+                    attach_joints(pending + [new])
+                    ready = list(add_pending())
+                    pending.append(new)
+                else:
+                    times.append(m.t_ns)
+                    pending.append((len(times) - 1, [m.readings]))
+                    if len(pending) == 1 and joints:
+                        attach_joints(pending)  # joints before the first strings message: the first state
             busy += time.perf_counter() - c0
-            yield from rest
+            yield from ready
+        c0 = time.perf_counter()
+        done = ekf.flush()
+        if done is not None:
+            ekf_mean[done.t_ns] = done.mean
+        attach_joints(pending)
+        rest = list(add_pending())
+        rest += [take(j) for j in live]
+        busy += time.perf_counter() - c0
+        yield from rest
         out.elapsed_s = busy
         out.info = {"states": len(times), "window": f"{window_s:g} s"}
 
-
-def attach_joints_with(pending: list[tuple[int, list[dict[str, float]]]], new: tuple[int, list[dict[str, float]]],
-                       joints: list[Measurement], times: list[int]) -> None:
-    """Attach the buffered ``joints`` messages to the nearer of the ``pending`` states and the ``new``
-    one (the rule of :func:`~iscr_fusion.estimation.types.nearest_index`), then clear them."""
-    states = pending + [new]
-    tp = np.array([times[k] for k, _ in states], dtype=np.int64)
-    for m in joints:
-        states[nearest_index(tp, m.t_ns)][1].append(m.readings)
-    joints.clear()

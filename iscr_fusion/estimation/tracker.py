@@ -1,31 +1,42 @@
-"""Online EKF tracking (filterpy): the streaming API behind ``iscr-fusion track``.
+"""Online EKF tracking with filterpy's ``ExtendedKalmanFilter``: the estimator behind ``iscr-fusion track``.
 
 Each call of :meth:`Tracker.update` predicts the state to the message time with the process
-model (random walk or constant velocity, :class:`~iscr_fusion.models.StateLayout`), then updates
-it with the readings the message carries (asynchronous sensors).  The filter is filterpy's
-``ExtendedKalmanFilter``: ``tracker.ekf.x`` and ``tracker.ekf.P`` are the state and its
-covariance, its ``predict`` propagates them; the update is filterpy's Joseph-form arithmetic
-written out here (:func:`joseph_update`: one solve gives the gain and the NIS, where filterpy
-inverts ``S`` with scipy and builds its callbacks; measured to be the largest cost of an update),
-and it leaves ``ekf.x``, ``ekf.P``, ``ekf.y``, ``ekf.S``, ``ekf.x_post``, ``ekf.P_post`` as
-filterpy's update does.  All readings of a message are evaluated in one stacked call
-(:meth:`~iscr_fusion.estimation.models.SensorSuite.stacked`), and ``S = H P H^T + R`` once: the
-gate takes its diagonal blocks.
+model (random walk or constant velocity, :class:`~iscr_fusion.estimation.models.StateLayout`),
+then updates it with the readings the message carries (asynchronous sensors).  The filter is
+filterpy's: ``tracker.ekf.x`` (1-D, ``(n,)``) and ``tracker.ekf.P`` are the state and its
+covariance, ``ekf.predict()`` propagates them (``P = F P F^T + Q``, then symmetrised) and
+``ekf.update(z, HJacobian, Hx, R)`` updates them in Joseph form,
+``K = P H^T S^-1``, ``x^+ = x + K (z - h)``, ``P^+ = (I - K H) P (I - K H)^T + K R K^T``
+(then symmetrised), leaving ``ekf.y``, ``ekf.S``, ``ekf.K``, ``ekf.x_post``, ``ekf.P_post`` as
+filterpy does.  All readings of a message are evaluated in one stacked call
+(:meth:`~iscr_fusion.estimation.models.SensorSuite.stacked`): both callables return that one
+evaluation.  Before the update, ``S = H P H^T + R`` of the same ``H`` feeds the gate, the
+adaptive noise and the health check.  ``x``, ``z`` and ``h`` are 1-D throughout (filterpy's
+shape pitfall: a column ``x`` with a 1-D ``z`` broadcasts silently).
 
 Faults:
 * *Gating.* Per sensor group (a segment's strings, its tendons, the encoders), the normalised
   innovation squared ``y^T S^-1 y`` is compared with the chi-square quantile ``gate`` for the
   group's size; while it fails, the reading with the largest ``|y_i| / sqrt(S_ii)`` is rejected.
+  filterpy's update then takes the readings that are kept.
 * NaN/inf readings and readings beyond their geometric bound are skipped and counted; unknown
   names are ignored and counted (both by :meth:`~iscr_fusion.estimation.models.SensorSuite.split`).
 * Numerical health (:mod:`~iscr_fusion.estimation.health`, after every :meth:`Tracker.fuse`): a
   covariance that is not symmetric positive definite is repaired and counted; a filter whose
-  NIS stays above its 99.9% bound is reported and re-initialised from the static solve.
-* A message older than the previous one is refused with a warning (the estimate is unchanged).
+  NIS stays above its 99.9% bound is reported and re-initialised from the static solve.  A state
+  that is no longer finite is not updated (its innovation covariance is not finite either): the
+  health check re-initialises it.  An innovation covariance that scipy finds ill-conditioned when
+  filterpy inverts it is counted (``ill_conditioned``); one it finds singular skips the update
+  (``singular``; the divergence check re-initialises a filter that stays so).
+* A message older than the previous one is refused (the estimate is unchanged) with an
+  :class:`OlderMessageWarning`; the online session (:mod:`~iscr_fusion.estimation.online`) counts
+  it instead.
 * During a dropout only the prediction runs, so the covariance grows with ``Q`` until readings return.
 
-The iterated update (``iterations > 1``) relinearises the measurement model at the current
-iterate (an IEKF): ``x_{i+1} = x^- + K_i (z - h(x_i) - H_i (x^- - x_i))``.
+The iterated update (``iterations > 1``, an IEKF) relinearises the measurement model at the
+iterate ``x_i``, ``x_{i+1} = x^- + K_i (z - h(x_i) - H_i (x^- - x_i))``, until no state moves
+more than :data:`IEKF_STEP_TOL`; its last step is filterpy's update with ``H(x_i)`` and ``Hx``
+returning the prediction linearised at ``x_i``, ``h(x_i) + H_i (x^- - x_i)``.
 """
 
 from __future__ import annotations
@@ -33,18 +44,20 @@ from __future__ import annotations
 import itertools
 import warnings
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 from numpy.typing import NDArray
-from scipy.linalg.lapack import dposv
+from scipy.linalg import LinAlgWarning
 from scipy.stats import chi2
 
 from .._typing import Array, IntArray
-from ..conventions import DEFAULT_GATE, POINTS_PER_SEGMENT
+from ..conventions import DEFAULT_GATE, MOTIONS, POINTS_PER_SEGMENT
 from ..kinematics.robot import Robot
 from .adaptive import AdaptiveProcessNoise
-from .health import HealthMonitor
+from .health import HealthConfig, HealthMonitor
+from .kalman import innovation_covariance
 from .models import Evaluation, SensorSuite, StackedSensors, StateLayout
 from .propagate import (
     StrainColumns,
@@ -65,13 +78,51 @@ PROCESS_CACHE_SIZE = 256
 """Distinct time steps whose ``(F, Q)`` the tracker keeps."""
 
 
-@dataclass
+class OlderMessageWarning(RuntimeWarning):
+    """A message older than the last one fused was refused (the tracker's only warning)."""
+
+
+@dataclass(frozen=True)
+class TrackerParams:
+    """How a :class:`Tracker` filters (the one way to configure one).
+
+    Parameters
+    ----------
+    motion : process model, ``random_walk`` or ``constant_velocity``
+        (:class:`~iscr_fusion.estimation.models.StateLayout`).
+    tendon_bias : estimate a bias per tendon that has ``bias_sigma``.
+    gate : chi-square probability of the per-group gate, in (0, 1); None: no gating.
+    iterations : 1 for the EKF, more for the iterated EKF (large bends).
+    adaptive : adapt the process noise to the recent innovations
+        (:class:`~iscr_fusion.estimation.adaptive.AdaptiveProcessNoise`).
+    health : settings of the numerical health monitor
+        (:class:`~iscr_fusion.estimation.health.HealthConfig`).
+    """
+
+    motion: str = "random_walk"
+    tendon_bias: bool = False
+    gate: float | None = DEFAULT_GATE
+    iterations: int = 1
+    adaptive: bool = False
+    health: HealthConfig = field(default_factory=HealthConfig)
+
+    def __post_init__(self) -> None:
+        if self.motion not in MOTIONS:
+            raise ValueError(f"motion must be one of {', '.join(MOTIONS)}, not {self.motion!r}")
+        if self.gate is not None and not 0.0 < self.gate < 1.0:
+            raise ValueError(f"gate must be a probability in (0, 1) or None, not {self.gate!r}")
+        if int(self.iterations) != self.iterations or self.iterations < 1:
+            raise ValueError(f"iterations must be a whole number >= 1, not {self.iterations!r}")
+
+
+@dataclass(kw_only=True)
 class TrackEstimate:
-    """The tracker's estimate after one message.
+    """The tracker's estimate after one message (built by keyword).
 
     Attributes
     ----------
     t_ns : time [ns].  mean, cov : estimation state (``layout.names``) and covariance.
+    robot : the description.  n_q : size of the robot state ``q`` (the first entries of ``mean``).
     nis : normalised innovation squared of the accepted readings (None without readings),
         ``nis_dof`` its degrees of freedom.  rejected : names rejected by the gate.
     skipped : NaN/inf readings skipped.  refused : the message was older than the last one.
@@ -92,7 +143,7 @@ class TrackEstimate:
     predicted: dict[str, float] = field(default_factory=dict)
     strain: StrainColumns = ()
     """The axial strains in the state (:data:`~iscr_fusion.estimation.propagate.StrainColumns`)."""
-    _tip: tuple[Array, Array] | None = field(default=None, repr=False)
+    _tip: tuple[Array, Array] | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def q(self) -> Array:
@@ -140,27 +191,23 @@ _NONE_S = np.zeros((0, 0))
 
 
 class Tracker:
-    """Causal EKF over the estimation state of :class:`~iscr_fusion.models.StateLayout`.
+    """Causal EKF over the estimation state of :class:`~iscr_fusion.estimation.models.StateLayout`
+    (see the module docstring).
 
     Parameters
     ----------
     robot : the robot description.
-    motion : ``random_walk`` or ``constant_velocity``.
-    tendon_bias : estimate a bias per tendon that has ``bias_sigma``.
-    gate : chi-square probability of the per-group gate (None: no gating).
-    iterations : 1 for the EKF, more for the iterated EKF (large bends).
-    adaptive : adapt the process noise to the recent innovations
-        (:class:`~iscr_fusion.estimation.adaptive.AdaptiveProcessNoise`).
+    params : how it filters (:class:`TrackerParams`, also ``Tracker.Params``).
     """
 
-    def __init__(self, robot: Robot, motion: str = "random_walk", tendon_bias: bool = False,
-                 gate: float | None = DEFAULT_GATE, iterations: int = 1, adaptive: bool = False) -> None:
+    Params: ClassVar[type[TrackerParams]] = TrackerParams
+
+    def __init__(self, robot: Robot, params: TrackerParams | None = None) -> None:
+        self.params = p = params if params is not None else TrackerParams()
         self.robot = robot
-        self.layout = StateLayout(robot, motion, tendon_bias)
+        self.layout = StateLayout(robot, p.motion, p.tendon_bias)
         self.strain = strain_columns(robot, self.layout.names)
         self.suite = SensorSuite(self.layout)
-        self.gate = gate
-        self.iterations = max(1, int(iterations))
         n = self.layout.size
         self.ekf = ExtendedKalmanFilter(dim_x=n, dim_z=1)
         x0, P0 = self.layout.prior()
@@ -170,9 +217,9 @@ class Tracker:
         self.counts = {"updates": 0, "refused": 0, "skipped": 0, "rejected": 0, "unknown": 0, "readings": 0}
         self._thresholds: dict[int, float] = {}
         self._process: dict[int, tuple[Array, Array]] = {}
-        self.adaptive = AdaptiveProcessNoise(self.layout) if adaptive else None
+        self.adaptive = AdaptiveProcessNoise(self.layout) if p.adaptive else None
         self._blocks: dict[tuple[int, ...], tuple[IntArray, NDArray[np.bool_], Array]] = {}
-        self.health = HealthMonitor(self)
+        self.health = HealthMonitor(self, p.health)
 
     def reset(self, mean: Array | None = None, cov: Array | None = None) -> None:
         """Restart from the prior (or from ``mean``, ``cov``)."""
@@ -184,16 +231,19 @@ class Tracker:
     def _threshold(self, dof: int) -> float:
         th = self._thresholds.get(dof)
         if th is None:
-            th = float(chi2.ppf(self.gate, dof)) if self.gate is not None else np.inf
+            gate = self.params.gate
+            th = float(chi2.ppf(gate, dof)) if gate is not None else np.inf
             self._thresholds[dof] = th
         return th
 
-    def _estimate(self, t_ns: int, nis: float | None = None, nis_dof: int = 0, rejected: list[str] | None = None,
+    def _estimate(self, t_ns: int, *, nis: float | None = None, nis_dof: int = 0, rejected: list[str] | None = None,
                   skipped: int = 0, refused: bool = False, innovations: dict[str, float] | None = None,
                   predicted: dict[str, float] | None = None) -> TrackEstimate:
-        return TrackEstimate(t_ns, np.array(self.ekf.x, dtype=float), np.array(self.ekf.P, dtype=float), self.robot,
-                             self.layout.n_q, nis, nis_dof, rejected or [], skipped, refused, innovations or {},
-                             predicted or {}, self.strain)
+        """The estimate now: copies of the filter's mean and covariance, with the update's diagnostics."""
+        return TrackEstimate(t_ns=t_ns, mean=np.array(self.ekf.x, dtype=float), cov=np.array(self.ekf.P, dtype=float),
+                             robot=self.robot, n_q=self.layout.n_q, nis=nis, nis_dof=nis_dof, rejected=rejected or [],
+                             skipped=skipped, refused=refused, innovations=innovations or {},
+                             predicted=predicted or {}, strain=self.strain)
 
     def _gate(self, sizes: list[int], names: list[list[str]], S: Array, y: Array) -> tuple[NDArray[np.bool_] | None,
                                                                                           list[str]]:
@@ -272,22 +322,27 @@ class Tracker:
                 self.ekf.P = symmetrize(self.ekf.P)
         self.t_ns = t_ns
 
-    def fuse(self, measurement: Measurement) -> TrackEstimate:
-        """Fuse one :class:`~iscr_fusion.estimation.types.Measurement` (a strings or a joints message)."""
+    def fuse(self, measurement: Measurement, *, warn: bool = True) -> TrackEstimate:
+        """Fuse one :class:`~iscr_fusion.estimation.types.Measurement` (a strings or a joints message),
+        then check the filter's health; ``warn``: an :class:`OlderMessageWarning` for a refused message."""
         if measurement.kind == "strings":
-            est = self.update(measurement.t_ns, strings=measurement.readings)
+            est = self.update(measurement.t_ns, strings=measurement.readings, warn=warn)
         else:
-            est = self.update(measurement.t_ns, joints=measurement.readings)
+            est = self.update(measurement.t_ns, joints=measurement.readings, warn=warn)
         return self.health.after(measurement, est)  # covariance repair, divergence recovery
 
     def update(self, t_ns: int, strings: dict[str, float] | None = None,
-               joints: dict[str, float] | None = None) -> TrackEstimate:
-        """Fuse one message at ``t_ns`` [ns]: ``strings`` and ``joints`` map names to readings."""
+               joints: dict[str, float] | None = None, *, warn: bool = True) -> TrackEstimate:
+        """Fuse one message at ``t_ns`` [ns]: ``strings`` and ``joints`` map names to readings.
+
+        A message older than the last one is refused (counted, the estimate unchanged) with an
+        :class:`OlderMessageWarning` when ``warn``."""
         t_ns = int(t_ns)
         if self.t_ns is not None and t_ns < self.t_ns:
             self.counts["refused"] += 1
-            warnings.warn(f"message at t = {t_ns} ns is older than the last one ({self.t_ns} ns): refused",
-                          RuntimeWarning, stacklevel=2)
+            if warn:
+                warnings.warn(f"message at t = {t_ns} ns is older than the last one ({self.t_ns} ns): refused",
+                              OlderMessageWarning, stacklevel=2)
             return self._estimate(self.t_ns, refused=True)
         readings = {**strings, **joints} if strings and joints else (strings or joints or {})
         self.predict(t_ns)
@@ -297,78 +352,84 @@ class Tracker:
         if not groups:
             self.health.innovation(_NONE, _NONE_S)
             return self._estimate(t_ns, skipped=skipped)
-        x_prior = np.array(self.ekf.x, dtype=float)
-        P = self.ekf.P
+        ekf = self.ekf
+        x_prior = ekf.x
         stack = self.suite.stacked(groups)
-        h0, H0 = stack.evaluate(x_prior)
+        h, H = stack.evaluate(x_prior)  # the message's one evaluation: the gate's and filterpy's
         names = [g[1] for g in groups]
         z = np.concatenate([g[2] for g in groups]) if len(groups) > 1 else groups[0][2]
         r = stack.sigma ** 2
-        PHt = P @ H0.T
-        S0 = H0 @ PHt
-        S0.flat[:: len(r) + 1] += r
-        y0 = z - h0
+        _, S = innovation_covariance(ekf.P, H, r)
+        y = z - h
         if self.adaptive is not None:  # before the gate: every reading counts
             edges = np.cumsum([0, *stack.sizes])
-            self.adaptive.observe(groups, [Evaluation(nm, h0[a:b], H0[a:b], stack.sigma[a:b])
-                                           for nm, a, b in zip(names, edges[:-1], edges[1:])], P)
-        self.health.innovation(y0, S0)  # the prior's innovations of every reading, before the gate
+            self.adaptive.observe(groups, [Evaluation(nm, h[a:b], H[a:b], stack.sigma[a:b])
+                                           for nm, a, b in zip(names, edges[:-1], edges[1:])], ekf.P)
+        self.health.innovation(y, S)  # the prior's innovations of every reading, before the gate
+        accepted = [n for nm in names for n in nm]
         rejected: list[str] = []
-        if self.gate is not None:
-            keep, rejected = self._gate(stack.sizes, names, S0, y0)
+        keep: NDArray[np.bool_] | None = None
+        if self.params.gate is not None:
+            keep, rejected = self._gate(stack.sizes, names, S, y)
             if keep is not None:
                 self.counts["rejected"] += len(rejected)
                 if not keep.any():
                     return self._estimate(t_ns, rejected=rejected, skipped=skipped)
-                z, h0, H0, r, y0, PHt = z[keep], h0[keep], H0[keep], r[keep], y0[keep], PHt[:, keep]
-                S0 = S0[np.ix_(keep, keep)]
-                flat = [n for nm in names for n in nm]
-                accepted = [n for n, k in zip(flat, keep) if k]
+                z, h, H, r, y = z[keep], h[keep], H[keep], r[keep], y[keep]
+                S = S[np.ix_(keep, keep)]
+                accepted = [n for n, k in zip(accepted, keep) if k]
+        if not (np.isfinite(S).all() and np.isfinite(y).all()):  # a non-finite state: the health check
+            return self._estimate(t_ns, rejected=rejected, skipped=skipped)  # re-initialises it
+        R = np.diag(r)
+        try:
+            if self.params.iterations == 1:
+                self._filterpy_update(z, H, h, R)
+                nis = float(ekf.y @ ekf.SI @ ekf.y)
             else:
-                accepted = [n for nm in names for n in nm]
-        else:
-            accepted = [n for nm in names for n in nm]
-        if self.iterations == 1:
-            x, Pn, nis = joseph_update(x_prior, P, H0, PHt, S0, y0, r)
-        else:
-            x, Pn, nis = self._iterated(x_prior, P, stack, keep if self.gate is not None else None, z, h0, H0, r,
-                                        S0, y0)
-        self.ekf.x = x
-        self.ekf.P = Pn
-        self.ekf.y = y0
-        self.ekf.S = S0
-        self.ekf.x_post = x.copy()
-        self.ekf.P_post = Pn.copy()
+                Hi, lin = self._relinearised(x_prior, ekf.P, stack, keep, z, h, H, R)
+                self._filterpy_update(z, Hi, lin, R)
+                nis = float(y @ np.linalg.solve(S, y))  # the NIS at the prior (the EKF's)
+        except np.linalg.LinAlgError:  # S numerically singular: no update (counted; the health check
+            self.counts["singular"] = self.counts.get("singular", 0) + 1  # re-initialises a filter that stays so)
+            return self._estimate(t_ns, rejected=rejected, skipped=skipped)
+        ekf.P = symmetrize(ekf.P)
         self.counts["updates"] += 1
         self.counts["readings"] += len(accepted)
         return self._estimate(t_ns, nis=nis, nis_dof=len(accepted), rejected=rejected, skipped=skipped,
-                              innovations=dict(zip(accepted, y0.tolist())),
-                              predicted=dict(zip(accepted, h0.tolist())))
+                              innovations=dict(zip(accepted, y.tolist())), predicted=dict(zip(accepted, h.tolist())))
 
-    def _iterated(self, x_prior: Array, P: Array, stack: StackedSensors, keep: NDArray[np.bool_] | None, z: Array,
-                  h0: Array, H0: Array, r: Array, S0: Array, y0: Array) -> tuple[Array, Array, float]:
-        """The iterated update: relinearise at ``x_i`` until no state moves more than
-        :data:`IEKF_STEP_TOL`, then the Joseph update with ``H(x_i)`` and the prediction
-        linearised at ``x_i`` evaluated at ``x^-``; NIS with the prior ``S``."""
-        R = np.diag(r)
-        h, H = h0, H0
+    def _filterpy_update(self, z: Array, H: Array, h: Array, R: Array) -> None:
+        """filterpy's ``ekf.update(z, HJacobian, Hx, R)`` with callables returning ``H`` and ``h`` (the
+        message's one evaluation).  filterpy inverts ``S`` with scipy, which warns (``LinAlgWarning``)
+        when ``S`` is ill-conditioned: that is counted (``counts["ill_conditioned"]``, in the summary)
+        instead of shown, as the health check answers what it leads to; any other warning passes on."""
+        with warnings.catch_warnings(record=True) as seen:  # around this one call only
+            warnings.simplefilter("always")
+            self.ekf.update(z, HJacobian=lambda _x: H, Hx=lambda _x: h, R=R)
+        for w in seen:
+            if issubclass(w.category, LinAlgWarning):
+                self.counts["ill_conditioned"] = self.counts.get("ill_conditioned", 0) + 1
+            else:
+                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno, source=w.source)
+
+    def _relinearised(self, x_prior: Array, P: Array, stack: StackedSensors, keep: NDArray[np.bool_] | None,
+                      z: Array, h: Array, H: Array, R: Array) -> tuple[Array, Array]:
+        """The IEKF's iterations from ``h = h(x^-)``, ``H = H(x^-)`` (the kept rows): relinearise at
+        ``x_i`` until no state moves more than :data:`IEKF_STEP_TOL`; returns ``H(x_i)`` and the
+        prediction linearised at ``x_i`` and evaluated at ``x^-``, ``h(x_i) + H(x_i) (x^- - x_i)``,
+        for filterpy's update (which then lands on ``x_{i+1}``)."""
         xi = x_prior
-        for _ in range(self.iterations - 1):
+        for _ in range(self.params.iterations - 1):
             S = H @ P @ H.T + R
             K = np.linalg.solve(S, H @ P).T
             xn = x_prior + K @ (z - h - H @ (x_prior - xi))
             if np.max(np.abs(xn - xi)) < IEKF_STEP_TOL:
-                break  # h, H stay those at xi: the update below then lands on xn
+                break  # h, H stay those at xi: the update then lands on xn
             xi = xn
             h, H = stack.evaluate(xi)
             if keep is not None:
                 h, H = h[keep], H[keep]
-        lin = h + H @ (x_prior - xi)  # prediction linearised at xi, evaluated at x^-
-        PHt = P @ H.T
-        S = H @ PHt + R
-        x, Pn, _ = joseph_update(x_prior, P, H, PHt, S, z - lin, r)
-        nis = float(y0 @ np.linalg.solve(S0, y0))
-        return x, Pn, nis
+        return H, h + H @ (x_prior - xi)
 
 
 def gate_blocks(sizes: list[int]) -> tuple[IntArray, NDArray[np.bool_]]:
@@ -383,32 +444,3 @@ def gate_blocks(sizes: list[int]) -> tuple[IntArray, NDArray[np.bool_]]:
         pad[g, :c, :c] = False
         start += c
     return rows, pad
-
-
-_EYES: dict[int, Array] = {}
-
-
-def _eye(n: int) -> Array:
-    I = _EYES.get(n)
-    if I is None:
-        I = _EYES[n] = np.eye(n)
-        I.flags.writeable = False
-    return I
-
-
-def joseph_update(x: Array, P: Array, H: Array, PHt: Array, S: Array, y: Array, r: Array) -> tuple[Array, Array, float]:
-    """The EKF update in Joseph form (the arithmetic of filterpy's ``ExtendedKalmanFilter.update``):
-
-    ``K = P H^T S^-1``, ``x+ = x + K y``, ``P+ = (I - K H) P (I - K H)^T + K R K^T`` (symmetrised),
-    with ``S = H P H^T + R``, ``R = diag(r)``; one Cholesky solve (LAPACK ``dposv``) gives ``K``
-    and the NIS ``y^T S^-1 y``.
-    """
-    n = len(x)
-    rhs = np.concatenate([PHt.T, y[:, None]], axis=1)
-    _, Z, info = dposv(S, rhs)  # Cholesky solve: S is symmetric positive definite
-    if info != 0:  # not numerically positive definite: a general solve
-        Z = np.linalg.solve(S, rhs)
-    K = Z[:, :n].T
-    I_KH = _eye(n) - K @ H
-    Pn = I_KH @ P @ I_KH.T + (K * r) @ K.T
-    return x + K @ y, symmetrize(Pn), float(y @ Z[:, n])

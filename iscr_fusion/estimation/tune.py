@@ -631,18 +631,11 @@ def _start(robot: Robot, measurements: Sequence[Measurement], motion: str, tendo
 def gate_rejections(robot: Robot, measurements: Sequence[Measurement], motion: str, tendon_bias: bool,
                     gate: float | None) -> list[set[str]]:
     """The readings the tracker's gate rejects, per message."""
-    import warnings
-
-    from .tracker import Tracker
+    from .tracker import Tracker, TrackerParams
     if gate is None:
         return [set() for _ in measurements]
-    tr = Tracker(robot, motion=motion, tendon_bias=tendon_bias, gate=gate)
-    out = []
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        for m in measurements:
-            out.append(set(tr.fuse(m).rejected))
-    return out
+    tr = Tracker(robot, TrackerParams(motion=motion, tendon_bias=tendon_bias, gate=gate))
+    return [set(tr.fuse(m, warn=False).rejected) for m in measurements]  # an older message: refused, not warned
 
 
 def _with_scales(robot: Robot, run: _Run, motion: str) -> Robot:

@@ -36,16 +36,41 @@ def strings_of(measurements: Iterable[Measurement]) -> list[Measurement]:
     return [m for m in measurements if m.kind == "strings"]
 
 
-def nearest_index(times: IntArray, t_ns: int) -> int:
-    """Index of the element of the sorted ``times`` nearest to ``t_ns`` (ties go to the earlier one).
+def nearest_indices(times: IntArray | Sequence[int], stamps: IntArray | Sequence[int]) -> IntArray:
+    """Index of the element of the sorted ``times`` nearest to each of ``stamps`` (ties go to the
+    earlier one; 0 when ``times`` is empty).
 
-    The association rule of every estimator that pairs a joints message with a strings message
-    (the smoother's state, the static solve's sample).
+    The association rule of every estimator that pairs messages by time: the joints messages
+    attached to the smoother's states (:func:`attach_nearest`), the joints message of each of the
+    static solve's samples.  Distances are taken in unsigned 64-bit arithmetic: exact for any two
+    int64 stamps, with no overflow.
     """
-    i = int(np.searchsorted(times, t_ns))
-    if i == len(times) or (i > 0 and int(t_ns) - int(times[i - 1]) <= int(times[i]) - int(t_ns)):  # no int64 overflow
-        i -= 1
-    return max(i, 0)
+    t = np.asarray(times, dtype=np.int64)
+    s = np.asarray(stamps, dtype=np.int64)
+    if not len(t):
+        return np.zeros(s.shape, dtype=np.int64)
+    i = np.searchsorted(t, s)  # t[i - 1] < s <= t[i]
+    u = np.uint64
+    left = t[np.maximum(i - 1, 0)]
+    right = t[np.minimum(i, len(t) - 1)]
+    earlier = (i == len(t)) | ((i > 0) & (s.view(u) - left.view(u) <= right.view(u) - s.view(u)))
+    out: IntArray = np.where(earlier, np.maximum(i - 1, 0), i).astype(np.int64)
+    return out
+
+
+def nearest_index(times: IntArray | Sequence[int], t_ns: int) -> int:
+    """:func:`nearest_indices` of one stamp."""
+    return int(nearest_indices(times, [int(t_ns)])[0])
+
+
+def attach_nearest(times: IntArray | Sequence[int], messages: Iterable[Measurement],
+                   attached: Sequence[list[dict[str, float]]]) -> None:
+    """Append the readings of every message to ``attached[k]``, ``k`` the state nearest in time
+    (:func:`nearest_indices`): how joints messages are attached to the smoother's states, for a
+    whole recording and for a stream's pending states alike."""
+    msgs = list(messages)
+    for m, k in zip(msgs, nearest_indices(times, [m.t_ns for m in msgs]).tolist()):
+        attached[k].append(m.readings)
 
 
 def check_increasing(times: Sequence[int]) -> None:
@@ -126,7 +151,7 @@ class RunResult:
 
     ``nis`` holds (nis, dof) per update (EKF) or per whitened-residual factor group (smoother).
     ``rejected``, ``innovations``, ``predicted`` and ``measured`` are per estimate (for plots).
-    A streamed run (:func:`~iscr_fusion.estimation.replay.track_stream`) keeps none of these
+    A streamed run (:meth:`~iscr_fusion.estimation.online.OnlineSession.run`, ``keep=False``) keeps none of these
     lists, only ``nis_tally``, ``n_estimates`` and the counts.
     """
 

@@ -28,7 +28,6 @@ import struct
 import sys
 import threading
 import time
-import warnings
 import zlib
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
@@ -36,11 +35,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..conventions import DEFAULT_GATE
 from ..errors import IscrFusionError
-from ..estimation.health import HealthConfig
-from ..estimation.replay import EstimateRecorder
-from ..estimation.tracker import Tracker, TrackEstimate
+from ..estimation.online import OnlineSession
+from ..estimation.tracker import TrackEstimate
 from ..estimation.types import Measurement, RunResult
 from ..kinematics.robot import Robot
 from .bags import Recording
@@ -264,15 +261,15 @@ class LiveCounts:
 
 @dataclass
 class LiveReceiver:
-    """Listen on ``host:port`` and run a :class:`Tracker` on every valid packet.
+    """Listen on ``host:port``, decode every datagram and hand the valid packets on.
 
     A reader thread drains the socket into a queue (journalling every datagram through
-    ``journal``) while this thread decodes (:class:`PacketDecoder`) and tracks them, so a
-    burst faster than the tracker is queued, not dropped by the kernel.  :meth:`measurements`
-    yields the valid packets as they arrive (``track --udp`` tracks and writes them in one
-    pass); :meth:`run` tracks them and returns a
-    :class:`~iscr_fusion.estimation.types.RunResult` (one estimate per strings packet).  Both
-    stop after ``max_packets`` datagrams, after ``idle_timeout`` s without one, or when ``stop``
+    ``journal``) while this thread decodes them (:class:`PacketDecoder`), so a burst faster than
+    the tracker is queued, not dropped by the kernel.  The receiver only receives and decodes:
+    :meth:`measurements` yields the valid packets as they arrive, and :meth:`run` feeds them to an
+    :class:`~iscr_fusion.estimation.online.OnlineSession` (the one online loop; ``track --udp``
+    feeds a streamed one and writes its estimates in one pass), showing each estimate to
+    ``on_estimate``.  Both stop after ``max_packets`` datagrams, after ``idle_timeout`` s without one, or when ``stop``
     is set (``track --udp`` sets it on Ctrl-C or SIGTERM; a KeyboardInterrupt also stops it);
     the packets received until then are all passed on, so the results are complete.
     ``keep``: :attr:`recording` holds the messages (a :class:`~iscr_fusion.io.bags.Recording`,
@@ -282,16 +279,10 @@ class LiveReceiver:
     robot: Robot
     host: str
     port: int
-    motion: str = "random_walk"
-    gate: float | None = DEFAULT_GATE
-    iterations: int = 1
-    tendon_bias: bool = False
     on_estimate: Callable[[TrackEstimate], None] | None = None
     on_status: Callable[[str], None] | None = None
     journal: Callable[[bytes], None] | None = None
-    health: HealthConfig | None = None
     counts: dict[str, int] = field(default_factory=lambda: {"packets": 0, "malformed": 0})
-    adaptive: bool = False
     keep: bool = True
 
     def __post_init__(self) -> None:
@@ -304,10 +295,6 @@ class LiveReceiver:
             reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
             raise IscrFusionError(f"cannot listen on {self.host}:{self.port} ({reason})") from None
         self.port = self.sock.getsockname()[1]
-        self.tracker = Tracker(self.robot, self.motion, self.tendon_bias, self.gate, self.iterations,
-                               adaptive=self.adaptive)
-        if self.health is not None:
-            self.tracker.health.config = self.health
         self.decoder = PacketDecoder(self.robot)
         self.counts = self.decoder.counts
         self.names = self.decoder.names
@@ -363,25 +350,15 @@ class LiveReceiver:
                 sys.stderr.write("iscr-fusion track: interrupted; writing outputs\n")
                 sys.stderr.flush()
 
-    def run(self, max_packets: int | None = None, idle_timeout: float | None = None,
+    def run(self, session: OnlineSession, max_packets: int | None = None, idle_timeout: float | None = None,
             stop: threading.Event | None = None) -> RunResult:
-        """Receive until a stop condition and track every packet; see the class docstring."""
-        tr = self.tracker
-        res = RunResult("ekf (live udp)", [], [], [], tr.layout.n_q, tr.layout.names)
-        recorder = EstimateRecorder(res, tr)
-        t0 = time.perf_counter()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            for m in self.measurements(max_packets, idle_timeout, stop):
-                recorder.before(m.t_ns)
-                est = tr.fuse(m)
-                recorder.after(m, est)
-                if m.kind == "strings" and not est.refused:
-                    self.show(est)
-        recorder.flush()
-        res.elapsed_s = time.perf_counter() - t0
-        self.finish(res)
-        return res
+        """Receive until a stop condition (see the class docstring), feeding ``session`` every valid
+        packet and showing each estimate as it becomes final; the session's result with the
+        packet counts (:meth:`finish`)."""
+        for est in session.run(self.measurements(max_packets, idle_timeout, stop)):
+            self.show(est)
+        self.finish(session.result)
+        return session.result
 
     def show(self, est: TrackEstimate) -> None:
         """Feed ``on_estimate`` (a viewer); when it fails, tracking goes on without it (counted)."""
@@ -397,11 +374,8 @@ class LiveReceiver:
                 self.on_status(f"the viewer failed ({exc}); tracking goes on without it")
 
     def finish(self, res: RunResult) -> None:
-        """The session's counts and health into ``res`` (after :meth:`measurements` ended)."""
-        tr = self.tracker
-        res.info |= tr.health.info()
-        res.counts = dict(tr.counts) | {k: v for k, v in self.counts.items()
-                                        if k in ("packets", "malformed", "lost") or v}
+        """The packet counts into ``res`` (a finished session's result, after :meth:`measurements` ended)."""
+        res.counts |= {k: v for k, v in self.counts.items() if k in ("packets", "malformed", "lost") or v}
 
     def status(self, estimates: int) -> str:
         """One line of counts for a live session."""

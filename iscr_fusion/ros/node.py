@@ -3,9 +3,10 @@
 :class:`EstimatorNode` subscribes to the description's strings and joints topics
 (``sensor_msgs/msg/JointState``), merges them in header-stamp order through a
 :class:`~iscr_fusion.ros.reorder.ReorderBuffer` and fuses one message at a time through the
-same :class:`~iscr_fusion.estimation.tracker.Tracker` as ``iscr-fusion track``, with the same
-:class:`~iscr_fusion.estimation.replay.EstimateRecorder` rule: the estimate of a strings message
-at ``t`` is the state after every message stamped ``t``.  Each estimate is published with that
+same online session as ``iscr-fusion track``
+(:class:`~iscr_fusion.estimation.online.OnlineSession`: the same tracker, the same estimate rule --
+the estimate of a strings message at ``t`` is the state after every message stamped ``t`` -- and,
+as the node runs for hours, holding nothing).  Each estimate is published with that
 stamp and the base frame on
 
 * ``/iscr/estimate/tip`` (``PoseWithCovarianceStamped``), ``/iscr/estimate/backbone`` (``PoseArray``),
@@ -22,7 +23,6 @@ from __future__ import annotations
 import signal
 import sys
 import time
-import warnings
 from collections.abc import Callable
 from types import FrameType
 from typing import Any
@@ -30,9 +30,9 @@ from typing import Any
 import numpy as np
 
 from ..conventions import EST_BACKBONE, EST_STATE, EST_TIP, ROBOT_DESCRIPTION, TF
-from ..estimation.replay import EstimateRecorder
-from ..estimation.tracker import Tracker, TrackEstimate
-from ..estimation.types import Measurement, RunResult
+from ..estimation.online import OnlineSession
+from ..estimation.tracker import TrackerParams, TrackEstimate
+from ..estimation.types import Measurement
 from ..kinematics.robot import Robot
 from ..kinematics.urdf import FrameTree, urdf_xml
 from .config import NodeConfig, declare_parameters
@@ -91,11 +91,11 @@ class EstimatorNode:
         self.config = config
         self.on_estimate = on_estimate
         self.clock = clock
-        self.tracker = Tracker(robot, config.motion, config.tendon_bias, None if config.no_gating else config.gate,
-                               config.iterations)
-        self.names = list(self.tracker.layout.names)
-        self.result = RunResult("ekf (ros)", [], [], [], self.tracker.layout.n_q, self.names)
-        self.recorder = EstimateRecorder(self.result, self.tracker)
+        self.session = OnlineSession(robot, TrackerParams(motion=config.motion, tendon_bias=config.tendon_bias,
+                                                          gate=None if config.no_gating else config.gate,
+                                                          iterations=config.iterations),
+                                     keep=False, method="ekf (ros)")
+        self.names = list(self.session.tracker.layout.names)
         self.kinds = [k for k, used in (("strings", bool(robot.string_names)),
                                         ("joints", bool(robot.joint_names or robot.tendon_names))) if used]
         self.buffer = ReorderBuffer(self.kinds, config.reorder)
@@ -174,8 +174,7 @@ class EstimatorNode:
 
     def _failed(self, exc: BaseException) -> None:
         self.health.counts["errors"] += 1
-        self.tracker.reset()
-        self.recorder.pending = None
+        self.session.restart()
         text = str(exc).strip().splitlines()
         say(f"error: update failed ({type(exc).__name__}: {text[0] if text else ''}); the tracker restarts "
             f"from the prior")
@@ -185,28 +184,28 @@ class EstimatorNode:
         (``timeouts``: also what has waited too long; only after every arrived message was pushed)."""
         for m, arrival in self.buffer.pop_ready(now, timeouts):
             self._fuse(m, arrival)
-        p = self.recorder.pending
-        if p is not None and (self.buffer.complete(p[0].t_ns, now) or
+        t = self.session.pending_stamp
+        if t is not None and (self.buffer.complete(t, now) or
                               (timeouts and self.buffer.timed_out(self.pending_arrival, now))):
             self.publish()
 
     def next_deadline(self, now: float) -> float | None:
         """The next time [s, ``clock``] something may be released or published without new input."""
-        return self.buffer.next_deadline(now, self.pending_arrival if self.recorder.pending else None)
+        return self.buffer.next_deadline(now, self.pending_arrival if self.session.pending_stamp is not None else None)
 
     def _fuse(self, m: Measurement, arrival: float) -> None:
-        rec = self.recorder
-        if rec.pending is not None and rec.pending[0].t_ns != m.t_ns:
-            self.publish()
-        est = self.tracker.fuse(m)
-        last = self.tracker.t_ns
+        session = self.session
+        if session.pending_stamp not in (None, m.t_ns):
+            self.publish()  # m has another stamp: the pending estimate is final, out before m is fused
+        est = session.feed(m).estimate
+        last = session.tracker.t_ns
         if est.refused and last is not None and last - m.t_ns > JUMP_BACK_NS:
             say(f"the stamps jumped back by {(last - m.t_ns) * 1e-9:.3f} s (a new recording?): the tracker restarts "
                 f"from the prior")
-            self.tracker.reset()
+            session.restart()
             self.buffer.restart(self.clock())
             self.health.counts["restarts"] += 1
-            est = self.tracker.fuse(m)
+            est = session.feed(m).estimate
         if est.refused:
             self.health.counts["late"] += 1
             self.warn_once("late", f"a {m.kind} message stamped {m.t_ns} ns came after a later one had been fused; "
@@ -215,19 +214,14 @@ class EstimatorNode:
             raise FloatingPointError("the state became non-finite")
         if est.nis is not None:
             self.health.add_nis(est.nis, est.nis_dof)
-        rec.after(m, est)
-        self.result.nis.clear()  # the NIS is in self.health; keep nothing (a robot may have no strings)
-        if rec.pending is not None and rec.pending[0] is m:
+        if m.kind == "strings" and not est.refused:  # the session's pending estimate is now m's
             self.pending_arrival = arrival
 
     # ------------------------------------------------------------------ output
     def publish(self) -> None:
         """Publish the pending strings estimate (tip, backbone, state, markers, TF)."""
         from .messages import transforms
-        est = self.recorder.flush()
-        for lst in (self.result.t_ns, self.result.means, self.result.covs, self.result.nis, self.result.rejected,
-                    self.result.innovations, self.result.predicted, self.result.measured):
-            lst.clear()  # the node runs for hours: keep nothing
+        est = self.session.flush()
         if est is None:
             return
         t = est.t_ns
@@ -286,7 +280,7 @@ class EstimatorNode:
             self.check_publishers()
             c = self.health.counts
             for k in ("updates", "rejected", "skipped", "unknown"):
-                c[k] = self.tracker.counts[k]
+                c[k] = self.session.tracker.counts[k]
             self.pub_diagnostics.publish(self.health.array(self.node.get_clock().now().nanoseconds, self.clock(),
                                                            self.robot.name, len(self.buffer)))
         except Exception as exc:
@@ -299,7 +293,7 @@ class EstimatorNode:
                 self._fuse(m, arrival)
             except Exception as exc:
                 self._failed(exc)
-        if self.recorder.pending is not None:
+        if self.session.pending_stamp is not None:
             self.publish()
         self.report()
         from rclpy.duration import Duration
@@ -393,8 +387,7 @@ def run_node(config: NodeConfig, ros_args: list[str] | None = None,
         en = EstimatorNode(node, robot, config, on_estimate)
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
-        with _Stop() as stop, warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # late messages are counted, not warned about
+        with _Stop() as stop:  # late messages are counted by the session, not warned about
             say(start_line(node, en))
             while not stop.requested and context.ok():
                 now = en.clock()

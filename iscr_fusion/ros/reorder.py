@@ -18,7 +18,7 @@ start-up by at most ``stale_s``), and only until it is stale.
 
 The estimate of a strings message at ``t`` is :meth:`complete` once every live kind's
 watermark is ``>= t`` and nothing stamped ``<= t`` is held: the EKF has then fused every message
-stamped ``t``, as ``track`` does (:class:`~iscr_fusion.estimation.replay.EstimateRecorder`).  A
+stamped ``t``, as ``track`` does (:class:`~iscr_fusion.estimation.online.OnlineSession`).  A
 message older than one already released is refused by the tracker and counted as late.
 
 Pure Python; times are the caller's monotonic clock [s].

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from helpers import SCENARIOS
-from iscr_fusion.estimation.tracker import Tracker
+from iscr_fusion.estimation.tracker import Tracker, TrackerParams
 from iscr_fusion.estimation.tune import tune
 from iscr_fusion.estimation.types import Measurement, sorted_by_time
 from iscr_fusion.evaluation.consistency import chi2_band
@@ -17,7 +17,7 @@ SETTLE_S = 1.0
 
 def windows(robot, ms, adaptive):
     """Per second of the recording: (sum of NIS, dof)."""
-    tr = Tracker(robot, adaptive=adaptive)
+    tr = Tracker(robot, TrackerParams(adaptive=adaptive))
     t0 = ms[0].t_ns
     out: dict[int, list[float]] = {}
     for m in ms:

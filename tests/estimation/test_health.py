@@ -10,7 +10,7 @@ import pytest
 from helpers import matched_recording
 from iscr_fusion.estimation.health import HealthConfig, is_spd, repaired_covariance
 from iscr_fusion.estimation.replay import run_tracker
-from iscr_fusion.estimation.tracker import Tracker
+from iscr_fusion.estimation.tracker import Tracker, TrackerParams
 from iscr_fusion.estimation.types import Measurement
 from iscr_fusion.simulation.simulate import simulate
 
@@ -91,7 +91,7 @@ def test_a_frozen_strings_fault_recovers_to_its_clean_error_within_2_s(iscr, fro
     msgs, faulty, errors = frozen_fault
     t, clean = errors(run_tracker(iscr, msgs))
     healed = run_tracker(iscr, faulty)
-    plain = run_tracker(iscr, faulty, health=HealthConfig(reinitialise=False))
+    plain = run_tracker(iscr, faulty, TrackerParams(health=HealthConfig(reinitialise=False)))
     _, e = errors(healed)
     _, e_plain = errors(plain)
     after = t >= RELEASE_S + RECOVERY_S

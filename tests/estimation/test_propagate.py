@@ -76,13 +76,13 @@ def test_the_trackers_estimate_is_stretched_like_the_written_one(iscr, bent):
     layout, x, P = bent
     n = iscr.state_size
     cols = Tracker(iscr).strain
-    est = TrackEstimate(0, x, P, iscr, n, strain=cols)
+    est = TrackEstimate(t_ns=0, mean=x, cov=P, robot=iscr, n_q=n, strain=cols)
     (written,) = propagate(iscr, [0], x[None], P[None], n, PPS, "linear", cols)
     assert np.allclose(est.tip, written.tip, rtol=0, atol=1e-14)
     assert np.allclose(est.tip_cov, written.tip_cov, rtol=1e-12, atol=1e-18)
     F, Fc = est.backbone(PPS)
     assert np.allclose(F, written.backbone, rtol=0, atol=1e-14) and np.allclose(Fc, written.backbone_cov, atol=1e-18)
-    plain = TrackEstimate(0, x, P, iscr, n)
+    plain = TrackEstimate(t_ns=0, mean=x, cov=P, robot=iscr, n_q=n)
     assert np.abs(plain.tip[:3, 3] - est.tip[:3, 3]).max() > 1e-5  # the strain moved the tip
 
 

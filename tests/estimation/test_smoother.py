@@ -12,6 +12,7 @@ from helpers import SCENARIOS, chi2_band, matched_recording
 from iscr_fusion.estimation.models import SensorSuite, StateLayout
 from iscr_fusion.estimation.replay import run_static, run_tracker
 from iscr_fusion.estimation.smoother import Smoother, X
+from iscr_fusion.estimation.tracker import TrackerParams
 from iscr_fusion.estimation.types import Measurement, strings_of
 from iscr_fusion.io.bags import read_for_robot, write_simulation
 from iscr_fusion.kinematics.robot import Robot
@@ -123,7 +124,7 @@ def test_linear_gaussian_smoother_equals_kalman_rts(tmp_path):
     assert np.allclose(np.array(res.means), xs, atol=1e-8, rtol=0)
     assert np.allclose(np.array(res.covs), ps, atol=1e-8 * np.abs(ps).max(), rtol=1e-8)
     # the EKF's final filtered estimate is the smoother's final estimate
-    ekf = run_tracker(robot, rec, gate=None)  # the truth starts outside the gate of this tight prior
+    ekf = run_tracker(robot, rec, TrackerParams(gate=None))  # the truth starts outside the gate of this tight prior
     assert np.allclose(ekf.means[-1], res.means[-1], atol=1e-8, rtol=0)
     assert np.allclose(ekf.covs[-1], res.covs[-1], rtol=1e-7, atol=1e-12)
 

@@ -11,6 +11,7 @@ from helpers import tame_description
 from iscr_fusion.estimation.likelihood import Linearization, Problem, ekf_pass
 from iscr_fusion.estimation.models import StateLayout
 from iscr_fusion.estimation.replay import run_tracker
+from iscr_fusion.estimation.tracker import TrackerParams
 from iscr_fusion.estimation.tune import tune
 from iscr_fusion.estimation.types import Measurement, sorted_by_time
 from iscr_fusion.kinematics.robot import Robot
@@ -65,7 +66,7 @@ def test_the_likelihood_pass_is_the_trackers_ekf(strained, motion):
     layout = StateLayout(single, motion, tendon_bias=True)
     prob = Problem.build(layout, ms)
     res = ekf_pass(prob, np.ones(layout.size), np.ones(len(prob.group_names)), record=True)
-    tr = run_tracker(single, ms, motion=motion, gate=None, tendon_bias=True)
+    tr = run_tracker(single, ms, TrackerParams(motion=motion, gate=None, tendon_bias=True))
     strings_means = [m for m, st in zip(res.means, prob.steps) if st.groups and st.groups[0][0].kind == "strings"]
     assert len(strings_means) == len(tr.means)
     # the tracker's estimate at a strings message includes the joints message of the same stamp

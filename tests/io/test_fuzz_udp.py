@@ -5,7 +5,6 @@ estimates.  (A session of them through the real CLI: ``tests/cli/test_live_relia
 from __future__ import annotations
 
 import struct
-import warnings
 import zlib
 
 import numpy as np
@@ -13,9 +12,8 @@ from hypothesis import strategies as st
 
 from fuzzing import FAST, fuzz_each
 from helpers import ROBOTS, matched_recording
-from iscr_fusion.estimation.replay import EstimateRecorder
-from iscr_fusion.estimation.tracker import Tracker
-from iscr_fusion.estimation.types import Measurement, RunResult
+from iscr_fusion.estimation.online import OnlineSession
+from iscr_fusion.estimation.types import Measurement
 from iscr_fusion.io.udp import PacketDecoder, encode_packet, packet_names
 from iscr_fusion.kinematics.robot import Robot
 
@@ -58,24 +56,18 @@ def packets(draw):
 
 
 def exercise(data: list[bytes]) -> None:
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # "older than the last one: refused", as live
-        _exercise(data)
-
-
-def _exercise(data: list[bytes]) -> None:
     dec = PacketDecoder(ROBOT)
-    tr = Tracker(ROBOT)
-    res = RunResult("ekf", [], [], [], tr.layout.n_q, tr.layout.names)
-    rec = EstimateRecorder(res, tr)
-    for d in data:
-        m = dec.decode(d)
-        if m is None:
-            continue
-        assert isinstance(m, Measurement) and 0 <= m.t_ns < 2**31 * 10**9
-        rec.before(m.t_ns)
-        rec.after(m, tr.fuse(m))
-    rec.flush()
+    session = OnlineSession(ROBOT)  # an older message: refused and counted, as live
+
+    def decoded():
+        for d in data:
+            m = dec.decode(d)
+            if m is not None:
+                assert isinstance(m, Measurement) and 0 <= m.t_ns < 2**31 * 10**9
+                yield m
+    for _ in session.run(decoded()):
+        pass
+    res = session.result
     c = dec.counts
     assert c["packets"] == len(data) and c["malformed"] <= len(data)
     assert all(np.all(np.isfinite(x)) for x in res.means) and all(np.all(np.isfinite(P)) for P in res.covs)

@@ -5,6 +5,7 @@ import threading
 
 import numpy as np
 
+from iscr_fusion.estimation.online import OnlineSession
 from iscr_fusion.estimation.replay import run_tracker
 from iscr_fusion.io.bags import read_for_robot, write_simulation
 from iscr_fusion.io.udp import LiveReceiver, encode_packet, recording_packets, send_packets
@@ -17,13 +18,14 @@ def test_live_udp_matches_bag_replay(iscr, tmp_path):
     rec = read_for_robot(tmp_path / "b", iscr)
     replay = run_tracker(iscr, rec.measurements)
     rx = LiveReceiver(iscr, "127.0.0.1", 0)
+    session = OnlineSession(iscr)
     packets = recording_packets(iscr, rec.measurements)
     good = packets[0]
     junk = [b"hello", good[:-1], good[:-4] + b"\x00\x00\x00\x00", b"XXXX" + good[4:],
             encode_packet(1, 0, 5, [0.0] * 3)]
     mixed = packets[:10] + junk + packets[10:]
     box = {}
-    th = threading.Thread(target=lambda: box.setdefault("res", rx.run(max_packets=len(mixed), idle_timeout=5.0)))
+    th = threading.Thread(target=lambda: box.setdefault("res", rx.run(session, max_packets=len(mixed), idle_timeout=5.0)))
     th.start()
     send_packets(mixed, "127.0.0.1", rx.port)
     th.join(30)

@@ -152,6 +152,39 @@ def test_ros_play_to_node_equals_track(procs, bags, tmp_path):
     assert out["robot_description"] == [urdf_xml(robot)]
 
 
+def test_the_node_on_the_shipped_recording_gives_the_golden_track_estimates(procs, tmp_path):
+    """``ros-play`` of the shipped recording into the node, over real DDS: its estimates are the
+    stored golden ``track`` outputs (``tests/golden.py``, written before the online session existed):
+    stamps, means, covariances and tip covariances to 1e-9, tip poses and backbones too."""
+    import golden
+    want = golden.load("track-iscr")
+    n = len(want["t_ns"])
+    node = procs.cli("ros", "--robot", ROBOT, "--reorder", "0.5", "--diagnostics-period", "0.5")
+    wait_for_line(node.stderr, "ready: node")
+    recorder = procs.tool("record", str(tmp_path / "out.json"), "--expect", str(n))
+    wait_for_line(recorder.stdout, "recorder ready")
+    play = procs.cli("ros-play", str(golden.BAGS["iscr"]), "--rate", "4")
+    assert "published" in wait_for_line(play.stdout, "published", timeout_s=60)
+    assert play.wait(30) == 0
+    wait_for_line(recorder.stdout, "recorder done", timeout_s=60)
+    rc, err = stop(node)
+    assert rc == 0 and "Traceback" not in err, err
+    assert f"{n} estimates" in err and "late 0" in err and "errors 0" in err, err
+    out = recorded(tmp_path / "out.json")
+    assert [m["t"] for m in out["tip"]] == want["t_ns"].tolist() == [m["t"] for m in out["backbone"]]
+    assert len(out["state"]) == n
+    k = want["state_mean"].shape[1]
+    means = np.array([s["data"][:k] for s in out["state"]])
+    covs = np.array([np.reshape(s["data"][k:], (k, k)) for s in out["state"]])
+    np.testing.assert_allclose(means, want["state_mean"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(covs, want["state_cov"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(np.array([np.reshape(m["cov"], (6, 6)) for m in out["tip"]]), want["tip_cov"],
+                               rtol=0, atol=1e-9)
+    np.testing.assert_allclose(np.array([m["pose"][:3] for m in out["tip"]]), want["tip"][:, :3, 3], rtol=0, atol=1e-9)
+    bb = np.array([[p[:3] for p in m["poses"]] for m in out["backbone"]])[::golden.BACKBONE_EVERY]
+    np.testing.assert_allclose(bb, want["backbone"][:, :, :3, 3], rtol=0, atol=1e-9)
+
+
 def test_bad_messages_are_counted_not_fatal(procs, tmp_path):
     node = procs.cli("ros", "--robot", ROBOT, "--diagnostics-period", "0.2")
     wait_for_line(node.stderr, "ready: node")

@@ -70,9 +70,13 @@ def _gate(args: argparse.Namespace) -> float | None:
     return None if args.no_gating else float(args.gate)
 
 
-def _health(args: argparse.Namespace) -> Any:
+def _params(args: argparse.Namespace, motion: str) -> Any:
+    """The tracker's :class:`~iscr_fusion.estimation.tracker.TrackerParams` from the flags."""
     from ...estimation.health import HealthConfig
-    return HealthConfig(window_s=float(args.divergence_window))
+    from ...estimation.tracker import TrackerParams
+    return TrackerParams(motion=motion, tendon_bias=bool(args.tendon_bias), gate=_gate(args),
+                         iterations=int(args.iterations), adaptive=bool(args.adaptive),
+                         health=HealthConfig(window_s=float(args.divergence_window)))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -93,9 +97,8 @@ def run_one(args: argparse.Namespace) -> RunReport:
     from ..common import prepare
     opts = OutputOptions.from_args(args)
     robot, custom = prepare(args, opts)  # the pre-flight first: a refused run ends before the imports below
-    from ...estimation.replay import run_tracker, track_stream
-    from ...estimation.tracker import Tracker
-    from ...estimation.types import RunResult
+    from ...estimation.online import OnlineSession
+    from ...estimation.replay import run_tracker
     from ...io.journal import is_journal
     from ..common import RunReport, checked, finish_report, open_stream, read_prepared, write_stream
     from ..progress import Progress
@@ -106,23 +109,17 @@ def run_one(args: argparse.Namespace) -> RunReport:
         if args.tune:
             robot, args.motion, noise = tuned_for_estimator(args, robot, rec, _gate(args))
         with Progress("track", quiet=opts.quiet, unit="msg") as bar:
-            res = run_tracker(robot, rec.measurements, motion=motion_of(args, robot), gate=_gate(args),
-                              iterations=args.iterations, tendon_bias=args.tendon_bias, progress=bar.callback,
-                              adaptive=args.adaptive, health=_health(args))
+            res = run_tracker(robot, rec.measurements, _params(args, motion_of(args, robot)), progress=bar.callback)
         res.info.update(noise)
         res.info.update(weak_info(robot, rec.measurements, res))
         return finish_report(opts, robot, rec, res)
-    tracker = Tracker(robot, motion_of(args, robot), args.tendon_bias, _gate(args), args.iterations,
-                      adaptive=args.adaptive)
-    tracker.health.config = _health(args)
-    res = RunResult("ekf", [], [], [], tracker.layout.n_q, tracker.layout.names)
+    session = OnlineSession(robot, _params(args, motion_of(args, robot)), keep=False)
+    layout = session.tracker.layout
     watch = WeakWatch(robot)
     with Progress("track", quiet=opts.quiet, unit="msg") as bar, open_stream(args, robot, custom) as stream:
-        ests = track_stream(tracker, watch.measurements(checked(robot, stream)), res, bar.callback, stream.total)
-        n = write_stream(opts, robot, stream, watch.estimates(ests), tracker.layout.n_q, names=tracker.layout.names)
-    if tracker.adaptive is not None:
-        res.info["adaptive process noise (last scales)"] = tracker.adaptive.summary()
-    res.info |= tracker.health.info()
+        ests = session.run(watch.measurements(checked(robot, stream)), bar.callback, stream.total)
+        n = write_stream(opts, robot, stream, watch.estimates(ests), layout.n_q, names=layout.names)
+    res = session.result
     res.info.update(watch.info())
     if n:
         res.info["tip and backbone covariance"] = f"{opts.propagation} propagation"
@@ -152,8 +149,7 @@ def run_live(args: argparse.Namespace, opts: OutputOptions) -> int:
     journal_path = args.journal or default_journal(opts.out, opts.rrd)
     opts.check([file_input(args.robot, "robot description")],
                [Output(journal_path, "--journal", OUT_JOURNAL) if journal_path else None])
-    from ...estimation.replay import track_stream
-    from ...estimation.types import RunResult
+    from ...estimation.online import OnlineSession
     from ...io.checks import ReadingAudit, reading_faults
     from ...io.journal import JournalWriter
     from ...io.udp import LiveReceiver, parse_host_port
@@ -176,16 +172,15 @@ def run_live(args: argparse.Namespace, opts: OutputOptions) -> int:
                 from ...viz.rerun_log import LiveViewer
                 viewer = LiveViewer(robot, spawn=opts.spawn, connect=opts.connect, sigma=opts.sigma,
                                     points_per_segment=opts.points_per_segment)
-            rx = LiveReceiver(robot, host, port, args.motion, _gate(args), args.iterations, args.tendon_bias,
-                              on_estimate=viewer.log if viewer else None,
+            rx = LiveReceiver(robot, host, port, on_estimate=viewer.log if viewer else None,
                               on_status=None if opts.quiet else lambda line: print(f"  live: {line}", file=sys.stderr,
                                                                                   flush=True),
-                              journal=journal.append if journal else None, health=_health(args),
-                              adaptive=args.adaptive, keep=held)
+                              journal=journal.append if journal else None, keep=held)
+            session = OnlineSession(robot, _params(args, args.motion), keep=held, method="ekf (live udp)")
+            layout = session.tracker.layout
             if not opts.quiet:
                 sys.stderr.write(f"listening on {host}:{rx.port} (Ctrl-C to stop)\n")
                 sys.stderr.flush()
-            tr = rx.tracker
             audit = ReadingAudit(robot)
 
             def audited(ms: Any) -> Any:
@@ -201,7 +196,7 @@ def run_live(args: argparse.Namespace, opts: OutputOptions) -> int:
 
             try:
                 if held:
-                    res = rx.run(args.max_packets, args.idle_timeout, stop)
+                    res = rx.run(session, args.max_packets, args.idle_timeout, stop)
                     rx.recording.faults.update(reading_faults(robot, rx.recording.measurements)[0])  # type: ignore[union-attr]
                     if viewer is not None:
                         viewer.close()  # fed live: finish writes the bag, the .rrd and the summary
@@ -209,18 +204,16 @@ def run_live(args: argparse.Namespace, opts: OutputOptions) -> int:
                     _warn_empty(opts, rx)
                     report = finish_report(opts, robot, rx.recording, res, log_viewer=False)  # type: ignore[arg-type]
                 else:
-                    res = RunResult("ekf (live udp)", [], [], [], tr.layout.n_q, tr.layout.names)
                     ms = audited(rx.measurements(args.max_packets, args.idle_timeout, stop))
-                    n = write_stream(opts, robot, rx.recording, shown(track_stream(tr, ms, res)), tr.layout.n_q,
-                                     require_strings=False, names=tr.layout.names)
+                    n = write_stream(opts, robot, rx.recording, shown(session.run(ms)), layout.n_q,
+                                     require_strings=False, names=layout.names)
+                    res = session.result
                     rx.finish(res)
                     _warn_empty(opts, rx)
                     report = RunReport(res, rx.recording, n if opts.out is not None else None)
             finally:
                 if viewer is not None:
                     viewer.close()
-            if tr.adaptive is not None:
-                res.info["adaptive process noise (last scales)"] = tr.adaptive.summary()
             print_summary(opts, report)
         keep = False
         return 0

@@ -66,9 +66,10 @@ def run(args: argparse.Namespace) -> int:
     pins: list[str] = []
     if args.pin:
         from ...estimation.replay import run_tracker
+        from ...estimation.tracker import TrackerParams
         from ...estimation.weak import mean_state, pin_weak_directions
         tuned = res.tuned_robot()
-        ekf = run_tracker(tuned, rec.measurements, motion=res.motion, tendon_bias=args.tendon_bias)
+        ekf = run_tracker(tuned, rec.measurements, TrackerParams(motion=res.motion, tendon_bias=args.tendon_bias))
         pinned, pins = pin_weak_directions(tuned, rec.measurements, mean_state(ekf.means, ekf.n_q), args.pin)
         if pins and pinned.description != tuned.description:
             again = run_tune(pinned, rec, [p for p in args.params if p != "motion"], res.motion, args.tendon_bias,
