@@ -103,17 +103,21 @@ def measure(n: int = 2000) -> list[dict]:
         row("ekf.update_filterpy", g, "measurement update alone: filterpy ExtendedKalmanFilter.update (+ NIS)",
             fp, "upd/s"),
         row("ekf.update_joseph", g, "  the same: the hand-written Joseph update (kalman.joseph_update)", hw, "upd/s"),
-        row("ekf.update_ratio", g, "  filterpy / hand-written (updates per second)", fp / hw, "x"),
+        row("ekf.update_ratio", g, "  filterpy / hand-written (updates per second)", fp / hw if fp and hw else None,
+            "x"),
     ]
 
 
-def update_forms(robot, sim, batches: int = 15) -> tuple[float, float]:
+def update_forms(robot, sim, batches: int = 15) -> tuple[float | None, float | None]:
     """Updates per second of filterpy's update and of the hand-written Joseph update on the same
     inputs: the stacked model of 200 messages of the recording, evaluated at the tracker's priors
-    (best batch of each, the two alternating so that both see the same load)."""
+    (best batch of each, the two alternating so that both see the same load).  None on a tree
+    without the Kalman module (a ``--baseline`` before issue 20)."""
     from filterpy.kalman import ExtendedKalmanFilter
-
-    from iscr_fusion.estimation.kalman import innovation_covariance, joseph_update
+    try:
+        from iscr_fusion.estimation.kalman import innovation_covariance, joseph_update
+    except ImportError:
+        return None, None
     from iscr_fusion.estimation.propagate import symmetrize
     from iscr_fusion.estimation.tracker import Tracker
     tr = Tracker(robot)

@@ -1,4 +1,4 @@
-"""Adaptive process noise for the tracker (``Tracker(..., adaptive=True)``, ``track --adaptive``).
+"""Adaptive process noise for the tracker (``TrackerParams(adaptive=True)``, ``track --adaptive``).
 
 Covariance matching over a window of recent innovations (Mehra 1972; Mohamed & Schwarz 1999):
 the process noise of every *block* of the state (a segment's coefficients, a joint; with

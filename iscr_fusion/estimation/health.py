@@ -20,7 +20,7 @@
   (:func:`~iscr_fusion.estimation.static.solve_shape` with the prior, from the straight shape)
   of the latest strings and joints readings: the robot state and its covariance from the
   solve, rates and biases from the prior.  The window then starts again.  A tracker with
-  adaptive process noise (``Tracker(..., adaptive=True)``) answers a sustained excess by
+  adaptive process noise (``TrackerParams(adaptive=True)``) answers a sustained excess by
   itself, raising its process noise over its covariance-matching window: its divergence needs
   that window's updates (:data:`~iscr_fusion.estimation.adaptive.WINDOW`) more above the
   bound, so a change of pace is adapted to, not re-initialised.

@@ -269,8 +269,9 @@ class LiveReceiver:
     :meth:`measurements` yields the valid packets as they arrive, and :meth:`run` feeds them to an
     :class:`~iscr_fusion.estimation.online.OnlineSession` (the one online loop; ``track --udp``
     feeds a streamed one and writes its estimates in one pass), showing each estimate to
-    ``on_estimate``.  Both stop after ``max_packets`` datagrams, after ``idle_timeout`` s without one, or when ``stop``
-    is set (``track --udp`` sets it on Ctrl-C or SIGTERM; a KeyboardInterrupt also stops it);
+    ``on_estimate``.  Both stop after ``max_packets`` datagrams, after ``idle_timeout`` s without
+    one, or when ``stop`` is set (``track --udp`` sets it on Ctrl-C or SIGTERM; a
+    KeyboardInterrupt also stops it);
     the packets received until then are all passed on, so the results are complete.
     ``keep``: :attr:`recording` holds the messages (a :class:`~iscr_fusion.io.bags.Recording`,
     for outputs drawn from the whole session), else only their counts (:class:`LiveCounts`).

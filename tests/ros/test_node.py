@@ -159,7 +159,7 @@ def test_the_node_on_the_shipped_recording_gives_the_golden_track_estimates(proc
     import golden
     want = golden.load("track-iscr")
     n = len(want["t_ns"])
-    node = procs.cli("ros", "--robot", ROBOT, "--reorder", "0.5", "--diagnostics-period", "0.5")
+    node = procs.cli("ros", "--robot", ROBOT, "--reorder", "0.5", "--diagnostics-period", "0.5", "--marker-rate", "0")
     wait_for_line(node.stderr, "ready: node")
     recorder = procs.tool("record", str(tmp_path / "out.json"), "--expect", str(n))
     wait_for_line(recorder.stdout, "recorder ready")
