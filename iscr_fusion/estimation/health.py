@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol, TypeVar
 
 import numpy as np
+from scipy.linalg import lapack
 from scipy.stats import chi2
 
 from .._typing import Array
@@ -110,13 +111,10 @@ def repaired_covariance(P: Array, floor_rel: float = 1e-12, floor_abs: float = 1
 
 
 def is_spd(P: Array) -> bool:
-    """Whether a Cholesky factorisation of ``P`` succeeds with a finite factor (the tracker keeps
-    ``P`` symmetric; the factorisation reads its lower triangle)."""
-    try:
-        L = np.linalg.cholesky(P)
-    except np.linalg.LinAlgError:
-        return False
-    return math.isfinite(float(np.trace(L)))  # a NaN anywhere in P reaches the diagonal of L
+    """Whether a Cholesky factorisation of ``P`` (LAPACK ``dpotrf``) succeeds with a finite factor
+    (the tracker keeps ``P`` symmetric; the factorisation reads its lower triangle)."""
+    L, info = lapack.dpotrf(P, lower=1, clean=0)
+    return info == 0 and math.isfinite(float(np.trace(L)))  # a NaN anywhere in P reaches the diagonal of L
 
 
 @dataclass

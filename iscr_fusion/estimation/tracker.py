@@ -49,7 +49,7 @@ from typing import ClassVar
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 from numpy.typing import NDArray
-from scipy.linalg import LinAlgWarning
+from scipy.linalg import LinAlgWarning, lapack
 from scipy.stats import chi2
 
 from .._typing import Array, IntArray
@@ -218,7 +218,7 @@ class Tracker:
         self._thresholds: dict[int, float] = {}
         self._process: dict[int, tuple[Array, Array]] = {}
         self.adaptive = AdaptiveProcessNoise(self.layout) if p.adaptive else None
-        self._blocks: dict[tuple[int, ...], tuple[IntArray, NDArray[np.bool_], Array]] = {}
+        self._blocks: dict[tuple[int, ...], tuple[IntArray, Array, Array]] = {}
         self.health = HealthMonitor(self, p.health)
 
     def reset(self, mean: Array | None = None, cov: Array | None = None) -> None:
@@ -247,25 +247,26 @@ class Tracker:
 
     def _gate(self, sizes: list[int], names: list[list[str]], S: Array, y: Array) -> tuple[NDArray[np.bool_] | None,
                                                                                           list[str]]:
-        """Chi-square gate per group, every group in one batched solve per round.
+        """Chi-square gate per group.
 
         ``S = H P H^T + R`` of all the readings (its diagonal blocks are the groups'
-        ``S_g = H_g P H_g^T + R_g``), ``y`` their innovations.  A failing group loses its reading
-        with the largest ``|y_i| / sqrt(S_ii)`` and is tested again in the next round.  Returns the
-        mask of the kept rows (None when all are kept) and the rejected names.
+        ``S_g = H_g P H_g^T + R_g``), ``y`` their innovations.  The first round takes every group's
+        ``d_g^2 = y_g^T S_g^-1 y_g`` from one Cholesky solve of the block-diagonal part of ``S``
+        (LAPACK ``dposv``); a failing group loses its reading with the largest ``|y_i| / sqrt(S_ii)``
+        and is tested again in the next round (all groups in one batched solve per round).  Returns
+        the mask of the kept rows (None when all are kept) and the rejected names.
         """
         rejected: list[str] = []
         blocks = self._blocks.get(tuple(sizes))
         if blocks is None:
-            rows, pad = gate_blocks(sizes)
-            blocks = self._blocks[tuple(sizes)] = (rows, pad, np.array([self._threshold(c) for c in sizes]))
-        rows, pad, thresholds = blocks
-        Sb = np.where(pad, np.eye(rows.shape[1]), S[rows[:, :, None], rows[:, None, :]])
-        Y = np.where(pad[:, 0], 0.0, y[rows])
-        d2 = np.einsum("ai,ai->a", Y, np.linalg.solve(Sb, Y[..., None])[..., 0])
-        if np.all(d2 <= thresholds):  # the usual case: every group passes the first round
-            return None, rejected
-        starts = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+            group = np.repeat(np.arange(len(sizes)), sizes)
+            blocks = self._blocks[tuple(sizes)] = (np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
+                                                   (group[:, None] == group[None, :]).astype(float),
+                                                   np.array([self._threshold(c) for c in sizes]))
+        starts, within, thresholds = blocks
+        _, Z, info = lapack.dposv(S * within, y, lower=1)  # S_g^-1 y_g of every group at once
+        if info == 0 and np.all(np.add.reduceat(y * Z, starts[:-1]) <= thresholds):  # the usual case
+            return None, rejected  # (NaN fails, as does a block that is not positive definite: below)
         keeps = [np.arange(a, b) for a, b in itertools.pairwise(starts)]
         changed = False
         while True:
@@ -378,8 +379,6 @@ class Tracker:
                 z, h, H, r, y = z[keep], h[keep], H[keep], r[keep], y[keep]
                 S = S[np.ix_(keep, keep)]
                 accepted = [n for n, k in zip(accepted, keep) if k]
-        if not (np.isfinite(S).all() and np.isfinite(y).all()):  # a non-finite state: the health check
-            return self._estimate(t_ns, rejected=rejected, skipped=skipped)  # re-initialises it
         R = np.diag(r)
         try:
             if self.params.iterations == 1:
@@ -391,6 +390,10 @@ class Tracker:
                 nis = float(y @ np.linalg.solve(S, y))  # the NIS at the prior (the EKF's)
         except np.linalg.LinAlgError:  # S numerically singular: no update (counted; the health check
             self.counts["singular"] = self.counts.get("singular", 0) + 1  # re-initialises a filter that stays so)
+            return self._estimate(t_ns, rejected=rejected, skipped=skipped)
+        except ValueError:  # scipy refuses a non-finite S: a non-finite state (or iterate), which the
+            if np.isfinite(ekf.S).all():  # health check re-initialises (anything else is a bug: raised)
+                raise
             return self._estimate(t_ns, rejected=rejected, skipped=skipped)
         ekf.P = symmetrize(ekf.P)
         self.counts["updates"] += 1
@@ -430,17 +433,3 @@ class Tracker:
             if keep is not None:
                 h, H = h[keep], H[keep]
         return H, h + H @ (x_prior - xi)
-
-
-def gate_blocks(sizes: list[int]) -> tuple[IntArray, NDArray[np.bool_]]:
-    """Index arrays that cut the groups' diagonal blocks out of ``S`` in one go: ``rows`` (G, m)
-    (padded with row 0) and the padding mask (G, m, m) (identity there)."""
-    m = max(sizes)
-    rows = np.zeros((len(sizes), m), dtype=np.int64)
-    pad = np.ones((len(sizes), m, m), dtype=bool)
-    start = 0
-    for g, c in enumerate(sizes):
-        rows[g, :c] = np.arange(start, start + c)
-        pad[g, :c, :c] = False
-        start += c
-    return rows, pad

@@ -61,6 +61,23 @@ def test_a_non_finite_state_is_re_initialised_from_the_static_solve(iscr):
         assert tr.fuse(Measurement(ts[2], "strings", zs[2])).refused
 
 
+@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")  # numpy, on the NaN state
+@pytest.mark.parametrize("params", [TrackerParams(gate=None), TrackerParams(gate=None, iterations=3)])
+def test_a_non_finite_state_without_the_gate_is_not_updated_and_re_initialised(iscr, params):
+    """Without the gate nothing rejects the NaN innovations: filterpy's update refuses the non-finite
+    ``S`` (scipy), the tracker leaves the state to the health check, which re-initialises it."""
+    tr = Tracker(iscr, params)
+    _, zs, ts = matched_recording(iscr, 5, 0.02, seed=3)
+    for t, z in zip(ts[:3], zs[:3]):
+        tr.fuse(Measurement(t, "strings", z))
+    tr.ekf.P[1, 1] = np.inf
+    tr.ekf.x[2] = np.nan
+    est = tr.fuse(Measurement(ts[3], "strings", zs[3]))
+    assert tr.counts["reinitialised"] == 1 and np.all(np.isfinite(est.mean)) and is_spd(tr.ekf.P)
+    est = tr.fuse(Measurement(ts[4], "strings", zs[4]))
+    assert est.nis is not None and np.all(np.isfinite(est.mean))
+
+
 def test_a_consistent_filter_never_diverges_or_needs_repair(tame):
     xs, zs, ts = matched_recording(tame, 1500, 0.02, seed=4)
     res = run_tracker(tame, [Measurement(t, "strings", z) for t, z in zip(ts, zs)])
