@@ -13,8 +13,8 @@ Printed side by side, measured in one run (best of 3 runs each, CPU time of this
   (``iscr-fusion analyze``) and the EKF's random walk lets it drift;
 * the measurement update alone, on the stacked model of the same messages (both segments'
   strings and the joints message, 19 readings, 15 states), side by side, alternating batches:
-  filterpy's ``ExtendedKalmanFilter.update`` as the tracker calls it (with its NIS and the
-  symmetrised covariance) against the hand-written Joseph update the tracker ran before issue 20
+  filterpy's ``ExtendedKalmanFilter.update`` as the tracker calls it (``Tracker._filterpy_update``,
+  with its NIS and the symmetrised covariance) against the hand-written Joseph update the tracker ran before issue 20
   (:func:`~iscr_fusion.estimation.kalman.joseph_update`, one Cholesky solve), and their ratio.
 """
 
@@ -132,12 +132,13 @@ def update_forms(robot, sim, batches: int = 15) -> tuple[float | None, float | N
         r = stack.sigma ** 2
         cases.append((x, P, z, h, H, r, np.diag(r), innovation_covariance(P, H, r)[1]))
         tr.update(t, strings=s, joints=j)
-    ekf = ExtendedKalmanFilter(dim_x=len(cases[0][0]), dim_z=1)
+    ekf = tr.ekf
+    assert isinstance(ekf, ExtendedKalmanFilter)
 
-    def filterpy_pass() -> None:
-        for x, P, z, h, H, _, R, _ in cases:
+    def filterpy_pass() -> None:  # what Tracker.update does around filterpy's update
+        for x, P, z, h, H, r, R, S in cases:
             ekf.x, ekf.P = x, P
-            ekf.update(z, HJacobian=lambda _x, H=H: H, Hx=lambda _x, h=h: h, R=R)
+            tr._filterpy_update(z, H, h, R, len(r) * float(np.trace(S)) / float(r.min()))
             float(ekf.y @ ekf.SI @ ekf.y)
             symmetrize(ekf.P)
 

@@ -76,6 +76,9 @@ IEKF_STEP_TOL = 1e-10
 """The iterated update stops when no state moves more than this [state units]."""
 PROCESS_CACHE_SIZE = 256
 """Distinct time steps whose ``(F, Q)`` the tracker keeps."""
+WELL_CONDITIONED = 1e-3 / float(np.finfo(float).eps)
+"""Innovation covariances whose condition-number bound is below this cannot make scipy warn (a margin
+of 1e3 over scipy's threshold ``rcond < eps``; :meth:`Tracker._filterpy_update`)."""
 
 
 class OlderMessageWarning(RuntimeWarning):
@@ -382,11 +385,11 @@ class Tracker:
         R = np.diag(r)
         try:
             if self.params.iterations == 1:
-                self._filterpy_update(z, H, h, R)
+                self._filterpy_update(z, H, h, R, len(r) * float(np.trace(S)) / float(r.min()))
                 nis = float(ekf.y @ ekf.SI @ ekf.y)
             else:
                 Hi, lin = self._relinearised(x_prior, ekf.P, stack, keep, z, h, H, R)
-                self._filterpy_update(z, Hi, lin, R)
+                self._filterpy_update(z, Hi, lin, R, np.inf)  # S at the iterate: no bound at hand
                 nis = float(y @ np.linalg.solve(S, y))  # the NIS at the prior (the EKF's)
         except np.linalg.LinAlgError:  # S numerically singular: no update (counted; the health check
             self.counts["singular"] = self.counts.get("singular", 0) + 1  # re-initialises a filter that stays so)
@@ -401,11 +404,22 @@ class Tracker:
         return self._estimate(t_ns, nis=nis, nis_dof=len(accepted), rejected=rejected, skipped=skipped,
                               innovations=dict(zip(accepted, y.tolist())), predicted=dict(zip(accepted, h.tolist())))
 
-    def _filterpy_update(self, z: Array, H: Array, h: Array, R: Array) -> None:
+    def _filterpy_update(self, z: Array, H: Array, h: Array, R: Array, cond_bound: float) -> None:
         """filterpy's ``ekf.update(z, HJacobian, Hx, R)`` with callables returning ``H`` and ``h`` (the
-        message's one evaluation).  filterpy inverts ``S`` with scipy, which warns (``LinAlgWarning``)
-        when ``S`` is ill-conditioned: that is counted (``counts["ill_conditioned"]``, in the summary)
-        instead of shown, as the health check answers what it leads to; any other warning passes on."""
+        message's one evaluation).
+
+        filterpy inverts ``S`` with scipy, which warns (``LinAlgWarning``) when its estimate of the
+        reciprocal condition number ``rcond_1(S)`` is below the machine epsilon: that is counted
+        (``counts["ill_conditioned"]``, in the summary) instead of shown, as the health check answers
+        what it leads to; any other warning passes on.  ``cond_bound`` bounds ``cond_1(S)``: for
+        ``S = H P H^T + diag(r)`` with ``P`` positive semi-definite (as the health check keeps it),
+        ``lambda_min >= min r`` and ``lambda_max <= tr S``, so
+        ``cond_1 <= m cond_2 <= m tr(S) / min(r)``, and scipy's estimate of ``rcond_1`` is at least
+        the true one; below :data:`WELL_CONDITIONED` (1e-3 / eps) scipy cannot warn, and the update
+        runs without the warnings machinery (about 8 us of the ~50 us update)."""
+        if cond_bound < WELL_CONDITIONED:  # the usual case (NaN fails the test)
+            self.ekf.update(z, HJacobian=lambda _x: H, Hx=lambda _x: h, R=R)
+            return
         with warnings.catch_warnings(record=True) as seen:  # around this one call only
             warnings.simplefilter("always")
             self.ekf.update(z, HJacobian=lambda _x: H, Hx=lambda _x: h, R=R)
