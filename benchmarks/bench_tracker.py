@@ -1,4 +1,6 @@
-"""Tracker speed and accuracy beside the per-sample static solve (``python benchmarks/bench_tracker.py [N]``).
+"""Tracker speed and accuracy beside the per-sample static solve (``python benchmarks/bench_tracker.py [N]``;
+``--interleave REF [ROUNDS]``: the tracker's throughput against the revision ``REF``, the two trees'
+processes alternating so that both see the same load).
 
 Default robot, truth from the modal model (smooth motion), 50 Hz, N steps (default 2000).
 Printed side by side, measured in one run (best of 3 runs each, CPU time of this process):
@@ -159,6 +161,69 @@ def update_forms(robot, sim, batches: int = 15) -> tuple[float | None, float | N
     return len(cases) / best_fp, len(cases) / best_hw
 
 
+def throughput(n: int = 1000) -> dict[str, float]:
+    """``Tracker.update`` per second on this tree (best of 3 passes of ``n`` steps, CPU time): both
+    segments' strings with the joints in one update, one message at a time, and one message at a
+    time through ``Tracker.fuse`` (with the health check, as the online session runs it)."""
+    from iscr_fusion.estimation.tracker import Tracker
+    from iscr_fusion.estimation.types import Measurement
+    from iscr_fusion.kinematics.robot import Robot
+    from iscr_fusion.simulation.simulate import simulate
+    robot = Robot.from_yaml(ROOT / "datasets" / "robots" / "iscr.yaml")
+    sim = simulate(robot, duration=(n - 1) / 50.0, rate=50.0, seed=1)
+    steps = [(t, d, dict(dj)) for (t, d), (_, dj) in zip(sim.strings, sim.joints)]
+
+    def one(mode: str) -> float:
+        tr = Tracker(robot)
+        k = 0
+        t0 = time.process_time()
+        for t, s, j in steps:
+            if mode == "fuse":
+                tr.fuse(Measurement(t, "strings", s))
+                tr.fuse(Measurement(t, "joints", j))
+                k += 2
+            elif mode == "messages":
+                tr.update(t, strings=s)
+                tr.update(t, joints=j)
+                k += 2
+            else:
+                tr.update(t, strings=s, joints=j)
+                k += 1
+        return k / (time.process_time() - t0)
+    return {m: max(one(m) for _ in range(3)) for m in ("together", "messages", "fuse")}
+
+
+def interleaved(ref: str, rounds: int = 4) -> None:
+    """This tree against the git revision ``ref`` (extracted with ``git archive``), their processes
+    alternating ``rounds`` times, so that both see the same load: best updates per second of each."""
+    import json
+    import os
+    import subprocess
+    import tempfile
+    with tempfile.TemporaryDirectory() as d:
+        base = Path(d) / "base"
+        base.mkdir()
+        archive = subprocess.run(["git", "-C", str(ROOT), "archive", ref], capture_output=True, check=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(base)], input=archive, check=True)
+        best: dict[str, dict[str, float]] = {"this": {}, ref: {}}
+        for _ in range(rounds):
+            for name, tree in (("this", ROOT), (ref, base)):
+                out = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--throughput"], cwd=tree,
+                                     env={**os.environ, "PYTHONPATH": str(tree)}, capture_output=True, text=True,
+                                     check=True).stdout
+                for k, v in json.loads(out.strip().splitlines()[-1]).items():
+                    best[name][k] = max(best[name].get(k, 0.0), v)
+    print(f"Tracker.update per second, this tree against {ref}, {rounds} alternations (best of each):")
+    for k in best["this"]:
+        print(f"  {k:9s} {best['this'][k]:8.0f} {best[ref][k]:8.0f}  {best['this'][k] / best[ref][k]:.2f}")
+
+
 if __name__ == "__main__":
     args = [a for a in sys.argv[1:] if not a.startswith("--")]
-    emit(measure(int(args[0]) if args else 2000), "EKF on the default robot (best of 3, CPU time)")
+    if "--throughput" in sys.argv:  # one process of --interleave (its tree on PYTHONPATH)
+        import json
+        print(json.dumps(throughput()))
+    elif "--interleave" in sys.argv:
+        interleaved(args[0] if args else "HEAD", int(args[1]) if len(args) > 1 else 4)
+    else:
+        emit(measure(int(args[0]) if args else 2000), "EKF on the default robot (best of 3, CPU time)")
