@@ -30,32 +30,30 @@ from bench_commands import ROBOT, long_recording
 
 
 def stages_track(bag: Path, out: Path) -> dict[str, float]:
+    from iscr_fusion.estimation.online import OnlineSession
     from iscr_fusion.estimation.propagate import propagate_stream, strain_columns
-    from iscr_fusion.estimation.replay import track_stream
-    from iscr_fusion.estimation.tracker import Tracker
-    from iscr_fusion.estimation.types import RunResult
     from iscr_fusion.io.bags import stream_for_robot, write_estimates
     from iscr_fusion.kinematics.robot import Robot
     robot = Robot.from_yaml(ROBOT)
     clock = time.process_time
     with stream_for_robot(bag, robot) as s:  # warm: the reader's and the kernels' first calls
         warm = [m for _, m in zip(range(40), s)]
-    tracker = Tracker(robot)
-    ests = list(track_stream(tracker, warm, RunResult("ekf", [], [], [], tracker.layout.n_q, tracker.layout.names)))
-    strain = strain_columns(robot, tracker.layout.names)
-    write_estimates(out / "warm", propagate_stream(robot, ests, tracker.layout.n_q, strain=strain), robot.base_frame,
+    session = OnlineSession(robot, keep=False)
+    layout = session.tracker.layout
+    ests = list(session.run(warm))
+    strain = strain_columns(robot, layout.names)
+    write_estimates(out / "warm", propagate_stream(robot, ests, layout.n_q, strain=strain), robot.base_frame,
                     robot=robot)
     t = clock()
     with stream_for_robot(bag, robot) as s:
         ms = list(s)
     read = clock() - t
-    tracker = Tracker(robot)
-    res = RunResult("ekf", [], [], [], tracker.layout.n_q, tracker.layout.names)
+    session = OnlineSession(robot, keep=False)
     t = clock()
-    ests = list(track_stream(tracker, ms, res))
+    ests = list(session.run(ms))
     ekf = clock() - t
     t = clock()
-    props = list(propagate_stream(robot, ests, tracker.layout.n_q, strain=strain))
+    props = list(propagate_stream(robot, ests, layout.n_q, strain=strain))
     prop = clock() - t
     t = clock()
     write_estimates(out / "track", props, robot.base_frame, robot=robot)

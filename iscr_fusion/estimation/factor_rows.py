@@ -28,10 +28,9 @@ from __future__ import annotations
 import numpy as np
 
 from .._typing import Array
+from .kalman import MIN_DT as MIN_DT
 from .models import StateLayout
 
-MIN_DT = 1e-6
-"""s: consecutive states with equal stamps still get a (tiny) positive-definite ``Q``."""
 ROBUST_K = {"huber": 1.345, "cauchy": 2.3849}
 """The robust losses and their constants ``k`` (95% efficiency on Gaussian errors)."""
 ROBUST_LOSSES = tuple(ROBUST_K)

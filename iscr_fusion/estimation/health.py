@@ -20,7 +20,7 @@
   (:func:`~iscr_fusion.estimation.static.solve_shape` with the prior, from the straight shape)
   of the latest strings and joints readings: the robot state and its covariance from the
   solve, rates and biases from the prior.  The window then starts again.  A tracker with
-  adaptive process noise (``Tracker(..., adaptive=True)``) answers a sustained excess by
+  adaptive process noise (``TrackerParams(adaptive=True)``) answers a sustained excess by
   itself, raising its process noise over its covariance-matching window: its divergence needs
   that window's updates (:data:`~iscr_fusion.estimation.adaptive.WINDOW`) more above the
   bound, so a change of pace is adapted to, not re-initialised.
@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol, TypeVar
 
 import numpy as np
+from scipy.linalg import lapack
 from scipy.stats import chi2
 
 from .._typing import Array
@@ -110,13 +111,10 @@ def repaired_covariance(P: Array, floor_rel: float = 1e-12, floor_abs: float = 1
 
 
 def is_spd(P: Array) -> bool:
-    """Whether a Cholesky factorisation of ``P`` succeeds with a finite factor (the tracker keeps
-    ``P`` symmetric; the factorisation reads its lower triangle)."""
-    try:
-        L = np.linalg.cholesky(P)
-    except np.linalg.LinAlgError:
-        return False
-    return math.isfinite(float(np.trace(L)))  # a NaN anywhere in P reaches the diagonal of L
+    """Whether a Cholesky factorisation of ``P`` (LAPACK ``dpotrf``) succeeds with a finite factor
+    (the tracker keeps ``P`` symmetric; the factorisation reads its lower triangle)."""
+    L, info = lapack.dpotrf(P, lower=1, clean=0)
+    return info == 0 and math.isfinite(float(np.trace(L)))  # a NaN anywhere in P reaches the diagonal of L
 
 
 @dataclass

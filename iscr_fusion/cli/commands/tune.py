@@ -83,11 +83,12 @@ def _pinned(args: argparse.Namespace, res: TuneResult, rec: Recording, gate: flo
     the pinned model (the motion model kept); the edits from the hand-set description to that one,
     and the notes.  Without a direction to pin, the tuning's own edits and no notes."""
     from ...estimation.replay import run_tracker
+    from ...estimation.tracker import TrackerParams
     from ...estimation.tuning.edits import description_edits
     from ...estimation.weak import mean_state, pin_weak_directions
     from ..tuning import run_tune
     tuned = res.tuned_robot
-    ekf = run_tracker(tuned, rec.measurements, motion=res.motion, tendon_bias=args.tendon_bias)
+    ekf = run_tracker(tuned, rec.measurements, TrackerParams(motion=res.motion, tendon_bias=args.tendon_bias))
     pinned, pins = pin_weak_directions(tuned, rec.measurements, mean_state(ekf.means, ekf.n_q), args.pin)
     if not pins or pinned.description == tuned.description:
         return res.edits, []
