@@ -2,9 +2,11 @@
 
 Each recording is one job: the command's own single-recording run (``run_one``) on that input,
 writing ``--out-dir D/<input name>`` atomically, in a separate process when ``--jobs N > 1``
-(processes started with ``spawn``: nothing is shared between jobs; each process's BLAS and
-OpenMP pools get one thread unless the environment says otherwise, as N processes already use N
-cores and more threads only contend for them).  A recording that fails
+on a Dask cluster when ``--jobs N > 1`` (a local cluster of N single-threaded worker processes
+that the command starts and stops) or ``--cluster ADDRESS`` (a running one): see
+:mod:`iscr_fusion.parallel`.  Every output is checked by the pre-flight before any task is
+submitted, written by its task to a staged path, and moved into place once every task of the
+run is complete (Ctrl-C leaves nothing).  A recording that fails
 is reported in the table with its one-line error and the others go on; the exit status is 2
 if any failed.  The table has one row per recording, in the order given.  One recording
 without ``--out-dir`` is the single-recording command exactly as before (its own summary).
@@ -24,33 +26,27 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import IscrFusionError
+from ..parallel import Engine, run_tasks
 from .options import OutputOptions
+from .outputs import OutputSet
 
 FAILED = "failed"
-WORKER_THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
-"""Thread-count variables set to 1 for the worker processes of ``--jobs N > 1`` (when unset)."""
-
-
-@contextmanager
-def single_threaded_workers() -> Iterator[None]:
-    """Within the block, processes started inherit ``WORKER_THREAD_VARIABLES`` = 1 (those the
-    user has not set); this process's environment is restored afterwards."""
-    added = [k for k in WORKER_THREAD_VARIABLES if k not in os.environ]
-    os.environ.update({k: "1" for k in added})
-    try:
-        yield
-    finally:
-        for k in added:
-            os.environ.pop(k, None)
-
-
 def add_arguments(p: argparse.ArgumentParser, outputs: bool = True) -> None:
     """``--out-dir`` (when the command writes bags) and ``--jobs``."""
     if outputs:
         p.add_argument("--out-dir", type=Path, default=None, metavar="DIR",
                        help="with several inputs: write each output as DIR/<input name> (created if missing)")
     p.add_argument("--jobs", type=int, default=1, metavar="N",
-                   help="with several inputs: run N of them at a time in parallel processes (default 1)")
+                   help="with several inputs: run N of them at a time on a local Dask cluster of N "
+                        "single-threaded worker processes (default 1: one after the other, no cluster)")
+    cluster_argument(p)
+
+
+def cluster_argument(p: argparse.ArgumentParser) -> None:
+    """``--cluster ADDRESS|SCHEDULER_FILE``."""
+    p.add_argument("--cluster", default=None, metavar="ADDRESS",
+                   help="send the tasks to a running Dask cluster: tcp://HOST:PORT or a scheduler file "
+                        "(inputs and outputs on a file system its workers share; docs/cluster.md)")
 
 
 def output_path(out_dir: Path, bag: Path, storage: str) -> Path:
@@ -107,28 +103,29 @@ def run_batch(command: str, args: argparse.Namespace, run_one: Callable[[argpars
     named = [o for o in outs if o is not None]
     if len(set(named)) != len(named):
         raise IscrFusionError("two inputs have the same name: their outputs in --out-dir would collide")
+    created = False
     if out_dir is not None:
         if out_dir.exists() and not out_dir.is_dir():
             raise IscrFusionError(f"{out_dir}: not a directory")
+        created = not out_dir.exists()
         out_dir.mkdir(parents=True, exist_ok=True)
-    ns = {k: v for k, v in vars(args).items() if k != "func"}
-    jobs = [(command, ns, str(b), None if o is None else str(o)) for b, o in zip(bags, outs)]
-    rows: list[dict[str, str] | None] = [None] * len(jobs)
+    engine = engine_of(args)
+    ns = {k: _absolute(v) for k, v in vars(args).items() if k != "func"}
     t0 = time.perf_counter()
-    if args.jobs == 1 or len(jobs) == 1:
-        for i, job in enumerate(jobs):
-            rows[i] = work(*job)
+    with _staged_outputs(outs, opts.storage, bool(getattr(args, "force", False)), created) as oset:
+        staged = [None if o is None else str(oset.staged(o)) for o in outs]
+        jobs = [(command, ns, str(_absolute(b)), s, str(b)) for b, s in zip(bags, staged)]
+        rows: list[dict[str, str] | None] = [None] * len(jobs)
+
+        def done_one(i: int, row: dict[str, str]) -> None:
+            if outs[i] is not None and row["status"] != FAILED:
+                row["output"] = str(outs[i])
+            rows[i] = row
             _progress(i, rows, len(jobs), opts.quiet)
-    else:
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-        from multiprocessing import get_context
-        with single_threaded_workers(), ProcessPoolExecutor(max_workers=min(args.jobs, len(jobs)),
-                                                            mp_context=get_context("spawn")) as pool:
-            futures = {pool.submit(work, *job): i for i, job in enumerate(jobs)}
-            for f in as_completed(futures):
-                i = futures[f]
-                rows[i] = f.result()
-                _progress(i, rows, len(jobs), opts.quiet)
+
+        run_tasks(work, jobs, engine, done_one, name=command, quiet=opts.quiet)
+        oset.keep([o for o, r in zip(outs, rows) if o is not None and r is not None and r["status"] != FAILED])
+        oset.commit()
     done = [r for r in rows if r is not None]
     if as_json:
         print(json.dumps([{k: (json.loads(v) if k == "json" else v) for k, v in r.items()} for r in done], indent=2))
@@ -136,11 +133,44 @@ def run_batch(command: str, args: argparse.Namespace, run_one: Callable[[argpars
         print(table([{k: v for k, v in r.items() if k != "json"} for r in done]))
     failed = sum(1 for r in done if r["status"] == FAILED)
     print(f"{len(done) - failed} of {len(done)} inputs done in {time.perf_counter() - t0:.1f} s"
-          + (f" ({args.jobs} jobs)" if args.jobs > 1 else "") + (f"; {failed} failed" if failed else ""))
+          + (f" ({engine.describe()})" if engine.distributed else "") + (f"; {failed} failed" if failed else ""))
     for r in done:
         if r["status"] == FAILED:
             sys.stderr.write(f"iscr-fusion {command}: error: {r['error']}\n")
     return 2 if failed else 0
+
+
+def engine_of(args: argparse.Namespace) -> Engine:
+    """Where the run's tasks go: ``--cluster`` if given, else ``--jobs`` local workers."""
+    return Engine(jobs=getattr(args, "jobs", 1), cluster=getattr(args, "cluster", None))
+
+
+def _absolute(v: Any) -> Any:
+    """Paths (and lists of paths) made absolute: a cluster's workers do not run in this folder."""
+    if isinstance(v, Path):
+        return Path(os.path.abspath(v))
+    if isinstance(v, list) and v and all(isinstance(x, Path) for x in v):
+        return [Path(os.path.abspath(x)) for x in v]
+    return v
+
+
+@contextmanager
+def _staged_outputs(outs: Sequence[Path | None], storage: str, force: bool, created: bool) -> Iterator[OutputSet]:
+    """One :class:`OutputSet` for every output of the run, checked by the pre-flight before any task
+    is submitted; the tasks write its staged paths and the set is committed once all are complete
+    (nothing is visible before; a refused, failed or interrupted run leaves nothing, and an
+    ``--out-dir`` it created is removed again)."""
+    from .preflight import bag_output, preflight
+    try:
+        with preflight([], [bag_output(o, storage, "--out-dir") for o in outs if o is not None], force) as oset:
+            yield oset
+    except BaseException:
+        if created and outs and outs[0] is not None:
+            try:
+                outs[0].parent.rmdir()  # only if empty: never anything a task or the user put there
+            except OSError:
+                pass
+        raise
 
 
 def _progress(i: int, rows: list[dict[str, str] | None], n: int, quiet: bool) -> None:
@@ -163,15 +193,22 @@ def estimator_row(report: Any) -> dict[str, str]:
             "NIS/dof": f"{st['mean_per_dof']:.3f}" if st.get("count") else "-"}
 
 
-def work(command: str, ns: dict[str, Any], bag: str, out: str | None) -> dict[str, str]:
-    """One job: ``run_one`` of ``iscr_fusion.cli.commands.<command>`` on ``bag``; its table row."""
+def work(command: str, ns: dict[str, Any], bag: str, out: str | None, shown: str | None = None) -> dict[str, str]:
+    """One task: ``run_one`` of ``iscr_fusion.cli.commands.<command>`` on ``bag``; its table row.
+
+    ``out`` is the output's staged path, private to the run: what an earlier attempt of this task
+    left there (its worker was lost) is removed first, so a task run twice writes once.
+    ``shown`` is the input as the user gave it (default ``bag``)."""
     module = importlib.import_module(f"iscr_fusion.cli.commands.{command}")
     args = argparse.Namespace(**ns)
     args.bag = Path(bag)
     if hasattr(args, "out"):
         args.out = None if out is None else Path(out)
+        if out is not None and os.path.lexists(out):
+            _remove_output(Path(out))
     args.quiet = True
     t0 = time.perf_counter()
+    bag = shown if shown is not None else bag
     row: dict[str, str] = {"input": bag}
     try:
         report = module.run_one(args)
@@ -185,6 +222,14 @@ def work(command: str, ns: dict[str, Any], bag: str, out: str | None) -> dict[st
     if out is not None:
         row["output"] = out if row["status"] != FAILED else "-"
     return row
+
+
+def _remove_output(path: Path) -> None:
+    import shutil
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
+    else:
+        path.unlink()
 
 
 def table(rows: list[dict[str, str]]) -> str:

@@ -22,8 +22,10 @@ from __future__ import annotations
 
 import itertools
 import os
+import re
 import shutil
 import signal
+import socket
 import threading
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
@@ -34,7 +36,10 @@ from ..errors import OutputError
 from ..safeio import protected
 
 STAGING = ".iscr-staging-"
-"""Prefix of a staging folder (then ``<pid>-<n>``)."""
+"""Prefix of a staging folder (then ``<pid>-<n>-<host>``)."""
+HOST = re.sub(r"[^A-Za-z0-9.]", "_", socket.gethostname())[:64] or "host"
+"""This machine's name in staging folder names: a process id is only checked on its own machine
+(the workers of a cluster write into one shared staging folder from several machines)."""
 ASIDE = ".iscr-aside-"
 """Infix of an existing output moved aside during a commit (``.<name>.iscr-aside-<pid>``)."""
 _COUNTER = itertools.count()
@@ -88,6 +93,13 @@ def _pid_of(tail: str) -> int | None:
     return int(head) if head.isdigit() else None
 
 
+def _here(tail: str) -> bool:
+    """Whether a staging folder's ``<pid>-<n>[-<host>]`` was made on this machine (no host: an
+    older name, made here)."""
+    parts = tail.split("-", 2)
+    return len(parts) < 3 or parts[2] == HOST
+
+
 def _remove(path: Path) -> None:
     if path.is_dir() and not path.is_symlink():
         shutil.rmtree(path, ignore_errors=True)
@@ -109,7 +121,7 @@ def remove_stale_staging(path: Path) -> None:
     for name in entries:
         if name.startswith(STAGING):
             pid = _pid_of(name[len(STAGING):])
-            if pid is not None and pid != os.getpid() and not _alive(pid):
+            if pid is not None and pid != os.getpid() and _here(name[len(STAGING):]) and not _alive(pid):
                 _remove(folder / name)
         elif ASIDE in name:
             original, _, tail = name[1:].rpartition(ASIDE)
@@ -141,7 +153,7 @@ class OutputSet:
         self.recheck = recheck
         self.committed = False
         self._staging: dict[Path, Path] = {}
-        tag = f"{STAGING}{os.getpid()}-{next(_COUNTER)}"
+        tag = f"{STAGING}{os.getpid()}-{next(_COUNTER)}-{HOST}"
         try:
             for p in self.paths:
                 folder = p.parent
@@ -169,6 +181,14 @@ class OutputSet:
         p = self.path(final)
         assert p is not None
         return p
+
+    def keep(self, paths: Sequence[Path]) -> None:
+        """Only ``paths`` (outputs of this set) are committed; the others' staged files are dropped
+        with the staging folder (the outputs of the failed tasks of a run)."""
+        wanted = {Path(p) for p in paths}
+        if not wanted <= set(self.paths):
+            raise ValueError("keep() names outputs that are not in this set")
+        self.paths = [p for p in self.paths if p in wanted]
 
     def __enter__(self) -> OutputSet:
         return self

@@ -57,11 +57,16 @@ class BagWriter(MessageBuilder):
         if not self.path.parent.exists():
             raise BagError(f"{self.path.parent}: no such directory")
         super().__init__(typestore(storage == "ros1"), storage == "ros1")
-        self._tmp = self.path.parent / f".{self.path.name}.partial-{uuid.uuid4().hex[:8]}"
+        # a private folder beside the target holds the bag under its final name: a ROS 2 bag's storage
+        # file and the metadata it embeds then name the bag, not a temporary path (the same run
+        # writes the same bytes wherever and whenever it runs)
+        self._tmpdir = self.path.parent / f".{self.path.name}.partial-{uuid.uuid4().hex[:8]}"
+        self._tmp = self._tmpdir / self.path.name
         self._writer: Any = None
         self._conns: dict[str, Any] = {}
 
     def __enter__(self) -> BagWriter:
+        self._tmpdir.mkdir()
         if self.storage == "ros1":
             from rosbags.rosbag1 import Writer as Writer1
             self._writer = Writer1(self._tmp)
@@ -88,28 +93,11 @@ class BagWriter(MessageBuilder):
                 self._discard()
                 raise BagError(f"{self.path}: appeared while writing; not replaced")
             shutil.rmtree(self.path) if self.path.is_dir() else self.path.unlink()
-        if self.storage != "ros1":
-            self._fix_metadata_name()
         os.replace(self._tmp, self.path)
-
-    def _fix_metadata_name(self) -> None:
-        """ROS 2 storage files carry the folder's name: rename them to the final name."""
-        meta = self._tmp / "metadata.yaml"
-        if not meta.exists():
-            return
-        text = meta.read_text()
-        for f in self._tmp.iterdir():
-            if f.name.startswith(self._tmp.name):
-                new = self.path.name + f.name[len(self._tmp.name):]
-                f.rename(self._tmp / new)
-                text = text.replace(f.name, new)
-        meta.write_text(text)
+        self._tmpdir.rmdir()
 
     def _discard(self) -> None:
-        if self._tmp.is_dir():
-            shutil.rmtree(self._tmp, ignore_errors=True)
-        elif self._tmp.exists():
-            self._tmp.unlink()
+        shutil.rmtree(self._tmpdir, ignore_errors=True)
 
     def _connection(self, topic: str, msgtype: str) -> Any:
         conn = self._conns.get(topic)

@@ -200,20 +200,17 @@ def test_several_inputs_need_out_dir_and_one_viewer_input(recs, tmp_path, capsys
     assert not (tmp_path / "d").exists() and not (tmp_path / "o").exists()
 
 
-def test_job_processes_get_one_blas_thread_and_the_environment_is_restored(monkeypatch):
-    """--jobs N > 1: the spawned workers see OPENBLAS_NUM_THREADS=1 (N processes already fill the
-    cores); a value the user set is kept, and the parent's environment is unchanged afterwards."""
+def test_local_cluster_workers_get_one_blas_thread_and_the_environment_is_kept(monkeypatch):
+    """--jobs N > 1: the local Dask cluster's workers see OPENBLAS_NUM_THREADS=1 (N processes already
+    fill the cores); a value the user set is kept, and this process's environment is unchanged."""
     import os
-    from concurrent.futures import ProcessPoolExecutor
-    from multiprocessing import get_context
 
-    from iscr_fusion.cli.batch import WORKER_THREAD_VARIABLES, single_threaded_workers
+    from iscr_fusion.parallel import WORKER_THREAD_VARIABLES, Engine, run_tasks
     for k in WORKER_THREAD_VARIABLES:
         monkeypatch.delenv(k, raising=False)
     monkeypatch.setenv("MKL_NUM_THREADS", "3")
-    with single_threaded_workers(), ProcessPoolExecutor(1, mp_context=get_context("spawn")) as pool:
-        seen = pool.submit(os.getenv, "OPENBLAS_NUM_THREADS").result(), pool.submit(os.getenv, "MKL_NUM_THREADS").result()
-    assert seen == ("1", "3")
+    seen = run_tasks(os.getenv, [("OPENBLAS_NUM_THREADS",), ("MKL_NUM_THREADS",)], Engine(jobs=2))
+    assert seen == ["1", "3"]
     assert "OPENBLAS_NUM_THREADS" not in os.environ and "OMP_NUM_THREADS" not in os.environ
     assert os.environ["MKL_NUM_THREADS"] == "3"
 
