@@ -76,7 +76,7 @@ class Engine:
         return f"{self.jobs} job" + ("s" if self.jobs > 1 else "")
 
 
-def _client(engine: Engine, n_tasks: int, quiet: bool) -> tuple[Any, Any]:
+def _client(engine: Engine, quiet: bool) -> tuple[Any, Any]:
     """A connected ``distributed.Client`` and the local cluster it owns (None for ``--cluster``)."""
     import logging
 
@@ -84,14 +84,12 @@ def _client(engine: Engine, n_tasks: int, quiet: bool) -> tuple[Any, Any]:
     from distributed import Client, LocalCluster
 
     logging.getLogger("distributed").setLevel(logging.ERROR)
-    dask.config.set({"distributed.worker.daemon": False, "distributed.admin.tick.limit": "1h",
-                     "distributed.scheduler.allowed-failures": RETRIES + 1})
+    dask.config.set({"distributed.scheduler.allowed-failures": RETRIES + 1})
     if engine.cluster is None:
         try:
             env = {k: os.environ.get(k, "1") for k in WORKER_THREAD_VARIABLES}
-            cluster = LocalCluster(n_workers=min(engine.jobs, max(n_tasks, 1)), threads_per_worker=1,
-                                   processes=True, dashboard_address=None, env=env, host="127.0.0.1",
-                                   silence_logs=logging.ERROR)
+            cluster = LocalCluster(n_workers=engine.jobs, threads_per_worker=1, processes=True,
+                                   dashboard_address=None, env=env, host="127.0.0.1", silence_logs=logging.ERROR)
         except Exception as exc:  # any failure to start the cluster is one line
             raise ClusterError(f"cannot start a local cluster of {engine.jobs} workers ({exc})") from None
         return Client(cluster), cluster
@@ -115,7 +113,85 @@ def _client(engine: Engine, n_tasks: int, quiet: bool) -> tuple[Any, Any]:
     return client, None
 
 
-def run_tasks(fn: Callable[..., R], tasks: Sequence[tuple[Any, ...]], engine: Engine,
+class Pool:
+    """An :class:`Engine` opened for several runs of tasks (one cluster started or reached once).
+
+    Use as a context manager; :meth:`run` is :func:`run_tasks` on it.
+    """
+
+    def __init__(self, engine: Engine, quiet: bool = True) -> None:
+        self.engine = engine
+        self.quiet = quiet
+        self._client: Any = None
+        self._cluster: Any = None
+        self._kept: dict[str, str | None] = {}
+
+    def __enter__(self) -> Pool:
+        if self.engine.distributed:
+            self._kept = {k: os.environ.get(k) for k in (*WORKER_THREAD_VARIABLES, "MALLOC_TRIM_THRESHOLD_")}
+            try:
+                self._client, self._cluster = _client(self.engine, self.quiet)
+            except BaseException:
+                self._restore()
+                raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for thing in (self._client, self._cluster):
+            if thing is not None:
+                try:
+                    thing.close()
+                except Exception:  # shutting down a cluster that lost its workers may raise; the run is over
+                    pass
+        self._client = self._cluster = None
+        self._restore()
+
+    def _restore(self) -> None:
+        """distributed sets its workers' thread variables in this process's environment too: undo it."""
+        for k, v in self._kept.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+        self._kept = {}
+
+    def run(self, fn: Callable[..., R], tasks: Sequence[tuple[Any, ...]],
+            on_done: Callable[[int, R], None] | None = None, name: str = "task") -> list[R]:
+        """See :func:`run_tasks`."""
+        results: list[Any] = [None] * len(tasks)
+        if self._client is None:
+            for i, t in enumerate(tasks):
+                results[i] = fn(*t)
+                if on_done is not None:
+                    on_done(i, results[i])
+            return results
+        from distributed import as_completed
+
+        run_id = os.urandom(4).hex()
+        futures: list[Any] = []
+        try:
+            futures = [self._client.submit(fn, *t, key=f"{name}-{i}-{run_id}", pure=False, retries=RETRIES)
+                       for i, t in enumerate(tasks)]
+            index = {f.key: i for i, f in enumerate(futures)}
+            for f in as_completed(futures):
+                i = index[f.key]
+                try:
+                    results[i] = f.result()
+                except Exception as exc:
+                    raise ClusterError(f"{name} {i} failed on the cluster ({type(exc).__name__}: {exc})") from None
+                if on_done is not None:
+                    on_done(i, results[i])
+        except BaseException:
+            if futures:
+                try:
+                    self._client.cancel(futures, force=True)
+                except Exception:  # the cluster may already be gone; nothing more to cancel
+                    pass
+            raise
+        return results
+
+
+def run_tasks(fn: Callable[..., R], tasks: Sequence[tuple[Any, ...]], engine: Engine | Pool,
               on_done: Callable[[int, R], None] | None = None, name: str = "task", quiet: bool = True) -> list[R]:
     """``[fn(*t) for t in tasks]``, run where ``engine`` says.
 
@@ -124,7 +200,7 @@ def run_tasks(fn: Callable[..., R], tasks: Sequence[tuple[Any, ...]], engine: En
     fn : a module-level function (pickled to the workers); a task's own failure should be part of
         its result (an exception raised by ``fn`` after the retries ends the whole run).
     tasks : the arguments of each call.
-    engine : where to run them.
+    engine : where to run them: an :class:`Engine` (opened and closed for this run) or an open :class:`Pool`.
     on_done : called in this process as each task completes, with its index and result.
     name : prefix of the Dask task keys (``name-<index>``), shown on the dashboard.
     quiet : no dashboard line.
@@ -133,63 +209,9 @@ def run_tasks(fn: Callable[..., R], tasks: Sequence[tuple[Any, ...]], engine: En
     -------
     The results, in the order of ``tasks``.
     """
-    results: list[Any] = [None] * len(tasks)
-    if not engine.distributed:
-        for i, t in enumerate(tasks):
-            results[i] = fn(*t)
-            if on_done is not None:
-                on_done(i, results[i])
-        return results
-    kept = {k: os.environ.get(k) for k in (*WORKER_THREAD_VARIABLES, "MALLOC_TRIM_THRESHOLD_")}
-    try:
-        return _run_distributed(fn, tasks, engine, on_done, name, quiet, results)
-    finally:  # distributed sets its workers' variables in this process's environment too
-        for k, v in kept.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-
-
-def _run_distributed(fn: Callable[..., R], tasks: Sequence[tuple[Any, ...]], engine: Engine,
-                     on_done: Callable[[int, R], None] | None, name: str, quiet: bool,
-                     results: list[Any]) -> list[R]:
-    """:func:`run_tasks` on Dask workers."""
-    from distributed import as_completed
-
-    client, cluster = _client(engine, len(tasks), quiet)
-    run_id = os.urandom(4).hex()
-    futures: list[Any] = []
-    try:
-        futures = [client.submit(fn, *t, key=f"{name}-{i}-{run_id}", pure=False, retries=RETRIES)
-                   for i, t in enumerate(tasks)]
-        index = {f.key: i for i, f in enumerate(futures)}
-        for f in as_completed(futures):
-            i = index[f.key]
-            try:
-                results[i] = f.result()
-            except Exception as exc:
-                raise ClusterError(f"{name} {i} failed on the cluster ({type(exc).__name__}: {exc})") from None
-            if on_done is not None:
-                on_done(i, results[i])
-    except BaseException:
-        if futures:
-            try:
-                client.cancel(futures, force=True)
-            except Exception:  # the cluster may already be gone; nothing more to cancel
-                pass
-        raise
-    finally:
-        _close(client, cluster)
-    return results
-
-
-def _close(client: Any, cluster: Any) -> None:
-    """Close the client and a local cluster without letting shutdown noise escape."""
-    for thing in (client, cluster):
-        if thing is None:
-            continue
-        try:
-            thing.close()
-        except Exception:  # shutting down a cluster that lost its workers may raise; the run is over
-            pass
+    if isinstance(engine, Pool):
+        return engine.run(fn, tasks, on_done, name)
+    if engine.distributed and not tasks:
+        return []
+    with Pool(engine, quiet) as pool:
+        return pool.run(fn, tasks, on_done, name)

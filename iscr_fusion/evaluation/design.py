@@ -59,6 +59,7 @@ from ..estimation.models import SensorSuite, StateLayout
 from ..kinematics.robot import Robot
 from ..kinematics.routing import PathSet, PathSpec, gauss_legendre
 from ..kinematics.segment import Segment
+from ..parallel import Engine, Pool, run_tasks
 from .design_space import (
     FAMILIES,
     Constraints,
@@ -274,12 +275,17 @@ def _optimise(problem: SegmentProblem, family: Family, u0: Array, scale: float) 
     return np.asarray(res.x, dtype=float), float(res.fun) * scale
 
 
+def _optimise_start(problem: SegmentProblem, family: Family, u0: Array, scale: float) -> Array:
+    """One optimiser start (a task of :func:`~iscr_fusion.parallel.run_tasks`): the optimum's parameters."""
+    return _optimise(problem, family, u0, scale)[0]
+
+
 def design_segment(robot: Robot, seg: Segment, states: Sequence[Array], criterion: str = "tip",
                    n_strings: int | None = None, constraints: Constraints | None = None,
                    starts: int = DEFAULT_STARTS, seed: int = 0, family: str = "helical",
                    knots: int = DEFAULT_KNOTS, string_sigma: float | None = None, index: int = 0,
                    progress: Callable[[], None] | None = None,
-                   axial_strain: float | Sequence[float] = 0.0) -> SegmentDesign:
+                   axial_strain: float | Sequence[float] = 0.0, engine: Engine | Pool | None = None) -> SegmentDesign:
     """Optimise one segment's strings (module docstring).
 
     Parameters
@@ -288,7 +294,9 @@ def design_segment(robot: Robot, seg: Segment, states: Sequence[Array], criterio
     constraints : default :func:`segment_constraints`.  starts : optimiser starts (the first is the
     input design).  seed, index : the random starts use ``default_rng([seed, index])``.
     family : ``helical`` or ``table`` (``knots`` per table).  string_sigma : noise [m] of new strings
-    (default: the segment's first string's).  progress : called after each start.
+    (default: the segment's first string's).  progress : called after each start.  engine : where
+    the starts run (:mod:`iscr_fusion.parallel`; default this process); every start is drawn here
+    from ``seed``, so the result does not depend on where they run.
     """
     if family not in FAMILIES:
         raise DesignError(f"routing family must be one of {', '.join(FAMILIES)}, not {family!r}")
@@ -320,27 +328,24 @@ def design_segment(robot: Robot, seg: Segment, states: Sequence[Array], criterio
     start_u += [hel.random(rng) for _ in range(starts - 1)]
     scale = abs(problem.value(hel.decode(start_u[0]))) if criterion != "D" else 1.0
     scale = scale if np.isfinite(scale) and scale > 0 else 1.0
+    run = engine or Engine()
+    tick = None if progress is None else (lambda i, r: progress())
     results: list[tuple[float, list[StringRouting]]] = []
-    for u0 in start_u:
-        u, _ = _optimise(problem, hel, u0, scale)
+    for u in run_tasks(_optimise_start, [(problem, hel, u0, scale) for u0 in start_u], run, tick, "design-start"):
         strings = hel.snap(hel.decode(u))
         if not violations(strings, seg.length, cons):
             results.append((problem.value(strings), strings))
-        if progress:
-            progress()
     feasible_hel = len(results)
     if family == "table":
         tab = TableFamily(names, sigmas, seg.length, cons, knots)
         seeds = sorted(results, key=lambda r: r[0])[: min(TABLE_STARTS, len(results))] or \
             [(0.0, hel.decode(start_u[0]))]
         results = []
-        for _, strings0 in seeds:
-            u, _ = _optimise(problem, tab, tab.encode(strings0), scale)
+        for u in run_tasks(_optimise_start, [(problem, tab, tab.encode(s0), scale) for _, s0 in seeds], run, tick,
+                           "design-table"):
             strings = tab.decode(u)
             if not violations(strings, seg.length, cons):
                 results.append((problem.value(strings), strings))
-            if progress:
-                progress()
     if not results:
         raise DesignError(f"{seg.name}: no start reached a routing that satisfies the constraints "
                           f"({starts} starts); relax them or add --starts")
@@ -378,11 +383,13 @@ def design_robot(robot: Robot, states: Sequence[Array], criterion: str = "tip", 
                  constraints: dict[str, Constraints] | None = None, starts: int = DEFAULT_STARTS, seed: int = 0,
                  family: str = "helical", knots: int = DEFAULT_KNOTS, string_sigma: float | None = None,
                  progress: Callable[[int, int], None] | None = None,
-                 axial_strain: dict[str, float | Sequence[float]] | None = None) -> DesignResult:
+                 axial_strain: dict[str, float | Sequence[float]] | None = None,
+                 engine: Engine | None = None) -> DesignResult:
     """Design every segment with strings (or with ``n_strings``); see :func:`design_segment`.
 
     ``constraints`` maps segment names to their :class:`Constraints` (default
-    :func:`segment_constraints`); ``progress(done, total)`` counts optimiser starts.
+    :func:`segment_constraints`); ``progress(done, total)`` counts optimiser starts; ``engine``
+    says where the starts run (default this process).
     """
     import time
     t0 = time.perf_counter()
@@ -402,9 +409,11 @@ def design_robot(robot: Robot, states: Sequence[Array], criterion: str = "tip", 
         if progress:
             progress(done[0], total)
 
-    out = [design_segment(robot, s, states, criterion, n_of[s.name], cons[s.name], starts, seed, family, knots,
-                          string_sigma, robot.segments.index(s), tick, (axial_strain or {}).get(s.name, 0.0))
-           for s in segs]
+    with Pool(engine or Engine()) as pool:
+        out = [design_segment(robot, s, states, criterion, n_of[s.name], cons[s.name], starts, seed, family, knots,
+                              string_sigma, robot.segments.index(s), tick, (axial_strain or {}).get(s.name, 0.0),
+                              pool)
+               for s in segs]
     return DesignResult(robot.name, criterion, family, seed, out, time.perf_counter() - t0)
 
 

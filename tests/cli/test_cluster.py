@@ -162,3 +162,14 @@ def test_an_unreachable_scheduler_is_one_line(recs, tmp_path):
                               "--robot", ROBOT, "--out-dir", str(tmp_path / "o"), "--quiet", "--cluster",
                               str(tmp_path / "nope.json")], capture_output=True, text=True, timeout=120)
     assert missing.returncode == 2 and missing.stderr.count("\n") == 1 and "scheduler file" in missing.stderr
+
+
+def test_design_on_the_cluster_equals_in_process(cluster, tmp_path):
+    """design's optimiser starts on the cluster: the same designed description, byte for byte
+    after its provenance line (which names the output)."""
+    base = ["design", "--robot", ROBOT, "--strings", "5", "--shapes", "3", "--starts", "3", "--quiet"]
+    assert main([*base, "--out", str(tmp_path / "one.yaml")]) == 0
+    assert main([*base, "--out", str(tmp_path / "cl.yaml"), "--cluster", str(cluster.file)]) == 0
+    one, cl = ((tmp_path / f"{n}.yaml").read_text().split("\n", 1)[1] for n in ("one", "cl"))
+    assert one == cl
+    assert (tmp_path / "one_tip_std.png").exists() and (tmp_path / "cl_tip_std.png").exists()

@@ -12,7 +12,8 @@ from typing import Any
 from ...conventions import MAX_PATHS
 from ...errors import IscrFusionError, OutputError
 from .. import arguments
-from ..options import positive
+from ..batch import cluster_argument, engine_of
+from ..options import count, positive
 
 DEFAULT_SHAPES = 24
 """Workspace shapes (random bent shapes, or samples of the scenario) besides the straight robot."""
@@ -84,6 +85,9 @@ def register(sub: Any) -> None:
     g.add_argument("--force", action="store_true", help="replace existing outputs")
     g.add_argument("--json", action="store_true", help="print the report as JSON")
     g.add_argument("--quiet", action="store_true", help="no progress bar or report")
+    p.add_argument("--jobs", type=count(1, 1024), default=1, metavar="N",
+                   help="run the optimiser starts N at a time on a local Dask cluster (default 1: in this process)")
+    cluster_argument(p)
     p.set_defaults(func=run)
 
 
@@ -172,7 +176,8 @@ def run(args: argparse.Namespace) -> int:
 
     with Progress("design", quiet=args.quiet or args.json, unit="start") as bar:
         result = dz.design_robot(robot, states, args.criterion, args.strings, constraints, args.starts, args.seed,
-                                 args.routing, args.knots, args.string_sigma, bar.callback, strain)
+                                 args.routing, args.knots, args.string_sigma, bar.callback, strain,
+                                 engine_of(args))
 
     def edit(doc: Any) -> None:
         for sd in result.segments:
