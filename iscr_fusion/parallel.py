@@ -22,6 +22,7 @@ propagates.  Dask is imported only when a cluster is used.
 from __future__ import annotations
 
 import os
+import signal
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -86,12 +87,17 @@ def _client(engine: Engine, quiet: bool) -> tuple[Any, Any]:
     logging.getLogger("distributed").setLevel(logging.ERROR)
     dask.config.set({"distributed.scheduler.allowed-failures": RETRIES + 1})
     if engine.cluster is None:
+        env = {k: os.environ.get(k, "1") for k in WORKER_THREAD_VARIABLES}
+        # the workers ignore Ctrl-C (a terminal sends it to every process of the group): this
+        # process alone handles it, cancels the run's tasks and stops them
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
         try:
-            env = {k: os.environ.get(k, "1") for k in WORKER_THREAD_VARIABLES}
             cluster = LocalCluster(n_workers=engine.jobs, threads_per_worker=1, processes=True,
                                    dashboard_address=None, env=env, host="127.0.0.1", silence_logs=logging.ERROR)
         except Exception as exc:  # any failure to start the cluster is one line
             raise ClusterError(f"cannot start a local cluster of {engine.jobs} workers ({exc})") from None
+        finally:
+            signal.signal(signal.SIGINT, previous)
         return Client(cluster), cluster
     target = engine.cluster
     is_address = "://" in target

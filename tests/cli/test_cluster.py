@@ -173,3 +173,25 @@ def test_design_on_the_cluster_equals_in_process(cluster, tmp_path):
     one, cl = ((tmp_path / f"{n}.yaml").read_text().split("\n", 1)[1] for n in ("one", "cl"))
     assert one == cl
     assert (tmp_path / "one_tip_std.png").exists() and (tmp_path / "cl_tip_std.png").exists()
+
+
+def test_ctrl_c_cancels_the_run_and_leaves_nothing(recs, tmp_path):
+    """Ctrl-C (SIGINT to the whole process group, as a terminal sends it) once the first task is
+    done: the run's tasks are cancelled, the workers stop, one line, nothing written."""
+    p = subprocess.Popen([sys.executable, "-m", "iscr_fusion", "smooth", *(str(recs / f"r{i}") for i in range(6)),
+                          "--robot", ROBOT, "--out-dir", str(tmp_path / "o"), "--jobs", "2"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    assert p.stderr is not None
+    seen = []
+    for line in p.stderr:
+        seen.append(line)
+        if line.startswith("[1/6]"):
+            os.killpg(p.pid, signal.SIGINT)
+            break
+    err = "".join(seen) + p.stderr.read()
+    assert p.wait(timeout=120) == 130, err
+    assert "Traceback" not in err and err.rstrip().endswith("interrupted; nothing written"), err
+    assert not (tmp_path / "o").exists()
+    time.sleep(2)
+    left = subprocess.run(["pgrep", "-g", str(p.pid)], capture_output=True, text=True).stdout.split()
+    assert left == [], left  # no worker outlives the run
