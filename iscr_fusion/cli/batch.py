@@ -29,6 +29,7 @@ from ..errors import IscrFusionError
 from ..parallel import Engine, run_tasks
 from .options import OutputOptions
 from .outputs import OutputSet
+from .progress import Progress
 
 FAILED = "failed"
 def add_arguments(p: argparse.ArgumentParser, outputs: bool = True) -> None:
@@ -117,13 +118,15 @@ def run_batch(command: str, args: argparse.Namespace, run_one: Callable[[argpars
         jobs = [(command, ns, str(_absolute(b)), s, str(b)) for b, s in zip(bags, staged)]
         rows: list[dict[str, str] | None] = [None] * len(jobs)
 
-        def done_one(i: int, row: dict[str, str]) -> None:
-            if outs[i] is not None and row["status"] != FAILED:
-                row["output"] = str(outs[i])
-            rows[i] = row
-            _progress(i, rows, len(jobs), opts.quiet)
+        with Progress(command, total=len(jobs), quiet=opts.quiet, unit="task") as bar:
+            def done_one(i: int, row: dict[str, str]) -> None:
+                if outs[i] is not None and row["status"] != FAILED:
+                    row["output"] = str(outs[i])
+                rows[i] = row
+                bar.update()
+                bar.write(f"[{sum(1 for x in rows if x is not None)}/{len(jobs)}] {row['input']}: {row['status']}")
 
-        run_tasks(work, jobs, engine, done_one, name=command, quiet=opts.quiet)
+            run_tasks(work, jobs, engine, done_one, name=command, quiet=opts.quiet)
         oset.keep([o for o, r in zip(outs, rows) if o is not None and r is not None and r["status"] != FAILED])
         oset.commit()
     done = [r for r in rows if r is not None]
@@ -171,16 +174,6 @@ def _staged_outputs(outs: Sequence[Path | None], storage: str, force: bool, crea
             except OSError:
                 pass
         raise
-
-
-def _progress(i: int, rows: list[dict[str, str] | None], n: int, quiet: bool) -> None:
-    if quiet:
-        return
-    r = rows[i]
-    assert r is not None
-    done = sum(1 for x in rows if x is not None)
-    sys.stderr.write(f"[{done}/{n}] {r['input']}: {r['status']}\n")
-    sys.stderr.flush()
 
 
 def estimator_row(report: Any) -> dict[str, str]:

@@ -39,6 +39,16 @@ class Progress:
             self.bar.n = done
             self.bar.refresh()
 
+    def write(self, line: str) -> None:
+        """Print ``line`` on stderr above the bar (alone when the bar is off), unless ``quiet``."""
+        if self.bar is None:
+            return
+        if self.bar.disable:
+            sys.stderr.write(line + "\n")
+            sys.stderr.flush()
+        else:
+            self.bar.write(line, file=sys.stderr)
+
     @property
     def callback(self) -> Callable[[int, int], None]:
         """``update_to`` as a plain callable."""
