@@ -354,7 +354,7 @@ class StackedSensors:
 def as_reading(value: object) -> float:
     """A reading as a float; NaN for anything that is not a number (then skipped like NaN)."""
     try:
-        return float(value)  # type: ignore[arg-type]
+        return float(value)  # type: ignore[arg-type]  # any object: float() raising is the check
     except (TypeError, ValueError):
         return math.nan
 

@@ -409,5 +409,5 @@ def run_node(config: NodeConfig, ros_args: list[str] | None = None,
         if executor is not None:
             executor.shutdown()
         if node is not None:
-            node.destroy_node()
+            node.destroy_node()  # type: ignore[no-untyped-call]  # rclpy's Node.destroy_node is unannotated
         context.try_shutdown()

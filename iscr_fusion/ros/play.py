@@ -126,6 +126,6 @@ def play(measurements: Sequence[Measurement], topics: dict[str, str], rate: floa
             acked = all(p.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT_S)) for p in pubs.values())
         elapsed = time.perf_counter() - t0
     finally:
-        node.destroy_node()
+        node.destroy_node()  # type: ignore[no-untyped-call]  # rclpy's Node.destroy_node is unannotated
         context.try_shutdown()
     return PlayResult(counts, elapsed, acked, matched)

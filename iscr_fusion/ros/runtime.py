@@ -9,9 +9,12 @@ Either the pip wheels of the ``iscr-fusion[ros]`` extra or a sourced system ROS 
 from __future__ import annotations
 
 import importlib
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ..errors import IscrFusionError
+
+if TYPE_CHECKING:
+    from rclpy.qos import QoSProfile
 
 MESSAGE_PACKAGES = ("sensor_msgs", "geometry_msgs", "std_msgs", "visualization_msgs", "diagnostic_msgs")
 """Message packages the node and ros-play need (all have pip wheels)."""
@@ -47,8 +50,8 @@ def init(args: list[str] | None) -> Any:
 
     With Fast DDS (the default rmw) and unless the environment says otherwise, messages are sent
     from the publishing call (``RMW_FASTRTPS_PUBLICATION_MODE=SYNCHRONOUS``) rather than from a
-    thread of Fast DDS: about 1 ms less CPU per estimate of the node, and the strings and joints
-    topics leave in the order they are published.
+    thread of Fast DDS: less CPU per estimate of the node (``benchmarks/bench_ros.py`` measures it),
+    and the strings and joints topics leave in the order they are published.
     """
     import os
 
@@ -67,28 +70,34 @@ def init(args: list[str] | None) -> Any:
     return context
 
 
-def sensor_qos(reliability: str, depth: int) -> Any:
+def _profile(**policies: object) -> QoSProfile:
+    """``rclpy.qos.QoSProfile(**policies)``."""
+    from rclpy.qos import QoSProfile
+    return QoSProfile(**policies)  # type: ignore[no-untyped-call]  # rclpy's QoSProfile.__init__ is unannotated
+
+
+def sensor_qos(reliability: str, depth: int) -> QoSProfile:
     """QoS of the sensor subscriptions and of ros-play's publishers: ``reliable`` or
     ``best_effort``; ``depth`` 0 keeps every message (keep-all), else keep-last ``depth``."""
-    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.qos import HistoryPolicy, ReliabilityPolicy
     rel = ReliabilityPolicy.RELIABLE if reliability == "reliable" else ReliabilityPolicy.BEST_EFFORT
     if depth == 0:
-        return QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=rel)
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=rel)
+        return _profile(history=HistoryPolicy.KEEP_ALL, reliability=rel)
+    return _profile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=rel)
 
 
-def latched_qos() -> Any:
+def latched_qos() -> QoSProfile:
     """Reliable, transient-local, depth 1: ``/robot_description`` (late subscribers get the URDF)."""
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, ReliabilityPolicy
+    return _profile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                    durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
-def output_qos(depth: int) -> Any:
+def output_qos(depth: int) -> QoSProfile:
     """Reliable, volatile, keep-last ``depth``: the estimate, marker, TF and diagnostics topics
     (RViz's default subscriptions match it)."""
-    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=ReliabilityPolicy.RELIABLE)
+    from rclpy.qos import HistoryPolicy, ReliabilityPolicy
+    return _profile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=ReliabilityPolicy.RELIABLE)
 
 
 def describe_qos(reliability: str, depth: int) -> str:
