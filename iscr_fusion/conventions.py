@@ -70,6 +70,7 @@ DEFAULT_PROPAGATION = "linear"
 """How the estimators' outputs carry a state covariance to the tip and the backbone
 (``--propagation``).  Measured (``benchmarks/bench_tune.py``, ``tests/estimation/test_tune.py``):
 on Cosserat-truth recordings the unscented transform lowers the tip NEES by 1-15% (it keeps the
-second-order shortening the linearisation drops) at about 8 times the cost of the outputs (49.9 s
-against 6.5 s for 3,001 smoothed estimates); the default stays first order, ``--propagation
-unscented`` is the honest choice offline."""
+second-order shortening the linearisation drops) at a higher cost of the outputs (``2 n`` sigma
+points per state through the kinematics against one evaluation with its Jacobian;
+``benchmarks/bench_tune.py`` times both side by side); the default stays first order,
+``--propagation unscented`` is the honest choice offline."""

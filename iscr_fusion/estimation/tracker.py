@@ -416,7 +416,7 @@ class Tracker:
         ``lambda_min >= min r`` and ``lambda_max <= tr S``, so
         ``cond_1 <= m cond_2 <= m tr(S) / min(r)``, and scipy's estimate of ``rcond_1`` is at least
         the true one; below :data:`WELL_CONDITIONED` (1e-3 / eps) scipy cannot warn, and the update
-        runs without the warnings machinery (about 8 us of the ~50 us update)."""
+        runs without the warnings machinery (what that saves: ``benchmarks/README.md``)."""
         if cond_bound < WELL_CONDITIONED:  # the usual case (NaN fails the test)
             self.ekf.update(z, HJacobian=lambda _x: H, Hx=lambda _x: h, R=R)
             return

@@ -80,7 +80,7 @@ def _path_spec(p: dict[str, Any], length: float) -> PathSpec:
 
 
 class Robot:
-    """A chain of :class:`Revolute` joints and :class:`~iscr_fusion.segment.Segment` s.
+    """A chain of :class:`Revolute` joints and :class:`~iscr_fusion.kinematics.segment.Segment` s.
 
     Build with :meth:`from_yaml` or :meth:`from_dict`.
     """

@@ -6,7 +6,7 @@ Truth kinds
   trajectories (sums of three sinusoids of 0.03–0.3 Hz), or, with ``truth_motion="random_walk"``,
   the estimators' own random-walk process model (for consistency tests).
 * ``cosserat``: a quasi-static Cosserat rod per segment under the scenario's tendon tensions and
-  tip loads (:mod:`iscr_fusion.cosserat`), with shear and extension: *not* the modal model.
+  tip loads (:mod:`iscr_fusion.simulation.cosserat`), with shear and extension: *not* the modal model.
 
 Readings of every string and tendon are integrated along the routing path ``p + R r`` of the
 truth backbone, from its strains (``|d(p + R r)/ds| = |v + u x r + r'|``), never from modal
