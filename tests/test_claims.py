@@ -4,11 +4,13 @@
   and ``factors``, and no override turns a strict flag off;
 * every ``# type: ignore`` names its error code and says why;
 * no docstring carries a measured timing (those belong to ``benchmarks/``);
-* no text cites a module that does not exist (``iscr_fusion.models``).
+* no text cites a module that does not exist (``iscr_fusion.models``);
+* no docstring is misplaced (a string statement that documents nothing, as ``MAX_OUTER``'s was).
 """
 from __future__ import annotations
 
 import ast
+import itertools
 import re
 import sys
 from pathlib import Path
@@ -198,3 +200,29 @@ def test_no_text_cites_a_missing_module():
     bad = [f"{p.relative_to(ROOT)}: {m.group(0)}" for p in texts
            for m in re.finditer(r"\biscr_fusion(?:\.[A-Za-z_]\w*)+", p.read_text()) if not resolves(m.group(0))]
     assert not bad, "cites a module that does not exist: " + ", ".join(sorted(set(bad)))
+
+
+def misplaced_strings(source: str) -> list[int]:
+    """Lines of string statements that document nothing: neither the first statement of a module,
+    class or function (its docstring) nor right after an assignment (an attribute docstring)."""
+    out = []
+    for node in ast.walk(ast.parse(source)):
+        body = getattr(node, "body", None)
+        if not isinstance(body, list):
+            continue
+        for prev, s in itertools.pairwise(body):
+            if isinstance(s, ast.Expr) and isinstance(s.value, ast.Constant) and isinstance(s.value.value, str) \
+                    and not isinstance(prev, (ast.Assign, ast.AnnAssign)):
+                out.append(s.lineno)
+    return out
+
+
+def test_misplaced_string_pattern():
+    # the form tune.py once had: MAX_OUTER's docstring after REGATE's, leaving MAX_OUTER without one
+    assert misplaced_strings('MAX_OUTER = 5\nREGATE = 10\n"""R."""\n"""M."""\ndef f():\n    pass\n"""x"""\n') == [4, 7]
+    assert misplaced_strings('"""module"""\nX = 1\n"""X."""\nclass A:\n    """A."""\n    y: int = 0\n    """y."""\n') == []
+
+
+def test_no_misplaced_docstrings():
+    bad = [f"{p.relative_to(ROOT)}:{line}" for p in sources() for line in misplaced_strings(p.read_text())]
+    assert not bad, "a string statement that documents nothing (a misplaced docstring?): " + ", ".join(bad)
