@@ -15,9 +15,9 @@ from __future__ import annotations
 
 import math
 import stat
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from ..conventions import EST_BACKBONE, EST_STATE, EST_TIP, TRUTH_BACKBONE, TRUTH_STATE, TRUTH_TIP
 from ..errors import BagError
@@ -147,6 +147,27 @@ class StampPolicy:
         return True
 
 
+class Audited(Protocol):
+    """What :meth:`ReadingAudit.finish` counts into: a :class:`~iscr_fusion.io.reader.Recording` or a
+    :class:`~iscr_fusion.io.stream.MeasurementStream`."""
+
+    @property
+    def path(self) -> Path: ...
+
+    @property
+    def faults(self) -> dict[str, int]: ...
+
+    @property
+    def unknown_names(self) -> dict[str, int]: ...
+
+
+class AuditedRecording(Audited, Protocol):
+    """An :class:`Audited` with its measurements in memory (a ``Recording``)."""
+
+    @property
+    def measurements(self) -> Sequence[Measurement]: ...
+
+
 class ReadingAudit:
     """Counts, message by message, the readings every estimator drops (``non_finite``,
     ``beyond_bound``: the rule of :meth:`~iscr_fusion.estimation.models.SensorSuite.split`) and
@@ -176,7 +197,7 @@ class ReadingAudit:
         """The non-zero counts ``non_finite`` and ``beyond_bound``."""
         return {k: v for k, v in (("non_finite", self.non_finite), ("beyond_bound", self.beyond)) if v}
 
-    def finish(self, rec: Any) -> None:
+    def finish(self, rec: Audited) -> None:
         """Count the faults into ``rec.faults`` (with the unknown names of ``rec.unknown_names``)
         and refuse (``BagError``) a recording in which no reading is usable."""
         faults = self.faults
@@ -199,7 +220,7 @@ def reading_faults(robot: Robot, measurements: Iterable[Measurement]) -> tuple[d
     return audit.faults, audit.usable
 
 
-def check_readings(robot: Robot, rec: Any) -> None:
+def check_readings(robot: Robot, rec: AuditedRecording) -> None:
     """Count the faults of a :class:`~iscr_fusion.io.reader.Recording`'s readings into its ``faults``
     and refuse (``BagError``) one in which no reading is usable."""
     audit = ReadingAudit(robot)
