@@ -1,9 +1,14 @@
 # make test:      create .venv if missing, install the locked dependencies and the project, run pytest.
 # make test-fast: the same without the tests marked slow.
 # make check:     ruff (lint + import order) and mypy (strict on the whole package).
-# make demo:      the same set-up, then the end-to-end demo on the default robot (demo_output/).
+# make demo:      the same set-up, then the end-to-end demo on the default robot (demo_output/,
+#                 its ranked table in demo_output/table.md).
 # make bench:     every benchmark in benchmarks/, one table (BASELINE=<git ref> adds that tree's
-#                 figures side by side, QUICK=1 the short version); benchmarks/README.md keeps it.
+#                 figures side by side, QUICK=1 the short version); benchmarks/README.md keeps it,
+#                 and README.md its rows with an aim, the ROS node's table (bench_ros.py --readme) and
+#                 tune's (bench_tune.py --readme).
+# make readme:    copy the tables the demo and the benchmarks wrote into README.md's blocks
+#                 (benchmarks/readme.py; nothing else of README.md changes).
 # make lock:      re-resolve requirements/lock.txt from pyproject.toml (exact versions and hashes).
 # make wheel:     build dist/iscr_fusion-<version>-py3-none-any.whl.
 #
@@ -18,7 +23,7 @@ LOCK_PYTHON := 3.11
 EXTRAS := test,dev,ros
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
-.PHONY: test test-fast check demo bench clean venv lock wheel
+.PHONY: test test-fast check demo bench readme clean venv lock wheel
 
 venv: $(STAMP)
 
@@ -45,10 +50,14 @@ demo: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/run_all.py --readme $(if $(BASELINE),--baseline $(BASELINE)) $(if $(QUICK),--quick)
-	$(PY) benchmarks/bench_ros.py
-	$(PY) benchmarks/bench_tune.py
+	$(PY) benchmarks/bench_ros.py --readme
+	$(PY) benchmarks/bench_tune.py --readme --inextensible
 	$(PY) benchmarks/bench_pin.py
 	$(PY) benchmarks/bench_health.py
+	$(PY) benchmarks/readme.py --only bench
+
+readme: $(STAMP)
+	$(PY) benchmarks/readme.py --demo demo_output --bench benchmarks/README.md
 
 lock: $(STAMP)
 	$(VENV)/bin/uv pip compile pyproject.toml $(foreach e,$(subst $(comma), ,$(EXTRAS)),--extra $(e)) \

@@ -16,6 +16,10 @@ simulated motion; ``RATE`` ticks per second (default 50, 100, 150, 200, 300), ``
 * estimates received / strings sent, late messages, whether the rate is sustained: every estimate
   came back, none late, and the end-to-end p99 stayed under 4 tick periods + 20 ms (no queue built up).
 
+``--readme`` also writes the figures as one Markdown table into ``benchmarks/README.md`` (between
+its ``bench-ros`` markers, headed by the machine and the load), which ``benchmarks/readme.py``
+copies into the top-level README (``make bench`` does both).
+
 ``BENCH_PROFILE=FILE`` runs the node under cProfile (its statistics go to FILE).
 """
 
@@ -33,6 +37,12 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 ROBOT = ROOT / "datasets" / "robots" / "iscr.yaml"
+BEGIN, END = "<!-- bench-ros:begin -->", "<!-- bench-ros:end -->"
+"""Where ``--readme`` writes the table in ``benchmarks/README.md``."""
+HEADER = ("| markers | rate [Hz] | node median [ms] | node p99 [ms] | end to end median [ms] | end to end p99 [ms] | "
+          "estimates / sent | late | node CPU / estimate [ms] | sustained |")
+"""The header of the Markdown table (node: strings arrival to estimate published; end to end: stamp to
+the tip estimate back in this process)."""
 
 
 def wait_line(p: subprocess.Popen, text: str, timeout: float = 60.0) -> str:
@@ -52,12 +62,22 @@ def wait_line(p: subprocess.Popen, text: str, timeout: float = 60.0) -> str:
     raise SystemExit(f"the node did not print {text!r}: {buf.decode(errors='replace')}")
 
 
-def main(rates: list[float], seconds: float = 4.0) -> None:
+def main(rates: list[float], seconds: float = 4.0) -> list[str]:
+    """Both marker settings at every rate; returns the Markdown rows of :data:`HEADER`."""
+    rows: list[str] = []
     for extra in ([], ["--marker-rate", "0"]):
-        run(rates, seconds, extra)
+        rows += run(rates, seconds, extra)
+    return rows
 
 
-def run(rates: list[float], seconds: float, extra: list[str]) -> None:
+def markdown(rates: list[float], rows: list[str], where: str) -> str:
+    """The table under a line saying how and where (``where``: :func:`readme.machine`) it was measured."""
+    how = " ".join(f"{r:g}" for r in rates)
+    return (f"Measured with `benchmarks/bench_ros.py --readme {how}` on {where}.\n\n"
+            + "\n".join([HEADER, "|---|" + "---:|" * (HEADER.count("|") - 2), *rows]))
+
+
+def run(rates: list[float], seconds: float, extra: list[str]) -> list[str]:
     os.environ.update(ROS_DOMAIN_ID=str(20 + os.getpid() % 80), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     os.environ.setdefault("RMW_FASTRTPS_PUBLICATION_MODE", "SYNCHRONOUS")  # the publisher here, as the node
     import rclpy
@@ -129,6 +149,7 @@ def run(rates: list[float], seconds: float, extra: list[str]) -> None:
         print(f"{'rate [Hz]':>9} | {'node median':>11} | {'node p99':>8} | {'e2e median':>10} | {'e2e p99':>8} | "
               f"{'estimates':>9} | {'late':>4} | {'CPU/estimate':>12} | sustained")
         late0 = int(diags[-1]["late"])
+        rows = []
         for rate in rates:
             n = int(round(seconds * rate))
             cpu0 = float(diags[-1]["cpu_s"])
@@ -143,6 +164,9 @@ def run(rates: list[float], seconds: float, extra: list[str]) -> None:
             print(f"{rate:9.0f} | {float(d['latency_median_ms']):8.2f} ms | {float(d['latency_p99_ms']):5.2f} ms | "
                   f"{med:7.2f} ms | {p99:5.2f} ms | {len(back):4d}/{n:<4d} | {late:4d} | "
                   f"{cpu:9.2f} ms | {'yes' if ok else 'NO'}")
+            rows.append(f"| {'every estimate' if extra else 'at most 30 Hz'} | {rate:.0f} | "
+                        f"{float(d['latency_median_ms']):.2f} | {float(d['latency_p99_ms']):.2f} | {med:.2f} | "
+                        f"{p99:.2f} | {len(back)} / {n} | {late} | {cpu:.2f} | {'yes' if ok else 'no'} |")
         node.destroy_node()
         ctx.try_shutdown()
     finally:
@@ -153,8 +177,15 @@ def run(rates: list[float], seconds: float, extra: list[str]) -> None:
             print(last[-1] if last else "the node printed no summary")
         except subprocess.TimeoutExpired:
             node_proc.kill()
+    return rows
 
 
 if __name__ == "__main__":
-    args = [float(a) for a in sys.argv[1:]]
-    main(args or [50.0, 100.0, 150.0, 200.0, 300.0])
+    from readme import machine, write_bench_block
+    rates = [float(a) for a in sys.argv[1:] if a != "--readme"] or [50.0, 100.0, 150.0, 200.0, 300.0]
+    where = machine()
+    rows = main(rates)
+    if "--readme" in sys.argv[1:]:
+        path = write_bench_block(BEGIN, END, markdown(rates, rows, where),
+                                 "The ROS node over real DDS (`bench_ros.py --readme`, run by `make bench`)")
+        print(f"wrote {path}", file=sys.stderr)

@@ -10,6 +10,9 @@ RMS) and the tip NEES with linear and unscented propagation.  ``--methods`` also
 scoring, L-BFGS-B and EM side by side on the same recording (evaluations, time, log-likelihood);
 ``--pin`` adds the tuned description with its weakly observable directions pinned;
 ``--inextensible`` adds the robot without its axial-strain states (hand-set and tuned).
+``--readme`` also writes the estimators' table into ``benchmarks/README.md`` (between its
+``bench-tune`` markers, under a line with the run's settings, the machine and the tuning time),
+which ``benchmarks/readme.py`` copies into the top-level README (``make bench`` does both).
 """
 
 from __future__ import annotations
@@ -23,6 +26,10 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+BEGIN, END = "<!-- bench-tune:begin -->", "<!-- bench-tune:end -->"
+"""Where ``--readme`` writes the table in ``benchmarks/README.md``."""
+HEADER = "| estimator, noise (motion) | tip mean [mm] | tip RMS [mm] | tip NEES linear | tip NEES unscented | run [s] |"
+"""The header of the Markdown table (tip NEES of 3 is consistent)."""
 
 
 def evaluate(robot, res, truth_tip, propagation):
@@ -52,7 +59,10 @@ def main() -> None:
     ap.add_argument("--modes", default=None, help="Chebyshev terms n_x,n_y,n_z of every segment (e.g. 2,2,2)")
     ap.add_argument("--inextensible", action="store_true",
                     help="also tune and run the robot without its axial-strain states, side by side")
+    ap.add_argument("--readme", action="store_true", help="write the table into benchmarks/README.md")
     a = ap.parse_args()
+    from readme import machine
+    where = machine()
     from iscr_fusion.cli.tuning import format_result
     from iscr_fusion.estimation.replay import run_tracker
     from iscr_fusion.estimation.smoother import Smoother
@@ -95,7 +105,8 @@ def main() -> None:
             {k: v for k, v in e.items() if not k.startswith("axial_strain")} for e in robot.description["chain"]]})
         t1 = time.perf_counter()
         res_plain = tune(plain, ms)
-        print(f"tune without the axial-strain states: {time.perf_counter() - t1:.1f} s")
+        t_plain = time.perf_counter() - t1
+        print(f"tune without the axial-strain states: {t_plain:.1f} s")
         variants += [("hand-set, inextensible", plain, variants[0][2]),
                      ("tuned, inextensible", res_plain.tuned_robot, res_plain.motion)]
     if a.pin:
@@ -115,10 +126,23 @@ def main() -> None:
             rows.append((f"smoother, {label} ({motion})", sm, rb, time.perf_counter() - t1))
     print(f"\n{'estimator, noise':44s} {'tip mean':>9s} {'tip RMS':>8s} {'NEES lin':>9s} {'NEES UT':>8s} "
           f"{'run [s]':>8s}   (tip error in mm; NEES 3 is consistent)")
+    md = [HEADER, "|---|" + "---:|" * (HEADER.count("|") - 2)]
     for label, r, rb, dt in rows:
         mean, rms, nees_l = evaluate(rb, r, rec.truth_tip, "linear")
         _, _, nees_u = evaluate(rb, r, rec.truth_tip, "unscented")
         print(f"{label:44s} {mean:9.2f} {rms:8.2f} {nees_l:9.2f} {nees_u:8.2f} {dt:8.1f}")
+        md.append(f"| {label} | {mean:.2f} | {rms:.2f} | {nees_l:.2f} | {nees_u:.2f} | {dt:.1f} |")
+    if a.readme:
+        from readme import write_bench_block
+        flags = " ".join(sys.argv[1:])
+        source = f"`{a.bag.name}`" if a.bag else (f"{robot.name}, Cosserat truth, `{a.scenario}`, {a.duration:g} s at "
+                                                   f"{a.rate:g} Hz, seed {a.seed}")
+        plain_note = f"; {t_plain:.1f} s without the axial-strain states" if a.inextensible else ""
+        caption = (f"Measured with `benchmarks/bench_tune.py {flags}` on {where}: {source}, {len(ms)} messages; "
+                   f"tune took {t_tune:.1f} s (aim: under 30 s){plain_note} and chose {res.motion} by likelihood.")
+        path = write_bench_block(BEGIN, END, caption + "\n\n" + "\n".join(md),
+                                 "Hand-set against tuned noise (`bench_tune.py --readme`, run by `make bench`)")
+        print(f"wrote {path}", file=sys.stderr)
     from iscr_fusion.estimation.propagate import to_estimates
     label, r, rb, _ = rows[-1]
     times = {}

@@ -5,8 +5,10 @@
 2. run the EKF (``track``), the factor-graph smoother (``smooth``) and the per-sample static
    solve (the seed's baseline) on it, then tune the noise on the recording (``tune``, no truth) and
    run the EKF and the smoother again with it;
-3. evaluate them all against the truth; write bags, ``.rrd`` recordings, PNG plots and
-   ``summary.md`` ranking the methods by measured tip error;
+3. evaluate them all against the truth; write bags, ``.rrd`` recordings, PNG plots,
+   ``summary.md`` ranking the methods by measured tip error, and that ranking alone in
+   ``table.md`` (``README.md`` includes it: ``make readme``; the design section's table likewise
+   in ``design_table.md``);
 4. for the shipped default robot, the same for its designed twin (:mod:`.demo_design`), side by side.
 
 Everything is written into a staging folder that replaces ``--out`` only when complete
@@ -36,7 +38,7 @@ from ..simulation.scenario import Scenario
 from ..simulation.simulate import simulate
 from ..viz.plots import comparison_plot, plot
 from .commands.evaluate import evaluate_bags
-from .demo_design import design_section, designed_twin
+from .demo_design import DESIGN_HEADER, design_section, designed_twin
 from .outputs import writing
 from .preflight import OUT_DEMO, Output, file_input, preflight
 
@@ -66,6 +68,11 @@ def tuned_runs(robot: Robot, msgs: list[Any], say: Callable[[str], None]) -> lis
             ("smoother_tuned", lambda: Smoother(tuned, motion=res.motion).smooth(msgs))]
 
 
+RANKED_HEADER = ("| rank | method | tip RMS [mm] | tip mean [mm] | tip max [mm] | orientation RMS [deg] | "
+                 "tip NEES (3 dof) | 2-sigma coverage | run time [s] |")
+"""The header row of the ranked table (``summary.md``, ``table.md`` and the README's block)."""
+
+
 def summary_markdown(evs: dict[str, Evaluation], runtimes: dict[str, float], meta: dict[str, Any]) -> str:
     """The demo's Markdown summary: a table ranked by tip RMS error."""
     ranked = sorted(evs, key=lambda k: evs[k].tip_position.rms)
@@ -74,9 +81,7 @@ def summary_markdown(evs: dict[str, Evaluation], runtimes: dict[str, float], met
              f"and goes), {meta['duration']:g} s at {meta['rate']:g} Hz, seed {meta['seed']}; "
              f"{meta['states']} strings messages.", "",
              "Ranked by measured tip position RMS error (lower is better):", "",
-             "| rank | method | tip RMS [mm] | tip mean [mm] | tip max [mm] | orientation RMS [deg] | "
-             "tip NEES (3 dof) | 2-sigma coverage | run time [s] |",
-             "|---:|---|---:|---:|---:|---:|---:|---:|---:|"]
+             RANKED_HEADER, "|---:|---|---:|---:|---:|---:|---:|---:|---:|"]
     for i, k in enumerate(ranked, 1):
         ev = evs[k]
         lines.append(f"| {i} | {LABELS[k]} | {ev.tip_position.rms:.2f} | {ev.tip_position.mean:.2f} | "
@@ -103,6 +108,23 @@ def summary_markdown(evs: dict[str, Evaluation], runtimes: dict[str, float], met
               "(open with `rerun FILE.rrd`), `plots/`.", "",
               "![tip error](plots/comparison_tip_error.png)", ""]
     return "\n".join(lines)
+
+
+def table_markdown(summary: str, wall_s: float, header: str = RANKED_HEADER) -> str:
+    """``table.md``: the table of ``summary`` (:func:`summary_markdown`) headed by ``header`` (the
+    ranked one; ``design_table.md``: the design section's), under a line saying what ran, on what,
+    and the whole demo's wall time ``wall_s`` [s] and this process's CPU time up to it (their ratio
+    shows how much of a shared machine the demo had)."""
+    import os
+    import platform
+    lines = summary.splitlines()
+    start = lines.index(header)
+    end = next((i for i in range(start, len(lines)) if not lines[i].startswith("|")), len(lines))
+    load = f", load average {os.getloadavg()[0]:.1f} at the end" if hasattr(os, "getloadavg") else ""
+    where = (f"Measured by `iscr-fusion demo` on {os.cpu_count()} cores ({platform.system()}, Python "
+             f"{platform.python_version()}{load}): the whole demo took {wall_s:.0f} s of wall time, "
+             f"{time.process_time():.0f} s of CPU. " + next(ln for ln in lines if ln.startswith("Robot `")))
+    return "\n".join([where, "", *lines[start:end]]) + "\n"
 
 
 def run_demo(out: Path, robot_path: Path, duration: float, rate: float, seed: int, quiet: bool) -> int:
@@ -157,6 +179,10 @@ def run_demo(out: Path, robot_path: Path, duration: float, rate: float, seed: in
         if twin is not None:
             md += "\n" + design_section(robot, twin, scenario, duration, rate, seed, evs, tmp / "designed", say)
         (tmp / "summary.md").write_text(md)
+        wall = time.perf_counter() - t_all
+        (tmp / "table.md").write_text(table_markdown(md, wall))
+        if twin is not None:
+            (tmp / "design_table.md").write_text(table_markdown(md, wall, DESIGN_HEADER))
         outs.commit()
     if not quiet:
         print()

@@ -30,6 +30,9 @@ DESIGNED_ROBOT = "iscr_designed"
 """The shipped designed twin of the default robot."""
 METHODS = {"smoother": "factor-graph smoother", "ekf": "EKF"}
 SENSORS = "all sensors + prior"
+DESIGN_HEADER = ("| robot | strings | rank from strings | predicted tip std straight / bent median [mm] | method | "
+                 "tip RMS [mm] | tip max [mm] | tip NEES (3 dof) | 2-sigma coverage |")
+"""The header row of the section's table (``summary.md``, ``design_table.md`` and the README's block)."""
 
 
 def designed_twin(robot_path: Path) -> Path | None:
@@ -63,9 +66,7 @@ def design_section(robot: Robot, designed_path: Path, scenario: Scenario, durati
              f"`{designed_path.name}` is the default robot with the string routings of `iscr-fusion design` "
              "(datasets/README.md); tendons, joints and the rod are the same, so the same scenario and seed give the "
              "same Cosserat truth. Predicted: `analyze` (20 random bent shapes); measured: as above.", "",
-             "| robot | strings | rank from strings | predicted tip std straight / bent median [mm] | method | "
-             "tip RMS [mm] | tip max [mm] | tip NEES (3 dof) | 2-sigma coverage |",
-             "|---|---:|---:|---:|---|---:|---:|---:|---:|"]
+             DESIGN_HEADER, "|---|---:|---:|---:|---|---:|---:|---:|---:|"]
     for label, r, e in (("default", robot, evs), ("designed", designed, evs_d)):
         rep = analyze_robot(r)
         rank = sum(s.rank for s in rep.segments)

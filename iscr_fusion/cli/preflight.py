@@ -117,8 +117,8 @@ def earlier_bag_folder(path: Path) -> bool:
         return False
 
 
-DEMO_ENTRIES = {"summary.md", "recording", "ekf", "smoother", "static", "ekf.rrd", "smoother.rrd", "plots",
-                "ekf_tuned", "smoother_tuned", "designed"}
+DEMO_ENTRIES = {"summary.md", "table.md", "design_table.md", "recording", "ekf", "smoother", "static", "ekf.rrd",
+                "smoother.rrd", "plots", "ekf_tuned", "smoother_tuned", "designed"}
 """What an earlier demo output holds (:mod:`iscr_fusion.cli.demo`)."""
 
 
