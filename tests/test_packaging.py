@@ -77,3 +77,4 @@ def test_demo_from_another_folder(installed, tmp_path):
     r = run(installed, tmp_path, "demo", "--out", "X", "--duration", "2", "--rate", "10", "--quiet")
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "X" / "summary.md").exists() and (tmp_path / "X" / "plots" / "comparison_tip_error.png").exists()
+    assert (tmp_path / "X" / "table.md").read_text().startswith("Measured by `iscr-fusion demo` on ")

@@ -224,3 +224,15 @@ def test_a_missing_source_is_one_line_and_the_readme_is_untouched(tmp_path, caps
     (tmp_path / "t.md").write_text("| not | a demo table |\n")
     assert readme.main(["--readme", str(copy), "--demo", str(tmp_path / "t.md"), "--only", "demo"]) == 2
     assert copy.read_text() == README
+
+
+def test_every_readme_table_is_a_generated_block():
+    # no table typed in by hand: every table row of the README lies inside one of the copier's blocks
+    names = (readme.DEMO, readme.DESIGN, readme.BENCH, readme.ROS, readme.TUNE)
+    spans = [(README.index(readme.markers(n)[0]), README.index(readme.markers(n)[1])) for n in names]
+    at, loose = 0, []
+    for line in README.splitlines(keepends=True):
+        if line.startswith("|") and not any(a < at < b for a, b in spans):
+            loose.append(line.strip())
+        at += len(line)
+    assert not loose, loose

@@ -15,7 +15,8 @@ def test_demo_end_to_end(tmp_path):
     assert r.returncode == 0, r.stderr
     d = tmp_path / "demo"
     for f in ["summary.md", "ekf.rrd", "smoother.rrd", "recording/metadata.yaml", "ekf/metadata.yaml",
-              "smoother/metadata.yaml", "static/metadata.yaml", "plots/comparison_tip_error.png"]:
+              "smoother/metadata.yaml", "static/metadata.yaml", "plots/comparison_tip_error.png", "table.md",
+              "design_table.md"]:
         assert (d / f).exists(), f
     rows = [ln for ln in (d / "summary.md").read_text().splitlines() if ln.startswith("| ") and ln[2].isdigit()]
     assert len(rows) == 5  # three methods with hand-set noise, the EKF and the smoother tuned
@@ -27,6 +28,8 @@ def test_demo_end_to_end(tmp_path):
     text = (d / "summary.md").read_text()
     side = [ln for ln in text.splitlines() if ln.startswith("| factor-graph smoother (gtsam) |")]
     assert side and float(side[0].split("|")[3]) < float(side[0].split("|")[2])  # tuned beats hand-set
+    # table.md is the summary's ranked table, as the README includes it (benchmarks/readme.py)
+    assert [ln for ln in (d / "table.md").read_text().splitlines() if ln.startswith("| ") and ln[2].isdigit()] == rows
     assert not (tmp_path / ".demo.partial").exists()
     # a second demo replaces the first: every entry it writes is one the pre-flight recognises
     from iscr_fusion.cli.preflight import DEMO_ENTRIES, earlier_demo_folder
