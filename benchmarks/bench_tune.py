@@ -139,7 +139,7 @@ def main() -> None:
                                                    f"{a.rate:g} Hz, seed {a.seed}")
         plain_note = f"; {t_plain:.1f} s without the axial-strain states" if a.inextensible else ""
         caption = (f"Measured with `benchmarks/bench_tune.py {flags}` on {where}: {source}, {len(ms)} messages; "
-                   f"tune took {t_tune:.1f} s (aim: under 30 s){plain_note} and chose {res.motion} by likelihood.")
+                   f"tune took {t_tune:.1f} s (aim: under 30 s{plain_note}) and chose {res.motion} by likelihood.")
         path = write_bench_block(BEGIN, END, caption + "\n\n" + "\n".join(md),
                                  "Hand-set against tuned noise (`bench_tune.py --readme`, run by `make bench`)")
         print(f"wrote {path}", file=sys.stderr)
