@@ -92,20 +92,22 @@ def _client(engine: Engine, quiet: bool) -> tuple[Any, Any]:
         # process alone handles it, cancels the run's tasks and stops them
         previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
         try:
-            cluster = LocalCluster(n_workers=engine.jobs, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, env=env, host="127.0.0.1", silence_logs=logging.ERROR)
+            cluster = LocalCluster(  # type: ignore[no-untyped-call]  # distributed's LocalCluster is unannotated
+                n_workers=engine.jobs, threads_per_worker=1, processes=True, dashboard_address=None, env=env,
+                host="127.0.0.1", silence_logs=logging.ERROR)
         except Exception as exc:  # any failure to start the cluster is one line
             raise ClusterError(f"cannot start a local cluster of {engine.jobs} workers ({exc})") from None
         finally:
             signal.signal(signal.SIGINT, previous)
-        return Client(cluster), cluster
+        return Client(cluster), cluster  # type: ignore[no-untyped-call]  # distributed's Client is unannotated
     target = engine.cluster
     is_address = "://" in target
     if not is_address and not os.path.isfile(target):
         raise ClusterError(f"{target}: --cluster is neither an address (tcp://HOST:PORT) nor a scheduler file")
     try:
-        client = (Client(target, timeout=engine.timeout_s) if is_address
-                  else Client(scheduler_file=target, timeout=engine.timeout_s))
+        # distributed's Client is unannotated
+        client = (Client(target, timeout=engine.timeout_s) if is_address  # type: ignore[no-untyped-call]
+                  else Client(scheduler_file=target, timeout=engine.timeout_s))  # type: ignore[no-untyped-call]
     except Exception as exc:  # OSError, TimeoutError, a malformed address or file: one line
         raise ClusterError(f"cannot reach the Dask scheduler at {target} within {engine.timeout_s:g} s "
                            f"({type(exc).__name__}: {exc})".rstrip(" ()")) from None
@@ -179,7 +181,7 @@ class Pool:
             futures = [self._client.submit(fn, *t, key=f"{name}-{i}-{run_id}", pure=False, retries=RETRIES)
                        for i, t in enumerate(tasks)]
             index = {f.key: i for i, f in enumerate(futures)}
-            for f in as_completed(futures):
+            for f in as_completed(futures):  # type: ignore[no-untyped-call]  # unannotated in distributed
                 i = index[f.key]
                 try:
                     results[i] = f.result()
