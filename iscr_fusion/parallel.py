@@ -105,9 +105,10 @@ def _client(engine: Engine, quiet: bool) -> tuple[Any, Any]:
     if not is_address and not os.path.isfile(target):
         raise ClusterError(f"{target}: --cluster is neither an address (tcp://HOST:PORT) nor a scheduler file")
     try:
-        # distributed's Client is unannotated
-        client = (Client(target, timeout=engine.timeout_s) if is_address  # type: ignore[no-untyped-call]
-                  else Client(scheduler_file=target, timeout=engine.timeout_s))  # type: ignore[no-untyped-call]
+        if is_address:
+            client = Client(target, timeout=engine.timeout_s)  # type: ignore[no-untyped-call]  # unannotated
+        else:
+            client = Client(scheduler_file=target, timeout=engine.timeout_s)  # type: ignore[no-untyped-call]  # same
     except Exception as exc:  # OSError, TimeoutError, a malformed address or file: one line
         raise ClusterError(f"cannot reach the Dask scheduler at {target} within {engine.timeout_s:g} s "
                            f"({type(exc).__name__}: {exc})".rstrip(" ()")) from None
