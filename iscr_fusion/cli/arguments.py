@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..conventions import DEFAULT_PROPAGATION, MOTIONS, POINTS_PER_SEGMENT, STORAGES
+from ..conventions import DEFAULT_PROPAGATION, POINTS_PER_SEGMENT
 from ..resources import robot_file
-from .options import count, positive, within
+from .options import MOTION_CHOICES, PROPAGATION_CHOICES, STORAGE_CHOICES, count, positive, within
 
 WINDOW_S = 1e9
 """Largest ``|--start|``, ``|--end|`` [s] (31 years)."""
@@ -33,13 +33,13 @@ def robot_path(given: Path | None) -> Path:
 
 def storage(p: argparse.ArgumentParser) -> None:
     """``--storage``."""
-    p.add_argument("--storage", choices=list(STORAGES), default=None,
+    p.add_argument("--storage", choices=list(STORAGE_CHOICES), default=None,
                    help="output storage (default: ros1 for an --out ending in .bag, else mcap)")
 
 
 def propagation(p: argparse.ArgumentParser) -> None:
     """``--propagation linear|unscented``."""
-    p.add_argument("--propagation", choices=["linear", "unscented"], default=DEFAULT_PROPAGATION,
+    p.add_argument("--propagation", choices=list(PROPAGATION_CHOICES), default=DEFAULT_PROPAGATION,
                    help="state covariance to tip and backbone: first-order (linear) or by sigma points "
                         f"(unscented; means unchanged); default {DEFAULT_PROPAGATION}")
 
@@ -59,7 +59,7 @@ def estimator(p: argparse.ArgumentParser, bag_required: bool = True) -> None:
                    help="skip messages before S seconds into the bag")
     p.add_argument("--end", type=within(-WINDOW_S, WINDOW_S), default=None, metavar="S",
                    help="stop at S seconds into the bag")
-    p.add_argument("--motion", choices=list(MOTIONS), default=None,
+    p.add_argument("--motion", choices=list(MOTION_CHOICES), default=None,
                    help="process model (default: the description's motion, else random_walk)")
     p.add_argument("--tendon-bias", action="store_true", help="estimate a bias per tendon with bias_sigma")
     p.add_argument("--points-per-segment", type=count(2, MAX_POINTS_PER_SEGMENT), default=POINTS_PER_SEGMENT,

@@ -20,11 +20,13 @@ import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from ..errors import IscrFusionError
-from .options import OutputOptions
+from .options import OutputOptions, Storage
+from .preflight import Input
 
 FAILED = "failed"
 WORKER_THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
@@ -59,88 +61,116 @@ def output_path(out_dir: Path, bag: Path, storage: str) -> Path:
     return out_dir / (f"{stem}.bag" if storage == "ros1" else stem)
 
 
-def _check_shared(args: argparse.Namespace, bags: Sequence[Path], out_dir: Path | None) -> None:
-    """What every input's run shares is checked once, before any job: the robot description and
-    the strings message definition, and an ``--out-dir`` that is none of the inputs and inside
-    none (one error line for the whole command, not one failed row per input)."""
-    from .preflight import file_input, preflight
-    robot = getattr(args, "robot", None)
-    preflight([file_input(robot, "robot description") if robot is not None else None,
-               file_input(getattr(args, "strings_msg", None), "message definition")], [])
-    if out_dir is None:
-        return
-    where = out_dir.resolve()
-    for b in bags:
-        bw = Path(b).resolve()
-        if where == bw or bw in where.parents:
-            raise IscrFusionError(f"{out_dir}: --out-dir would write into the input {b}")
+@dataclass(frozen=True)
+class BatchOptions:
+    """How a command runs its inputs: the input ``bags``; ``writes`` (the command has
+    ``--out-dir``) with ``out_dir``, the single ``out`` given (``--out``), its ``storage``;
+    ``jobs`` in parallel; ``viewer`` (a rerun output asked for); ``quiet``; and the ``shared``
+    inputs every input's run reads (checked once, before any job)."""
 
+    bags: tuple[Path, ...]
+    writes: bool
+    out_dir: Path | None
+    out: Path | None
+    storage: Storage
+    jobs: int
+    viewer: bool
+    quiet: bool
+    shared: tuple[Input, ...] = ()
 
-def run_batch(command: str, args: argparse.Namespace, run_one: Callable[[argparse.Namespace], Any],
-              print_one: Callable[[argparse.Namespace, Any], None] | None = None, as_json: bool = False) -> int:
-    """Run ``run_one`` on every input of ``args.bags``; see the module docstring.  ``print_one``
-    prints a single input's report (default: the estimator summary); ``as_json`` prints the
-    rows of several inputs as JSON (their ``json`` field parsed) instead of the table."""
-    bags: list[Path] = list(args.bags)
-    out_dir: Path | None = getattr(args, "out_dir", None)
-    if len(bags) == 1 and out_dir is None:
-        args.bag = bags[0]
-        report = run_one(args)
-        if print_one is not None:
-            print_one(args, report)
-        else:
-            from .common import print_summary
-            print_summary(OutputOptions.from_args(args), report)
-        return 0
-    writes = hasattr(args, "out_dir")
-    if getattr(args, "out", None) is not None:
-        raise IscrFusionError("with several inputs give --out-dir DIR, not --out")
-    opts = OutputOptions.from_args(args)
-    if opts.viewer:
-        raise IscrFusionError("--rrd, --spawn and --connect take one input at a time")
-    if writes and out_dir is None:
-        raise IscrFusionError("several inputs need --out-dir DIR for their outputs")
-    if args.jobs < 1:
-        raise IscrFusionError(f"--jobs must be at least 1, got {args.jobs}")
-    _check_shared(args, bags, out_dir)
-    outs: list[Path | None] = [output_path(out_dir, b, opts.storage) if out_dir is not None else None for b in bags]
-    named = [o for o in outs if o is not None]
-    if len(set(named)) != len(named):
-        raise IscrFusionError("two inputs have the same name: their outputs in --out-dir would collide")
-    if out_dir is not None:
+    @classmethod
+    def from_args(cls, args: argparse.Namespace, shared: Sequence[Input] = (),
+                  bags: Sequence[Path] | None = None) -> BatchOptions:
+        """From the parsed arguments: ``bags`` (default ``args.bags``) and the ``shared`` inputs."""
+        given = vars(args)
+        out = OutputOptions.from_args(args)
+        return cls(tuple(Path(b) for b in (args.bags if bags is None else bags)), "out_dir" in given,
+                   given.get("out_dir"), out.out, out.storage, int(args.jobs), out.viewer, out.quiet, tuple(shared))
+
+    def check(self) -> list[Path | None]:
+        """Everything that refuses the whole command at once (one error line, not one failed row
+        per input): ``--out`` with several inputs, a viewer, no ``--out-dir``, ``--jobs < 1``,
+        the shared inputs, an ``--out-dir`` that is or lies inside an input, colliding output
+        names.  Returns each input's output (None without ``--out-dir``); creates ``--out-dir``."""
+        from .preflight import preflight
+        if self.out is not None:
+            raise IscrFusionError("with several inputs give --out-dir DIR, not --out")
+        if self.viewer:
+            raise IscrFusionError("--rrd, --spawn and --connect take one input at a time")
+        if self.writes and self.out_dir is None:
+            raise IscrFusionError("several inputs need --out-dir DIR for their outputs")
+        if self.jobs < 1:
+            raise IscrFusionError(f"--jobs must be at least 1, got {self.jobs}")
+        preflight(self.shared, [])
+        out_dir = self.out_dir
+        if out_dir is None:
+            return [None] * len(self.bags)
+        where = out_dir.resolve()
+        for b in self.bags:
+            bw = b.resolve()
+            if where == bw or bw in where.parents:
+                raise IscrFusionError(f"{out_dir}: --out-dir would write into the input {b}")
+        outs = [output_path(out_dir, b, self.storage) for b in self.bags]
+        if len(set(outs)) != len(outs):
+            raise IscrFusionError("two inputs have the same name: their outputs in --out-dir would collide")
         if out_dir.exists() and not out_dir.is_dir():
             raise IscrFusionError(f"{out_dir}: not a directory")
         out_dir.mkdir(parents=True, exist_ok=True)
-    ns = {k: v for k, v in vars(args).items() if k != "func"}
-    jobs = [(command, ns, str(b), None if o is None else str(o)) for b, o in zip(bags, outs)]
-    rows: list[dict[str, str] | None] = [None] * len(jobs)
+        return list(outs)
+
+
+O = TypeVar("O")
+R = TypeVar("R")
+
+
+def run_batch(command: str, batch: BatchOptions, for_input: Callable[[Path, Path | None, bool], O],
+              run_one: Callable[[O], R], print_one: Callable[[O, R], None], as_json: bool = False) -> int:
+    """Run ``command`` on every input of ``batch``; see the module docstring.
+
+    ``for_input(bag, out, one)`` gives the command's options of one input (``one``: the only
+    input, run exactly as the single-recording command); ``run_one`` runs them (in this process
+    for one input, else in ``iscr_fusion.cli.commands.<command>.run_one`` of each job);
+    ``print_one`` prints a single input's report; ``as_json`` prints the rows of several inputs
+    as JSON (their ``json`` field parsed) instead of the table."""
+    if len(batch.bags) == 1 and batch.out_dir is None:
+        opts = for_input(batch.bags[0], batch.out, True)
+        print_one(opts, run_one(opts))
+        return 0
+    outs = batch.check()
+    jobs = [(command, for_input(b, o, False), str(b), None if o is None else str(o)) for b, o in zip(batch.bags, outs)]
     t0 = time.perf_counter()
-    if args.jobs == 1 or len(jobs) == 1:
-        for i, job in enumerate(jobs):
-            rows[i] = work(*job)
-            _progress(i, rows, len(jobs), opts.quiet)
-    else:
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-        from multiprocessing import get_context
-        with single_threaded_workers(), ProcessPoolExecutor(max_workers=min(args.jobs, len(jobs)),
-                                                            mp_context=get_context("spawn")) as pool:
-            futures = {pool.submit(work, *job): i for i, job in enumerate(jobs)}
-            for f in as_completed(futures):
-                i = futures[f]
-                rows[i] = f.result()
-                _progress(i, rows, len(jobs), opts.quiet)
-    done = [r for r in rows if r is not None]
+    done = _run_jobs(jobs, batch)
     if as_json:
         print(json.dumps([{k: (json.loads(v) if k == "json" else v) for k, v in r.items()} for r in done], indent=2))
     else:
         print(table([{k: v for k, v in r.items() if k != "json"} for r in done]))
     failed = sum(1 for r in done if r["status"] == FAILED)
     print(f"{len(done) - failed} of {len(done)} inputs done in {time.perf_counter() - t0:.1f} s"
-          + (f" ({args.jobs} jobs)" if args.jobs > 1 else "") + (f"; {failed} failed" if failed else ""))
+          + (f" ({batch.jobs} jobs)" if batch.jobs > 1 else "") + (f"; {failed} failed" if failed else ""))
     for r in done:
         if r["status"] == FAILED:
             sys.stderr.write(f"iscr-fusion {command}: error: {r['error']}\n")
     return 2 if failed else 0
+
+
+def _run_jobs(jobs: Sequence[tuple[str, Any, str, str | None]], batch: BatchOptions) -> list[dict[str, str]]:
+    """Every job's row (:func:`work`), in order, one at a time or in ``batch.jobs`` processes."""
+    rows: list[dict[str, str] | None] = [None] * len(jobs)
+    if batch.jobs == 1 or len(jobs) == 1:
+        for i, job in enumerate(jobs):
+            rows[i] = work(*job)
+            _progress(i, rows, len(jobs), batch.quiet)
+    else:
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+        from multiprocessing import get_context
+        with single_threaded_workers(), ProcessPoolExecutor(max_workers=min(batch.jobs, len(jobs)),
+                                                            mp_context=get_context("spawn")) as pool:
+            futures = {pool.submit(work, *job): i for i, job in enumerate(jobs)}
+            for f in as_completed(futures):
+                i = futures[f]
+                rows[i] = f.result()
+                _progress(i, rows, len(jobs), batch.quiet)
+    return [r for r in rows if r is not None]
 
 
 def _progress(i: int, rows: list[dict[str, str] | None], n: int, quiet: bool) -> None:
@@ -163,18 +193,14 @@ def estimator_row(report: Any) -> dict[str, str]:
             "NIS/dof": f"{st['mean_per_dof']:.3f}" if st.get("count") else "-"}
 
 
-def work(command: str, ns: dict[str, Any], bag: str, out: str | None) -> dict[str, str]:
-    """One job: ``run_one`` of ``iscr_fusion.cli.commands.<command>`` on ``bag``; its table row."""
+def work(command: str, opts: Any, bag: str, out: str | None) -> dict[str, str]:
+    """One job: ``run_one(opts)`` of ``iscr_fusion.cli.commands.<command>`` (``opts``: that
+    command's options of the input ``bag``, written to ``out``); its table row."""
     module = importlib.import_module(f"iscr_fusion.cli.commands.{command}")
-    args = argparse.Namespace(**ns)
-    args.bag = Path(bag)
-    if hasattr(args, "out"):
-        args.out = None if out is None else Path(out)
-    args.quiet = True
     t0 = time.perf_counter()
     row: dict[str, str] = {"input": bag}
     try:
-        report = module.run_one(args)
+        report = module.run_one(opts)
         row["status"] = "ok"
         row.update(module.summary_row(report))
     except IscrFusionError as exc:

@@ -1,7 +1,7 @@
 """Glue shared by the estimator commands: read the input, write every output, print the summary.
 
 Two paths:
-* *held* (:func:`read_input`, :func:`finish`): the recording is read whole (``smooth``, ``static``,
+* *held* (:func:`read_prepared`, :func:`finish_report`): the recording is read whole (``smooth``, ``static``,
   a journal being recovered, and every command that draws a rerun recording, whose time series
   need the whole run);
 * *streamed* (:func:`open_stream`, :func:`write_stream`): measurements are read, estimated,
@@ -9,22 +9,21 @@ Two paths:
   in memory that does not grow with the recording.
 
 Either way only the topics used are read: the truth topics only when a rerun recording draws
-the truth beside the estimate.  The pre-flight (:meth:`OutputOptions.check`) runs first, before
+the truth beside the estimate.  The pre-flight (:func:`prepare`, :meth:`OutputOptions.check`) runs first, before
 the numerical libraries are imported, so a refused run ends at once; every output is staged and
 moved into place only when all are complete (:mod:`iscr_fusion.cli.outputs`), on both paths.
 """
 
 from __future__ import annotations
 
-import argparse
 from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 from ..errors import BagError, IscrFusionError
-from .options import OutputOptions
-from .outputs import writing
+from .options import OutputOptions, RecordingOptions
+from .outputs import OutputSet, writing
 from .preflight import bag_input, file_input
 
 if TYPE_CHECKING:
@@ -43,45 +42,61 @@ class RunReport:
     written: int | None = None
 
 
-def prepare(args: argparse.Namespace, opts: OutputOptions) -> tuple[Robot, CustomStrings | None]:
+@dataclass(frozen=True)
+class Prepared:
+    """A run after its pre-flight: the robot, the custom strings message (or None) and the
+    run's staged outputs (:class:`~iscr_fusion.cli.outputs.OutputSet`, committed by the writer)."""
+
+    robot: Robot
+    custom: CustomStrings | None
+    outputs: OutputSet
+
+
+class StateNames(Protocol):
+    """The estimation state's size and names, as a :class:`~iscr_fusion.estimation.models.StateLayout` gives them."""
+
+    @property
+    def n_q(self) -> int: ...
+
+    @property
+    def names(self) -> Sequence[str]: ...
+
+
+def prepare(rec: RecordingOptions, opts: OutputOptions) -> Prepared:
     """The pre-flight of ``track``/``smooth``/``static`` (inputs and outputs), then the robot and
     the custom strings message."""
-    opts.check([bag_input(args.bag), file_input(args.robot, "robot description"),
-                file_input(args.strings_msg, "message definition")])
+    custom_opts = rec.custom
+    outs = opts.check([bag_input(rec.bag), file_input(rec.robot, "robot description"),
+                       file_input(custom_opts.msg, "message definition")])
     from ..io.reader import CustomStrings
     from ..kinematics.robot import Robot
-    robot = Robot.from_yaml(args.robot)
+    robot = Robot.from_yaml(rec.robot)
     custom = None
-    if args.strings_msg is not None:
-        if not args.strings_type or not args.values_field:
+    if custom_opts.msg is not None:
+        if not custom_opts.type_name or not custom_opts.values_field:
             raise BagError("--strings-msg needs --strings-type and --values-field")
-        custom = CustomStrings.from_file(args.strings_msg, args.strings_type, args.values_field, args.names_field)
-    return robot, custom
+        custom = CustomStrings.from_file(custom_opts.msg, custom_opts.type_name, custom_opts.values_field,
+                                         custom_opts.names_field)
+    return Prepared(robot, custom, outs)
 
 
-def read_input(args: argparse.Namespace, opts: OutputOptions) -> tuple[Robot, Recording]:
-    """The robot and the whole recording (or live-session journal; truth topics only when a
-    viewer output draws them), after the pre-flight; its reading faults counted."""
-    robot, custom = prepare(args, opts)
-    return robot, read_prepared(args, opts, robot, custom)
-
-
-def read_prepared(args: argparse.Namespace, opts: OutputOptions, robot: Robot,
-                  custom: CustomStrings | None) -> Recording:
-    """:func:`read_input` after :func:`prepare`: the whole recording (or journal)."""
+def read_prepared(rec: RecordingOptions, prepared: Prepared, truth: bool) -> Recording:
+    """After :func:`prepare`: the whole recording (or live-session journal; the truth topics only
+    when ``truth``, i.e. a viewer output draws them), its reading faults counted."""
     from ..io.checks import check_readings
     from ..io.journal import read_bag_or_journal
-    rec = read_bag_or_journal(args.bag, robot, args.start, args.end, custom, truth=opts.viewer)
-    if not rec.strings:
-        raise BagError(f"{args.bag}: no {robot.topics['strings']} messages (in the time window)")
-    check_readings(robot, rec)
-    return rec
+    robot = prepared.robot
+    recording = read_bag_or_journal(rec.path, robot, rec.start, rec.end, prepared.custom, truth=truth)
+    if not recording.strings:
+        raise BagError(f"{rec.path}: no {robot.topics['strings']} messages (in the time window)")
+    check_readings(robot, recording)
+    return recording
 
 
-def open_stream(args: argparse.Namespace, robot: Robot, custom: CustomStrings | None) -> MeasurementStream:
+def open_stream(rec: RecordingOptions, prepared: Prepared) -> MeasurementStream:
     """The recording as a :class:`~iscr_fusion.io.stream.MeasurementStream` (open it with ``with``)."""
     from ..io.stream import stream_for_robot
-    return stream_for_robot(args.bag, robot, args.start, args.end, custom)
+    return stream_for_robot(rec.path, prepared.robot, rec.start, rec.end, prepared.custom)
 
 
 def checked(robot: Robot, stream: MeasurementStream) -> Iterator[Measurement]:
@@ -102,16 +117,15 @@ def _require_strings(items: Iterable[Any], stream: SensorCounts, robot: Robot) -
         raise BagError(f"{stream.path}: no {robot.topics['strings']} messages (in the time window)")
 
 
-def write_stream(opts: OutputOptions, robot: Robot, stream: Any, estimates: Iterable[Any], n_q: int,
-                 require_strings: bool = True, names: Sequence[str] = ()) -> int:
+def write_stream(opts: OutputOptions, outs: OutputSet, robot: Robot, stream: SensorCounts,
+                 estimates: Iterable[Any], layout: StateNames, require_strings: bool = True) -> int:
     """Propagate a stream of estimates (``t_ns``, ``mean``, ``cov``) to the tip and backbone and
-    write them as they come to the staged ``--out`` (or only consume them without ``--out``),
-    then move the run's outputs into place; returns the number.  ``stream`` is the
+    write them as they come to the staged ``--out`` of ``outs`` (or only consume them without
+    ``--out``), then move the run's outputs into place; returns the number.  ``stream`` is the
     :class:`~iscr_fusion.io.stream.MeasurementStream` read (a recording without strings messages
-    is refused, its half-written output discarded, unless not ``require_strings``); ``names`` the
-    estimation state's names (its axial strains stretch the outputs)."""
+    is refused, its half-written output discarded, unless not ``require_strings``); ``layout``
+    the estimation state's (its axial strains stretch the outputs)."""
     items = _require_strings(estimates, stream, robot) if require_strings else iter(estimates)
-    outs = opts.outputs
     with outs, writing():
         if opts.out is None:
             n = sum(1 for _ in items)
@@ -119,31 +133,24 @@ def write_stream(opts: OutputOptions, robot: Robot, stream: Any, estimates: Iter
             from ..estimation.propagate import propagate_stream, strain_columns
             from ..io.writer import write_estimates
             n = write_estimates(outs.staged(opts.out),
-                                propagate_stream(robot, items, n_q, opts.points_per_segment,
+                                propagate_stream(robot, items, layout.n_q, opts.points_per_segment,
                                                  propagation=opts.propagation,
-                                                 strain=strain_columns(robot, names)),
+                                                 strain=strain_columns(robot, layout.names)),
                                 robot.base_frame, storage=opts.storage, robot=robot)
         outs.commit()
     return n
 
 
-def finish(opts: OutputOptions, robot: Robot, rec: Recording, res: RunResult, log_viewer: bool = True) -> int:
-    """Write the outputs of a held run (:func:`finish_report`) and print the summary."""
-    print_summary(opts, finish_report(opts, robot, rec, res, log_viewer))
-    return 0
-
-
-def finish_report(opts: OutputOptions, robot: Robot, rec: Recording, res: RunResult,
+def finish_report(opts: OutputOptions, outs: OutputSet, robot: Robot, rec: Recording, res: RunResult,
                   log_viewer: bool = True) -> RunReport:
-    """Write the estimate bag and the rerun recording of a held run, stream to the viewers
-    (unless ``log_viewer`` is False: they were fed live), all or nothing; return its report."""
+    """Write the estimate bag and the rerun recording of a held run into ``outs``, stream to the
+    viewers (unless ``log_viewer`` is False: they were fed live), all or nothing; return its report."""
     from ..estimation.propagate import to_estimates
     viewer = log_viewer and opts.live_viewer
     ests = to_estimates(robot, res, opts.points_per_segment, opts.propagation) \
         if opts.out is not None or opts.viewer else []
     if ests:
         res.info["tip and backbone covariance"] = f"{opts.propagation} propagation"
-    outs = opts.outputs
     with outs, writing():
         if opts.out is not None:
             from ..io.writer import write_estimates

@@ -19,6 +19,7 @@ from __future__ import annotations
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -33,10 +34,9 @@ from ..io.bags import read_for_robot, write_estimates, write_simulation
 from ..kinematics.robot import Robot
 from ..resources import scenario_file
 from ..simulation.scenario import Scenario
-from ..simulation.simulate import simulate
 from ..viz.plots import comparison_plot, plot
 from .commands.evaluate import evaluate_bags
-from .demo_design import design_section, designed_twin
+from .demo_design import DemoRecording, design_section, designed_twin
 from .outputs import writing
 from .preflight import OUT_DEMO, Output, file_input, preflight
 
@@ -105,8 +105,23 @@ def summary_markdown(evs: dict[str, Evaluation], runtimes: dict[str, float], met
     return "\n".join(lines)
 
 
-def run_demo(out: Path, robot_path: Path, duration: float, rate: float, seed: int, quiet: bool) -> int:
+@dataclass(frozen=True)
+class DemoOptions:
+    """``demo``: the output folder, the robot description, the recording's duration [s], strings
+    rate [Hz] and seed, and ``--quiet``."""
+
+    out: Path
+    robot: Path
+    duration_s: float
+    rate_hz: float
+    seed: int
+    quiet: bool
+
+
+def run_demo(opts: DemoOptions) -> int:
     """Run the demo (see the module docstring); returns the exit status."""
+    out, robot_path, duration, rate, seed, quiet = (opts.out, opts.robot, opts.duration_s, opts.rate_hz, opts.seed,
+                                                    opts.quiet)
     outs = preflight([file_input(robot_path, "robot description")], [Output(out, "--out", OUT_DEMO)])
     robot = Robot.from_yaml(robot_path)
     scenario = Scenario.from_yaml(scenario_file(SCENARIO))
@@ -117,8 +132,8 @@ def run_demo(out: Path, robot_path: Path, duration: float, rate: float, seed: in
         tmp.mkdir()
         say(f"[1/4] simulating {duration:g} s of Cosserat-rod truth ({scenario.name}) ...")
         t0 = time.perf_counter()
-        sim = simulate(robot, duration=duration, rate=rate, seed=seed, truth="cosserat",
-                       scenario=scenario)
+        recording = DemoRecording(scenario, duration, rate, seed)
+        sim = recording.simulate(robot)
         bag = tmp / "recording"
         write_simulation(sim, bag)
         say(f"      {len(sim.strings)} strings messages in {time.perf_counter() - t0:.1f} s")
@@ -155,7 +170,7 @@ def run_demo(out: Path, robot_path: Path, duration: float, rate: float, seed: in
         md = summary_markdown(evs, runtimes, meta)
         twin = designed_twin(robot_path)
         if twin is not None:
-            md += "\n" + design_section(robot, twin, scenario, duration, rate, seed, evs, tmp / "designed", say)
+            md += "\n" + design_section(robot, twin, recording, evs, tmp / "designed", say)
         (tmp / "summary.md").write_text(md)
         outs.commit()
     if not quiet:

@@ -11,6 +11,7 @@ measured tip error, NEES and coverage of each method, with the designed/default 
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 from ..estimation.propagate import to_estimates
@@ -23,7 +24,7 @@ from ..io.bags import read_for_robot, write_estimates, write_simulation
 from ..kinematics.robot import Robot
 from ..resources import robot_file
 from ..simulation.scenario import Scenario
-from ..simulation.simulate import simulate
+from ..simulation.simulate import Simulation, simulate
 from .commands.evaluate import evaluate_bags
 
 DESIGNED_ROBOT = "iscr_designed"
@@ -41,14 +42,30 @@ def designed_twin(robot_path: Path) -> Path | None:
     return robot_file(DESIGNED_ROBOT) if same else None
 
 
-def design_section(robot: Robot, designed_path: Path, scenario: Scenario, duration: float, rate: float, seed: int,
-                   evs: dict[str, Evaluation], out: Path, say: Callable[[str], None]) -> str:
+@dataclass(frozen=True)
+class DemoRecording:
+    """How the demo's recordings are simulated: the Cosserat scenario, the duration [s], the
+    strings rate [Hz] and the seed."""
+
+    scenario: Scenario
+    duration_s: float
+    rate_hz: float
+    seed: int
+
+    def simulate(self, robot: Robot) -> Simulation:
+        """The recording of ``robot`` (Cosserat-rod truth)."""
+        return simulate(robot, duration=self.duration_s, rate=self.rate_hz, seed=self.seed, truth="cosserat",
+                        scenario=self.scenario)
+
+
+def design_section(robot: Robot, designed_path: Path, recording: DemoRecording, evs: dict[str, Evaluation],
+                   out: Path, say: Callable[[str], None]) -> str:
     """Simulate, smooth and track the designed robot into ``out`` and return the Markdown section
     (``evs``: the default robot's evaluations by method)."""
     designed = Robot.from_yaml(designed_path)
     say(f"[design] the designed routing ({designed_path.name}): simulating the same scenario and seed, "
         "smoothing, tracking ...")
-    sim = simulate(designed, duration=duration, rate=rate, seed=seed, truth="cosserat", scenario=scenario)
+    sim = recording.simulate(designed)
     out.mkdir(parents=True, exist_ok=True)
     bag = out / "recording"
     write_simulation(sim, bag)

@@ -1,17 +1,69 @@
-"""Typed options built once from the parsed arguments, and the argument types of the parser."""
+"""Typed options built once from the parsed arguments, and the argument types of the parser.
+
+Every command reads its :class:`argparse.Namespace` once, into frozen dataclasses (this module's
+:class:`OutputOptions`, :class:`RecordingOptions`, :class:`ModelOptions`, and each command's own),
+and never writes into it; what a function produces it returns.  Choices are typed:
+:data:`Motion`, :data:`RobustLoss`, :data:`Propagation` and :data:`Storage` are ``Literal`` types
+whose values are those of :mod:`iscr_fusion.conventions` (``tests/cli/test_options.py``).
+"""
 
 from __future__ import annotations
 
 import argparse
 import math
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Literal, TypeVar
 
-from ..conventions import DEFAULT_PROPAGATION, POINTS_PER_SEGMENT
-from ..errors import OutputError
+from ..conventions import DEFAULT_PROPAGATION, MOTIONS, POINTS_PER_SEGMENT, STORAGES, TUNE_PARAMS
 from .outputs import OutputSet
-from .preflight import Input, Output, bag_output, file_output, preflight
+from .preflight import Input, Output, bag_output, file_input, file_output, preflight
+
+Motion = Literal["random_walk", "constant_velocity"]
+"""A process model of the estimators (:data:`~iscr_fusion.conventions.MOTIONS`)."""
+RobustLoss = Literal["huber", "cauchy"]
+"""A robust measurement loss of the smoother (``smooth --robust``)."""
+Propagation = Literal["linear", "unscented"]
+"""How a state covariance reaches the tip and the backbone (``--propagation``)."""
+Storage = Literal["mcap", "sqlite3", "ros1"]
+"""A bag storage that can be written (:data:`~iscr_fusion.conventions.STORAGES`)."""
+
+MOTION_CHOICES: tuple[Motion, ...] = ("random_walk", "constant_velocity")
+"""The values of :data:`Motion`, in the order of :data:`~iscr_fusion.conventions.MOTIONS`."""
+ROBUST_CHOICES: tuple[RobustLoss, ...] = ("huber", "cauchy")
+"""The values of :data:`RobustLoss`."""
+PROPAGATION_CHOICES: tuple[Propagation, ...] = ("linear", "unscented")
+"""The values of :data:`Propagation`."""
+STORAGE_CHOICES: tuple[Storage, ...] = ("mcap", "sqlite3", "ros1")
+"""The values of :data:`Storage`, in the order of :data:`~iscr_fusion.conventions.STORAGES`."""
+assert MOTION_CHOICES == MOTIONS and STORAGE_CHOICES == STORAGES  # one list of names, typed here
+
+L = TypeVar("L", bound=str)
+
+
+def one_of(value: object, allowed: tuple[L, ...], what: str) -> L:
+    """``value`` as the member of ``allowed`` it equals (a ``Literal`` type narrowed from a string).
+
+    Raises
+    ------
+    ValueError
+        when it is none of them (argparse's ``choices`` refuse such a flag before; a description's
+        value is validated when it is read).
+    """
+    for a in allowed:
+        if value == a:
+            return a
+    raise ValueError(f"{what} must be one of {', '.join(allowed)}, not {value!r}")
+
+
+def optional_one_of(value: object, allowed: tuple[L, ...], what: str) -> L | None:
+    """:func:`one_of`, with None kept (a flag not given)."""
+    return None if value is None else one_of(value, allowed, what)
+
+
+DEFAULT_PROPAGATION_CHOICE: Propagation = one_of(DEFAULT_PROPAGATION, PROPAGATION_CHOICES, "propagation")
+""":data:`~iscr_fusion.conventions.DEFAULT_PROPAGATION` as a :data:`Propagation`."""
 
 
 @dataclass(frozen=True)
@@ -27,25 +79,36 @@ class OutputOptions:
     """
 
     out: Path | None = None
-    storage: str = "mcap"
+    storage: Storage = "mcap"
     force: bool = False
     rrd: Path | None = None
     spawn: bool = False
     connect: str | None = None
     sigma: float = 2.0
     points_per_segment: int = POINTS_PER_SEGMENT
-    propagation: str = DEFAULT_PROPAGATION
+    propagation: Propagation = DEFAULT_PROPAGATION_CHOICE
     quiet: bool = False
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> OutputOptions:
         """The options of any subcommand (flags a subcommand does not have take their defaults)."""
-        given = dict(vars(args))
-        defaults = cls()
-        if given.get("storage") is None:
-            out = given.get("out")
-            given["storage"] = "ros1" if out is not None and Path(out).suffix == ".bag" else defaults.storage
-        return cls(**{k: given.get(k, getattr(defaults, k)) for k in cls.__dataclass_fields__})
+        given = vars(args)
+        d = cls()
+        out = given.get("out", d.out)
+        storage = given.get("storage")
+        if storage is None:
+            storage = "ros1" if out is not None and Path(out).suffix == ".bag" else d.storage
+        return cls(out=None if out is None else Path(out), storage=one_of(storage, STORAGE_CHOICES, "--storage"),
+                   force=bool(given.get("force", d.force)), rrd=given.get("rrd", d.rrd),
+                   spawn=bool(given.get("spawn", d.spawn)), connect=given.get("connect", d.connect),
+                   sigma=float(given.get("sigma", d.sigma)),
+                   points_per_segment=int(given.get("points_per_segment", d.points_per_segment)),
+                   propagation=one_of(given.get("propagation", d.propagation), PROPAGATION_CHOICES, "--propagation"),
+                   quiet=bool(given.get("quiet", d.quiet)))
+
+    def elsewhere(self, out: Path | None) -> OutputOptions:
+        """These options for one input of several (``--out-dir``): ``out`` instead, quiet."""
+        return replace(self, out=out, quiet=True)
 
     @property
     def viewer(self) -> bool:
@@ -61,21 +124,11 @@ class OutputOptions:
         """The pre-flight, before any work (:func:`~iscr_fusion.cli.preflight.preflight`): the
         ``inputs`` and the outputs ``out``, ``rrd`` and ``extra`` (never an input or each other;
         existing ones only with ``force``), an unreachable ``connect`` viewer and ``spawn``
-        without a display.  Returns the run's :class:`~iscr_fusion.cli.outputs.OutputSet`, also
-        kept as :attr:`outputs`."""
+        without a display.  Returns the run's :class:`~iscr_fusion.cli.outputs.OutputSet`: the
+        caller writes into it and commits it."""
         self._check_viewer()
-        outs = preflight(inputs, [bag_output(self.out, self.storage), file_output(self.rrd, "--rrd"), *extra],
+        return preflight(inputs, [bag_output(self.out, self.storage), file_output(self.rrd, "--rrd"), *extra],
                          self.force)
-        object.__setattr__(self, "_outputs", outs)
-        return outs
-
-    @property
-    def outputs(self) -> OutputSet:
-        """The :class:`~iscr_fusion.cli.outputs.OutputSet` of the last :meth:`check`."""
-        outs: OutputSet | None = getattr(self, "_outputs", None)
-        if outs is None:
-            raise OutputError("internal: the outputs were not checked before the work")
-        return outs
 
     def _check_viewer(self) -> None:
         if self.connect or self.spawn:
@@ -84,6 +137,78 @@ class OutputOptions:
                 check_viewer(self.connect)
             if self.spawn:
                 check_display()
+
+
+@dataclass(frozen=True)
+class CustomStringsOptions:
+    """A custom strings message instead of ``sensor_msgs/JointState``: its ``.msg`` definition
+    (``msg``), type name, the field with the readings [m] and the one with the names."""
+
+    msg: Path | None = None
+    type_name: str | None = None
+    values_field: str | None = None
+    names_field: str | None = None
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> CustomStringsOptions:
+        """``--strings-msg``, ``--strings-type``, ``--values-field``, ``--names-field`` (absent: none)."""
+        given = vars(args)
+        return cls(given.get("strings_msg"), given.get("strings_type"), given.get("values_field"),
+                   given.get("names_field"))
+
+
+@dataclass(frozen=True)
+class RecordingOptions:
+    """What an estimator command reads: the recording ``bag`` (None until one of the inputs is
+    chosen), the robot description, the time window [s into the bag] and a custom strings message."""
+
+    bag: Path | None
+    robot: Path
+    start: float | None = None
+    end: float | None = None
+    custom: CustomStringsOptions = CustomStringsOptions()
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> RecordingOptions:
+        """``--robot``, ``--start``, ``--end`` and the custom message flags (no bag chosen yet)."""
+        return cls(None, Path(args.robot), args.start, args.end, CustomStringsOptions.from_args(args))
+
+    def of(self, bag: Path) -> RecordingOptions:
+        """These options for the recording ``bag``."""
+        return replace(self, bag=bag)
+
+    @property
+    def path(self) -> Path:
+        """The chosen recording (``ValueError`` before one is chosen: a programming error)."""
+        if self.bag is None:
+            raise ValueError("internal: no recording chosen")
+        return self.bag
+
+    def shared_inputs(self) -> tuple[Input, ...]:
+        """What every recording's run reads besides its bag: the description and the message definition."""
+        return tuple(i for i in (file_input(self.robot, "robot description"),
+                                 file_input(self.custom.msg, "message definition")) if i is not None)
+
+
+@dataclass(frozen=True)
+class ModelOptions:
+    """The estimation model of ``track`` and ``smooth``: ``motion`` (``--motion``; None: the
+    description's, else random walk), tendon biases, and ``--tune`` with what it tunes."""
+
+    motion: Motion | None = None
+    tendon_bias: bool = False
+    tune: bool = False
+    tune_params: tuple[str, ...] = TUNE_PARAMS
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> ModelOptions:
+        """``--motion``, ``--tendon-bias``, ``--tune``, ``--tune-params``."""
+        return cls(optional_one_of(args.motion, MOTION_CHOICES, "--motion"), bool(args.tendon_bias),
+                   bool(args.tune), tuple(args.tune_params))
+
+    def with_motion(self, motion: Motion) -> ModelOptions:
+        """These options with ``motion`` chosen (e.g. by ``--tune``)."""
+        return replace(self, motion=motion)
 
 
 def positive(kind: type[float] | type[int] = float, maximum: float = math.inf) -> Callable[[str], float]:

@@ -8,11 +8,12 @@ import argparse
 import json
 import sys
 from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ..conventions import MOTIONS
 from ..conventions import TUNE_PARAMS as PARAMS
+from .options import MOTION_CHOICES, ModelOptions, Motion, one_of
 
 if TYPE_CHECKING:  # the command modules import this one at --help: nothing heavy at import
     from ..estimation.tuning.result import Method, ParameterResult, TuneResult
@@ -143,24 +144,43 @@ def to_json(result: TuneResult, extra_notes: Sequence[str] = ()) -> str:
         "notes": [*notes(result), *extra_notes]}, indent=2)
 
 
-def run_tune(robot: Robot, rec: Recording, params: list[str], motion: str | None, tendon_bias: bool,
-             gate: float | None, method: Method = "scoring", quiet: bool = False) -> TuneResult:
-    """Tune on ``rec`` with progress lines on stderr."""
+@dataclass(frozen=True)
+class TuneSettings:
+    """What a tuning runs with: the parameters to tune (:data:`~iscr_fusion.conventions.TUNE_PARAMS`),
+    the hand-set motion model (None: the description's; ``motion`` among the parameters: chosen
+    by likelihood), tendon biases, the gate probability (None: no gating) and the optimiser."""
+
+    params: Sequence[str]
+    motion: Motion | None
+    tendon_bias: bool
+    gate: float | None
+    method: Method = "scoring"
+
+
+def run_tune(robot: Robot, rec: Recording, settings: TuneSettings, quiet: bool = False) -> TuneResult:
+    """Tune on ``rec`` with progress lines on stderr (none when ``quiet``)."""
     from ..estimation.tune import tune
     say = (lambda m: None) if quiet else (lambda m: print(f"  tune: {m}", file=sys.stderr, flush=True))
-    return tune(robot, rec.measurements, params=params, motion=motion, tendon_bias=tendon_bias, gate=gate,
-                method=method, progress=say)
+    s = settings
+    return tune(robot, rec.measurements, params=list(s.params), motion=s.motion, tendon_bias=s.tendon_bias,
+                gate=s.gate, method=s.method, progress=say)
 
 
-def tuned_for_estimator(args: argparse.Namespace, robot: Robot, rec: Recording, gate: float | None
-                        ) -> tuple[Robot, str, dict[str, object]]:
-    """``--tune`` of ``track``/``smooth``: the tuned robot, its motion model and the summary entry
-    ``noise`` (which parameters the estimate used)."""
+@dataclass(frozen=True)
+class Tuned:
+    """What ``--tune`` gives the estimator: the tuned robot, its motion model and the summary
+    entry ``noise`` (which parameters the estimate used)."""
+
+    robot: Robot
+    motion: Motion
+    info: dict[str, object]
+
+
+def tuned_for_estimator(model: ModelOptions, robot: Robot, rec: Recording, gate: float | None, quiet: bool) -> Tuned:
+    """``--tune`` of ``track``/``smooth``: tune on the recording (an explicit ``--motion`` is kept)."""
     from ..estimation.tuning.result import Status
-    params = list(args.tune_params)
-    if args.motion is not None and "motion" in params:
-        params.remove("motion")  # an explicit --motion is kept
-    res = run_tune(robot, rec, params, args.motion, args.tendon_bias, gate, quiet=args.quiet)
+    params = [p for p in model.tune_params if not (model.motion is not None and p == "motion")]
+    res = run_tune(robot, rec, TuneSettings(params, model.motion, model.tendon_bias, gate), quiet=quiet)
     lines = [f"tuned on this recording ({res.elapsed_s:.1f} s, innovation log-likelihood "
              f"{res.loglik_before:.1f} -> {res.loglik_after:.1f}), motion {res.motion}"]
     for pr in res.params:
@@ -169,13 +189,14 @@ def tuned_for_estimator(args: argparse.Namespace, robot: Robot, rec: Recording, 
     kept = [pr.parameter.name for pr in res.params if pr.status not in (Status.TUNED, Status.AT_BOUND)]
     if kept:
         lines.append("    hand-set (not determined by this recording): " + ", ".join(kept))
-    return res.tuned_robot, res.motion, {"noise": "\n".join(lines)}
+    return Tuned(res.tuned_robot, one_of(res.motion, MOTION_CHOICES, "the tuned motion"), {"noise": "\n".join(lines)})
 
 
-def motion_of(args: argparse.Namespace, robot: Robot) -> str:
-    """``--motion``, else the description's ``motion``, else random walk."""
-    given = getattr(args, "motion", None)
-    return str(given or robot.description.get("motion", MOTIONS[0]))
+def motion_of(given: Motion | None, robot: Robot) -> Motion:
+    """``--motion`` (``given``), else the description's ``motion``, else random walk."""
+    if given is not None:
+        return given
+    return one_of(robot.description.get("motion", MOTION_CHOICES[0]), MOTION_CHOICES, f"{robot.name}: motion")
 
 
 def _fmt(v: Any) -> str:

@@ -16,7 +16,7 @@ def test_design_section_measures_both_designs_side_by_side(iscr, tmp_path):
     test_demo.py): the designed twin simulated with the same scenario and seed, smoothed and tracked."""
     from iscr_fusion.cli.commands.evaluate import evaluate_bags
     from iscr_fusion.cli.demo import SCENARIO
-    from iscr_fusion.cli.demo_design import design_section
+    from iscr_fusion.cli.demo_design import DemoRecording, design_section
     from iscr_fusion.estimation.propagate import to_estimates
     from iscr_fusion.estimation.replay import run_tracker
     from iscr_fusion.estimation.smoother import Smoother
@@ -33,8 +33,8 @@ def test_design_section_measures_both_designs_side_by_side(iscr, tmp_path):
         write_estimates(tmp_path / name, to_estimates(iscr, res), iscr.base_frame)
         evs[name] = evaluate_bags(tmp_path / name, tmp_path / "recording", iscr)
     said = []
-    text = design_section(iscr, robot_file("iscr_designed"), scenario, 2.0, 5.0, 0, evs, tmp_path / "designed",
-                          said.append)
+    text = design_section(iscr, robot_file("iscr_designed"), DemoRecording(scenario, 2.0, 5.0, 0), evs,
+                          tmp_path / "designed", said.append)
     assert said and "the designed routing" in said[0]
     assert "## Routing design: the default robot beside its designed twin" in text
     rows = [ln.split("|")[1:-1] for ln in text.splitlines() if ln.startswith(("| default |", "| designed |"))]

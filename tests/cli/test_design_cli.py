@@ -74,7 +74,7 @@ def test_refusals_leave_the_outputs_alone(designed, capsys, tmp_path):
     assert err.count("\n") == 1 and "exists already (use --force" in err
     assert designed.read_text() == before
     assert main(["design", "--robot", str(designed), "--out", str(designed), "--force", *FAST, "--quiet"]) == 2
-    assert "would replace the input" in capsys.readouterr().err and designed.read_text() == before
+    assert "--out would replace the robot description" in capsys.readouterr().err and designed.read_text() == before
     assert main(["design", "--robot", ROBOT, "--out", str(tmp_path / "x.yaml"), "--workspace", "nope", *FAST]) == 2
     assert "nope" in capsys.readouterr().err and not (tmp_path / "x.yaml").exists()
 

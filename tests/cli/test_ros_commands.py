@@ -61,7 +61,7 @@ def test_ros_play_flags_and_bad_input(tmp_path, capsys):
     assert {"--rate", "--robot", "--wait", "--qos-reliability", "--qos-depth", "--ros-args"} <= options
     pytest.importorskip("rclpy")
     assert main(["ros-play", str(tmp_path / "missing")]) == 2
-    assert "no such bag" in capsys.readouterr().err
+    assert "missing: cannot read input bag (no such file or directory)" in capsys.readouterr().err
     with pytest.raises(SystemExit) as exc:  # argparse refuses it: one line, exit 2
         main(["ros-play", str(tmp_path / "missing"), "--rate", "-1"])
     assert exc.value.code == 2

@@ -136,7 +136,7 @@ def synthetic(path, robot, seconds):
 def test_track_memory_does_not_grow_with_the_recording(tmp_path):
     """Reading, tracking, propagating and writing in one pass: the peak of Python allocations for a
     recording 4x as long stays within 1.3x (the estimates are written, never held)."""
-    from iscr_fusion.cli.commands.track import run_one
+    from iscr_fusion.cli.commands.track import TrackOptions, run_one
     from iscr_fusion.cli.parser import build_parser
     robot = Robot.from_yaml(ROBOT)
     peaks = {}
@@ -144,11 +144,11 @@ def test_track_memory_does_not_grow_with_the_recording(tmp_path):
         synthetic(tmp_path / f"r{seconds}", robot, seconds)
         args = build_parser().parse_args(["track", str(tmp_path / f"r{seconds}"), "--robot", ROBOT, "--out",
                                           str(tmp_path / f"o{seconds}"), "--quiet"])
-        args.bag = args.bags[0]
-        run_one(args)  # warm: caches and compiled kernels are not the recording's
-        args.out = tmp_path / f"o{seconds}b"
+        opts = TrackOptions.from_args(args)
+        run_one(opts.for_input(args.bags[0], None, True))  # warm: caches and compiled kernels are not the recording's
+        opts = opts.for_input(args.bags[0], tmp_path / f"o{seconds}b", False)
         tracemalloc.start()
-        report = run_one(args)
+        report = run_one(opts)
         peaks[seconds] = tracemalloc.get_traced_memory()[1]
         tracemalloc.stop()
         assert report.written == seconds * 50 and report.res.estimate_count == seconds * 50

@@ -43,7 +43,7 @@ def test_tuned_description_keeps_every_other_line(bag, tmp_path, capsys):
     assert main(["tune", str(bag), "--robot", ROBOT, "--out", str(out), "--quiet"]) == 2
     assert "exists already" in capsys.readouterr().err
     assert main(["tune", str(bag), "--robot", str(out), "--out", str(out), "--force", "--quiet"]) == 2
-    assert "replace the input" in capsys.readouterr().err
+    assert "--out would replace the robot description" in capsys.readouterr().err
     assert main(["tune", str(bag), "--robot", ROBOT, "--out", str(out), "--force", "--json",
                  "--params", "sensors"]) == 0
     d = json.loads(capsys.readouterr().out)

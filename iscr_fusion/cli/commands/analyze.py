@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from .. import arguments
@@ -28,12 +30,28 @@ def register(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
+@dataclass(frozen=True)
+class AnalyzeOptions:
+    """``analyze``: the robot description, the number of random bent shapes, their typical bend
+    [deg] and the seed."""
+
+    robot: Path
+    samples: int
+    bend_deg: float
+    seed: int
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> AnalyzeOptions:
+        """From the parsed arguments (``--robot`` defaults to the shipped robot)."""
+        return cls(arguments.robot_path(args.robot), int(args.samples), float(args.bend_deg), int(args.seed))
+
+
 def run(args: argparse.Namespace) -> int:
+    opts = AnalyzeOptions.from_args(args)
     from ...evaluation.observability import analyze_robot
     from ...kinematics.robot import Robot
     from ..preflight import file_input, preflight
-    path = arguments.robot_path(args.robot)
-    preflight([file_input(path, "robot description")], [])
-    robot = Robot.from_yaml(path)
-    print(analyze_robot(robot, samples=args.samples, seed=args.seed, bend_deg=args.bend_deg).format())
+    preflight([file_input(opts.robot, "robot description")], [])
+    robot = Robot.from_yaml(opts.robot)
+    print(analyze_robot(robot, samples=opts.samples, seed=opts.seed, bend_deg=opts.bend_deg).format())
     return 0

@@ -25,5 +25,6 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..demo import run_demo
-    return run_demo(args.out, arguments.robot_path(args.robot), args.duration, args.rate, args.seed, args.quiet)
+    from ..demo import DemoOptions, run_demo
+    return run_demo(DemoOptions(Path(args.out), arguments.robot_path(args.robot), float(args.duration),
+                                float(args.rate), int(args.seed), bool(args.quiet)))

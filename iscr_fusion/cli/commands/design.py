@@ -4,15 +4,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import uuid
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ...conventions import MAX_PATHS
 from ...errors import IscrFusionError, OutputError
 from .. import arguments
 from ..options import positive
+
+if TYPE_CHECKING:
+    from ...kinematics.robot import Robot
 
 DEFAULT_SHAPES = 24
 """Workspace shapes (random bent shapes, or samples of the scenario) besides the straight robot."""
@@ -87,148 +89,233 @@ def register(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
-def _plot_path(args: argparse.Namespace) -> Path:
-    if args.plot is not None:
-        return Path(args.plot)
-    out = Path(args.out)
-    return out.with_name(f"{out.stem}_tip_std.png")
+@dataclass(frozen=True)
+class Bounds:
+    """Manufacturability bounds that override every segment's design block (None: the block's, else
+    the default): the string radius range [m], the minimum spacing [deg], the largest ``|turns|``
+    and the shortest end point [m]."""
+
+    radius: tuple[float, float] | None
+    min_spacing_deg: float | None
+    max_turns: float | None
+    min_end: float | None
+
+    def overrides(self) -> dict[str, Any]:
+        """As :func:`~iscr_fusion.evaluation.design.segment_constraints` takes them."""
+        return {"radius": list(self.radius) if self.radius is not None else None,
+                "min_spacing_deg": self.min_spacing_deg, "max_turns": self.max_turns, "min_end": self.min_end}
 
 
-def _command_line(args: argparse.Namespace, robot_path: Path) -> str:
-    strain = " ".join(f"{e:g}" for e in args.axial_strain) if args.axial_strain else None
-    parts = ["iscr-fusion design", f"--robot {robot_path}", f"--out {args.out}"]
-    for flag, value in (("--strings", args.strings), ("--workspace", args.workspace), ("--shapes", args.shapes),
-                        ("--criterion", args.criterion), ("--routing", args.routing), ("--starts", args.starts),
-                        ("--seed", args.seed), ("--axial-strain", strain), ("--string-sigma", args.string_sigma),
-                        ("--min-spacing-deg", args.min_spacing_deg), ("--max-turns", args.max_turns),
-                        ("--min-end", args.min_end)):
-        if value is not None:
-            parts.append(f"{flag} {value}")
-    if args.workspace is None:
-        parts.append(f"--bend-deg {args.bend_deg:g}")
-    if args.routing == "table":
-        parts.append(f"--knots {args.knots}")
-    if args.radius is not None:
-        parts.append(f"--radius {args.radius[0]:g} {args.radius[1]:g}")
-    return " ".join(parts)
+@dataclass(frozen=True)
+class DesignOptions:
+    """``design``: the robot description and the designed one (``out``), the plot, the number of
+    strings (None: as now), the workspace (a scenario, else random shapes of ``bend_deg``), the
+    optimiser (criterion, routing family, knots, starts, seed), the axial strain, the sigma of new
+    strings, the :class:`Bounds`, and ``--force``, ``--json``, ``--quiet``."""
+
+    robot: Path
+    out: Path
+    plot: Path
+    strings: int | None
+    workspace: str | None
+    shapes: int
+    bend_deg: float
+    criterion: str
+    routing: str
+    knots: int
+    starts: int
+    seed: int
+    axial_strain: tuple[float, ...] | None
+    string_sigma: float | None
+    bounds: Bounds
+    force: bool
+    json: bool
+    quiet: bool
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> DesignOptions:
+        """From the parsed arguments (``--robot`` defaults to the shipped robot, ``--plot`` to
+        ``<out>_tip_std.png`` beside ``--out``)."""
+        out = Path(args.out)
+        plot = Path(args.plot) if args.plot is not None else out.with_name(f"{out.stem}_tip_std.png")
+        bounds = Bounds(None if args.radius is None else (float(args.radius[0]), float(args.radius[1])),
+                        args.min_spacing_deg, args.max_turns, args.min_end)
+        return cls(arguments.robot_path(args.robot), out, plot, args.strings, args.workspace, int(args.shapes),
+                   float(args.bend_deg), str(args.criterion), str(args.routing), int(args.knots), int(args.starts),
+                   int(args.seed), None if args.axial_strain is None else tuple(args.axial_strain),
+                   args.string_sigma, bounds, bool(args.force), bool(args.json), bool(args.quiet))
+
+    def command_line(self) -> str:
+        """The command that designs the same routing (for the designed description's header)."""
+        b = self.bounds
+        strain = " ".join(f"{e:g}" for e in self.axial_strain) if self.axial_strain else None
+        parts = ["iscr-fusion design", f"--robot {self.robot}", f"--out {self.out}"]
+        for flag, value in (("--strings", self.strings), ("--workspace", self.workspace), ("--shapes", self.shapes),
+                            ("--criterion", self.criterion), ("--routing", self.routing), ("--starts", self.starts),
+                            ("--seed", self.seed), ("--axial-strain", strain), ("--string-sigma", self.string_sigma),
+                            ("--min-spacing-deg", b.min_spacing_deg), ("--max-turns", b.max_turns),
+                            ("--min-end", b.min_end)):
+            if value is not None:
+                parts.append(f"{flag} {value}")
+        if self.workspace is None:
+            parts.append(f"--bend-deg {self.bend_deg:g}")
+        if self.routing == "table":
+            parts.append(f"--knots {self.knots}")
+        if b.radius is not None:
+            lo, hi = b.radius
+            parts.append(f"--radius {lo:g} {hi:g}")
+        return " ".join(parts)
+
+
+@dataclass(frozen=True)
+class Workspace:
+    """The workspace shapes (robot states, besides the straight robot), the axial strain of each
+    segment (per shape, or one magnitude; empty: none) and a label for the reports."""
+
+    shapes: list[Any]
+    strain: dict[str, Any]
+    label: str
 
 
 def run(args: argparse.Namespace) -> int:
+    return design_command(DesignOptions.from_args(args))
+
+
+def _scenario_path(workspace: str) -> Path:
+    """The scenario of ``--workspace``: a file, else a shipped scenario's name."""
+    from ...resources import scenario_file
+    given = Path(workspace)
+    path = given if given.suffix in (".yaml", ".yml") or given.exists() else scenario_file(workspace)
+    if not path.exists():
+        raise IscrFusionError(f"{workspace}: no such scenario file or shipped scenario")
+    return path
+
+
+def _workspace(opts: DesignOptions, robot: Robot, scenario_path: Path | None) -> Workspace:
+    """The straight robot's workspace of ``opts``: the scenario's samples through the Cosserat rod
+    (their axial strain), or random bent shapes; an ``--axial-strain`` replaces the strain."""
+    import numpy as np
+
+    from ...evaluation import design as dz
+    from ...evaluation.observability import bent_samples
+    strain: dict[str, Any] = {}
+    if scenario_path is not None:
+        from ...simulation.scenario import Scenario
+        from ...simulation.workspace import scenario_workspace
+        scenario = Scenario.from_yaml(scenario_path)
+        ws = scenario_workspace(robot, scenario, opts.shapes)
+        shapes = list(ws.states)
+        strain = {name: np.concatenate([[0.0], e]) for name, e in ws.axial_strain.items()}  # straight: no load
+        label = f"scenario {scenario.name}, {len(shapes)} samples"
+    else:
+        shapes = list(bent_samples(robot, opts.shapes, opts.bend_deg, np.random.default_rng(opts.seed)))
+        label = f"{len(shapes)} random shapes of about {opts.bend_deg:g} deg"
+    if opts.axial_strain is not None:
+        eps = list(opts.axial_strain)
+        if len(eps) not in (1, len(robot.segments)) or not np.all(np.isfinite(eps)):
+            raise dz.DesignError(f"--axial-strain needs one finite value or one per segment ({len(robot.segments)}), "
+                                 f"got {' '.join(f'{e:g}' for e in eps)}")
+        strain = {s.name: abs(eps[i if len(eps) > 1 else 0]) for i, s in enumerate(robot.segments)}
+    return Workspace(shapes, strain, label)
+
+
+def design_command(opts: DesignOptions) -> int:
+    """Design the routings (see the command's description): the pre-flight, the optimisation, then
+    the designed description and the plot written together (all or nothing); the exit status."""
     import time
 
     import numpy as np
 
     from ...evaluation import design as dz
-    from ...evaluation.observability import analyze_robot, bent_samples
-    from ...io.descriptions import check_output, load_round_trip, plain, write_edited
+    from ...evaluation.observability import analyze_robot
+    from ...io.descriptions import load_round_trip, plain, write_edited
     from ...io.routing_edit import set_strings
     from ...kinematics.robot import Robot
-    from ...resources import scenario_file
+    from ..outputs import writing
+    from ..preflight import file_input, file_output, preflight
     from ..progress import Progress
 
     t_all = time.perf_counter()
-    robot_path = arguments.robot_path(args.robot)
-    out, plot = Path(args.out), _plot_path(args)
-    check_output(robot_path, out, args.force)
-    if plot.suffix.lower() != ".png":
-        raise OutputError(f"{plot}: the plot must be a .png file")
-    if plot.resolve() == out.resolve():
-        raise OutputError(f"{plot}: the plot would replace the designed description")
-    check_output(robot_path, plot, args.force)
-    if args.max_turns is not None and args.max_turns < 0:
-        raise dz.DesignError(f"--max-turns must be >= 0, got {args.max_turns:g}")
-    robot = Robot.from_yaml(robot_path)
-    overrides = {"radius": list(args.radius) if args.radius is not None else None,
-                 "min_spacing_deg": args.min_spacing_deg, "max_turns": args.max_turns, "min_end": args.min_end}
-    segs = [s for s in robot.segments if len(s.strings) or args.strings]
-    constraints = {s.name: dz.segment_constraints(robot, s, overrides) for s in segs}
+    if opts.plot.suffix.lower() != ".png":
+        raise OutputError(f"{opts.plot}: the plot must be a .png file")
+    scenario_path = _scenario_path(opts.workspace) if opts.workspace is not None else None
+    outs = preflight([file_input(opts.robot, "robot description"), file_input(scenario_path, "scenario")],
+                     [file_output(opts.out, "--out"), file_output(opts.plot, "--plot")], opts.force)
+    b = opts.bounds
+    if b.max_turns is not None and b.max_turns < 0:
+        raise dz.DesignError(f"--max-turns must be >= 0, got {b.max_turns:g}")
+    robot = Robot.from_yaml(opts.robot)
+    segs = [s for s in robot.segments if len(s.strings) or opts.strings]
+    constraints = {s.name: dz.segment_constraints(robot, s, b.overrides()) for s in segs}
     for s in segs:  # bounds that no routing satisfies: before any work
-        constraints[s.name].check(args.strings or len(s.strings), s.length, s.name)
+        constraints[s.name].check(opts.strings or len(s.strings), s.length, s.name)
+    ws = _workspace(opts, robot, scenario_path)
+    states = [robot.zero_state(), *ws.shapes]
 
-    # the workspace: the straight robot and K shapes
-    strain: dict[str, Any] = {}
-    if args.workspace is not None:
-        from ...simulation.scenario import Scenario
-        from ...simulation.workspace import scenario_workspace
-        given = Path(args.workspace)
-        path = given if given.suffix in (".yaml", ".yml") or given.exists() else scenario_file(args.workspace)
-        if not path.exists():
-            raise IscrFusionError(f"{args.workspace}: no such scenario file or shipped scenario")
-        scenario = Scenario.from_yaml(path)
-        ws = scenario_workspace(robot, scenario, args.shapes)
-        shapes = ws.states
-        strain = {name: np.concatenate([[0.0], e]) for name, e in ws.axial_strain.items()}  # straight: no load
-        workspace = f"scenario {scenario.name}, {len(shapes)} samples"
-    else:
-        shapes = bent_samples(robot, args.shapes, args.bend_deg, np.random.default_rng(args.seed))
-        workspace = f"{len(shapes)} random shapes of about {args.bend_deg:g} deg"
-    if args.axial_strain is not None:
-        eps = list(args.axial_strain)
-        if len(eps) not in (1, len(robot.segments)) or not np.all(np.isfinite(eps)):
-            raise dz.DesignError(f"--axial-strain needs one finite value or one per segment ({len(robot.segments)}), "
-                                 f"got {' '.join(f'{e:g}' for e in eps)}")
-        strain = {s.name: abs(eps[i if len(eps) > 1 else 0]) for i, s in enumerate(robot.segments)}
-    states = [robot.zero_state()] + shapes
-
-    with Progress("design", quiet=args.quiet or args.json, unit="start") as bar:
-        result = dz.design_robot(robot, states, args.criterion, args.strings, constraints, args.starts, args.seed,
-                                 args.routing, args.knots, args.string_sigma, bar.callback, strain)
+    with Progress("design", quiet=opts.quiet or opts.json, unit="start") as bar:
+        result = dz.design_robot(robot, states, opts.criterion, opts.strings, constraints, opts.starts, opts.seed,
+                                 opts.routing, opts.knots, opts.string_sigma, bar.callback, ws.strain)
 
     def edit(doc: Any) -> None:
         for sd in result.segments:
             set_strings(doc, sd.name, [dict(name=s.name, sigma=s.sigma, **s.fields(sd.length)) for s in sd.after])
 
-    _, doc = load_round_trip(robot_path)
+    _, doc = load_round_trip(opts.robot)
     edit(doc)
     designed = Robot.from_dict(plain(doc))
-    before = analyze_robot(robot, states=shapes, workspace=workspace)
-    after = analyze_robot(designed, states=shapes, workspace=workspace)
+    before = analyze_robot(robot, states=ws.shapes, workspace=ws.label)
+    after = analyze_robot(designed, states=ws.shapes, workspace=ws.label)
     rows = dz.comparison((robot, designed), (before, after))
     key = dz.REPORT_SET
     r0, r1 = rows["robot"]["before"]["tip_std_mm"][key], rows["robot"]["after"]["tip_std_mm"][key]
-    cmd = _command_line(args, robot_path)
+    cmd = opts.command_line()
     header = (f"Strings routed by `{cmd}`\n"
-              f"(criterion {args.criterion}, workspace: the straight robot and {workspace}). Predicted robot tip std "
+              f"(criterion {opts.criterion}, workspace: the straight robot and {ws.label}). Predicted robot tip std "
               f"[mm], {key},\nstraight / bent median / bent max: before {_triple(r0)}, after {_triple(r1)}.\n")
-    write_edited(robot_path, out, edit, force=args.force, header=header)
 
     from ...viz.plots import design_plot
-    tips = np.array([robot.tip(x)[:3, 3] for x in shapes])
-    std0 = np.array(before.robot_tip_std_mm_samples[key])
-    std1 = np.array(after.robot_tip_std_mm_samples[key])
-    tmp = plot.with_name(f".{plot.stem}.partial-{uuid.uuid4().hex[:8]}.png")
-    try:
-        design_plot(tips, std0, std1, tmp, f"{robot.name}: predicted tip std ({key}) before and after the "
-                    f"routing design\nworkspace: {workspace}; {len(robot.string_names)} -> "
+    tips = np.array([robot.tip(x)[:3, 3] for x in ws.shapes])
+    with outs, writing():
+        write_edited(opts.robot, outs.staged(opts.out), edit, header=header)
+        design_plot(tips, np.array(before.robot_tip_std_mm_samples[key]), np.array(after.robot_tip_std_mm_samples[key]),
+                    outs.staged(opts.plot), f"{robot.name}: predicted tip std ({key}) before and after the "
+                    f"routing design\nworkspace: {ws.label}; {len(robot.string_names)} -> "
                     f"{len(designed.string_names)} strings",
                     straight=(float(before.robot_tip_std_mm[key]), float(after.robot_tip_std_mm[key])))
-        os.replace(tmp, plot)
-    except OSError as exc:
-        raise OutputError(f"{plot}: cannot write ({exc.strerror or exc})") from None
-    finally:
-        tmp.unlink(missing_ok=True)
+        outs.commit()
     elapsed = time.perf_counter() - t_all
 
-    if args.json:
-        print(json.dumps({"robot": robot.name, "input": str(robot_path), "out": str(out), "plot": str(plot),
-                          "criterion": args.criterion, "routing": args.routing, "seed": args.seed,
-                          "workspace": workspace, "shapes": len(states), "starts": args.starts,
+    if opts.json:
+        print(json.dumps({"robot": robot.name, "input": str(opts.robot), "out": str(opts.out),
+                          "plot": str(opts.plot), "criterion": opts.criterion, "routing": opts.routing,
+                          "seed": opts.seed, "workspace": ws.label, "shapes": len(states), "starts": opts.starts,
                           "optimiser_s": result.elapsed_s, "elapsed_s": elapsed, "command": cmd,
                           "segments": [s.to_dict() for s in result.segments], "table": rows}, indent=2))
-    elif not args.quiet:
-        print(_report(result, rows, workspace, len(states), elapsed, out, plot))
+    elif not opts.quiet:
+        print(_report(result, rows, Written(ws.label, len(states), elapsed, opts.out, opts.plot)))
     return 0
+
+
+@dataclass(frozen=True)
+class Written:
+    """What the report says of the run: the workspace label, the number of shapes, the seconds in
+    all and the files written."""
+
+    workspace: str
+    n_states: int
+    elapsed_s: float
+    out: Path
+    plot: Path
 
 
 def _triple(t: dict[str, float | None]) -> str:
     return " / ".join("unobs." if t[k] is None else f"{t[k]:.2f}" for k in ("straight", "bent_median", "bent_max"))
 
 
-def _report(result: Any, rows: dict[str, Any], workspace: str, n_states: int, elapsed: float, out: Path,
-            plot: Path) -> str:
+def _report(result: Any, rows: dict[str, Any], w: Written) -> str:
     from ...evaluation.design import FIGURE_UNITS, format_comparison
     lines = [f"Routing design of robot {result.robot!r}: criterion {result.criterion}, {result.family} routing, "
-             f"workspace: the straight robot and {workspace} ({n_states} shapes), seed {result.seed}; "
+             f"workspace: the straight robot and {w.workspace} ({w.n_states} shapes), seed {result.seed}; "
              f"optimised in {result.elapsed_s:.1f} s",
              ""]
     for sd in result.segments:
@@ -246,5 +333,5 @@ def _report(result: Any, rows: dict[str, Any], workspace: str, n_states: int, el
             lines.append("    " + s.describe(sd.length))
     lines += ["", format_comparison(rows), "",
               "rank and condition: strings alone at the straight shape; tip std: segment tips in their own base "
-              "frame, robot tip in the base frame", f"wrote {out} and {plot} ({elapsed:.1f} s in all)"]
+              "frame, robot tip in the base frame", f"wrote {w.out} and {w.plot} ({w.elapsed_s:.1f} s in all)"]
     return "\n".join(lines)

@@ -10,10 +10,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ...errors import IscrFusionError
+from ..options import PROPAGATION_CHOICES, Propagation, one_of
+from ..preflight import file_input
 
 if TYPE_CHECKING:
     from ...evaluation.metrics import Evaluation
@@ -37,7 +40,7 @@ def register(sub: Any) -> None:
     p.add_argument("--name", type=plot_name, default=None,
                    help="label for the table and plot files (one EST_BAG)")
     p.add_argument("--force", action="store_true", help="replace existing plot files")
-    p.add_argument("--propagation", choices=["linear", "unscented"], default="linear",
+    p.add_argument("--propagation", choices=list(PROPAGATION_CHOICES), default="linear",
                    help="how the backbone covariances are recomputed from the state (with --robot; default linear)")
     add_arguments(p, outputs=False)
     p.set_defaults(func=run)
@@ -52,7 +55,7 @@ def plot_name(text: str) -> str:
 
 
 def evaluate_bags(est_bag: Path, truth_bag: Path | None = None, robot: Robot | None = None,
-                  propagation: str = "linear") -> Evaluation:
+                  propagation: Propagation = "linear") -> Evaluation:
     """Read an estimate bag (and a truth bag: else the estimate bag's own truth topics) and evaluate."""
     from ...evaluation.metrics import evaluate_track, guess_segments
     from ...io.reader import BagQuery, read_estimates, read_recording
@@ -72,60 +75,113 @@ def evaluate_bags(est_bag: Path, truth_bag: Path | None = None, robot: Robot | N
     return evaluate_track(track, truth_tip, truth_bb, robot, n_seg, propagation)
 
 
-def _truth_of(args: argparse.Namespace, bag: Path) -> Path | None:
-    truths = args.truth or []
-    if len(truths) <= 1:
-        return truths[0] if truths else None
-    return Path(dict(zip(map(str, args.est_bags), map(str, truths)))[str(bag)])
+@dataclass(frozen=True)
+class EvaluateOptions:
+    """``evaluate``: the estimate bags, their truth bags (none: each estimate bag's own truth
+    topics; one: for all; else one per estimate bag, in order), the robot description (for
+    backbone coverage), ``--json``, the plot folder, the label, ``--force`` and how backbone
+    covariances are recomputed."""
+
+    est_bags: tuple[Path, ...]
+    truths: tuple[Path, ...]
+    robot: Path | None
+    json: bool
+    plots: Path | None
+    name: str | None
+    force: bool
+    propagation: Propagation
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> EvaluateOptions:
+        """From the parsed arguments (refused: a count of truth bags that is neither one nor one
+        per estimate bag; ``--name`` with several estimate bags)."""
+        opts = cls(tuple(args.est_bags), tuple(args.truth or ()), args.robot, bool(args.json), args.plots, args.name,
+                   bool(args.force), one_of(args.propagation, PROPAGATION_CHOICES, "--propagation"))
+        if len(opts.truths) not in (0, 1, len(opts.est_bags)):
+            raise IscrFusionError(f"give one --truth bag, or one per estimate bag ({len(opts.est_bags)}), "
+                                  f"not {len(opts.truths)}")
+        if opts.name is not None and len(opts.est_bags) > 1:
+            raise IscrFusionError("--name labels one estimate bag (several are labelled by their names)")
+        return opts
+
+    def truth_of(self, bag: Path) -> Path | None:
+        """The truth bag of the estimate bag ``bag``."""
+        if len(self.truths) <= 1:
+            return self.truths[0] if self.truths else None
+        return dict(zip(map(str, self.est_bags), self.truths))[str(bag)]
+
+    def for_input(self, bag: Path, out: Path | None, one: bool) -> EvaluateOne:
+        """The options of the estimate bag ``bag`` (``out``: unused, evaluate writes no bag;
+        ``one``: the only input)."""
+        return EvaluateOne(bag, self.truth_of(bag), self)
+
+
+@dataclass(frozen=True)
+class EvaluateOne:
+    """``evaluate`` of one estimate bag ``est_bag`` against ``truth`` (None: its own truth topics)."""
+
+    est_bag: Path
+    truth: Path | None
+    common: EvaluateOptions
+
+    @property
+    def label(self) -> str:
+        """``--name``, else the estimate bag's name."""
+        return self.common.name or Path(os.path.abspath(self.est_bag)).name
+
+
+@dataclass(frozen=True)
+class EvaluateReport:
+    """What evaluating one estimate bag gives: its label, the metrics and the plot files written."""
+
+    name: str
+    evaluation: Evaluation
+    plots: tuple[Path, ...] = ()
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..batch import run_batch
-    if args.truth is not None and len(args.truth) not in (1, len(args.est_bags)):
-        raise IscrFusionError(f"give one --truth bag, or one per estimate bag ({len(args.est_bags)}), "
-                              f"not {len(args.truth)}")
-    if args.name is not None and len(args.est_bags) > 1:
-        raise IscrFusionError("--name labels one estimate bag (several are labelled by their names)")
-    args.bags = args.est_bags
-    return run_batch("evaluate", args, run_one, print_one=print_one, as_json=args.json)
+    from ..batch import BatchOptions, run_batch
+    opts = EvaluateOptions.from_args(args)
+    robot = file_input(opts.robot, "robot description")
+    batch = BatchOptions.from_args(args, (robot,) if robot is not None else (), bags=opts.est_bags)
+    return run_batch("evaluate", batch, opts.for_input, run_one, print_one, as_json=opts.json)
 
 
-def run_one(args: argparse.Namespace) -> tuple[str, Evaluation]:
-    """Evaluate one estimate bag (``args.bag``); its label and metrics (plots written with ``--plots``)."""
+def run_one(one: EvaluateOne) -> EvaluateReport:
+    """Evaluate one estimate bag; its label, metrics and the plots written (with ``--plots``)."""
     from ...kinematics.robot import Robot
     from ...viz.plots import plot_files
     from ..outputs import writing
-    from ..preflight import OUT_FOLDER, bag_input, file_input, files_in, preflight
-    truth = _truth_of(args, args.bag)
-    name = args.name or Path(os.path.abspath(args.bag)).name
-    plots = files_in(args.plots, plot_files(name), "--plots") if args.plots is not None else []
-    outs = preflight([bag_input(args.bag, "estimate bag"), bag_input(truth, "truth bag"),
-                      file_input(args.robot, "robot description")], plots, args.force)
-    robot = Robot.from_yaml(args.robot) if args.robot else None
-    args.written_plots = []
+    from ..preflight import OUT_FOLDER, bag_input, files_in, preflight
+    opts, name = one.common, one.label
+    plots = files_in(opts.plots, plot_files(name), "--plots") if opts.plots is not None else []
+    outs = preflight([bag_input(one.est_bag, "estimate bag"), bag_input(one.truth, "truth bag"),
+                      file_input(opts.robot, "robot description")], plots, opts.force)
+    robot = Robot.from_yaml(opts.robot) if opts.robot else None
+    written: tuple[Path, ...] = ()
     with outs, writing():
-        ev = evaluate_bags(args.bag, truth, robot, args.propagation)
-        if plots:
+        ev = evaluate_bags(one.est_bag, one.truth, robot, opts.propagation)
+        if opts.plots is not None and plots:
             from ...viz.plots import plot
             folder = outs.staged(plots[0].path)
             plot(ev, folder if plots[0].kind == OUT_FOLDER else folder.parent, name)
-            args.written_plots = [args.plots / f for f in plot_files(name)]
+            written = tuple(opts.plots / f for f in plot_files(name))
         outs.commit()
-    return name, ev
+    return EvaluateReport(name, ev, written)
 
 
-def print_one(args: argparse.Namespace, report: tuple[str, Evaluation]) -> None:
+def print_one(one: EvaluateOne, report: EvaluateReport) -> None:
     """The single-bag output: the metrics table (or JSON) and the plots written."""
-    name, ev = report
-    print(ev.to_json() if args.json else ev.table(name))
-    if not args.json:
-        for p in getattr(args, "written_plots", []):
+    ev = report.evaluation
+    print(ev.to_json() if one.common.json else ev.table(report.name))
+    if not one.common.json:
+        for p in report.plots:
             print(f"  wrote {p}")
 
 
-def summary_row(report: tuple[str, Evaluation]) -> dict[str, str]:
+def summary_row(report: EvaluateReport) -> dict[str, str]:
     """This command's row of the multi-bag table (``json`` holds every metric for ``--json``)."""
-    _, ev = report
+    ev = report.evaluation
     return {"estimates": str(ev.estimates), "tip RMS [mm]": f"{ev.tip_position.rms:.2f}",
             "tip max [mm]": f"{ev.tip_position.max:.2f}", "orientation RMS [deg]": f"{ev.tip_orientation.rms:.2f}",
             "tip NEES (3 dof)": f"{ev.nees_position:.2f}", "2-sigma coverage": f"{100 * ev.coverage_tip_2sigma:.0f}%",

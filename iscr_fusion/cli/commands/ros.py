@@ -93,10 +93,12 @@ class _Viewer:
 
 def run(args: argparse.Namespace) -> int:
     from ...kinematics.robot import Robot
+    from ..preflight import file_input
     opts = OutputOptions.from_args(args)
+    outs = opts.check([file_input(args.robot, "robot description")])  # the rerun file is written in place
+    outs.discard()
     if args.robot is not None:
         Robot.from_yaml(args.robot)  # a bad description fails here, before ROS starts
-    opts.check()
     from ...ros.config import NodeConfig
     from ...ros.node import run_node
     from ...ros.runtime import require_rclpy

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -43,18 +44,46 @@ class _AllNames(set[str]):
         return True
 
 
+@dataclass(frozen=True)
+class RosPlayOptions:
+    """``ros-play``: the recording, the speed (a multiple of real time; 0: as fast as possible),
+    the description whose topics are used (None: the default topics), the wait for subscribers
+    [s], the publishers' QoS and the ROS arguments."""
+
+    bag: Path
+    rate: float
+    robot: Path | None
+    wait_s: float
+    reliability: str
+    depth: int
+    ros_args: tuple[str, ...] | None
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> RosPlayOptions:
+        """From the parsed arguments."""
+        return cls(Path(args.bag), float(args.rate), args.robot, float(args.wait), str(args.qos_reliability),
+                   int(args.qos_depth), None if args.ros_args is None else tuple(args.ros_args))
+
+
 def run(args: argparse.Namespace) -> int:
+    return play_command(RosPlayOptions.from_args(args))
+
+
+def play_command(opts: RosPlayOptions) -> int:
+    """Publish the recording (after the pre-flight of the bag and the description); the exit status."""
+    from ..preflight import bag_input, file_input, preflight
+    preflight([bag_input(opts.bag), file_input(opts.robot, "robot description")], [])
     from ...io.reader import BagQuery, read_recording
     from ...kinematics.robot import Robot
     from ...ros.play import play
     from ...ros.runtime import require_rclpy
-    topics = Robot.from_yaml(args.robot).topics if args.robot is not None else dict(DEFAULT_TOPICS)
+    topics = Robot.from_yaml(opts.robot).topics if opts.robot is not None else dict(DEFAULT_TOPICS)
     require_rclpy()
-    rec = read_recording(args.bag, BagQuery(_AllNames(), topics["strings"], topics["joints"]))
+    rec = read_recording(opts.bag, BagQuery(_AllNames(), topics["strings"], topics["joints"]))
     if not rec.measurements:
-        raise BagError(f"{args.bag}: no messages on {topics['strings']} or {topics['joints']}")
-    res = play(rec.measurements, topics, rate=args.rate, wait_s=args.wait, reliability=args.qos_reliability,
-               depth=args.qos_depth, ros_args=args.ros_args)
+        raise BagError(f"{opts.bag}: no messages on {topics['strings']} or {topics['joints']}")
+    res = play(rec.measurements, topics, rate=opts.rate, wait_s=opts.wait_s, reliability=opts.reliability,
+               depth=opts.depth, ros_args=None if opts.ros_args is None else list(opts.ros_args))
     counts = ", ".join(f"{n} {k}" for k, n in res.counts.items())
     print(f"published {sum(res.counts.values())} messages ({counts}) in {res.elapsed_s:.2f} s"
           + ("" if res.acknowledged else "; not every subscriber acknowledged them"), flush=True)

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from ...conventions import TRUTH_FRAMES_PER_SEGMENT
 from .. import arguments
-from ..options import OutputOptions, count, positive, probability, seed
+from ..options import OutputOptions, count, one_of, positive, probability, seed
 from ..outputs import writing
 from ..preflight import file_input
 
@@ -20,6 +21,15 @@ MAX_RATE_HZ = 10000.0
 
 DEFAULT_DURATION_S = 10.0
 """Simulated seconds when neither ``--duration`` nor the scenario gives them."""
+
+Truth = Literal["modal", "cosserat"]
+"""The truth of a simulation: the modal model, or a quasi-static Cosserat rod."""
+TRUTH_CHOICES: tuple[Truth, ...] = ("modal", "cosserat")
+"""The values of :data:`Truth`."""
+TruthMotion = Literal["smooth", "random_walk"]
+"""The modal truth's motion: smooth sinusoids, or the estimators' random walk."""
+TRUTH_MOTION_CHOICES: tuple[TruthMotion, ...] = ("smooth", "random_walk")
+"""The values of :data:`TruthMotion`."""
 
 
 def register(sub: Any) -> None:
@@ -38,8 +48,8 @@ def register(sub: Any) -> None:
     p.add_argument("--joint-rate", type=positive(float, MAX_RATE_HZ), default=None, metavar="HZ",
                    help="joints topic rate (default: --rate)")
     p.add_argument("--seed", type=seed, default=0, help="random seed, 0 to 2^32 - 1 (default 0)")
-    p.add_argument("--truth", choices=["modal", "cosserat"], default="modal")
-    p.add_argument("--truth-motion", choices=["smooth", "random_walk"], default="smooth",
+    p.add_argument("--truth", choices=list(TRUTH_CHOICES), default="modal")
+    p.add_argument("--truth-motion", choices=list(TRUTH_MOTION_CHOICES), default="smooth",
                    help="modal truth: smooth sinusoids (default) or the estimators' random-walk model")
     p.add_argument("--scenario", type=Path, default=None, metavar="FILE",
                    help="loads and motions (datasets/scenarios/*.yaml); cosserat default: unloaded_motion")
@@ -55,35 +65,71 @@ def register(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
+@dataclass(frozen=True)
+class SimulateOptions:
+    """``simulate``: the robot description, the scenario (None: none), the duration [s] (None: the
+    scenario's, else :data:`DEFAULT_DURATION_S`), the strings and joints rates [Hz], the seed, the
+    truth (``modal`` or ``cosserat``) and the modal truth's motion, the outlier and dropout
+    probabilities, tendon biases, truth frames per segment, and the output bag."""
+
+    robot: Path
+    scenario: Path | None
+    duration_s: float | None
+    rate_hz: float
+    joint_rate_hz: float | None
+    seed: int
+    truth: Truth
+    truth_motion: TruthMotion
+    outlier_rate: float
+    dropout_rate: float
+    tendon_bias: bool
+    frames_per_segment: int
+    output: OutputOptions
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> SimulateOptions:
+        """From the parsed arguments (``--robot`` defaults to the shipped robot)."""
+        return cls(arguments.robot_path(args.robot), args.scenario, args.duration, float(args.rate), args.joint_rate,
+                   int(args.seed), one_of(args.truth, TRUTH_CHOICES, "--truth"),
+                   one_of(args.truth_motion, TRUTH_MOTION_CHOICES, "--truth-motion"), float(args.outlier_rate),
+                   float(args.dropout_rate), bool(args.tendon_bias), int(args.frames_per_segment),
+                   OutputOptions.from_args(args))
+
+
 def run(args: argparse.Namespace) -> int:
-    opts = OutputOptions.from_args(args)
-    robot_path = arguments.robot_path(args.robot)
-    outs = opts.check([file_input(robot_path, "robot description"), file_input(args.scenario, "scenario")])
+    return simulate_command(SimulateOptions.from_args(args))
+
+
+def simulate_command(opts: SimulateOptions) -> int:
+    """Simulate and write the bag (after the pre-flight); the exit status."""
+    out = opts.output
+    outs = out.check([file_input(opts.robot, "robot description"), file_input(opts.scenario, "scenario")])
     from ...io.writer import write_simulation
     from ...kinematics.robot import Robot
     from ...simulation.scenario import Scenario
     from ...simulation.simulate import check_size, simulate
     from ..progress import Progress
-    robot = Robot.from_yaml(robot_path)
-    scenario = Scenario.from_yaml(args.scenario) if args.scenario else None
-    duration = args.duration or (scenario.duration if scenario and scenario.duration else DEFAULT_DURATION_S)
-    check_size(robot, duration, args.rate, args.joint_rate, args.frames_per_segment)
-    with Progress("simulate", quiet=opts.quiet, unit="sample") as bar:
-        sim = simulate(robot, duration=duration, rate=args.rate, seed=args.seed, truth=args.truth,
-                       scenario=scenario, joint_rate=args.joint_rate, outlier_rate=args.outlier_rate,
-                       dropout_rate=args.dropout_rate, tendon_bias=args.tendon_bias,
-                       frames_per_segment=args.frames_per_segment, truth_motion=args.truth_motion,
+    robot = Robot.from_yaml(opts.robot)
+    scenario = Scenario.from_yaml(opts.scenario) if opts.scenario else None
+    duration = opts.duration_s or (scenario.duration if scenario and scenario.duration else DEFAULT_DURATION_S)
+    check_size(robot, duration, opts.rate_hz, opts.joint_rate_hz, opts.frames_per_segment)
+    with Progress("simulate", quiet=out.quiet, unit="sample") as bar:
+        sim = simulate(robot, duration=duration, rate=opts.rate_hz, seed=opts.seed, truth=opts.truth,
+                       scenario=scenario, joint_rate=opts.joint_rate_hz, outlier_rate=opts.outlier_rate,
+                       dropout_rate=opts.dropout_rate, tendon_bias=opts.tendon_bias,
+                       frames_per_segment=opts.frames_per_segment, truth_motion=opts.truth_motion,
                        progress=bar.callback)
     for w in sim.warnings:
         sys.stderr.write(f"iscr-fusion simulate: warning: {w}\n")
-    assert opts.out is not None
+    if out.out is None:
+        raise ValueError("internal: simulate's --out is required")
     with outs, writing():
-        write_simulation(sim, outs.staged(opts.out), storage=opts.storage)
+        write_simulation(sim, outs.staged(out.out), storage=out.storage)
         outs.commit()
-    if not opts.quiet:
-        print(f"wrote {opts.out} ({opts.storage}): {len(sim.strings)} strings messages, {len(sim.joints)} joints "
-              f"messages, {duration:g} s, truth {args.truth}"
+    if not out.quiet:
+        print(f"wrote {out.out} ({out.storage}): {len(sim.strings)} strings messages, {len(sim.joints)} joints "
+              f"messages, {duration:g} s, truth {opts.truth}"
               + (f", scenario {scenario.name}" if scenario else "")
-              + (f", {sim.counts['outliers']} outliers" if args.outlier_rate else "")
-              + (f", {sim.counts['dropouts']} dropouts" if args.dropout_rate else ""))
+              + (f", {sim.counts['outliers']} outliers" if opts.outlier_rate else "")
+              + (f", {sim.counts['dropouts']} dropouts" if opts.dropout_rate else ""))
     return 0

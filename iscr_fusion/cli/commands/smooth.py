@@ -7,14 +7,28 @@ in one pass.  Several recordings: ``smooth BAG... --out-dir D --jobs N``.
 from __future__ import annotations
 
 import argparse
+from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ...conventions import DEFAULT_GATE, SMOOTHER_MAX_ITERATIONS
 from .. import arguments
-from ..options import OutputOptions, count, positive
+from ..options import (
+    ROBUST_CHOICES,
+    ModelOptions,
+    Motion,
+    OutputOptions,
+    RecordingOptions,
+    RobustLoss,
+    count,
+    optional_one_of,
+    positive,
+)
 from ..tuning import add_tune_flag
 
 if TYPE_CHECKING:
+    from ...estimation.smoother import Smoother
+    from ...kinematics.robot import Robot
     from ..common import RunReport
 
 MAX_ITERATIONS = 1000
@@ -28,7 +42,7 @@ def register(sub: Any) -> None:
                                    "marginal covariances, propagated to the tip and backbone. Several BAGs with "
                                    "--out-dir D run in parallel with --jobs N.")
     arguments.estimator(p)
-    p.add_argument("--robust", choices=["huber", "cauchy"], default=None,
+    p.add_argument("--robust", choices=list(ROBUST_CHOICES), default=None,
                    help="robust measurement noise; cauchy rejects glitches, huber only bounds their pull")
     p.add_argument("--window", type=positive(float, 1e6), default=None, metavar="S",
                    help="fixed-lag smoothing with an S-second window (gtsam IncrementalFixedLagSmoother), "
@@ -39,47 +53,85 @@ def register(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
+@dataclass(frozen=True)
+class SmoothOptions:
+    """``smooth`` of a recording: what it reads and writes, the model, the robust loss (None:
+    Gaussian), the fixed-lag window [s] (None: the whole recording) and the Gauss-Newton iterations."""
+
+    recording: RecordingOptions
+    output: OutputOptions
+    model: ModelOptions
+    robust: RobustLoss | None
+    window_s: float | None
+    max_iterations: int
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> SmoothOptions:
+        """The options of every recording of the command line (:meth:`for_input` picks one)."""
+        return cls(RecordingOptions.from_args(args), OutputOptions.from_args(args), ModelOptions.from_args(args),
+                   optional_one_of(args.robust, ROBUST_CHOICES, "--robust"), args.window, int(args.max_iterations))
+
+    def for_input(self, bag: Path, out: Path | None, one: bool) -> SmoothOptions:
+        """These options for the recording ``bag`` written to ``out`` (``one``: the only input)."""
+        return replace(self, recording=self.recording.of(bag), output=self.output if one else
+                       self.output.elsewhere(out))
+
+    def smoother(self, robot: Robot, motion: Motion) -> Smoother:
+        """The :class:`~iscr_fusion.estimation.smoother.Smoother` of these options for ``robot``."""
+        from ...estimation.smoother import Smoother
+        return Smoother(robot, motion=motion, tendon_bias=self.model.tendon_bias, robust=self.robust,
+                        max_iterations=self.max_iterations)
+
+
 def run(args: argparse.Namespace) -> int:
-    from ..batch import run_batch
-    return run_batch("smooth", args, run_one)
+    from ..batch import BatchOptions, run_batch
+    opts = SmoothOptions.from_args(args)
+    return run_batch("smooth", BatchOptions.from_args(args, opts.recording.shared_inputs()), opts.for_input,
+                     run_one, print_report)
 
 
-def run_one(args: argparse.Namespace) -> RunReport:
-    """Smooth one recording (``args.bag``) into ``args.out``."""
+def print_report(opts: SmoothOptions, report: RunReport) -> None:
+    """The summary of one recording's run."""
+    from ..common import print_summary
+    print_summary(opts.output, report)
+
+
+def run_one(opts: SmoothOptions) -> RunReport:
+    """Smooth one recording into ``--out``."""
     from ..common import prepare
-    opts = OutputOptions.from_args(args)
-    robot, custom = prepare(args, opts)  # the pre-flight first: a refused run ends before the imports below
-    from ...estimation.smoother import Smoother
+    rec_opts, out, model = opts.recording, opts.output, opts.model
+    prepared = prepare(rec_opts, out)  # the pre-flight first: a refused run ends before the imports below
     from ...estimation.types import RunResult
     from ...io.journal import is_journal
     from ..common import RunReport, checked, finish_report, gtsam_errors, open_stream, read_prepared, write_stream
     from ..progress import Progress
     from ..tuning import WeakWatch, motion_of, tuned_for_estimator, weak_info
-    if args.window and not opts.viewer and not args.tune and not is_journal(args.bag):
-        sm = Smoother(robot, motion=motion_of(args, robot), tendon_bias=args.tendon_bias, robust=args.robust,
-                      max_iterations=args.max_iterations)
-        res = RunResult(f"fixed-lag smoother ({args.window:g} s)", [], [], [], sm.layout.n_q, sm.layout.names)
+    robot = prepared.robot
+    motion = motion_of(model.motion, robot)
+    if opts.window_s and not out.viewer and not model.tune and not is_journal(rec_opts.path):
+        sm = opts.smoother(robot, motion)
+        res = RunResult(f"fixed-lag smoother ({opts.window_s:g} s)", [], [], [], sm.layout.n_q, sm.layout.names)
         watch = WeakWatch(robot)
-        with Progress("smooth", quiet=opts.quiet, unit="state") as bar, open_stream(args, robot, custom) as stream, \
+        with Progress("smooth", quiet=out.quiet, unit="state") as bar, open_stream(rec_opts, prepared) as stream, \
                 gtsam_errors():
-            ests = sm.smooth_stream(watch.measurements(checked(robot, stream)), args.window, res, bar.callback)
-            n = write_stream(opts, robot, stream, watch.estimates(ests), sm.layout.n_q, names=sm.layout.names)
+            ests = sm.smooth_stream(watch.measurements(checked(robot, stream)), opts.window_s, res, bar.callback)
+            n = write_stream(out, prepared.outputs, robot, stream, watch.estimates(ests), sm.layout)
         res.info.update(watch.info())
         if n:
-            res.info["tip and backbone covariance"] = f"{opts.propagation} propagation"
-        return RunReport(res, stream, n if opts.out is not None else None)
-    rec = read_prepared(args, opts, robot, custom)
+            res.info["tip and backbone covariance"] = f"{out.propagation} propagation"
+        return RunReport(res, stream, n if out.out is not None else None)
+    rec = read_prepared(rec_opts, prepared, truth=out.viewer)
     noise: dict[str, object] = {}
-    if args.tune:
-        robot, args.motion, noise = tuned_for_estimator(args, robot, rec, DEFAULT_GATE)
-    sm = Smoother(robot, motion=motion_of(args, robot), tendon_bias=args.tendon_bias, robust=args.robust,
-                  max_iterations=args.max_iterations)
-    with Progress("smooth", quiet=opts.quiet, unit="step") as bar, gtsam_errors():
-        res = (sm.smooth_incremental(rec.measurements, args.window, bar.callback) if args.window
+    if model.tune:
+        tuned = tuned_for_estimator(model, robot, rec, DEFAULT_GATE, out.quiet)
+        robot, motion, noise = tuned.robot, tuned.motion, tuned.info
+    sm = opts.smoother(robot, motion)
+    with Progress("smooth", quiet=out.quiet, unit="step") as bar, gtsam_errors():
+        res = (sm.smooth_incremental(rec.measurements, opts.window_s, bar.callback) if opts.window_s
                else sm.smooth(rec.measurements, bar.callback))
     res.info.update(noise)
     res.info.update(weak_info(robot, rec.measurements, res))
-    return finish_report(opts, robot, rec, res)
+    return finish_report(out, prepared.outputs, robot, rec, res)
 
 
 def summary_row(report: RunReport) -> dict[str, str]:

@@ -9,17 +9,28 @@ from __future__ import annotations
 
 import argparse
 import sys
+import threading
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ...conventions import DEFAULT_GATE
 from ...errors import IscrFusionError
 from .. import arguments
-from ..options import OutputOptions, count, positive, probability
+from ..options import ModelOptions, Motion, OutputOptions, RecordingOptions, count, positive, probability
 from ..tuning import add_tune_flag
 
 if TYPE_CHECKING:
+    from ...estimation.online import OnlineSession
+    from ...estimation.tracker import TrackerParams, TrackEstimate
+    from ...estimation.types import Measurement
+    from ...io.journal import JournalWriter
+    from ...io.udp import LiveReceiver
+    from ...kinematics.robot import Robot
+    from ...viz.rerun_log import LiveViewer
     from ..common import RunReport
+    from ..outputs import OutputSet
 
 MAX_ITERATIONS = 100
 """Largest ``--iterations`` of the iterated EKF."""
@@ -66,64 +77,130 @@ def gate_probability(text: str) -> float:
     return v
 
 
-def _gate(args: argparse.Namespace) -> float | None:
-    return None if args.no_gating else float(args.gate)
+@dataclass(frozen=True)
+class FilterOptions:
+    """How the EKF filters: the model (:class:`~iscr_fusion.cli.options.ModelOptions`), the
+    chi-square gate probability (None: ``--no-gating``), IEKF iterations, the divergence window
+    [s] and adaptive process noise."""
+
+    model: ModelOptions
+    gate: float | None
+    iterations: int
+    divergence_window_s: float
+    adaptive: bool
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> FilterOptions:
+        """``--motion``, ``--tendon-bias``, ``--tune``, ``--gate``/``--no-gating``, ``--iterations``,
+        ``--divergence-window``, ``--adaptive``."""
+        return cls(ModelOptions.from_args(args), None if args.no_gating else float(args.gate), int(args.iterations),
+                   float(args.divergence_window), bool(args.adaptive))
+
+    def params(self, motion: Motion) -> TrackerParams:
+        """The tracker's :class:`~iscr_fusion.estimation.tracker.TrackerParams` with ``motion``."""
+        from ...estimation.health import HealthConfig
+        from ...estimation.tracker import TrackerParams
+        return TrackerParams(motion=motion, tendon_bias=self.model.tendon_bias, gate=self.gate,
+                             iterations=self.iterations, adaptive=self.adaptive,
+                             health=HealthConfig(window_s=self.divergence_window_s))
 
 
-def _params(args: argparse.Namespace, motion: str) -> Any:
-    """The tracker's :class:`~iscr_fusion.estimation.tracker.TrackerParams` from the flags."""
-    from ...estimation.health import HealthConfig
-    from ...estimation.tracker import TrackerParams
-    return TrackerParams(motion=motion, tendon_bias=bool(args.tendon_bias), gate=_gate(args),
-                         iterations=int(args.iterations), adaptive=bool(args.adaptive),
-                         health=HealthConfig(window_s=float(args.divergence_window)))
+@dataclass(frozen=True)
+class TrackOptions:
+    """``track`` of a recording: what it reads, writes, and how it filters."""
+
+    recording: RecordingOptions
+    output: OutputOptions
+    filter: FilterOptions
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> TrackOptions:
+        """The options of every recording of the command line (:meth:`for_input` picks one)."""
+        return cls(RecordingOptions.from_args(args), OutputOptions.from_args(args), FilterOptions.from_args(args))
+
+    def for_input(self, bag: Path, out: Path | None, one: bool) -> TrackOptions:
+        """These options for the recording ``bag`` written to ``out`` (``one``: the only input,
+        with its summary; else one of several, quiet)."""
+        return replace(self, recording=self.recording.of(bag), output=self.output if one else
+                       self.output.elsewhere(out))
+
+
+@dataclass(frozen=True)
+class LiveOptions:
+    """``track --udp``: where to listen (``HOST:PORT``), the robot, when to stop (packets, idle
+    seconds), the journal (None: :func:`default_journal`), the outputs and the filter."""
+
+    udp: str
+    robot: Path
+    max_packets: int | None
+    idle_timeout_s: float | None
+    journal: Path | None
+    output: OutputOptions
+    filter: FilterOptions
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> LiveOptions:
+        """``--udp``, ``--robot``, ``--max-packets``, ``--idle-timeout``, ``--journal`` and the rest."""
+        output = OutputOptions.from_args(args)
+        return cls(str(args.udp), Path(args.robot), args.max_packets, args.idle_timeout,
+                   args.journal or default_journal(output.out, output.rrd), output, FilterOptions.from_args(args))
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..batch import run_batch
-    opts = OutputOptions.from_args(args)
+    from ..batch import BatchOptions, run_batch
     if args.udp:
         if args.bags:
             raise IscrFusionError("give a BAG or --udp HOST:PORT, not both")
-        return run_live(args, opts)
+        return run_live(LiveOptions.from_args(args))
     if not args.bags:
         raise IscrFusionError("track needs a BAG or --udp HOST:PORT")
-    return run_batch("track", args, run_one)
+    opts = TrackOptions.from_args(args)
+    return run_batch("track", BatchOptions.from_args(args, opts.recording.shared_inputs()), opts.for_input,
+                     run_one, print_report)
 
 
-def run_one(args: argparse.Namespace) -> RunReport:
-    """Track one recording (``args.bag``) into ``args.out``: streamed, or held when a viewer draws
-    it, ``--tune`` first tunes on it or it is a live session's journal being recovered."""
+def print_report(opts: TrackOptions, report: RunReport) -> None:
+    """The summary of one recording's run."""
+    from ..common import print_summary
+    print_summary(opts.output, report)
+
+
+def run_one(opts: TrackOptions) -> RunReport:
+    """Track one recording into ``--out``: streamed, or held when a viewer draws it, ``--tune``
+    first tunes on it or it is a live session's journal being recovered."""
     from ..common import prepare
-    opts = OutputOptions.from_args(args)
-    robot, custom = prepare(args, opts)  # the pre-flight first: a refused run ends before the imports below
+    rec_opts, out, filt = opts.recording, opts.output, opts.filter
+    prepared = prepare(rec_opts, out)  # the pre-flight first: a refused run ends before the imports below
     from ...estimation.online import OnlineSession
     from ...estimation.replay import run_tracker
     from ...io.journal import is_journal
     from ..common import RunReport, checked, finish_report, open_stream, read_prepared, write_stream
     from ..progress import Progress
     from ..tuning import WeakWatch, motion_of, tuned_for_estimator, weak_info
-    if opts.viewer or args.tune or is_journal(args.bag):
-        rec = read_prepared(args, opts, robot, custom)
+    robot = prepared.robot
+    motion = motion_of(filt.model.motion, robot)
+    if out.viewer or filt.model.tune or is_journal(rec_opts.path):
+        rec = read_prepared(rec_opts, prepared, truth=out.viewer)
         noise: dict[str, object] = {}
-        if args.tune:
-            robot, args.motion, noise = tuned_for_estimator(args, robot, rec, _gate(args))
-        with Progress("track", quiet=opts.quiet, unit="msg") as bar:
-            res = run_tracker(robot, rec.measurements, _params(args, motion_of(args, robot)), progress=bar.callback)
+        if filt.model.tune:
+            tuned = tuned_for_estimator(filt.model, robot, rec, filt.gate, out.quiet)
+            robot, motion, noise = tuned.robot, tuned.motion, tuned.info
+        with Progress("track", quiet=out.quiet, unit="msg") as bar:
+            res = run_tracker(robot, rec.measurements, filt.params(motion), progress=bar.callback)
         res.info.update(noise)
         res.info.update(weak_info(robot, rec.measurements, res))
-        return finish_report(opts, robot, rec, res)
-    session = OnlineSession(robot, _params(args, motion_of(args, robot)), keep=False)
+        return finish_report(out, prepared.outputs, robot, rec, res)
+    session = OnlineSession(robot, filt.params(motion), keep=False)
     layout = session.tracker.layout
     watch = WeakWatch(robot)
-    with Progress("track", quiet=opts.quiet, unit="msg") as bar, open_stream(args, robot, custom) as stream:
+    with Progress("track", quiet=out.quiet, unit="msg") as bar, open_stream(rec_opts, prepared) as stream:
         ests = session.run(watch.measurements(checked(robot, stream)), bar.callback, stream.total)
-        n = write_stream(opts, robot, stream, watch.estimates(ests), layout.n_q, names=layout.names)
+        n = write_stream(out, prepared.outputs, robot, stream, watch.estimates(ests), layout)
     res = session.result
     res.info.update(watch.info())
     if n:
-        res.info["tip and backbone covariance"] = f"{opts.propagation} propagation"
-    return RunReport(res, stream, n if opts.out is not None else None)
+        res.info["tip and backbone covariance"] = f"{out.propagation} propagation"
+    return RunReport(res, stream, n if out.out is not None else None)
 
 
 def default_journal(out: Path | None, rrd: Path | None) -> Path | None:
@@ -132,7 +209,7 @@ def default_journal(out: Path | None, rrd: Path | None) -> Path | None:
     return None if base is None else base.with_name(base.name + ".journal")
 
 
-def run_live(args: argparse.Namespace, opts: OutputOptions) -> int:
+def run_live(opts: LiveOptions) -> int:
     """``track --udp``: receive, track and write (the viewer is fed as packets arrive).
 
     Without ``--rrd`` the session is tracked and written in one pass (memory independent of its
@@ -146,89 +223,123 @@ def run_live(args: argparse.Namespace, opts: OutputOptions) -> int:
     """
     from ...safeio import stop_on_signal
     from ..preflight import OUT_JOURNAL, Output, file_input
-    journal_path = args.journal or default_journal(opts.out, opts.rrd)
-    opts.check([file_input(args.robot, "robot description")],
-               [Output(journal_path, "--journal", OUT_JOURNAL) if journal_path else None])
-    from ...estimation.online import OnlineSession
-    from ...io.checks import ReadingAudit, reading_faults
+    out = opts.output
+    outs = out.check([file_input(opts.robot, "robot description")],
+                     [Output(opts.journal, "--journal", OUT_JOURNAL) if opts.journal else None])
     from ...io.journal import JournalWriter
-    from ...io.udp import LiveReceiver, parse_host_port
+    from ...io.udp import parse_host_port
     from ...kinematics.robot import Robot
-    from ..common import RunReport, finish_report, print_summary, write_stream
+    from ..common import print_summary
     from ..tuning import motion_of
-    host, port = parse_host_port(args.udp)
-    robot = Robot.from_yaml(args.robot)
-    if args.tune:
+    host, port = parse_host_port(opts.udp)
+    robot = Robot.from_yaml(opts.robot)
+    if opts.filter.model.tune:
         raise IscrFusionError("--tune needs a recording (tune with iscr-fusion tune, then track --udp)")
-    args.motion = motion_of(args, robot)
-    journal = JournalWriter(journal_path) if journal_path else None
+    params = opts.filter.params(motion_of(opts.filter.model.motion, robot))
+    journal = JournalWriter(opts.journal) if opts.journal else None
     keep = True
-    held = opts.rrd is not None
     try:
         with stop_on_signal("stopping; writing what was received", "ignored: writing what was received"
                             ) as stop:
-            viewer = None
-            if opts.live_viewer:
-                from ...viz.rerun_log import LiveViewer
-                viewer = LiveViewer(robot, spawn=opts.spawn, connect=opts.connect, sigma=opts.sigma,
-                                    points_per_segment=opts.points_per_segment)
-            rx = LiveReceiver(robot, host, port, on_estimate=viewer.log if viewer else None,
-                              on_status=None if opts.quiet else lambda line: print(f"  live: {line}", file=sys.stderr,
-                                                                                  flush=True),
-                              journal=journal.append if journal else None, keep=held)
-            session = OnlineSession(robot, _params(args, args.motion), keep=held, method="ekf (live udp)")
-            layout = session.tracker.layout
-            if not opts.quiet:
-                sys.stderr.write(f"listening on {host}:{rx.port} (Ctrl-C to stop)\n")
-                sys.stderr.flush()
-            audit = ReadingAudit(robot)
-
-            def audited(ms: Any) -> Any:
-                for m in ms:
-                    audit.add(m)
-                    yield m
-                rx.recording.faults.update(audit.faults)
-
-            def shown(ests: Any) -> Any:
-                for est in ests:
-                    rx.show(est)
-                    yield est
-
-            try:
-                if held:
-                    res = rx.run(session, args.max_packets, args.idle_timeout, stop)
-                    rx.recording.faults.update(reading_faults(robot, rx.recording.measurements)[0])  # type: ignore[union-attr]
-                    if viewer is not None:
-                        viewer.close()  # fed live: finish writes the bag, the .rrd and the summary
-                        viewer = None
-                    _warn_empty(opts, rx)
-                    report = finish_report(opts, robot, rx.recording, res, log_viewer=False)  # type: ignore[arg-type]
-                else:
-                    ms = audited(rx.measurements(args.max_packets, args.idle_timeout, stop))
-                    n = write_stream(opts, robot, rx.recording, shown(session.run(ms)), layout.n_q,
-                                     require_strings=False, names=layout.names)
-                    res = session.result
-                    rx.finish(res)
-                    _warn_empty(opts, rx)
-                    report = RunReport(res, rx.recording, n if opts.out is not None else None)
-            finally:
-                if viewer is not None:
-                    viewer.close()
-            print_summary(opts, report)
+            report = _receive(opts, _Live(robot, params, outs, host, port), journal, stop)
+            print_summary(out, report)
         keep = False
         return 0
     except IscrFusionError as exc:
         if journal is None or not journal.records:
             raise
         raise IscrFusionError(f"{exc}; the {journal.records} packets received are kept in {journal.path}: "
-                              f"recover them with 'iscr-fusion track {journal.path} --robot {args.robot} "
+                              f"recover them with 'iscr-fusion track {journal.path} --robot {opts.robot} "
                               "--out BAG'") from None
     finally:
         if journal is not None:
             journal.close(keep=keep and journal.records > 0)
 
 
-def _warn_empty(opts: OutputOptions, rx: Any) -> None:
+@dataclass(frozen=True)
+class _Live:
+    """A live session's robot, tracker parameters, staged outputs and address."""
+
+    robot: Robot
+    params: TrackerParams
+    outputs: OutputSet
+    host: str
+    port: int
+
+
+def _receive(opts: LiveOptions, live: _Live, journal: JournalWriter | None, stop: threading.Event) -> RunReport:
+    """Receive and track until a stop condition, then write every output; the run's report."""
+    from ...estimation.online import OnlineSession
+    from ...io.udp import LiveReceiver
+    out, robot = opts.output, live.robot
+    held = out.rrd is not None
+    viewer = None
+    if out.live_viewer:
+        from ...viz.rerun_log import LiveViewer
+        viewer = LiveViewer(robot, spawn=out.spawn, connect=out.connect, sigma=out.sigma,
+                            points_per_segment=out.points_per_segment)
+    rx = LiveReceiver(robot, live.host, live.port, on_estimate=viewer.log if viewer else None,
+                      on_status=None if out.quiet else lambda line: print(f"  live: {line}", file=sys.stderr,
+                                                                         flush=True),
+                      journal=journal.append if journal else None, keep=held)
+    session = OnlineSession(robot, live.params, keep=held, method="ekf (live udp)")
+    if not out.quiet:
+        sys.stderr.write(f"listening on {live.host}:{rx.port} (Ctrl-C to stop)\n")
+        sys.stderr.flush()
+    try:
+        if held:
+            return _held(opts, live, rx, session, stop, viewer)
+        return _streamed(opts, live, rx, session, stop)
+    finally:
+        if viewer is not None:
+            viewer.close()
+
+
+def _held(opts: LiveOptions, live: _Live, rx: LiveReceiver, session: OnlineSession, stop: threading.Event,
+          viewer: LiveViewer | None) -> RunReport:
+    """With ``--rrd``: the whole session is held, then written (the viewer was fed live)."""
+    from ...io.checks import reading_faults
+    from ...io.reader import Recording
+    from ..common import finish_report
+    res = rx.run(session, opts.max_packets, opts.idle_timeout_s, stop)
+    rec = rx.recording
+    assert isinstance(rec, Recording)  # keep=True: the receiver holds the session
+    rec.faults.update(reading_faults(live.robot, rec.measurements)[0])
+    if viewer is not None:
+        viewer.close()  # fed live: finish writes the bag, the .rrd and the summary
+    _warn_empty(opts.output, rx)
+    return finish_report(opts.output, live.outputs, live.robot, rec, res, log_viewer=False)
+
+
+def _streamed(opts: LiveOptions, live: _Live, rx: LiveReceiver, session: OnlineSession,
+              stop: threading.Event) -> RunReport:
+    """Without ``--rrd``: tracked and written in one pass."""
+    from ...io.checks import ReadingAudit
+    from ..common import RunReport, write_stream
+    robot = live.robot
+    audit = ReadingAudit(robot)
+
+    def audited(ms: Iterable[Measurement]) -> Iterator[Measurement]:
+        for m in ms:
+            audit.add(m)
+            yield m
+        rx.recording.faults.update(audit.faults)
+
+    def shown(ests: Iterable[TrackEstimate]) -> Iterator[TrackEstimate]:
+        for est in ests:
+            rx.show(est)
+            yield est
+
+    ms = audited(rx.measurements(opts.max_packets, opts.idle_timeout_s, stop))
+    n = write_stream(opts.output, live.outputs, robot, rx.recording, shown(session.run(ms)),
+                     session.tracker.layout, require_strings=False)
+    res = session.result
+    rx.finish(res)
+    _warn_empty(opts.output, rx)
+    return RunReport(res, rx.recording, n if opts.output.out is not None else None)
+
+
+def _warn_empty(opts: OutputOptions, rx: LiveReceiver) -> None:
     if not rx.recording.n_strings and not opts.quiet:
         sys.stderr.write(f"iscr-fusion track: warning: no valid strings packet received "
                          f"({rx.counts['packets']} packets, {rx.counts['malformed']} malformed)\n")

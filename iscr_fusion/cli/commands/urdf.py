@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -28,14 +29,39 @@ def register(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
+@dataclass(frozen=True)
+class UrdfOptions:
+    """``urdf``: the robot description, the URDF file written, disk links per segment and ``--force``."""
+
+    robot: Path
+    out: Path
+    disks: int
+    force: bool
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> UrdfOptions:
+        """From the parsed arguments (``--robot`` defaults to the shipped robot)."""
+        return cls(arguments.robot_path(args.robot), Path(args.out), int(args.disks), bool(args.force))
+
+
 def run(args: argparse.Namespace) -> int:
+    return write(UrdfOptions.from_args(args))
+
+
+def write(opts: UrdfOptions) -> int:
+    """Write the URDF (after the pre-flight: the description readable, ``--out`` neither it nor an
+    existing file without ``--force``, its folder writable); the exit status."""
+    from ..outputs import writing
+    from ..preflight import file_input, file_output, preflight
+    outs = preflight([file_input(opts.robot, "robot description")], [file_output(opts.out, "--out")], opts.force)
     from ...io.tf import write_urdf
-    from ...kinematics.urdf import FrameTree
-    path = arguments.robot_path(args.robot)
     from ...kinematics.robot import Robot
-    robot = Robot.from_yaml(path)
-    write_urdf(robot, path, args.out, int(args.disks), args.force)
-    frames = FrameTree(robot, int(args.disks)).frames
+    from ...kinematics.urdf import FrameTree
+    robot = Robot.from_yaml(opts.robot)
+    with outs, writing():
+        write_urdf(robot, opts.robot, outs.staged(opts.out), opts.disks)
+        outs.commit()
+    frames = FrameTree(robot, opts.disks).frames
     floating = sum(f.kind == "floating" for f in frames)
-    print(f"wrote {args.out}: {len(frames)} links, {len(robot.joints)} revolute and {floating} floating joints")
+    print(f"wrote {opts.out}: {len(frames)} links, {len(robot.joints)} revolute and {floating} floating joints")
     return 0
