@@ -1,5 +1,10 @@
 """The one pre-flight of every command: inputs and outputs are checked before any work starts.
 
+Every subcommand of :data:`~iscr_fusion.cli.commands.COMMANDS` calls :func:`preflight` (directly or
+through :meth:`~iscr_fusion.cli.options.OutputOptions.check`) before it reads or computes anything;
+``tests/cli/test_options.py`` gives each one a missing robot description and expects this
+module's one line.
+
 A command lists what it reads (:class:`Input`: bags, the robot description, a scenario, a
 truth bag, ...) and what it writes (:class:`Output`: bags, ``.rrd`` files, plot files, a
 folder); :func:`preflight` refuses, with one line, every run that could lose data:

@@ -208,3 +208,28 @@ def test_tune_design_urdf_refuse_bad_input_in_the_preflight(case, workspace_dir,
     assert err.count("\n") == 1 and err.startswith(f"iscr-fusion {argv[0]}: error: "), err
     assert re.search(message, err), err
     assert tree(workspace_dir) == before
+
+
+def _subcommands() -> list[str]:
+    return sorted(c.__name__.rsplit(".", 1)[1].replace("_", "-") for c in COMMANDS)
+
+
+REQUIRED = {"track": ["BAG", "--out", "o"], "smooth": ["BAG", "--out", "o"], "static": ["BAG", "--out", "o"],
+            "tune": ["BAG", "--out", "o.yaml"], "evaluate": ["BAG"], "simulate": ["--out", "o"],
+            "design": ["--out", "o.yaml"], "urdf": ["--out", "o.urdf"], "ros-play": ["BAG"], "demo": ["--out", "o"]}
+"""What each command needs besides ``--robot`` (``BAG``: a recording)."""
+
+
+@pytest.mark.parametrize("command", _subcommands())
+def test_every_command_goes_through_the_one_preflight(command, recs, tmp_path, monkeypatch, capsys):
+    """A robot description that is not there: the pre-flight's own line, exit status 2, nothing
+    written -- from every command, before it reads anything else."""
+    monkeypatch.chdir(tmp_path)
+    argv = [command, *[str(recs / "a") if a == "BAG" else a for a in REQUIRED.get(command, [])],
+            "--robot", "missing.yaml"]
+    capsys.readouterr()
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err == f"iscr-fusion {command}: error: missing.yaml: cannot read robot description " \
+                  "(no such file or directory)\n", err
+    assert list(tmp_path.iterdir()) == []

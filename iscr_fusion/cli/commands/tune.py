@@ -113,7 +113,7 @@ def tune_command(opts: TuneOptions) -> int:
     if not rec.measurements:
         raise BagError(f"{opts.bag}: no sensor messages of {robot.name} (in the time window)")
     res = run_tune(robot, rec, opts.settings, quiet=opts.silent)
-    pinned = _pinned(opts, res, rec) if opts.pin is not None else Pinned(tuple(res.edits), ())
+    pinned = _pinned(opts, opts.pin, res, rec) if opts.pin is not None else Pinned(tuple(res.edits), ())
     with outs, writing():
         write_edits(opts.robot, outs.staged(opts.out), pinned.edits, header=header(res, opts.bag))
         outs.commit()
@@ -133,7 +133,7 @@ class Pinned:
     notes: tuple[str, ...]
 
 
-def _pinned(opts: TuneOptions, res: TuneResult, rec: Recording) -> Pinned:
+def _pinned(opts: TuneOptions, pin: Pin, res: TuneResult, rec: Recording) -> Pinned:
     """``--pin``: pin the weakly observable directions of the tuned description and tune again on
     the pinned model (the motion model kept); the edits from the hand-set description to that one,
     and the notes.  Without a direction to pin, the tuning's own edits and no notes."""
@@ -142,11 +142,10 @@ def _pinned(opts: TuneOptions, res: TuneResult, rec: Recording) -> Pinned:
     from ...estimation.tuning.edits import description_edits
     from ...estimation.weak import mean_state, pin_weak_directions
     from ..tuning import run_tune
-    assert opts.pin is not None
     s = opts.settings
     tuned = res.tuned_robot
     ekf = run_tracker(tuned, rec.measurements, TrackerParams(motion=res.motion, tendon_bias=s.tendon_bias))
-    pinned, pins = pin_weak_directions(tuned, rec.measurements, mean_state(ekf.means, ekf.n_q), opts.pin)
+    pinned, pins = pin_weak_directions(tuned, rec.measurements, mean_state(ekf.means, ekf.n_q), pin)
     if not pins or pinned.description == tuned.description:
         return Pinned(tuple(res.edits), ())
     again = run_tune(pinned, rec, replace(s, params=tuple(p for p in s.params if p != "motion"),
