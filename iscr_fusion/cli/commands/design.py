@@ -320,7 +320,8 @@ def _report(result: Any, rows: dict[str, Any], w: Written) -> str:
              ""]
     for sd in result.segments:
         c = sd.constraints
-        lines.append(f"segment {sd.name}: radius {c.radius[0] * 1e3:g}..{c.radius[1] * 1e3:g} mm, spacing >= "
+        r_min, r_max = c.radius
+        lines.append(f"segment {sd.name}: radius {r_min * 1e3:g}..{r_max * 1e3:g} mm, spacing >= "
                      f"{c.min_spacing_deg:g} deg, |turns| <= {c.max_turns:g}, end >= {c.min_end:g} m; "
                      f"{sd.feasible_starts}/{sd.starts} starts feasible")
         strain = f" with an axial strain of {sd.axial_strain_rms:.3g} (RMS)" if sd.axial_strain_rms else ""
