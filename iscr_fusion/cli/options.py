@@ -4,7 +4,8 @@ Every command reads its :class:`argparse.Namespace` once, into frozen dataclasse
 :class:`OutputOptions`, :class:`RecordingOptions`, :class:`ModelOptions`, and each command's own),
 and never writes into it; what a function produces it returns.  Choices are typed:
 :data:`Motion`, :data:`RobustLoss`, :data:`Propagation` and :data:`Storage` are ``Literal`` types
-whose values are those of :mod:`iscr_fusion.conventions` (``tests/cli/test_options.py``).
+whose values are those of :mod:`iscr_fusion.conventions` (:mod:`~iscr_fusion.cli.choices`,
+``tests/cli/test_options.py``).
 """
 
 from __future__ import annotations
@@ -14,53 +15,29 @@ import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Literal, TypeVar
 
-from ..conventions import DEFAULT_PROPAGATION, MOTIONS, POINTS_PER_SEGMENT, STORAGES, TUNE_PARAMS
+from ..conventions import DEFAULT_PROPAGATION, POINTS_PER_SEGMENT, TUNE_PARAMS
+from .choices import (  # re-exported: the options' choices
+    MOTION_CHOICES,
+    PROPAGATION_CHOICES,
+    ROBUST_CHOICES,
+    STORAGE_CHOICES,
+    Motion,
+    Propagation,
+    RobustLoss,
+    Storage,
+    one_of,
+    optional_one_of,
+)
 from .outputs import OutputSet
 from .preflight import Input, Output, bag_output, file_input, file_output, preflight
 
-Motion = Literal["random_walk", "constant_velocity"]
-"""A process model of the estimators (:data:`~iscr_fusion.conventions.MOTIONS`)."""
-RobustLoss = Literal["huber", "cauchy"]
-"""A robust measurement loss of the smoother (``smooth --robust``)."""
-Propagation = Literal["linear", "unscented"]
-"""How a state covariance reaches the tip and the backbone (``--propagation``)."""
-Storage = Literal["mcap", "sqlite3", "ros1"]
-"""A bag storage that can be written (:data:`~iscr_fusion.conventions.STORAGES`)."""
-
-MOTION_CHOICES: tuple[Motion, ...] = ("random_walk", "constant_velocity")
-"""The values of :data:`Motion`, in the order of :data:`~iscr_fusion.conventions.MOTIONS`."""
-ROBUST_CHOICES: tuple[RobustLoss, ...] = ("huber", "cauchy")
-"""The values of :data:`RobustLoss`."""
-PROPAGATION_CHOICES: tuple[Propagation, ...] = ("linear", "unscented")
-"""The values of :data:`Propagation`."""
-STORAGE_CHOICES: tuple[Storage, ...] = ("mcap", "sqlite3", "ros1")
-"""The values of :data:`Storage`, in the order of :data:`~iscr_fusion.conventions.STORAGES`."""
-assert MOTION_CHOICES == MOTIONS and STORAGE_CHOICES == STORAGES  # one list of names, typed here
-
-L = TypeVar("L", bound=str)
-
-
-def one_of(value: object, allowed: tuple[L, ...], what: str) -> L:
-    """``value`` as the member of ``allowed`` it equals (a ``Literal`` type narrowed from a string).
-
-    Raises
-    ------
-    ValueError
-        when it is none of them (argparse's ``choices`` refuse such a flag before; a description's
-        value is validated when it is read).
-    """
-    for a in allowed:
-        if value == a:
-            return a
-    raise ValueError(f"{what} must be one of {', '.join(allowed)}, not {value!r}")
-
-
-def optional_one_of(value: object, allowed: tuple[L, ...], what: str) -> L | None:
-    """:func:`one_of`, with None kept (a flag not given)."""
-    return None if value is None else one_of(value, allowed, what)
-
+__all__ = [  # the choices are re-exported from .choices, where they are defined
+    "DEFAULT_PROPAGATION_CHOICE", "MOTION_CHOICES", "PROPAGATION_CHOICES", "ROBUST_CHOICES", "STORAGE_CHOICES",
+    "CustomStringsOptions", "ModelOptions", "Motion", "OutputOptions", "Propagation", "RecordingOptions",
+    "RobustLoss", "Storage", "count", "finite", "nonnegative", "one_of", "optional_one_of", "positive",
+    "probability", "seed", "within",
+]
 
 DEFAULT_PROPAGATION_CHOICE: Propagation = one_of(DEFAULT_PROPAGATION, PROPAGATION_CHOICES, "propagation")
 """:data:`~iscr_fusion.conventions.DEFAULT_PROPAGATION` as a :data:`Propagation`."""

@@ -35,27 +35,35 @@ import stat
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import yaml
 
 from ..errors import OutputError
 from ..safeio import file_kind, read_text, stat_input
+from .choices import Storage
 from .outputs import OutputSet, remove_stale_staging
 
-FILE = "file"
+InputKind = Literal["file", "bag"]
+"""What an :class:`Input` is: :data:`FILE` or :data:`BAG`."""
+OutputKind = Literal["bag", "file", "folder", "demo", "journal"]
+"""What an :class:`Output` is: :data:`OUT_BAG`, :data:`OUT_FILE`, :data:`OUT_FOLDER`, :data:`OUT_DEMO` or
+:data:`OUT_JOURNAL`."""
+
+FILE: InputKind = "file"
 """An input read as one regular file (robot description, scenario, ``.msg``, journal)."""
-BAG = "bag"
+BAG: InputKind = "bag"
 """An input bag: a ROS 1 ``.bag`` file or a ROS 2 bag folder."""
 
-OUT_BAG = "bag"
+OUT_BAG: OutputKind = "bag"
 """An output bag of ``storage`` (a ``.bag`` file for ROS 1, else a folder)."""
-OUT_FILE = "file"
+OUT_FILE: OutputKind = "file"
 """An output file (``.rrd``, a PNG, ``summary.md``)."""
-OUT_FOLDER = "folder"
+OUT_FOLDER: OutputKind = "folder"
 """An output folder the command creates whole (refused when it exists, ``--force`` or not)."""
-OUT_DEMO = "demo"
+OUT_DEMO: OutputKind = "demo"
 """The demo's output folder: replaced when it is empty or an earlier demo output."""
-OUT_JOURNAL = "journal"
+OUT_JOURNAL: OutputKind = "journal"
 """A live session's journal: never replaced (it may hold an earlier session's data)."""
 
 
@@ -66,7 +74,7 @@ class Input:
 
     path: Path
     role: str
-    kind: str = FILE
+    kind: InputKind = FILE
 
 
 @dataclass(frozen=True)
@@ -76,8 +84,8 @@ class Output:
 
     path: Path
     flag: str
-    kind: str = OUT_FILE
-    storage: str | None = None
+    kind: OutputKind = OUT_FILE
+    storage: Storage | None = None
 
 
 def _where(path: Path) -> Path:
@@ -236,7 +244,7 @@ def preflight(inputs: Iterable[Input | None], outputs: Iterable[Output | None], 
                      recheck=lambda p: _check_replace(by_path[p], force))
 
 
-def bag_output(path: Path | None, storage: str, flag: str = "--out") -> Output | None:
+def bag_output(path: Path | None, storage: Storage, flag: str = "--out") -> Output | None:
     """The :class:`Output` of an output bag (None when not asked for)."""
     return None if path is None else Output(path, flag, OUT_BAG, storage)
 

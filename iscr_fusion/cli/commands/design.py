@@ -14,6 +14,7 @@ from .. import arguments
 from ..options import positive
 
 if TYPE_CHECKING:
+    from ..._typing import Array
     from ...kinematics.robot import Robot
 
 DEFAULT_SHAPES = 24
@@ -172,8 +173,8 @@ class Workspace:
     """The workspace shapes (robot states, besides the straight robot), the axial strain of each
     segment (per shape, or one magnitude; empty: none) and a label for the reports."""
 
-    shapes: list[Any]
-    strain: dict[str, Any]
+    shapes: list[Array]
+    strain: dict[str, Any]  # float, or an array per shape (design_robot's axial_strain)
     label: str
 
 
