@@ -114,6 +114,8 @@ RUNS = {  # every command, and each of its paths: one recording, several, stream
     "track_several": (["track", "{a}", "{b}", "--robot", ROBOT, "--out-dir", "{out}/many", "--quiet"], 0),
     "track_udp": (["track", "--udp", "127.0.0.1:0", "--robot", ROBOT, "--idle-timeout", "0.2", "--out", "{out}/live",
                    "--quiet"], 0),
+    "track_udp_held": (["track", "--udp", "127.0.0.1:0", "--robot", ROBOT, "--idle-timeout", "0.2", "--out",
+                        "{out}/live", "--rrd", "{out}/live.rrd", "--quiet"], 0),
     "smooth": (["smooth", "{a}", "--robot", ROBOT, "--out", "{out}/s", "--robust", "huber", "--quiet"], 0),
     "smooth_window": (["smooth", "{a}", "--robot", ROBOT, "--out", "{out}/s", "--window", "0.5", "--quiet"], 0),
     "static": (["static", "{a}", "--robot", ROBOT, "--out", "{out}/st", "--quiet"], 0),
