@@ -163,6 +163,18 @@ def finish_report(opts: OutputOptions, outs: OutputSet, robot: Robot, rec: Recor
     return RunReport(res, rec, len(ests) if opts.out is not None else None)
 
 
+class WithOutput(Protocol):
+    """The options of an estimator command: they hold its :class:`~iscr_fusion.cli.options.OutputOptions`."""
+
+    @property
+    def output(self) -> OutputOptions: ...
+
+
+def print_report(opts: WithOutput, report: RunReport) -> None:
+    """The summary of one recording's run (``track``, ``smooth``, ``static``)."""
+    print_summary(opts.output, report)
+
+
 def print_summary(opts: OutputOptions, report: RunReport) -> None:
     """The one-screen summary of a run (nothing with ``--quiet``)."""
     if opts.quiet:

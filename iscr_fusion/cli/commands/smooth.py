@@ -85,15 +85,11 @@ class SmoothOptions:
 
 def run(args: argparse.Namespace) -> int:
     from ..batch import BatchOptions, run_batch
+    from ..common import print_report
     opts = SmoothOptions.from_args(args)
     return run_batch("smooth", BatchOptions.from_args(args, opts.recording.shared_inputs()), opts.for_input,
                      run_one, print_report)
 
-
-def print_report(opts: SmoothOptions, report: RunReport) -> None:
-    """The summary of one recording's run."""
-    from ..common import print_summary
-    print_summary(opts.output, report)
 
 
 def run_one(opts: SmoothOptions) -> RunReport:

@@ -42,15 +42,11 @@ class StaticOptions:
 
 def run(args: argparse.Namespace) -> int:
     from ..batch import BatchOptions, run_batch
+    from ..common import print_report
     opts = StaticOptions.from_args(args)
     return run_batch("static", BatchOptions.from_args(args, opts.recording.shared_inputs()), opts.for_input,
                      run_one, print_report)
 
-
-def print_report(opts: StaticOptions, report: RunReport) -> None:
-    """The summary of one recording's run."""
-    from ..common import print_summary
-    print_summary(opts.output, report)
 
 
 def run_one(opts: StaticOptions) -> RunReport:

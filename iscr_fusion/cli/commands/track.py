@@ -148,6 +148,7 @@ class LiveOptions:
 
 def run(args: argparse.Namespace) -> int:
     from ..batch import BatchOptions, run_batch
+    from ..common import print_report
     if args.udp:
         if args.bags:
             raise IscrFusionError("give a BAG or --udp HOST:PORT, not both")
@@ -158,11 +159,6 @@ def run(args: argparse.Namespace) -> int:
     return run_batch("track", BatchOptions.from_args(args, opts.recording.shared_inputs()), opts.for_input,
                      run_one, print_report)
 
-
-def print_report(opts: TrackOptions, report: RunReport) -> None:
-    """The summary of one recording's run."""
-    from ..common import print_summary
-    print_summary(opts.output, report)
 
 
 def run_one(opts: TrackOptions) -> RunReport:
