@@ -183,10 +183,6 @@ class ModelOptions:
         return cls(optional_one_of(args.motion, MOTION_CHOICES, "--motion"), bool(args.tendon_bias),
                    bool(args.tune), tuple(args.tune_params))
 
-    def with_motion(self, motion: Motion) -> ModelOptions:
-        """These options with ``motion`` chosen (e.g. by ``--tune``)."""
-        return replace(self, motion=motion)
-
 
 def positive(kind: type[float] | type[int] = float, maximum: float = math.inf) -> Callable[[str], float]:
     """An argparse type: a finite number > 0 (and <= ``maximum``)."""
