@@ -77,6 +77,10 @@ class Engine:
         return f"{self.jobs} job" + ("s" if self.jobs > 1 else "")
 
 
+IN_PROCESS = Engine()
+"""Every task in this process, one after the other (``--jobs 1``)."""
+
+
 def _client(engine: Engine, quiet: bool) -> tuple[Any, Any]:
     """A connected ``distributed.Client`` and the local cluster it owns (None for ``--cluster``)."""
     import logging

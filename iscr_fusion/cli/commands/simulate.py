@@ -4,14 +4,16 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from ...conventions import TRUTH_FRAMES_PER_SEGMENT
 from ...errors import OutputError
+from ...parallel import IN_PROCESS, Engine
 from .. import arguments
 from ..batch import cluster_argument, engine_of
-from ..options import OutputOptions, count, positive, probability, seed
+from ..options import OutputOptions, count, one_of, positive, probability, seed
 from ..outputs import writing
 from ..preflight import OUT_FOLDER, Output, file_input, preflight
 
@@ -38,6 +40,15 @@ def seed_range(text: str) -> range:
         raise argparse.ArgumentTypeError(f"at most {MAX_SEEDS} seeds at once, got {hi - lo + 1}")
     return range(lo, hi + 1)
 
+Truth = Literal["modal", "cosserat"]
+"""The truth of a simulation: the modal model, or a quasi-static Cosserat rod."""
+TRUTH_CHOICES: tuple[Truth, ...] = ("modal", "cosserat")
+"""The values of :data:`Truth`."""
+TruthMotion = Literal["smooth", "random_walk"]
+"""The modal truth's motion: smooth sinusoids, or the estimators' random walk."""
+TRUTH_MOTION_CHOICES: tuple[TruthMotion, ...] = ("smooth", "random_walk")
+"""The values of :data:`TruthMotion`."""
+
 
 def register(sub: Any) -> None:
     p = sub.add_parser("simulate", help="simulate a recording (modal or Cosserat-rod truth) as a bag",
@@ -61,8 +72,8 @@ def register(sub: Any) -> None:
     p.add_argument("--jobs", type=count(1, 1024), default=1, metavar="N",
                    help="with --seeds: N seeds at a time on a local Dask cluster (default 1)")
     cluster_argument(p)
-    p.add_argument("--truth", choices=["modal", "cosserat"], default="modal")
-    p.add_argument("--truth-motion", choices=["smooth", "random_walk"], default="smooth",
+    p.add_argument("--truth", choices=list(TRUTH_CHOICES), default="modal")
+    p.add_argument("--truth-motion", choices=list(TRUTH_MOTION_CHOICES), default="smooth",
                    help="modal truth: smooth sinusoids (default) or the estimators' random-walk model")
     p.add_argument("--scenario", type=Path, default=None, metavar="FILE",
                    help="loads and motions (datasets/scenarios/*.yaml); cosserat default: unloaded_motion")
@@ -78,53 +89,91 @@ def register(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
+@dataclass(frozen=True)
+class SimulateOptions:
+    """``simulate``: the robot description, the scenario (None: none), the duration [s] (None: the
+    scenario's, else :data:`DEFAULT_DURATION_S`), the strings and joints rates [Hz], the seed, the
+    truth (``modal`` or ``cosserat``) and the modal truth's motion, the outlier and dropout
+    probabilities, tendon biases, truth frames per segment, the output bag, and ``--seeds`` (one
+    recording per seed in the folder ``--out``) with where they run (``--jobs``, ``--cluster``)."""
+
+    robot: Path
+    scenario: Path | None
+    duration_s: float | None
+    rate_hz: float
+    joint_rate_hz: float | None
+    seed: int
+    truth: Truth
+    truth_motion: TruthMotion
+    outlier_rate: float
+    dropout_rate: float
+    tendon_bias: bool
+    frames_per_segment: int
+    output: OutputOptions
+    seeds: range | None = None
+    engine: Engine = IN_PROCESS
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> SimulateOptions:
+        """From the parsed arguments (``--robot`` defaults to the shipped robot)."""
+        return cls(arguments.robot_path(args.robot), args.scenario, args.duration, float(args.rate), args.joint_rate,
+                   int(args.seed), one_of(args.truth, TRUTH_CHOICES, "--truth"),
+                   one_of(args.truth_motion, TRUTH_MOTION_CHOICES, "--truth-motion"), float(args.outlier_rate),
+                   float(args.dropout_rate), bool(args.tendon_bias), int(args.frames_per_segment),
+                   OutputOptions.from_args(args), args.seeds, engine_of(args))
+
+
 def run(args: argparse.Namespace) -> int:
-    opts = OutputOptions.from_args(args)
-    robot_path = arguments.robot_path(args.robot)
-    inputs = [file_input(robot_path, "robot description"), file_input(args.scenario, "scenario")]
-    if args.seeds is not None:
-        return run_seeds(args, opts, robot_path, inputs)
-    outs = opts.check(inputs)
-    from ...io.writer import write_simulation
-    from ..progress import Progress
-    robot, scenario, duration = _setting(args, robot_path)
-    with Progress("simulate", quiet=opts.quiet, unit="sample") as bar:
-        sim = _simulate(args, robot, scenario, duration, args.seed, bar.callback)
-    for w in sim.warnings:
-        sys.stderr.write(f"iscr-fusion simulate: warning: {w}\n")
-    assert opts.out is not None
-    with outs, writing():
-        write_simulation(sim, outs.staged(opts.out), storage=opts.storage)
-        outs.commit()
-    if not opts.quiet:
-        print(f"wrote {opts.out} ({opts.storage}): {len(sim.strings)} strings messages, {len(sim.joints)} joints "
-              f"messages, {duration:g} s, truth {args.truth}"
-              + (f", scenario {scenario.name}" if scenario else "")
-              + (f", {sim.counts['outliers']} outliers" if args.outlier_rate else "")
-              + (f", {sim.counts['dropouts']} dropouts" if args.dropout_rate else ""))
-    return 0
+    return simulate_command(SimulateOptions.from_args(args))
 
 
-def _setting(args: argparse.Namespace, robot_path: Path) -> tuple[Any, Any, float]:
-    """The robot, the scenario (or None) and the duration [s] of a simulation, size-checked."""
+def _setting(opts: SimulateOptions) -> tuple[Any, Any, float]:
+    """The robot, the scenario (or None) and the duration [s] of the simulation, size-checked."""
     from ...kinematics.robot import Robot
     from ...simulation.scenario import Scenario
     from ...simulation.simulate import check_size
-    robot = Robot.from_yaml(robot_path)
-    scenario = Scenario.from_yaml(args.scenario) if args.scenario else None
-    duration = args.duration or (scenario.duration if scenario and scenario.duration else DEFAULT_DURATION_S)
-    check_size(robot, duration, args.rate, args.joint_rate, args.frames_per_segment)
+    robot = Robot.from_yaml(opts.robot)
+    scenario = Scenario.from_yaml(opts.scenario) if opts.scenario else None
+    duration = opts.duration_s or (scenario.duration if scenario and scenario.duration else DEFAULT_DURATION_S)
+    check_size(robot, duration, opts.rate_hz, opts.joint_rate_hz, opts.frames_per_segment)
     return robot, scenario, float(duration)
 
 
-def _simulate(args: argparse.Namespace, robot: Any, scenario: Any, duration: float, seed_value: int,
+def _simulate(opts: SimulateOptions, robot: Any, scenario: Any, duration: float, seed_value: int,
               progress: Any = None) -> Any:
     from ...simulation.simulate import simulate
-    return simulate(robot, duration=duration, rate=args.rate, seed=seed_value, truth=args.truth,
-                    scenario=scenario, joint_rate=args.joint_rate, outlier_rate=args.outlier_rate,
-                    dropout_rate=args.dropout_rate, tendon_bias=args.tendon_bias,
-                    frames_per_segment=args.frames_per_segment, truth_motion=args.truth_motion,
+    return simulate(robot, duration=duration, rate=opts.rate_hz, seed=seed_value, truth=opts.truth,
+                    scenario=scenario, joint_rate=opts.joint_rate_hz, outlier_rate=opts.outlier_rate,
+                    dropout_rate=opts.dropout_rate, tendon_bias=opts.tendon_bias,
+                    frames_per_segment=opts.frames_per_segment, truth_motion=opts.truth_motion,
                     progress=progress)
+
+
+def simulate_command(opts: SimulateOptions) -> int:
+    """Simulate and write the bag (after the pre-flight); the exit status."""
+    if opts.seeds is not None:
+        return simulate_seeds(opts)
+    out = opts.output
+    outs = out.check([file_input(opts.robot, "robot description"), file_input(opts.scenario, "scenario")])
+    from ...io.writer import write_simulation
+    from ..progress import Progress
+    robot, scenario, duration = _setting(opts)
+    with Progress("simulate", quiet=out.quiet, unit="sample") as bar:
+        sim = _simulate(opts, robot, scenario, duration, opts.seed, bar.callback)
+    for w in sim.warnings:
+        sys.stderr.write(f"iscr-fusion simulate: warning: {w}\n")
+    if out.out is None:
+        raise ValueError("internal: simulate's --out is required")
+    with outs, writing():
+        write_simulation(sim, outs.staged(out.out), storage=out.storage)
+        outs.commit()
+    if not out.quiet:
+        print(f"wrote {out.out} ({out.storage}): {len(sim.strings)} strings messages, {len(sim.joints)} joints "
+              f"messages, {duration:g} s, truth {opts.truth}"
+              + (f", scenario {scenario.name}" if scenario else "")
+              + (f", {sim.counts['outliers']} outliers" if opts.outlier_rate else "")
+              + (f", {sim.counts['dropouts']} dropouts" if opts.dropout_rate else ""))
+    return 0
 
 
 def seed_output(folder: Path, seed_value: int, storage: str) -> Path:
@@ -132,54 +181,57 @@ def seed_output(folder: Path, seed_value: int, storage: str) -> Path:
     return folder / (f"seed{seed_value}.bag" if storage == "ros1" else f"seed{seed_value}")
 
 
-def simulate_seed(ns: dict[str, Any], robot_path: str, seed_value: int, out: str, storage: str) -> str:
+def simulate_seed(opts: SimulateOptions, seed_value: int, out: str) -> str:
     """One task of ``--seeds``: simulate with ``seed_value`` and write ``out``; its warnings, one per line.
 
-    The recording depends only on the arguments and the seed, never on the worker that runs it.
+    The recording depends only on the options and the seed, never on the worker that runs it.
     What an earlier attempt of this task left at ``out`` (a private staged path) is replaced."""
     import shutil
 
     from ...io.writer import write_simulation
-    args = argparse.Namespace(**ns)
-    robot, scenario, duration = _setting(args, Path(robot_path))
-    sim = _simulate(args, robot, scenario, duration, seed_value)
+    robot, scenario, duration = _setting(opts)
+    sim = _simulate(opts, robot, scenario, duration, seed_value)
     target = Path(out)
     if target.is_dir():
         shutil.rmtree(target)
     elif target.exists():
         target.unlink()
     with writing():
-        write_simulation(sim, target, storage=storage)
+        write_simulation(sim, target, storage=opts.output.storage)
     return "\n".join(f"seed {seed_value}: {w}" for w in sim.warnings)
 
 
-def run_seeds(args: argparse.Namespace, opts: OutputOptions, robot_path: Path, inputs: list[Any]) -> int:
+def simulate_seeds(opts: SimulateOptions) -> int:
     """``--seeds A..B``: one recording per seed in the new folder ``--out``, written all or nothing."""
     import os
+    from dataclasses import replace
 
     from ...parallel import run_tasks
     from ..progress import Progress
-    if opts.out is None:
+    out = opts.output
+    if out.out is None:
         raise OutputError("--seeds needs --out FOLDER")
-    if opts.storage == "ros1" and str(opts.out).endswith(".bag"):
-        raise OutputError(f"{opts.out}: with --seeds, --out names a folder of bags, not a .bag file")
-    engine = engine_of(args)
-    _setting(args, robot_path)  # the robot, the scenario and the size refused here, before any task
-    out = Path(os.path.abspath(opts.out))
-    ns = {k: (Path(os.path.abspath(v)) if isinstance(v, Path) else v) for k, v in vars(args).items() if k != "func"}
-    with preflight(inputs, [Output(out, "--out", OUT_FOLDER)], opts.force) as outs:
-        folder = outs.staged(out)
+    if str(out.out).endswith(".bag"):
+        raise OutputError(f"{out.out}: with --seeds, --out names a folder of bags, not a .bag file")
+    assert opts.seeds is not None
+    _setting(opts)  # the robot, the scenario and the size refused here, before any task
+    folder_out = Path(os.path.abspath(out.out))
+    task_opts = replace(opts, robot=Path(os.path.abspath(opts.robot)),
+                        scenario=None if opts.scenario is None else Path(os.path.abspath(opts.scenario)))
+    inputs = [file_input(opts.robot, "robot description"), file_input(opts.scenario, "scenario")]
+    with preflight(inputs, [Output(folder_out, "--out", OUT_FOLDER)], out.force) as outs:
+        folder = outs.staged(folder_out)
         folder.mkdir()
-        tasks = [(ns, str(Path(os.path.abspath(robot_path))), n, str(seed_output(folder, n, opts.storage)),
-                  opts.storage) for n in args.seeds]
-        with Progress("simulate", quiet=opts.quiet, unit="seed", total=len(tasks)) as bar:
-            warnings = run_tasks(simulate_seed, tasks, engine, lambda i, _: bar.update(),
-                                 name="simulate", quiet=opts.quiet)
+        tasks = [(task_opts, n, str(seed_output(folder, n, out.storage))) for n in opts.seeds]
+        with Progress("simulate", quiet=out.quiet, unit="seed", total=len(tasks)) as bar:
+            warnings = run_tasks(simulate_seed, tasks, opts.engine, lambda i, _: bar.update(),
+                                 name="simulate", quiet=out.quiet)
         for w in warnings:
             if w:
                 sys.stderr.write("".join(f"iscr-fusion simulate: warning: {line}\n" for line in w.splitlines()))
         outs.commit()
-    if not opts.quiet:
-        print(f"wrote {opts.out} ({opts.storage}): {len(tasks)} recordings, seeds {args.seeds.start}.."
-              f"{args.seeds.stop - 1}, truth {args.truth}" + (f" ({engine.describe()})" if engine.distributed else ""))
+    if not out.quiet:
+        print(f"wrote {out.out} ({out.storage}): {len(tasks)} recordings, seeds {opts.seeds.start}.."
+              f"{opts.seeds.stop - 1}, truth {opts.truth}"
+              + (f" ({opts.engine.describe()})" if opts.engine.distributed else ""))
     return 0
