@@ -23,6 +23,12 @@ EST_BACKBONE = "/iscr/estimate/backbone"
 """Estimate bags: backbone frames, ``geometry_msgs/msg/PoseArray``."""
 EST_STATE = "/iscr/estimate/state"
 """Estimate bags: state mean then covariance, ``std_msgs/msg/Float64MultiArray``."""
+EST_MARKERS = "/iscr/estimate/markers"
+"""RViz markers (backbone, covariance ellipsoids, string paths), ``visualization_msgs/msg/MarkerArray``:
+published by the live node, and in estimate bags at most :data:`BAG_MARKER_RATE` per second."""
+BAG_MARKER_RATE = 10.0
+"""Most marker arrays per second of stamp time [Hz] in an estimate bag (a bag's size then grows with
+its duration, not with its message rate; RViz and Foxglove interpolate nothing, 10 Hz looks smooth)."""
 
 DEFAULT_GATE = 0.9999
 """Chi-square probability of the EKF's per-group innovation gate."""

@@ -52,6 +52,9 @@ def estimator(p: argparse.ArgumentParser, bag_required: bool = True) -> None:
     robot(p)
     p.add_argument("--out", type=Path, default=None, metavar="OUT_BAG",
                    help="estimate bag (datasets/README.md section 4)")
+    p.add_argument("--with-truth", action="store_true",
+                   help="copy the recording's truth topics (/iscr/truth/*) into the estimate bag, so that "
+                        "'evo_ape bag2 OUT /iscr/truth/tip /iscr/estimate/tip' compares them")
     add_arguments(p)
     storage(p)
     p.add_argument("--force", action="store_true", help="replace an existing output")
@@ -69,7 +72,7 @@ def estimator(p: argparse.ArgumentParser, bag_required: bool = True) -> None:
     p.add_argument("--spawn", action="store_true", help="also stream to a spawned rerun viewer")
     p.add_argument("--connect", default=None, metavar="URL", help="also stream to a running rerun viewer (gRPC URL)")
     p.add_argument("--sigma", type=positive(float, 100.0), default=2.0,
-                   help="n-sigma of the covariance ellipsoids in rerun (default 2)")
+                   help="n-sigma of the covariance ellipsoids in rerun and in the bag's markers (default 2)")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     g = p.add_argument_group("custom strings message (instead of sensor_msgs/JointState)")
     g.add_argument("--strings-msg", type=Path, default=None, metavar="FILE.msg", help="its .msg definition")

@@ -20,6 +20,7 @@ import argparse
 from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ..errors import BagError, IscrFusionError
@@ -122,9 +123,21 @@ def write_stream(opts: OutputOptions, robot: Robot, stream: Any, estimates: Iter
                                 propagate_stream(robot, items, n_q, opts.points_per_segment,
                                                  propagation=opts.propagation,
                                                  strain=strain_columns(robot, names)),
-                                robot.base_frame, storage=opts.storage, robot=robot)
+                                robot.base_frame, storage=opts.storage, robot=robot,
+                                truth=truth_source(opts, getattr(stream, "path", None)), sigma=opts.sigma)
         outs.commit()
     return n
+
+
+def truth_source(opts: OutputOptions, path: object) -> Path | None:
+    """The recording whose truth topics go into the estimate bag (``--with-truth``), else None."""
+    if not opts.with_truth:
+        return None
+    from ..io.journal import is_journal
+    if not isinstance(path, Path) or is_journal(path):
+        raise IscrFusionError("--with-truth copies the truth of a simulated recording (a bag), "
+                              "not of a live session or its journal")
+    return path
 
 
 def finish(opts: OutputOptions, robot: Robot, rec: Recording, res: RunResult, log_viewer: bool = True) -> int:
@@ -147,7 +160,8 @@ def finish_report(opts: OutputOptions, robot: Robot, rec: Recording, res: RunRes
     with outs, writing():
         if opts.out is not None:
             from ..io.writer import write_estimates
-            write_estimates(outs.staged(opts.out), ests, robot.base_frame, storage=opts.storage, robot=robot)
+            write_estimates(outs.staged(opts.out), ests, robot.base_frame, storage=opts.storage, robot=robot,
+                            truth=truth_source(opts, getattr(rec, "path", None)), sigma=opts.sigma)
         if viewer or opts.rrd is not None:
             from ..viz.rerun_log import log_run
             log_run(robot, res, ests, rec.truth_backbone, rrd=outs.path(opts.rrd), spawn=opts.spawn and viewer,

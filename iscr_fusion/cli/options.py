@@ -24,6 +24,7 @@ class OutputOptions:
     spawned / a running rerun viewer (gRPC URL).  sigma : n-sigma of the drawn ellipsoids.
     points_per_segment : backbone frames per segment.  quiet : no progress bar or summary.
     propagation : how state covariances reach the tip and backbone (``linear`` or ``unscented``).
+    with_truth : copy the recording's truth topics into the estimate bag (``--with-truth``).
     """
 
     out: Path | None = None
@@ -36,6 +37,7 @@ class OutputOptions:
     points_per_segment: int = POINTS_PER_SEGMENT
     propagation: str = DEFAULT_PROPAGATION
     quiet: bool = False
+    with_truth: bool = False
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> OutputOptions:

@@ -69,40 +69,47 @@ def typestore(ros1: bool) -> Any:
 class MessageBuilder:
     """rosbags message objects of one type store (``ts``; its classes in ``T``).
 
-    ``ros1``: ROS 1 messages (headers carry ``seq``, counted by :meth:`next_seq`), else ROS 2.
+    ``ros1``: ROS 1 messages (headers carry ``seq``, counted per topic by :meth:`next_seq`, as a
+    ROS 1 publisher numbers its messages), else ROS 2.
     """
 
     def __init__(self, ts: Any, ros1: bool) -> None:
         self.ts = ts
         self.T = ts.types
         self._ros1 = ros1
-        self._seq = 0
+        self._seqs: dict[str, int] = {}
 
     @property
     def ros1(self) -> bool:
         """Whether messages are serialised for ROS 1 (else CDR)."""
         return self._ros1
 
-    def next_seq(self) -> int:
-        """The ``seq`` of the next ROS 1 header (0 for ROS 2, whose headers have none)."""
+    def seq(self, topic: str = "") -> int:
+        """The ``seq`` of the last ROS 1 header on ``topic`` (0 before the first)."""
+        return self._seqs.get(topic, 0)
+
+    def next_seq(self, topic: str = "") -> int:
+        """The ``seq`` of the next ROS 1 header on ``topic`` (1, 2, ... per topic; 0 for ROS 2, whose
+        headers have none)."""
         if not self._ros1:
             return 0
-        self._seq += 1
-        return self._seq
+        self._seqs[topic] = self._seqs.get(topic, 0) + 1
+        return self._seqs[topic]
 
-    def take_seqs(self, n: int) -> IntArray:
-        """The ``seq`` of the next ``n`` ROS 1 headers, in order (zeros for ROS 2)."""
+    def take_seqs(self, n: int, topic: str = "") -> IntArray:
+        """The ``seq`` of the next ``n`` ROS 1 headers on ``topic``, in order (zeros for ROS 2)."""
         if not self._ros1:
             return np.zeros(n, dtype=np.int64)
-        out = np.arange(self._seq + 1, self._seq + 1 + n, dtype=np.int64)
-        self._seq += n
+        last = self._seqs.get(topic, 0)
+        out = np.arange(last + 1, last + 1 + n, dtype=np.int64)
+        self._seqs[topic] = last + n
         return out
 
-    def header(self, t_ns: int, frame_id: str) -> Any:
-        """A ``std_msgs/msg/Header`` stamped ``t_ns``."""
+    def header(self, t_ns: int, frame_id: str, topic: str = "") -> Any:
+        """A ``std_msgs/msg/Header`` stamped ``t_ns`` (in ROS 1 numbered on ``topic``)."""
         stamp = self.T["builtin_interfaces/msg/Time"](sec=int(t_ns // 1_000_000_000), nanosec=int(t_ns % 1_000_000_000))
         if self._ros1:
-            return self.T["std_msgs/msg/Header"](seq=self.next_seq(), stamp=stamp, frame_id=frame_id)
+            return self.T["std_msgs/msg/Header"](seq=self.next_seq(topic), stamp=stamp, frame_id=frame_id)
         return self.T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id)
 
     def joint_state(self, t_ns: int, names: list[str], positions: Array, frame_id: str = "") -> Any:

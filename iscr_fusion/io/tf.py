@@ -23,7 +23,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from .._typing import Array, IntArray
-from ..conventions import DISKS_PER_SEGMENT, ROBOT_DESCRIPTION
+from ..conventions import DISKS_PER_SEGMENT, ROBOT_DESCRIPTION, TF
 from ..errors import OutputError
 from ..estimation.types import Estimate
 from ..kinematics.lie import quaternion_xyzw
@@ -39,7 +39,7 @@ class BagWriter(Protocol):
     ts: Any
     T: Any
 
-    def header(self, t_ns: int, frame_id: str) -> Any: ...
+    def header(self, t_ns: int, frame_id: str, topic: str = "") -> Any: ...
 
     def latch(self, topic: str, msgtype: str) -> None: ...
 
@@ -63,7 +63,7 @@ def tf_message(w: BagWriter, t_ns: int, edges: list[tuple[str, str]], transforms
     for (parent, child), M, q in zip(edges, transforms, quats.tolist()):
         p = M[:3, 3].tolist()
         out.append(T["geometry_msgs/msg/TransformStamped"](
-            header=w.header(t_ns, parent), child_frame_id=child,
+            header=w.header(t_ns, parent, TF), child_frame_id=child,
             transform=T["geometry_msgs/msg/Transform"](
                 translation=T["geometry_msgs/msg/Vector3"](x=p[0], y=p[1], z=p[2]),
                 rotation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]))))

@@ -16,6 +16,7 @@ import os
 import shutil
 import uuid
 from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Literal, Protocol, TypeVar
@@ -23,7 +24,18 @@ from typing import Any, Literal, Protocol, TypeVar
 import numpy as np
 
 from .._typing import Array, IntArray
-from ..conventions import EST_BACKBONE, EST_STATE, EST_TIP, STORAGES, TF, TRUTH_BACKBONE, TRUTH_STATE, TRUTH_TIP
+from ..conventions import (
+    BAG_MARKER_RATE,
+    EST_BACKBONE,
+    EST_MARKERS,
+    EST_STATE,
+    EST_TIP,
+    STORAGES,
+    TF,
+    TRUTH_BACKBONE,
+    TRUTH_STATE,
+    TRUTH_TIP,
+)
 from ..errors import BagError
 from ..estimation.types import Estimate
 from ..kinematics.robot import Robot
@@ -158,27 +170,39 @@ def _chunks(items: Iterable[_T], n: int) -> Iterator[list[_T]]:
 
 
 def write_estimates(path: str | Path, estimates: Iterable[Estimate], base_frame: str,
-                    storage: str = "mcap", force: bool = False, robot: Robot | None = None) -> int:
+                    storage: str = "mcap", force: bool = False, robot: Robot | None = None,
+                    truth: Path | None = None, sigma: float = 2.0, marker_rate: float = BAG_MARKER_RATE) -> int:
     """Write estimates as in ``datasets/README.md`` section 4; returns the number written.
 
-    With ``robot``, also ``/robot_description`` and ``/tf`` (section 8, :mod:`iscr_fusion.io.tf`).
+    With ``robot``, also ``/robot_description`` and ``/tf`` (section 8, :mod:`iscr_fusion.io.tf`)
+    and the RViz markers (``/iscr/estimate/markers``: backbone, ``sigma`` ellipsoids, string
+    paths; at most ``marker_rate`` arrays per second of stamp time, :mod:`iscr_fusion.io.markers`).
+    With ``truth`` (a simulated recording), its truth topics stamped from the first estimate to the
+    last are copied in, in time order with the estimates (:mod:`iscr_fusion.io.truth`).
 
     ``estimates`` may be a generator: it is consumed in chunks of :data:`WRITE_CHUNK`, each
     chunk's poses converted to pose rows in one vectorised call and each topic's messages of the
     chunk encoded together, and nothing else is kept, so a stream of any length is written in
-    constant memory.  Per estimate, in this order: ``/tf``, tip, backbone, state (ROS 1 header
-    ``seq`` numbers run in that order).
+    constant memory.  Per estimate, in this order: the truth up to its stamp, ``/tf``, tip,
+    backbone, state, markers; ROS 1 header ``seq`` numbers count per topic from 1.
     """
     tf = None
+    marks = None
     if robot is not None:
+        from .markers import BagMarkers
         from .tf import TF_MESSAGE, TfWriter
         tf = TfWriter(robot)
     n = 0
-    with BagWriter(path, storage, force) as w:
+    with BagWriter(path, storage, force) as w, _truth_source(truth) as truth_msgs:
         enc = EstimateEncoder(base_frame, w.ros1)
         for topic, types in ESTIMATE_TYPES.items():  # every topic, so that an empty run reads back
             if topic in (EST_TIP, EST_BACKBONE, EST_STATE):
                 w.declare(topic, next(iter(types)))
+        if robot is not None:
+            from .markers import MARKER_ARRAY, register_marker_types
+            register_marker_types(w.ts, w.ros1)
+            w.declare(EST_MARKERS, MARKER_ARRAY)
+        pending = next(truth_msgs, None)
         k = len(tf.edges) if tf is not None else 0
         for chunk in _chunks(estimates, WRITE_CHUNK):
             m = len(chunk)
@@ -187,22 +211,50 @@ def write_estimates(path: str | Path, estimates: Iterable[Estimate], base_frame:
             frames = np.concatenate([np.stack([e.tip for e in chunk])] + [e.backbone for e in chunk if len(e.backbone)])
             rows = wire.matrices_to_poses(frames)
             bbs = np.split(rows[m:], np.cumsum(counts)[:-1])
-            seqs = w.take_seqs(m * (k + 2)).reshape(m, k + 2)
-            tips = enc.tips(t, chunk, rows[:m], seqs[:, k])
-            backbones = enc.backbones(t, bbs, seqs[:, k + 1])
+            tips = enc.tips(t, chunk, rows[:m], w.take_seqs(m, EST_TIP))
+            backbones = enc.backbones(t, bbs, w.take_seqs(m, EST_BACKBONE))
             states = enc.states(chunk)
             tfs: list[bytes] = []
             if tf is not None:
                 tf.describe(w, int(t[0]))
-                tfs = tf.messages(chunk, t, w.ros1, seqs[:, :k])
+                tfs = tf.messages(chunk, t, w.ros1, w.take_seqs(m * k, TF).reshape(m, k))
+                if marks is None and robot is not None and len(chunk[0].backbone):
+                    marks = BagMarkers(robot, max(2, len(chunk[0].backbone) // len(robot.segments)), sigma,
+                                       marker_rate, base_frame)
             for i, ti in enumerate(t.tolist()):
+                while pending is not None and pending.t_ns <= ti:
+                    if n or i or pending.t_ns == ti:  # nothing before the first estimate
+                        _write_truth(w, pending, base_frame)
+                    pending = next(truth_msgs, None)
                 if tfs:
                     w.write_raw(TF, TF_MESSAGE, tfs[i], ti)
                 w.write_raw(EST_TIP, wire.POSE_WITH_COVARIANCE, tips[i], ti)
                 w.write_raw(EST_BACKBONE, wire.POSE_ARRAY, backbones[i], ti)
                 w.write_raw(EST_STATE, wire.FLOAT64_ARRAY, states[i], ti)
+                if marks is not None and marks.due(ti):
+                    w.write(EST_MARKERS, marks.message(w, chunk[i], EST_MARKERS), ti)
             n += m
     return n
+
+
+@contextmanager
+def _truth_source(path: Path | None) -> Iterator[Iterator[Any]]:
+    """The truth messages of ``path`` (none without), the recording closed on leaving."""
+    if path is None:
+        yield iter(())
+        return
+    from .truth import truth_messages
+    gen = truth_messages(Path(path))
+    try:
+        yield gen
+    finally:
+        gen.close()
+
+
+def _write_truth(w: BagWriter, msg: Any, base_frame: str) -> None:
+    from .truth import encode_truth
+    msgtype, data = encode_truth(msg, base_frame, w.ros1, w.next_seq(msg.topic))
+    w.write_raw(msg.topic, msgtype, data, msg.t_ns)
 
 
 class SimulatedRecording(Protocol):
@@ -244,12 +296,12 @@ def write_simulation(sim: SimulatedRecording, path: str | Path, storage: str = "
                 t_rx = t + SIMULATED_LATENCY_NS
                 w.write_raw(topics[kind], wire.JOINT_STATE,
                             wire.encode_joint_state(t, frame, list(d), np.fromiter(d.values(), float, len(d)), ros1,
-                                                    w.next_seq()), t_rx)
+                                                    w.next_seq(topics[kind])), t_rx)
                 if kind == 0:
                     w.write_raw(TRUTH_TIP, wire.POSE_STAMPED,
-                                wire.encode_pose_stamped(t, frame, tip_rows[i], ros1, w.next_seq()), t_rx)
+                                wire.encode_pose_stamped(t, frame, tip_rows[i], ros1, w.next_seq(TRUTH_TIP)), t_rx)
                     w.write_raw(TRUTH_BACKBONE, wire.POSE_ARRAY,
-                                wire.encode_pose_array(t, frame, bb_rows[i], ros1, w.next_seq()), t_rx)
+                                wire.encode_pose_array(t, frame, bb_rows[i], ros1, w.next_seq(TRUTH_BACKBONE)), t_rx)
                     if sim.truth_state is not None:
                         w.write_raw(TRUTH_STATE, wire.FLOAT64_ARRAY, wire.encode_float64_array(
                             [("state", robot.state_size)], sim.truth_state[ks[i]], ros1), t_rx)

@@ -14,42 +14,35 @@ in place):
   tendon (thick), a sphere at a rejected joint, each with its name as text; markers of earlier
   rejections are deleted (``DELETE``) when the reading is accepted again.
 
-The markers are built once and updated in place for each estimate (a message is copied when it
-is published), which makes an array about five times cheaper than building it anew.
+The geometry is :mod:`iscr_fusion.kinematics.markers` (shared with the estimate bags).  The
+markers are built once and updated in place for each estimate (a message is copied when it is
+published), which makes an array about five times cheaper than building it anew.
 """
 
 from __future__ import annotations
 
 import numpy as np
 from geometry_msgs.msg import Point, Pose, Quaternion, Vector3
-from numpy.typing import NDArray
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
 from .._typing import Array
 from ..estimation.tracker import TrackEstimate
 from ..kinematics.lie import quaternion_xyzw
+from ..kinematics.markers import (
+    COLORS,
+    ELLIPSOID_STRIDE,
+    JOINT_MARK,
+    LINE_WIDTH,
+    REJECTED_WIDTH,
+    STRING_WIDTH,
+    MarkerGeometry,
+    ellipsoids,
+)
 from ..kinematics.robot import Robot
-from ..kinematics.urdf import DISK_THICKNESS, FrameTree
 from .messages import set_pose, stamp
 
-ELLIPSOID_STRIDE = 5
-"""An ellipsoid at every 5th backbone frame (and at each segment's end)."""
-LINE_WIDTH = 0.003
-STRING_WIDTH = 0.001
-REJECTED_WIDTH = 0.004
-JOINT_MARK = 0.03
-"""Diameter [m] of the sphere at a rejected joint reading."""
-COLORS = {"backbone": (1.0, 0.55, 0.0, 1.0), "disk": (0.85, 0.55, 0.15, 0.6), "ellipsoid": (1.0, 0.8, 0.0, 0.3),
-          "tip": (1.0, 0.25, 0.25, 0.5), "string": (0.35, 0.63, 1.0, 0.9), "rejected": (0.9, 0.0, 0.0, 1.0)}
-
-
-def ellipsoids(covs: Array, sigma: float) -> tuple[Array, Array]:
-    """Full axes ``2 sigma sqrt(lambda_i)`` (K, 3) and orientations ``xyzw`` (K, 4) of 3x3 covariances
-    (K, 3, 3): the eigenvectors as a right-handed rotation."""
-    w, V = np.linalg.eigh(0.5 * (covs + np.swapaxes(covs, 1, 2)))
-    V[np.linalg.det(V) < 0, :, 0] *= -1.0
-    return 2.0 * sigma * np.sqrt(np.clip(w, 0.0, None)), quaternion_xyzw(V)
+__all__ = ["COLORS", "ELLIPSOID_STRIDE", "MarkerBuilder", "ellipsoids"]
 
 
 def _color(name: str) -> ColorRGBA:
@@ -76,22 +69,13 @@ class MarkerBuilder:
         self.robot = robot
         self.pps = points_per_segment
         self.sigma = sigma
-        tree = FrameTree(robot, points_per_segment)
-        self.s = [tree.s[seg.name] for seg in robot.segments]
-        self.disk_radius = np.array([tree.disk_radius(seg, float(x)) for seg, s in zip(robot.segments, self.s)
-                                     for x in s])
-        self.thickness = min([DISK_THICKNESS] + [0.5 * float(s[1] - s[0]) for s in self.s])
-        n = len(robot.segments) * points_per_segment
-        ends = {k * points_per_segment - 1 for k in range(1, len(robot.segments) + 1)}
-        self.ellipsoid_index = sorted(set(range(0, n, ELLIPSOID_STRIDE)) | ends)
-        # routing offsets r(s) of every string and tendon at the backbone frames of its segment
-        self.paths: dict[str, tuple[int, NDArray[np.intp], Array]] = {}
-        for i, (seg, s) in enumerate(zip(robot.segments, self.s)):
-            for p in [*seg.strings.paths, *seg.tendons.paths]:
-                keep = np.flatnonzero(s <= p.end + 1e-12)
-                self.paths[p.name] = (i, keep, p.routing.offsets(s[keep])[0])
-        self.string_names = list(robot.string_names)
-        self.joint_index = {j.name: k for k, j in enumerate(robot.joints)}
+        self.geometry = geo = MarkerGeometry(robot, points_per_segment, sigma)
+        self.s, self.disk_radius, self.thickness = geo.s, geo.disk_radius, geo.thickness
+        n = geo.n_points
+        self.ellipsoid_index = geo.ellipsoid_index
+        self.paths = geo.paths
+        self.string_names = geo.string_names
+        self.joint_index = geo.joint_index
         self.header = Header(frame_id=frame_id)  # shared by every marker; its stamp is set per estimate
         self.backbone = self._marker("backbone", 0, Marker.LINE_STRIP, "backbone", n_points=n,
                                      scale=Vector3(x=LINE_WIDTH))
@@ -113,10 +97,7 @@ class MarkerBuilder:
 
     def path_points(self, frames: Array, name: str) -> Array:
         """The points ``p + R r`` (M, 3) of string or tendon ``name`` along the backbone ``frames``."""
-        i, keep, r = self.paths[name]
-        F = frames[i * self.pps:(i + 1) * self.pps][keep]
-        out: Array = F[:, :3, 3] + np.einsum("kij,kj->ki", F[:, :3, :3], r)
-        return out
+        return self.geometry.path_points(frames, name)
 
     def build(self, est: TrackEstimate, frames: Array, covs: Array) -> MarkerArray:
         """The markers of ``est`` with its backbone ``frames`` (N, 4, 4) and position covariances ``covs``."""

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from ..conventions import EST_BACKBONE, EST_STATE, EST_TIP, ROBOT_DESCRIPTION, TF
+from ..conventions import EST_BACKBONE, EST_MARKERS, EST_STATE, EST_TIP, ROBOT_DESCRIPTION, TF
 from ..estimation.online import OnlineSession
 from ..estimation.tracker import TrackerParams, TrackEstimate
 from ..estimation.types import Measurement
@@ -49,7 +49,7 @@ from .runtime import (
 )
 
 NODE_NAME = "iscr_fusion"
-MARKERS = "/iscr/estimate/markers"
+MARKERS = EST_MARKERS
 DIAGNOSTICS = "/diagnostics"
 SENSOR_TYPE = "sensor_msgs/msg/JointState"
 POLL_S = 0.1

@@ -118,6 +118,7 @@ def test_write_urdf_is_atomic_and_refuses(tmp_path):
 def test_tf_messages_encode_as_rosbags_serialises_them(iscr, tmp_path, storage):
     """The /tf bytes written from pose rows equal rosbags' serialisation of the same message
     (CDR and ROS 1, with the ROS 1 header sequence numbers)."""
+    from iscr_fusion.conventions import TF
     from iscr_fusion.io.tf import TF_MESSAGE, tf_message
     from iscr_fusion.io.wire import encode_tf_message, matrices_to_poses
     from iscr_fusion.io.writer import BagWriter
@@ -127,7 +128,7 @@ def test_tf_messages_encode_as_rosbags_serialises_them(iscr, tmp_path, storage):
     q = rng.normal(scale=0.5, size=iscr.state_size)
     M = tree.transforms(q, None)
     with BagWriter(tmp_path / ("b.bag" if storage == "ros1" else "b"), storage) as w:
-        seq0 = w._seq
+        seq0 = w.seq(TF)
         msg = tf_message(w, 1_700_000_000_123_456_789, tree.edges, M)
         ref = w.ts.serialize_ros1(msg, TF_MESSAGE) if storage == "ros1" else w.ts.serialize_cdr(msg, TF_MESSAGE)
         seqs = list(range(seq0 + 1, seq0 + 1 + len(tree.edges))) if storage == "ros1" else None

@@ -1,0 +1,39 @@
+"""``iscr-fusion export``: an estimate bag's tip (and backbone) as TUM or CSV text for evo and spreadsheets."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+
+def register(sub: Any) -> None:
+    from ...io.export import FORMATS
+    p = sub.add_parser("export", help="write an estimate bag's tip trajectory (TUM) or tip and backbone (CSV)",
+                       description="Reads an estimate bag (datasets/README.md section 4) and writes the tip pose "
+                                   "per estimate as a TUM trajectory (t tx ty tz qx qy qz qw; evo_traj tum, "
+                                   "evo_ape tum), or as CSV with the tip's position standard deviations and "
+                                   "every backbone point (columns named in the header row).")
+    p.add_argument("est_bag", type=Path, metavar="EST_BAG", help="estimate bag")
+    p.add_argument("--format", choices=list(FORMATS), required=True, help="tum or csv")
+    p.add_argument("--out", type=Path, required=True, metavar="FILE", help="output file (written atomically)")
+    p.add_argument("--force", action="store_true", help="replace an existing output")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ...errors import IscrFusionError
+    from ..outputs import writing
+    from ..preflight import bag_input, file_output, preflight
+    outs = preflight([bag_input(args.est_bag, "estimate bag")], [file_output(args.out, "--out")], args.force)
+    from ...io.export import csv_text, tum_text
+    from ...io.reader import read_estimates
+    with outs, writing():
+        track = read_estimates(args.est_bag)
+        if not len(track.t_ns):
+            raise IscrFusionError(f"{args.est_bag}: holds no estimates")
+        text = tum_text(track) if args.format == "tum" else csv_text(track)
+        outs.staged(args.out).write_text(text)
+        outs.commit()
+    print(f"wrote {args.out} ({args.format}, {len(track.t_ns)} estimates)")
+    return 0
