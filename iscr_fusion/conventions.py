@@ -17,6 +17,9 @@ TRUTH_BACKBONE = "/iscr/truth/backbone"
 TRUTH_STATE = "/iscr/truth/state"
 """Modal-truth bags: the true robot state, ``std_msgs/msg/Float64MultiArray``."""
 
+SIMULATED_LATENCY_NS = 1_000_000
+"""Receive time = stamp + 1 ms in simulated bags."""
+
 EST_TIP = "/iscr/estimate/tip"
 """Estimate bags: tip pose with covariance, ``geometry_msgs/msg/PoseWithCovarianceStamped``."""
 EST_BACKBONE = "/iscr/estimate/backbone"

@@ -112,10 +112,10 @@ class MessageBuilder:
             return self.T["std_msgs/msg/Header"](seq=self.next_seq(topic), stamp=stamp, frame_id=frame_id)
         return self.T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id)
 
-    def joint_state(self, t_ns: int, names: list[str], positions: Array, frame_id: str = "") -> Any:
-        """A ``sensor_msgs/msg/JointState`` with positions only."""
+    def joint_state(self, t_ns: int, names: list[str], positions: Array, frame_id: str = "", topic: str = "") -> Any:
+        """A ``sensor_msgs/msg/JointState`` with positions only (``topic``: where its ROS 1 ``seq`` counts)."""
         return self.T["sensor_msgs/msg/JointState"](
-            header=self.header(t_ns, frame_id), name=list(names), position=np.asarray(positions, dtype=float),
+            header=self.header(t_ns, frame_id, topic), name=list(names), position=np.asarray(positions, dtype=float),
             velocity=np.zeros(0), effort=np.zeros(0))
 
     def pose(self, T: Array) -> Any:
@@ -126,24 +126,24 @@ class MessageBuilder:
             orientation=self.T["geometry_msgs/msg/Quaternion"](x=float(q[0]), y=float(q[1]), z=float(q[2]),
                                                                w=float(q[3])))
 
-    def pose_stamped(self, t_ns: int, frame_id: str, T: Array) -> Any:
+    def pose_stamped(self, t_ns: int, frame_id: str, T: Array, topic: str = "") -> Any:
         """A ``geometry_msgs/msg/PoseStamped``."""
-        return self.T["geometry_msgs/msg/PoseStamped"](header=self.header(t_ns, frame_id), pose=self.pose(T))
+        return self.T["geometry_msgs/msg/PoseStamped"](header=self.header(t_ns, frame_id, topic), pose=self.pose(T))
 
-    def pose_array(self, t_ns: int, frame_id: str, frames: Array) -> Any:
+    def pose_array(self, t_ns: int, frame_id: str, frames: Array, topic: str = "") -> Any:
         """A ``geometry_msgs/msg/PoseArray`` of frames (N, 4, 4)."""
         P, Pt, Qt = self.T["geometry_msgs/msg/Pose"], self.T["geometry_msgs/msg/Point"], \
             self.T["geometry_msgs/msg/Quaternion"]
         rows = wire.matrices_to_poses(np.asarray(frames, dtype=float).reshape(-1, 4, 4)).tolist()
         return self.T["geometry_msgs/msg/PoseArray"](
-            header=self.header(t_ns, frame_id),
+            header=self.header(t_ns, frame_id, topic),
             poses=[P(position=Pt(x=r[0], y=r[1], z=r[2]), orientation=Qt(x=r[3], y=r[4], z=r[5], w=r[6]))
                    for r in rows])
 
-    def pose_with_covariance(self, t_ns: int, frame_id: str, T: Array, cov: Array) -> Any:
+    def pose_with_covariance(self, t_ns: int, frame_id: str, T: Array, cov: Array, topic: str = "") -> Any:
         """A ``geometry_msgs/msg/PoseWithCovarianceStamped`` (covariance 6x6 row-major)."""
         return self.T["geometry_msgs/msg/PoseWithCovarianceStamped"](
-            header=self.header(t_ns, frame_id),
+            header=self.header(t_ns, frame_id, topic),
             pose=self.T["geometry_msgs/msg/PoseWithCovariance"](pose=self.pose(T),
                                                                 covariance=np.asarray(cov, dtype=float).reshape(36)))
 

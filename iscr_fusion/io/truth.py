@@ -14,12 +14,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .._typing import Array
-from ..conventions import TRUTH_BACKBONE, TRUTH_STATE, TRUTH_TIP
+from ..conventions import SIMULATED_LATENCY_NS, TRUTH_BACKBONE, TRUTH_STATE, TRUTH_TIP
 from ..errors import BagError
 from . import wire
 from .checks import TRUTH_TYPES, check_topic_types
 from .reader import messages, open_reader
-from .writer import SIMULATED_LATENCY_NS
 
 
 @dataclass(frozen=True)

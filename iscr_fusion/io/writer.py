@@ -30,6 +30,7 @@ from ..conventions import (
     EST_MARKERS,
     EST_STATE,
     EST_TIP,
+    SIMULATED_LATENCY_NS,
     STORAGES,
     TF,
     TRUTH_BACKBONE,
@@ -270,8 +271,6 @@ class SimulatedRecording(Protocol):
     truth_state: Array | None
 
 
-SIMULATED_LATENCY_NS = 1_000_000
-"""Receive time = stamp + 1 ms in simulated bags."""
 
 
 def write_simulation(sim: SimulatedRecording, path: str | Path, storage: str = "mcap", force: bool = False) -> None:

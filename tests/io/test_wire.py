@@ -167,13 +167,13 @@ def test_bags_written_and_read_vectorised_equal_the_per_pose_code(iscr, tmp_path
         k = 0
         for t, kind, d in events:
             rx = t + 1_000_000
-            w.write(iscr.topics["strings" if kind == 0 else "joints"],
-                    w.joint_state(t, list(d), np.array(list(d.values())), iscr.base_frame), rx)
-            if kind == 0:
+            topic = iscr.topics["strings" if kind == 0 else "joints"]
+            w.write(topic, w.joint_state(t, list(d), np.array(list(d.values())), iscr.base_frame, topic), rx)
+            if kind == 0:  # ROS 1 header seq numbers count per topic
                 w.write("/iscr/truth/tip", T["geometry_msgs/msg/PoseStamped"](
-                    header=w.header(t, iscr.base_frame), pose=pose_msg(sim.truth_tip[k], T)), rx)
+                    header=w.header(t, iscr.base_frame, "/iscr/truth/tip"), pose=pose_msg(sim.truth_tip[k], T)), rx)
                 w.write("/iscr/truth/backbone", T["geometry_msgs/msg/PoseArray"](
-                    header=w.header(t, iscr.base_frame), poses=[pose_msg(f, T) for f in sim.truth_backbone[k]]), rx)
+                    header=w.header(t, iscr.base_frame, "/iscr/truth/backbone"), poses=[pose_msg(f, T) for f in sim.truth_backbone[k]]), rx)
                 w.write("/iscr/truth/state", w.float_array([("state", iscr.state_size)], sim.truth_state[k]), rx)
                 k += 1
     assert raw_messages(new) == raw_messages(old)
@@ -191,10 +191,11 @@ def test_bags_written_and_read_vectorised_equal_the_per_pose_code(iscr, tmp_path
         T = w.T
         for e in ests:
             w.write("/iscr/estimate/tip", T["geometry_msgs/msg/PoseWithCovarianceStamped"](
-                header=w.header(e.t_ns, "base"), pose=T["geometry_msgs/msg/PoseWithCovariance"](
+                header=w.header(e.t_ns, "base", "/iscr/estimate/tip"), pose=T["geometry_msgs/msg/PoseWithCovariance"](
                     pose=pose_msg(e.tip, T), covariance=e.tip_cov.reshape(36))), e.t_ns)
             w.write("/iscr/estimate/backbone", T["geometry_msgs/msg/PoseArray"](
-                header=w.header(e.t_ns, "base"), poses=[pose_msg(f, T) for f in e.backbone]), e.t_ns)
+                header=w.header(e.t_ns, "base", "/iscr/estimate/backbone"), poses=[pose_msg(f, T) for f in e.backbone]),
+                    e.t_ns)
             w.write("/iscr/estimate/state", w.float_array([("state", 4), ("covariance", 16)],
                                                           np.concatenate([e.mean, e.cov.ravel()])), e.t_ns)
     assert raw_messages(tmp_path / f"e{ext}") == raw_messages(tmp_path / f"e_old{ext}")
