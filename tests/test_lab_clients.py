@@ -236,3 +236,58 @@ def test_ros1_estimate_bag_numbers_headers_per_topic(work):
     # the standard ROS 1 md5sums (what rosbag and RViz check)
     assert md5[EST_MARKERS] == "d155b9ce5188fbaf89745847fd5882d7"
     assert md5[EST_TIP] == "953b798c0f514ff060a53a3498ce6246"
+
+
+# ----------------------------------------------------------------------------- the URDF
+
+
+@pytest.mark.parametrize("robot", ["iscr", "iscr_designed", "single_segment"])
+def test_urdf_round_trips_through_rosparam_yaml_quoting(robot):
+    """``rosparam set /robot_description "$(cat robot.urdf)"`` parses the text as YAML: the URDF must come
+    back as one string that is the same XML (its line breaks folded into spaces)."""
+    import xml.etree.ElementTree as ET
+
+    import yaml
+
+    from helpers import ROBOTS
+    from iscr_fusion.kinematics.robot import Robot
+    from iscr_fusion.kinematics.urdf import urdf_xml
+    text = urdf_xml(Robot.from_yaml(ROBOTS / f"{robot}.yaml"))
+    value = yaml.safe_load(text)
+    assert isinstance(value, str)
+
+    def canonical(el: ET.Element) -> tuple:
+        return el.tag, sorted(el.attrib.items()), (el.text or "").strip(), [canonical(c) for c in el]
+    parser = ET.XMLParser(target=ET.TreeBuilder(insert_comments=True))
+    folded = ET.fromstring(value, parser=parser)
+    assert canonical(folded) == canonical(ET.fromstring(text, parser=ET.XMLParser(
+        target=ET.TreeBuilder(insert_comments=True))))
+    comments = [c.text for c in folded.iter() if c.tag is ET.Comment]
+    assert comments and not any(": " in c or " #" in c for c in comments)
+
+
+def test_urdf_loads_in_yourdfpy_with_an_inertial_per_link(tmp_path):
+    """yourdfpy (the test extra) loads the URDF; every link has a positive mass and a positive-definite
+    inertia; the disk links of a segment weigh its rod, ``rho A (L + thickness)``, from the description's
+    ``rod`` when given, else the documented default."""
+    yourdfpy = pytest.importorskip("yourdfpy")
+    import yaml
+
+    from helpers import ROBOTS
+    from iscr_fusion.kinematics.robot import Robot
+    from iscr_fusion.kinematics.urdf import DEFAULT_ROD_AREA, DEFAULT_ROD_DENSITY, DISK_THICKNESS, FrameTree, urdf_xml
+    d = yaml.safe_load((ROBOTS / "iscr.yaml").read_text())
+    segs = [e for e in d["chain"] if e["type"] == "continuum"]
+    segs[0]["rod"] = {"density": 6450.0, "area": 2.0e-6}  # a nitinol rod on the first segment only
+    robot = Robot.from_dict(d)
+    (tmp_path / "r.urdf").write_text(urdf_xml(robot))
+    urdf = yourdfpy.URDF.load(str(tmp_path / "r.urdf"), build_scene_graph=True, load_meshes=False)
+    tree = FrameTree(robot)
+    assert [link.name for link in urdf.robot.links] == tree.names
+    for link in urdf.robot.links:
+        assert link.inertial is not None and link.inertial.mass > 0, link.name
+        assert np.all(np.linalg.eigvalsh(link.inertial.inertia) > 0), link.name
+    for seg, (rho, area) in zip(segs, [(6450.0, 2.0e-6), (DEFAULT_ROD_DENSITY, DEFAULT_ROD_AREA)]):
+        m = sum(link.inertial.mass for link in urdf.robot.links if link.name.startswith(f"{seg['name']}_disk"))
+        assert m == pytest.approx(rho * area * (seg["length"] + DISK_THICKNESS), rel=1e-12)
+    assert len(urdf.actuated_joint_names) >= len(robot.joints)

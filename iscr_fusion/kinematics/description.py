@@ -26,10 +26,11 @@ TOPIC_KEYS = {"strings", "joints"}
 REVOLUTE_KEYS = {"type", "name", "axis", "origin", "encoder_sigma", "process_sigma", "prior_sigma"}
 CONTINUUM_KEYS = {"type", "name", "origin", "length", "modes", "prior_sigma", "process_sigma",
                   "stiffness", "strings", "tendons", "magnus_order", "magnus_steps", "quadrature_order", "design",
-                  "axial_strain_sigma", "axial_strain_process_sigma"}
+                  "axial_strain_sigma", "axial_strain_process_sigma", "rod"}
 PATH_KEYS = {"name", "routing", "radius", "phase_deg", "turns", "end", "sigma", "table"}
 TENDON_KEYS = PATH_KEYS | {"bias_sigma"}
 STIFFNESS_KEYS = {"EI", "GJ", "EA", "GA"}
+ROD_KEYS = {"density", "area"}
 TABLE_KEYS = {"s", "rx", "ry"}
 DESIGN_KEYS = {"radius", "min_spacing_deg", "max_turns", "min_end"}
 
@@ -272,6 +273,12 @@ def validate_description(d: Any) -> dict[str, Any]:
         stiff = e.get("stiffness", {})
         _check_keys(stiff, STIFFNESS_KEYS, f"{where}.stiffness")
         seg["stiffness"] = {k: _number(stiff, k, f"{where}.stiffness", positive=True) for k in stiff}
+        if "rod" in e:  # the backbone rod's mass (the URDF's <inertial>): both keys, or neither
+            rod = e["rod"]
+            if not isinstance(rod, dict):
+                _fail(f"{where}.rod", f"must be a mapping {{density: kg/m^3, area: m^2}}, got {_show(rod)}")
+            _check_keys(rod, ROD_KEYS, f"{where}.rod")
+            seg["rod"] = {k: _number(rod, k, f"{where}.rod", positive=True) for k in sorted(ROD_KEYS)}
         order = e.get("magnus_order", DEFAULT_MAGNUS_ORDER)
         if order not in (4, 6):
             _fail(f"{where}.magnus_order", f"must be 4 or 6, got {_show(order)}")

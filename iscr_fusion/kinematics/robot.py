@@ -166,7 +166,7 @@ class Robot:
                     per_coefficient(e["process_sigma"], tuple(e["modes"])),
                     e["stiffness"], e["magnus_order"], e["magnus_steps"], e["quadrature_order"],
                     e.get("axial_strain_sigma"),
-                    e.get("axial_strain_process_sigma", DEFAULT_AXIAL_STRAIN_PROCESS_SIGMA)))
+                    e.get("axial_strain_process_sigma", DEFAULT_AXIAL_STRAIN_PROCESS_SIGMA), e.get("rod", {})))
         return cls(v["name"], elements, v["base_frame"], v["topics"], v)
 
     @classmethod

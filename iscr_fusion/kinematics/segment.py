@@ -49,6 +49,7 @@ class Segment:
         out (empty), the description's defaults (:data:`~iscr_fusion.kinematics.description.DEFAULT_PRIOR_SIGMA`,
         :data:`~iscr_fusion.kinematics.description.DEFAULT_PROCESS_SIGMA`).
     stiffness : ``{"EI": N m^2, "GJ": N m^2, "EA": N, "GA": N}`` (Cosserat simulator only).
+    rod : ``{"density": kg/m^3, "area": m^2}`` of the backbone rod (the URDF's ``<inertial>`` only).
     axial_strain_sigma : prior std of the segment's mean axial strain ``eps`` (-); when given, the
         estimators carry ``eps`` as a state (:mod:`iscr_fusion.estimation.models`).
     axial_strain_process_sigma : its random-walk rate [1/sqrt(s)].
@@ -70,6 +71,7 @@ class Segment:
     quadrature_order: int = DEFAULT_QUADRATURE_ORDER
     axial_strain_sigma: float | None = None
     axial_strain_process_sigma: float = DEFAULT_AXIAL_STRAIN_PROCESS_SIGMA
+    rod: dict[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         m = tuple(int(k) for k in self.modes)
