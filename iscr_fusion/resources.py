@@ -30,7 +30,8 @@ def scenario_file(name: str) -> Path:
     return _packaged("scenarios", name)
 
 
-def rviz_config() -> Path:
-    """Path of the shipped RViz 2 configuration (``datasets/iscr.rviz``: ``rviz2 -d PATH``)."""
-    with as_file(files("iscr_fusion") / "data" / "iscr.rviz") as path:
+def rviz_config(ros1: bool = False) -> Path:
+    """Path of the shipped RViz 2 configuration (``datasets/iscr.rviz``: ``rviz2 -d PATH``), or with
+    ``ros1`` of the ROS 1 one (``datasets/iscr_ros1.rviz``: ``rviz -d PATH``)."""
+    with as_file(files("iscr_fusion") / "data" / ("iscr_ros1.rviz" if ros1 else "iscr.rviz")) as path:
         return Path(path)

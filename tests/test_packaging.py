@@ -38,6 +38,7 @@ def installed(tmp_path_factory) -> Path:
     assert "iscr_fusion/data/robots/iscr.yaml" in names and "iscr_fusion/data/scenarios/tip_load.yaml" in names
     assert "iscr_fusion/py.typed" in names and not any(n.endswith(".mcap") for n in names)
     assert "iscr_fusion/data/iscr.rviz" in names and "iscr_fusion/ros/node.py" in names
+    assert "iscr_fusion/data/iscr_ros1.rviz" in names  # the ROS 1 RViz configuration beside the ROS 2 one
     env_dir = tmp / "venv"
     venv.create(env_dir, with_pip=True)
     py = env_dir / "bin" / "python"
