@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from ..estimation.health import nis_advice
 from ..estimation.types import RunResult
 from ..evaluation.consistency import nis_statistics
 from ..io.checks import FAULT_LABELS
@@ -31,6 +32,9 @@ def summary_text(res: RunResult, rec: SensorCounts, extra: list[str] | None = No
         lines.append(f"  NIS per dof {st['mean_per_dof']:.3f} (95% band {st['band_lo']:.3f}..{st['band_hi']:.3f}"
                      f"{', inside' if ok else ', OUTSIDE'}); {100 * st['fraction_above_97.5']:.1f}% of "
                      f"{st['count']} above their 97.5% quantile")
+        advice = nis_advice(st["mean_per_dof"], st["band_lo"], st["band_hi"])
+        if advice:
+            lines.append(f"  NIS OUTSIDE its band means {advice}")
     if c:
         shown = dict(c)
         if "unknown" in shown and rec.unknown_names:  # the reader dropped them before the estimator

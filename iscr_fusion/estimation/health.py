@@ -239,3 +239,24 @@ class HealthMonitor:
         est.cov = np.array(tr.ekf.P, dtype=float)
         est.mean = np.array(tr.ekf.x, dtype=float)
         return est
+
+
+def nis_advice(mean_per_dof: float, band_lo: float, band_hi: float) -> str | None:
+    """What a mean NIS per degree of freedom outside its 95% chi-square band ``[band_lo, band_hi]``
+    means and what to do (None inside the band).
+
+    For a consistent filter the NIS ``y^T S^-1 y`` of an update with ``m`` readings is chi-square
+    with ``m`` dof, so its mean per dof is 1.  Below the band the innovations are smaller than
+    the covariance ``S`` the description's noise gives: the sigmas are set too large (the
+    estimates are right but their covariances too wide).  Above it they are larger: the sigmas
+    are set too small or the model misses something (the covariances are too narrow).  Either
+    way the fix is to fit the noise to the data with ``iscr-fusion tune``.
+    """
+    if band_lo <= mean_per_dof <= band_hi:
+        return None
+    if mean_per_dof < band_lo:
+        what = "innovations smaller than the stated noise: its sigmas are too large, the covariances too wide"
+    else:
+        what = "innovations larger than the stated noise: its sigmas are too small (or the model misses a " \
+               "load), the covariances too narrow"
+    return f"{what}; fit them with 'iscr-fusion tune BAG --robot ROBOT.yaml --out TUNED.yaml' (or --tune)"

@@ -33,6 +33,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from scipy.stats import chi2
 
+from ..estimation.health import nis_advice
 from .messages import header
 
 STATUS_NAME = "iscr_fusion: estimator"
@@ -100,7 +101,8 @@ class Health:
                    ("nis_band_recent_hi", f"{recent[2]:.6f}")]
             if not recent[1] <= recent[0] <= recent[2]:
                 level = WARN
-                problems.append(f"NIS per dof {recent[0]:.2f} outside {recent[1]:.2f}..{recent[2]:.2f}")
+                problems.append(f"NIS per dof {recent[0]:.2f} outside {recent[1]:.2f}..{recent[2]:.2f}: "
+                                f"{nis_advice(*recent)}")
         kv += [("update_rate_hz", f"{rate:.2f}"), ("cpu_s", f"{time.process_time():.3f}")]
         for name, lat in (("latency", self.latency_s), ("markers_latency", self.marker_latency_s)):
             if lat:
