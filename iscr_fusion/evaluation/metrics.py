@@ -5,7 +5,10 @@ Metrics (units explicit, as in evo's metric objects):
 * tip position error ``|p_est - p_true|`` [mm]: mean, RMS, max;
 * tip orientation error ``|log(R_true R_est^T)|`` [deg] (the left perturbation of ``datasets/README.md`` section 4);
 * backbone shape error along normalised arc length: RMS over time of the position error at each
-  estimated backbone frame against the truth interpolated at the same arc length [mm];
+  estimated backbone frame against the truth interpolated at the same arc length [mm]; for the
+  plots (``series``), the arc length [m] along the mean estimated backbone (``backbone_arc_m``) and,
+  with the robot description, the RMS error a consistent estimate has there,
+  ``sqrt(mean_t tr Sigma_k)`` [mm] (``backbone_sigma_mm``);
 * tip NEES: position ``e^T P_pp^-1 e`` (3 dof) and pose (6 dof), averaged over time, with the 95%
   chi-square band of the mean; samples 1 s apart are used for the band (errors are correlated in
   time) while the mean is over every sample;
@@ -162,6 +165,7 @@ def evaluate_track(track: EstimateTrack, truth_tip: dict[int, Array], truth_back
     bb_rms: list[float] = []
     arc: list[float] = []
     cov_bb = None
+    extra: dict[str, list[float]] = {}
     have_bb = [i for i in idx if int(track.t_ns[i]) in truth_backbone and i < len(track.backbone)]
     n_seg = n_segments or (len(robot.segments) if robot is not None else None)
     if have_bb and n_seg:
@@ -172,8 +176,12 @@ def evaluate_track(track: EstimateTrack, truth_tip: dict[int, Array], truth_back
         err = np.linalg.norm(est_bb[:, :, :3, 3] - tru, axis=2)
         bb_rms = (np.sqrt(np.mean(err**2, axis=0)) * 1e3).tolist()
         arc = np.concatenate([k + fr for k in range(n_seg)]).tolist()
+        # arc length [m] along the backbone: the running distance between the mean estimated points
+        mean_pts = est_bb[:, :, :3, 3].mean(axis=0)
+        extra["backbone_arc_m"] = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(mean_pts, axis=0), axis=1))].tolist()
         if robot is not None and track.mean and len(track.mean) == len(track.t_ns):
             inside = []
+            trace = np.zeros(est_bb.shape[1])
             n = robot.state_size
             for j, i in enumerate(have_bb):
                 P = track.cov[i][:n, :n]
@@ -181,6 +189,7 @@ def evaluate_track(track: EstimateTrack, truth_tip: dict[int, Array], truth_back
                     F, Sb = backbone_with_covariance_unscented(robot, track.mean[i][:n], P, per)
                 else:
                     F, Sb = backbone_with_covariance(robot, track.mean[i][:n], P, per)
+                trace += np.trace(Sb, axis1=1, axis2=2)
                 for k in range(F.shape[0]):
                     S = Sb[k]
                     d = tru[j, k] - est_bb[j, k, :3, 3]
@@ -189,10 +198,12 @@ def evaluate_track(track: EstimateTrack, truth_tip: dict[int, Array], truth_back
                         continue
                     inside.append(float(d @ np.linalg.lstsq(S, d, rcond=1e-12)[0]) <= 4.0)
             cov_bb = float(np.mean(inside))
+            # a consistent estimate's RMS error at a point is sqrt(E|e|^2) = sqrt(mean over time of tr(Sigma))
+            extra["backbone_sigma_mm"] = (np.sqrt(trace / len(have_bb)) * 1e3).tolist()
     series = {"t_s": ((t - t[0]) * 1e-9).tolist(), "tip_error_mm": (pos * 1e3).tolist(),
               "tip_error_xyz_mm": (e_pos * 1e3).tolist(),
               "tip_sigma_xyz_mm": (np.sqrt(np.stack([np.diag(P)[:3] for P in C])) * 1e3).tolist(),
-              "nees_position": nees_p.tolist()}
+              "nees_position": nees_p.tolist(), **extra}
     return Evaluation(len(idx), ErrorStats.of(pos * 1e3, "mm"), ErrorStats.of(np.rad2deg(ang), "deg"),
                       bb_rms, arc, float(nees_p.mean()), band3, float(nees6.mean()), band6, cover, cov_bb,
                       series=series)

@@ -6,6 +6,7 @@ imports them from here."""
 
 from __future__ import annotations
 
+from ..conventions import SIMULATED_LATENCY_NS
 from .messages import EstimateEncoder, MessageBuilder
 from .reader import (
     BagQuery,
@@ -20,7 +21,6 @@ from .reader import (
 from .stream import REORDER_WINDOW, MeasurementStream, stream_for_robot
 from .writer import (
     ROS2_BAG_VERSION,
-    SIMULATED_LATENCY_NS,
     WRITE_CHUNK,
     BagWriter,
     SimulatedRecording,

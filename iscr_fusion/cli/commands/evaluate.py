@@ -108,7 +108,8 @@ def run_one(args: argparse.Namespace) -> tuple[str, Evaluation]:
         if plots:
             from ...viz.plots import plot
             folder = outs.staged(plots[0].path)
-            plot(ev, folder if plots[0].kind == OUT_FOLDER else folder.parent, name)
+            plot(ev, folder if plots[0].kind == OUT_FOLDER else folder.parent, name,
+                 robot.base_frame if robot is not None else None)
             args.written_plots = [args.plots / f for f in plot_files(name)]
         outs.commit()
     return name, ev
