@@ -25,3 +25,25 @@ def tame() -> Robot:
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
+
+
+# ----------------------------------------------------------------------------- no process outlives the tests
+
+def pytest_configure(config) -> None:
+    import children
+    config._iscr_subreaper = children.become_subreaper()
+
+
+def pytest_sessionfinish(session, exitstatus) -> None:
+    """Every process a test started has ended when the session does (``make test`` stops every
+    process it starts): a leftover is reported, killed, and fails the run."""
+    import children
+    if not getattr(session.config, "_iscr_subreaper", False) or hasattr(session.config, "workerinput"):
+        return
+    left = children.leftovers()
+    if left:
+        children.kill_all([p for p, _ in left])
+        lines = "\n".join(f"  pid {p}: {cmd}" for p, cmd in left)
+        session.config.get_terminal_writer().line(
+            f"\nprocesses left running by the tests (now killed):\n{lines}", red=True)
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED

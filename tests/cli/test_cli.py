@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import hashlib
+import os
+import signal
 import socket
 import subprocess
 import sys
@@ -165,8 +167,10 @@ def test_connect_to_a_viewer_or_fail_fast(bag, tmp_path):
     assert r.returncode == 2 and "cannot reach the rerun viewer" in r.stderr and r.stderr.count("\n") == 1
     assert not (tmp_path / "x").exists()
     port = free_port()
+    # the rerun entry point is a Python launcher running the viewer binary as its child: in a session of
+    # its own, so that killing the group ends both (killing the launcher alone leaves the server running)
     server = subprocess.Popen([str(Path(sys.executable).parent / "rerun"), "--serve-grpc", "--port", str(port)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         deadline = time.time() + 20
         while time.time() < deadline:  # wait for the headless server to listen
@@ -180,7 +184,7 @@ def test_connect_to_a_viewer_or_fail_fast(bag, tmp_path):
         assert r.returncode == 0, r.stderr
         assert (tmp_path / "y" / "metadata.yaml").exists()
     finally:
-        server.kill()
+        os.killpg(server.pid, signal.SIGKILL)
         server.wait(10)
 
 
