@@ -6,6 +6,10 @@
 #                 figures side by side, QUICK=1 the short version); benchmarks/README.md keeps it.
 # make lock:      re-resolve requirements/lock.txt from pyproject.toml (exact versions and hashes).
 # make wheel:     build dist/iscr_fusion-<version>-py3-none-any.whl.
+# make clients:   the lab's own tools on the outputs (not part of make test): installs Debian's
+#                 liburdfdom-tools, python3-rosbag, rviz, ros-core, xvfb and imagemagick (apt-get,
+#                 as root or with sudo), then tools/lab_clients.py prints one table of what passed
+#                 (check_urdf, rosparam's YAML, ROS 1 rosbag, RViz under Xvfb screenshotted twice).
 #
 # Every install comes from requirements/lock.txt (CPython 3.11, Linux x86_64): pip installs exactly
 # those versions, checked against their hashes, then the project itself without dependencies.
@@ -18,7 +22,7 @@ LOCK_PYTHON := 3.11
 EXTRAS := test,dev,ros
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
-.PHONY: test test-fast check demo bench clean venv lock wheel
+.PHONY: test test-fast check demo bench clean venv lock wheel clients
 
 venv: $(STAMP)
 
@@ -58,6 +62,13 @@ lock: $(STAMP)
 wheel: $(STAMP)
 	rm -rf dist
 	$(PY) -m pip wheel -q --no-deps --no-build-isolation -w dist .
+
+CLIENT_PACKAGES := liburdfdom-tools python3-rosbag rviz ros-core xvfb imagemagick
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+
+clients: $(STAMP)
+	$(SUDO) apt-get install -y --no-install-recommends $(CLIENT_PACKAGES)
+	$(PY) tools/lab_clients.py
 
 clean:
 	rm -rf $(VENV) demo_output dist .pytest_cache .mypy_cache .ruff_cache
