@@ -100,6 +100,8 @@ def test_with_truth_needs_a_simulated_recording(work, tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "/iscr/truth/tip" in err and not (tmp_path / "x").exists()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+    assert main(["track", "--udp", "127.0.0.1:9", "--robot", ROBOT, "--out", str(tmp_path / "y"), "--with-truth"]) == 2
+    assert "a live session has none" in capsys.readouterr().err and not (tmp_path / "y").exists()
 
 
 def test_tum_export_reads_back_in_evo(work, tmp_path, capsys):

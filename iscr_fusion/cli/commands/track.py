@@ -146,6 +146,8 @@ def run_live(args: argparse.Namespace, opts: OutputOptions) -> int:
     """
     from ...safeio import stop_on_signal
     from ..preflight import OUT_JOURNAL, Output, file_input
+    if opts.with_truth:
+        raise IscrFusionError("--with-truth copies the truth of a simulated recording; a live session has none")
     journal_path = args.journal or default_journal(opts.out, opts.rrd)
     opts.check([file_input(args.robot, "robot description")],
                [Output(journal_path, "--journal", OUT_JOURNAL) if journal_path else None])
