@@ -60,6 +60,9 @@ ROBOT_DESCRIPTION = "/robot_description"
 TF = "/tf"
 """Frame transforms, ``tf2_msgs/msg/TFMessage``: base -> joint links -> disk frames -> tip."""
 
+EXPORT_FORMATS = ("tum", "csv")
+"""What ``iscr-fusion export --format`` writes (:mod:`iscr_fusion.io.export`)."""
+
 MAX_PATHS = 64
 """Strings, and tendons, per segment (descriptions, and ``design --strings``)."""
 

@@ -14,11 +14,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..conventions import EXPORT_FORMATS as FORMATS
 from ..estimation.types import EstimateTrack
 from . import wire
 
-FORMATS = ("tum", "csv")
-"""What ``export --format`` writes."""
+__all__ = ["FORMATS", "csv_text", "tum_text"]
 
 
 def _stamp(t_ns: int) -> str:

@@ -8,7 +8,7 @@ from typing import Any
 
 
 def register(sub: Any) -> None:
-    from ...io.export import FORMATS
+    from ...conventions import EXPORT_FORMATS as FORMATS
     p = sub.add_parser("export", help="write an estimate bag's tip trajectory (TUM) or tip and backbone (CSV)",
                        description="Reads an estimate bag (datasets/README.md section 4) and writes the tip pose "
                                    "per estimate as a TUM trajectory (t tx ty tz qx qy qz qw; evo_traj tum, "
