@@ -57,6 +57,7 @@ class BagMarkers:
         self.period_ns = 0 if rate <= 0 else int(round(1e9 / rate))
         self.frame_id = frame_id
         self._last: int | None = None
+        self._shared: dict[str, Any] | None = None
         self.written = 0
 
     def due(self, t_ns: int) -> bool:
@@ -67,10 +68,29 @@ class BagMarkers:
         self.written += 1
         return True
 
+    def _constants(self, w: Any) -> dict[str, Any]:
+        """The parts every marker shares (colours, lifetime, the empty ROS 2 texture and mesh), made once."""
+        if self._shared is None:
+            T = w.T
+            self._shared = {"color": {k: T["std_msgs/msg/ColorRGBA"](r=r, g=g, b=b, a=a)
+                                      for k, (r, g, b, a) in COLORS.items()},
+                            "lifetime": T["builtin_interfaces/msg/Duration"](sec=0, nanosec=0), "extra": {}}
+            if not w.ros1:
+                empty = np.zeros(0, dtype=np.uint8)
+                self._shared["extra"] = dict(
+                    texture_resource="", uv_coordinates=[],
+                    texture=T["sensor_msgs/msg/CompressedImage"](header=w.header(0, ""), format="", data=empty),
+                    mesh_file=T["visualization_msgs/msg/MeshFile"](filename="", data=empty))
+        return self._shared
+
     def message(self, w: Any, est: Estimate, topic: str) -> Any:
         """The MarkerArray of ``est`` as a rosbags message of ``w``'s type store (a
         :class:`~iscr_fusion.io.messages.MessageBuilder`; its ROS 1 header numbered on ``topic``)."""
         T = w.T
+        shared = self._constants(w)
+        Point, Pose, Quat, Vec = (T["geometry_msgs/msg/Point"], T["geometry_msgs/msg/Pose"],
+                                  T["geometry_msgs/msg/Quaternion"], T["geometry_msgs/msg/Vector3"])
+        Marker = T["visualization_msgs/msg/Marker"]
         header = w.header(int(est.t_ns), self.frame_id, topic)
         geo = self.geometry
         frames = np.asarray(est.backbone, dtype=float)
@@ -78,25 +98,14 @@ class BagMarkers:
 
         def marker(ns: str, mid: int, kind: int, color: str, p: Array | None = None, q: Array | None = None,
                    scale: Array | tuple[float, float, float] = (1.0, 1.0, 1.0), points: Array | None = None) -> Any:
-            r, g, b, a = COLORS[color]
             x, y, z = (0.0, 0.0, 0.0) if p is None else (float(v) for v in p)
             qx, qy, qz, qw = (0.0, 0.0, 0.0, 1.0) if q is None else (float(v) for v in q)
-            fields: dict[str, Any] = dict(
-                header=header, ns=ns, id=mid, type=kind, action=0,
-                pose=T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=x, y=y, z=z),
-                                                 orientation=T["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw)),
-                scale=T["geometry_msgs/msg/Vector3"](x=float(scale[0]), y=float(scale[1]), z=float(scale[2])),
-                color=T["std_msgs/msg/ColorRGBA"](r=r, g=g, b=b, a=a),
-                lifetime=T["builtin_interfaces/msg/Duration"](sec=0, nanosec=0), frame_locked=False,
-                points=[] if points is None else [T["geometry_msgs/msg/Point"](x=u, y=v, z=s)
-                                                  for u, v, s in points.tolist()],
-                colors=[], text="", mesh_resource="", mesh_use_embedded_materials=False)
-            if not w.ros1:
-                fields |= dict(texture_resource="", texture=T["sensor_msgs/msg/CompressedImage"](
-                    header=w.header(0, "", ""), format="", data=np.zeros(0, dtype=np.uint8)),
-                    uv_coordinates=[], mesh_file=T["visualization_msgs/msg/MeshFile"](
-                        filename="", data=np.zeros(0, dtype=np.uint8)))
-            return T["visualization_msgs/msg/Marker"](**fields)
+            return Marker(header=header, ns=ns, id=mid, type=kind, action=0,
+                          pose=Pose(position=Point(x=x, y=y, z=z), orientation=Quat(x=qx, y=qy, z=qz, w=qw)),
+                          scale=Vec(x=float(scale[0]), y=float(scale[1]), z=float(scale[2])),
+                          color=shared["color"][color], lifetime=shared["lifetime"], frame_locked=False,
+                          points=[] if points is None else [Point(x=u, y=v, z=s) for u, v, s in points.tolist()],
+                          colors=[], text="", mesh_resource="", mesh_use_embedded_materials=False, **shared["extra"])
 
         if len(frames):
             out.append(marker("backbone", 0, LINE_STRIP, "backbone", scale=(LINE_WIDTH, 0.0, 0.0),
