@@ -17,12 +17,21 @@ TRUTH_BACKBONE = "/iscr/truth/backbone"
 TRUTH_STATE = "/iscr/truth/state"
 """Modal-truth bags: the true robot state, ``std_msgs/msg/Float64MultiArray``."""
 
+SIMULATED_LATENCY_NS = 1_000_000
+"""Receive time = stamp + 1 ms in simulated bags."""
+
 EST_TIP = "/iscr/estimate/tip"
 """Estimate bags: tip pose with covariance, ``geometry_msgs/msg/PoseWithCovarianceStamped``."""
 EST_BACKBONE = "/iscr/estimate/backbone"
 """Estimate bags: backbone frames, ``geometry_msgs/msg/PoseArray``."""
 EST_STATE = "/iscr/estimate/state"
 """Estimate bags: state mean then covariance, ``std_msgs/msg/Float64MultiArray``."""
+EST_MARKERS = "/iscr/estimate/markers"
+"""RViz markers (backbone, covariance ellipsoids, string paths), ``visualization_msgs/msg/MarkerArray``:
+published by the live node, and in estimate bags at most :data:`BAG_MARKER_RATE` per second."""
+BAG_MARKER_RATE = 10.0
+"""Most marker arrays per second of stamp time [Hz] in an estimate bag (a bag's size then grows with
+its duration, not with its message rate; RViz and Foxglove interpolate nothing, 10 Hz looks smooth)."""
 
 DEFAULT_GATE = 0.9999
 """Chi-square probability of the EKF's per-group innovation gate."""
@@ -50,6 +59,9 @@ ROBOT_DESCRIPTION = "/robot_description"
 """The URDF as ``std_msgs/msg/String`` (transient-local / latched), live and in estimate bags."""
 TF = "/tf"
 """Frame transforms, ``tf2_msgs/msg/TFMessage``: base -> joint links -> disk frames -> tip."""
+
+EXPORT_FORMATS = ("tum", "csv")
+"""What ``iscr-fusion export --format`` writes (:mod:`iscr_fusion.io.export`)."""
 
 MAX_PATHS = 64
 """Strings, and tendons, per segment (descriptions, and ``design --strings``)."""

@@ -53,6 +53,7 @@ class OutputOptions:
     spawned / a running rerun viewer (gRPC URL).  sigma : n-sigma of the drawn ellipsoids.
     points_per_segment : backbone frames per segment.  quiet : no progress bar or summary.
     propagation : how state covariances reach the tip and backbone (``linear`` or ``unscented``).
+    with_truth : copy the recording's truth topics into the estimate bag (``--with-truth``).
     """
 
     out: Path | None = None
@@ -65,6 +66,7 @@ class OutputOptions:
     points_per_segment: int = POINTS_PER_SEGMENT
     propagation: Propagation = DEFAULT_PROPAGATION_CHOICE
     quiet: bool = False
+    with_truth: bool = False
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> OutputOptions:

@@ -164,7 +164,8 @@ def run_one(one: EvaluateOne) -> EvaluateReport:
         if opts.plots is not None and plots:
             from ...viz.plots import plot
             folder = outs.staged(plots[0].path)
-            plot(ev, folder if plots[0].kind == OUT_FOLDER else folder.parent, name)
+            plot(ev, folder if plots[0].kind == OUT_FOLDER else folder.parent, name,
+                 robot.base_frame if robot is not None else None)
             written = tuple(opts.plots / f for f in plot_files(name))
         outs.commit()
     return EvaluateReport(name, ev, written)

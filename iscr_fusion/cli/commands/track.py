@@ -220,6 +220,8 @@ def run_live(opts: LiveOptions) -> int:
     from ...safeio import stop_on_signal
     from ..preflight import OUT_JOURNAL, Output, file_input
     out = opts.output
+    if out.with_truth:
+        raise IscrFusionError("--with-truth copies the truth of a simulated recording; a live session has none")
     outs = out.check([file_input(opts.robot, "robot description")],
                      [Output(opts.journal, "--journal", OUT_JOURNAL) if opts.journal else None])
     from ...io.journal import JournalWriter
