@@ -10,7 +10,14 @@ from ..io.reader import SensorCounts
 LIVE_LABELS = {"packets": "datagrams received", "malformed": "malformed (dropped)",
                "lost": "lost (sequence numbers that never arrived intact)", "duplicate": "duplicated (dropped)",
                "reordered": "arrived after a later packet", "backlog_overflow": "not tracked (backlog full)",
+               "not_allowed": "from senders outside --allow (dropped)",
+               "unauthenticated": "unauthenticated (dropped: the wrong packet version for --key)",
+               "forged": "forged (dropped: HMAC tag wrong)", "replayed": "replayed (dropped: sequence number seen)",
+               "implausible_stamp": "stamped implausibly against the session's clock (dropped)",
+               "clock_jumps": "jumps of the sender's clock followed",
                "viewer_failed": "viewer failed", "journal_cut": "journal ends in a cut record",
+               "journal_damaged": "damaged places in the journal (resynchronised)",
+               "journal_skipped_records": "journal records skipped", "journal_skipped_bytes": "journal bytes skipped",
                "older": "older than the latest (left out, as the live EKF refused them)"}
 """Labels of the live counts (``datasets/README.md`` section 7)."""
 
@@ -50,4 +57,18 @@ def fault_lines(faults: dict[str, int]) -> list[str]:
     live = [f"{faults[k]} {label}" for k, label in LIVE_LABELS.items() if faults.get(k)]
     data = [f"{faults[k]} {label}" for k, label in FAULT_LABELS.items() if faults.get(k) and k != "unknown"]
     out = ["  packets: " + ", ".join(live)] if live else []
-    return out + [f"  data faults: {d}" for d in data]
+    return out + sender_lines(faults) + [f"  data faults: {d}" for d in data]
+
+
+def sender_lines(faults: dict[str, int]) -> list[str]:
+    """One line per sender of a live session that had packets dropped (the ``sender <addr> <verdict>``
+    counts of :class:`~iscr_fusion.io.udp.PacketDecoder`), with what was accepted from it."""
+    per: dict[str, dict[str, int]] = {}
+    for k, v in faults.items():
+        if k.startswith("sender ") and v:
+            who, _, verdict = k[len("sender "):].rpartition(" ")
+            per.setdefault(who, {})[verdict] = v
+    def first_accepted(kv: tuple[str, int]) -> bool:
+        return kv[0] != "accepted"
+    return [f"  sender {who}: " + ", ".join(f"{v} {k}" for k, v in sorted(c.items(), key=first_accepted))
+            for who, c in per.items() if set(c) != {"accepted"}]

@@ -61,9 +61,9 @@ def test_a_1e300_packet_and_bad_stamps_leave_a_complete_session(session, tmp_pat
     robot, rec, packets = session
     names = packet_names(robot)
     t = rec.strings[29].t_ns + 1  # after the packets before it, before those after it
-    poison = [encode_packet(1, 30, t, [1e300] * len(names[1])),  # CRC-valid, readings beyond any bound
-              encode_packet(1, 31, -5_000_000_000, [0.0] * len(names[1])),  # negative stamp
-              encode_packet(2, 32, 2**63 - 1, [0.0] * len(names[2]))]  # int64-extreme stamp
+    poison = [encode_packet(1, 60, t, [1e300] * len(names[1])),  # CRC-valid, readings beyond any bound
+              encode_packet(1, 61, -5_000_000_000, [0.0] * len(names[1])),  # negative stamp
+              encode_packet(2, 62, 2**63 - 1, [0.0] * len(names[2]))]  # int64-extreme stamp
     stream = [encode_packet_seq(*_fields(p), seq) for seq, p in enumerate(packets[:60])]
     stream += poison + [encode_packet_seq(*_fields(p), seq) for seq, p in enumerate(packets[60:], start=63)]
     p, port = start(tmp_path, "--out", "live", "--rrd", "live.rrd", "--max-packets", str(len(stream)))
@@ -132,10 +132,10 @@ def test_a_flood_of_10000_packets_per_second_reports_its_losses(session, tmp_pat
     robot, rec, packets = session
     names = packet_names(robot)
     flood, seq = [], 0
-    for rep in range(25):  # 25 x 202 packets, half a second at 10,000/s: stamps move on by 11 s per repetition
+    for rep in range(25):  # 25 x 202 packets, half a second at 10,000/s: stamps move on by 10.1 s per repetition
         for m in rec.measurements:
             kind = 1 if m.kind == "strings" else 2
-            flood.append(encode_packet(kind, seq, m.t_ns + rep * 11_000_000_000,
+            flood.append(encode_packet(kind, seq, m.t_ns + rep * 10_100_000_000,
                                        [m.readings.get(n, np.nan) for n in names[kind]]))
             seq += 1
     gaps = set(range(500, len(flood) - 1, 251))  # the network loses these

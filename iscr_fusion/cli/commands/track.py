@@ -44,6 +44,12 @@ def register(sub: Any) -> None:
                    help="re-initialise the EKF from the static solve when its NIS stays above the 99.9%% bound "
                         f"for S seconds (default {DIVERGENCE_WINDOW_S:g})")
     p.add_argument("--udp", default=None, metavar="HOST:PORT", help="listen for live UDP sensor packets")
+    p.add_argument("--allow", action="append", default=None, metavar="ADDR[/MASK]",
+                   help="with --udp: accept packets from this address or network (repeatable; default: "
+                        "loopback only, 127.0.0.0/8 and ::1)")
+    p.add_argument("--key", type=Path, default=None, metavar="FILE",
+                   help="with --udp: accept only packets authenticated (HMAC-SHA256, packet version 2) with "
+                        "the shared key in FILE")
     p.add_argument("--max-packets", type=count(1, 1 << 62), default=None,
                    help="with --udp: stop after this many packets")
     p.add_argument("--idle-timeout", type=positive(), default=None, metavar="S",
@@ -88,6 +94,8 @@ def run(args: argparse.Namespace) -> int:
         return run_live(args, opts)
     if not args.bags:
         raise IscrFusionError("track needs a BAG or --udp HOST:PORT")
+    if args.allow or args.key:
+        raise IscrFusionError("--allow and --key are for live sessions (--udp HOST:PORT)")
     return run_batch("track", args, run_one)
 
 
@@ -147,16 +155,18 @@ def run_live(args: argparse.Namespace, opts: OutputOptions) -> int:
     from ...safeio import stop_on_signal
     from ..preflight import OUT_JOURNAL, Output, file_input
     journal_path = args.journal or default_journal(opts.out, opts.rrd)
-    opts.check([file_input(args.robot, "robot description")],
+    opts.check([file_input(args.robot, "robot description"), file_input(args.key, "--key") if args.key else None],
                [Output(journal_path, "--journal", OUT_JOURNAL) if journal_path else None])
     from ...estimation.online import OnlineSession
     from ...io.checks import ReadingAudit, reading_faults
-    from ...io.journal import JournalWriter
-    from ...io.udp import LiveReceiver, parse_host_port
+    from ...io.journal import JOURNAL_FAILED_EXIT, JournalWriter
+    from ...io.udp import LiveReceiver, describe_allow, load_key, parse_allow, parse_host_port
     from ...kinematics.robot import Robot
     from ..common import RunReport, finish_report, print_summary, write_stream
     from ..tuning import motion_of
     host, port = parse_host_port(args.udp)
+    allow = parse_allow(args.allow)
+    key = load_key(args.key) if args.key is not None else None
     robot = Robot.from_yaml(args.robot)
     if args.tune:
         raise IscrFusionError("--tune needs a recording (tune with iscr-fusion tune, then track --udp)")
@@ -175,11 +185,12 @@ def run_live(args: argparse.Namespace, opts: OutputOptions) -> int:
             rx = LiveReceiver(robot, host, port, on_estimate=viewer.log if viewer else None,
                               on_status=None if opts.quiet else lambda line: print(f"  live: {line}", file=sys.stderr,
                                                                                   flush=True),
-                              journal=journal.append if journal else None, keep=held)
+                              journal=journal.append if journal else None, keep=held, allow=allow, key=key)
             session = OnlineSession(robot, _params(args, args.motion), keep=held, method="ekf (live udp)")
             layout = session.tracker.layout
             if not opts.quiet:
-                sys.stderr.write(f"listening on {host}:{rx.port} (Ctrl-C to stop)\n")
+                sys.stderr.write(f"listening on {host}:{rx.port} for packets from {describe_allow(allow)}"
+                                 f"{' authenticated with ' + str(args.key) if key else ''} (Ctrl-C to stop)\n")
                 sys.stderr.flush()
             audit = ReadingAudit(robot)
 
@@ -216,11 +227,17 @@ def run_live(args: argparse.Namespace, opts: OutputOptions) -> int:
                     viewer.close()
             print_summary(opts, report)
         keep = False
+        if journal is not None and journal.failed:
+            if not opts.quiet:
+                print(journal.summary())
+            return JOURNAL_FAILED_EXIT
         return 0
     except IscrFusionError as exc:
         if journal is None or not journal.records:
             raise
-        raise IscrFusionError(f"{exc}; the {journal.records} packets received are kept in {journal.path}: "
+        which = f"the first {journal.records} packets received (the journal failed after them)" if journal.failed \
+            else f"the {journal.records} packets received"
+        raise IscrFusionError(f"{exc}; {which} are kept in {journal.path}: "
                               f"recover them with 'iscr-fusion track {journal.path} --robot {args.robot} "
                               "--out BAG'") from None
     finally:
@@ -230,8 +247,11 @@ def run_live(args: argparse.Namespace, opts: OutputOptions) -> int:
 
 def _warn_empty(opts: OutputOptions, rx: Any) -> None:
     if not rx.recording.n_strings and not opts.quiet:
+        c = rx.counts
+        refused = sum(c.get(k, 0) for k in ("not_allowed", "unauthenticated", "forged", "replayed"))
         sys.stderr.write(f"iscr-fusion track: warning: no valid strings packet received "
-                         f"({rx.counts['packets']} packets, {rx.counts['malformed']} malformed)\n")
+                         f"({c['packets']} packets, {c['malformed']} malformed"
+                         f"{f', {refused} from refused senders or replayed' if refused else ''})\n")
 
 
 def summary_row(report: RunReport) -> dict[str, str]:
