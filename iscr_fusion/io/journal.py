@@ -128,7 +128,7 @@ class JournalWriter:
         n = os.write(self._fd, data)
         if n != len(data):  # a short write: the disk is full
             import errno
-            raise OSError(errno.ENOSPC, f"short write ({n} of {len(data)} bytes)")
+            raise OSError(errno.ENOSPC, f"{os.strerror(errno.ENOSPC)}: {n} of {len(data)} bytes written")
 
     @property
     def failed(self) -> bool:

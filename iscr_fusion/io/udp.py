@@ -343,13 +343,13 @@ class PacketDecoder:
             c[name] += 1
             self._count_sender(sender, name)
             return []
-        self._count_sender(sender, "accepted")
         try:
             m, seq = decode_packet_seq(data, self.names)
         except PacketError:
             c["malformed"] += 1
             self._count_sender(sender, "malformed")
             return []
+        self._count_sender(sender, "accepted")
         stream = _HEAD2.unpack_from(data)[4] if data[4] == VERSION_HMAC else 0
         if stream != self._stream:
             self._stream, self._next = stream, None

@@ -1,12 +1,14 @@
 """Live sessions survive: a 1e300 packet, bad stamps, a double Ctrl-C and a late output error each
 leave a complete output of what was received; a 10,000 packets/s flood reports its losses; a
-session without a valid packet writes a bag that reads back.  Every run is the real CLI under
+session without a valid packet writes a bag that reads back; a full disk under the journal is
+reported at once; a forged sender cannot feed a session with --key.  Every run is the real CLI under
 the 2 GB address-space limit; the tests synchronise on the lines it prints."""
 from __future__ import annotations
 
 import signal
 import socket
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -161,3 +163,75 @@ def test_a_session_without_a_valid_packet_reads_back(session, tmp_path):
     r = subprocess.run([EXE, "evaluate", "live", "--truth", str(session[1].path)], cwd=tmp_path, capture_output=True,
                        text=True, timeout=TIME_LIMIT_S)
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "holds no estimates" in r.stderr
+
+
+FULL_DISK = """
+import errno, os, sys
+import iscr_fusion.io.journal as journal
+class FullDisk:  # the journal's disk fills up after the magic and 50 records
+    n = 51
+    def __getattr__(self, name):
+        return getattr(os, name)
+    def write(self, fd, data):
+        if self.n <= 0:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        self.n -= 1
+        return os.write(fd, data)
+journal.os = FullDisk()
+from iscr_fusion.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_a_full_disk_under_the_journal_is_reported_at_once(session, tmp_path):
+    robot, rec, packets = session
+    port = free_port()
+    p = subprocess.Popen([sys.executable, "-c", FULL_DISK, "track", "--udp", f"127.0.0.1:{port}", "--robot", ROBOT,
+                          "--out", "live", "--max-packets", str(len(packets))], cwd=tmp_path, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, preexec_fn=limits())
+    wait_for_line(p.stderr, "listening on")
+    send_packets(packets[:60], "127.0.0.1", port)
+    line = wait_for_line(p.stderr, "error: journal")  # at once: while the session is still receiving
+    assert p.poll() is None
+    assert "cannot write (No space left on device) after 50 records; the session goes on without a journal" in line
+    send_packets(packets[60:], "127.0.0.1", port)
+    out, err = finish(p)
+    assert p.returncode == 1, err  # the outputs are complete, the journal failed: not a success
+    assert "journal: FAILED after 50 records (No space left on device); the session went on without it" in out
+    assert len(read_estimates(tmp_path / "live").t_ns) == len(rec.strings)
+    assert not (tmp_path / "live.journal").exists() and leftovers(tmp_path) == []
+
+
+def test_a_forged_sender_cannot_feed_a_keyed_session(session, tmp_path):
+    """The issue's attack: a second local socket sends forged packets with the next sequence
+    numbers first; with --key they are dropped and counted by sender, the robot's are all taken."""
+    robot, rec, packets = session
+    (tmp_path / "robot.key").write_bytes(bytes(range(32)))
+    key = (tmp_path / "robot.key").read_bytes()
+    real = recording_packets(robot, rec.measurements, key, stream=99)
+    forged = recording_packets(robot, rec.measurements, b"guessed key" * 3, stream=99)
+    p, port = start(tmp_path, "--out", "live", "--key", "robot.key", "--max-packets", str(2 * len(real) + 1))
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as forger, \
+            socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as robot_sock:
+        forger.bind(("127.0.0.1", 0))
+        robot_sock.bind(("127.0.0.1", 0))
+        send_packets(forged, "127.0.0.1", port, sock=forger)
+        send_packets(real + real[:1], "127.0.0.1", port, sock=robot_sock)  # and one replayed
+        f_port, r_port = forger.getsockname()[1], robot_sock.getsockname()[1]
+    out, err = finish(p)
+    assert p.returncode == 0, err
+    assert f"sender 127.0.0.1:{f_port}: {len(forged)} forged" in out
+    assert f"sender 127.0.0.1:{r_port}: {len(real)} accepted, 1 replayed" in out
+    est = read_estimates(tmp_path / "live")
+    ref = replay_estimates(tmp_path, Path(rec.path), "replay")
+    assert est.t_ns.tolist() == ref.t_ns.tolist() and np.allclose(est.tip, ref.tip, atol=1e-12)
+
+
+def test_allow_and_key_are_checked_before_the_session(tmp_path):
+    for extra, text in ((("--allow", "10.0.0.300"), "--allow needs ADDR or ADDR/MASK"),
+                        (("--key", "missing.key"), "missing.key"),
+                        (("--key", "short.key"), "a key has 16 to 4096 bytes")):
+        (tmp_path / "short.key").write_bytes(b"abc")
+        r = subprocess.run([EXE, "track", "--udp", "127.0.0.1:0", "--robot", ROBOT, *extra], cwd=tmp_path,
+                           capture_output=True, text=True, timeout=TIME_LIMIT_S)
+        assert r.returncode == 2 and r.stderr.count("\n") == 1 and text in r.stderr, r.stderr
