@@ -150,3 +150,18 @@ def probability(text: str) -> float:
     if not 0 <= v < 1:
         raise argparse.ArgumentTypeError(f"must be in [0, 1), got {text}")
     return v
+
+
+def bounded(name: str) -> Callable[[str], float]:
+    """An argparse type: a number within the bound of setting ``name``
+    (:data:`iscr_fusion.ros.bounds.BOUNDS`, the one the ROS node's parameters obey)."""
+    from ..ros.bounds import BOUNDS
+    bound = BOUNDS[name]
+
+    def parse(text: str) -> float:
+        v = _parse_number(int if bound.integer else float, text)
+        problem = bound.problem(v)
+        if problem is not None:
+            raise argparse.ArgumentTypeError(f"{problem}, got {text}")
+        return v
+    return parse

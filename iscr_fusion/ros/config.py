@@ -5,8 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
-import numpy as np
-
 from ..conventions import (
     DEFAULT_GATE,
     DISKS_PER_SEGMENT,
@@ -17,6 +15,7 @@ from ..conventions import (
     REORDER_S,
 )
 from ..errors import IscrFusionError
+from .bounds import BOUNDS
 
 
 @dataclass(frozen=True)
@@ -54,57 +53,54 @@ class NodeConfig:
     diagnostics_period: float = 1.0
 
     def checked(self) -> NodeConfig:
-        """The settings with their types enforced (``IscrFusionError`` naming a bad one)."""
+        """The settings with their types and bounds enforced (``IscrFusionError`` naming a bad one);
+        the numbers obey :data:`~iscr_fusion.ros.bounds.BOUNDS`, as the command-line flags do."""
         out: dict[str, Any] = {}
         for f in fields(self):
             v = getattr(self, f.name)
             default = getattr(NodeConfig, f.name)
-            try:
-                if isinstance(default, bool):
-                    if not isinstance(v, bool):
-                        raise TypeError
-                elif isinstance(default, int):
-                    if isinstance(v, bool) or int(v) != v:
-                        raise TypeError
-                    v = int(v)
-                elif isinstance(default, float):
-                    if isinstance(v, (bool, str)) or not np.isfinite(float(v)):
-                        raise TypeError
-                    v = float(v)
-                elif not isinstance(v, str):
-                    raise TypeError
-            except (TypeError, ValueError):
-                raise IscrFusionError(f"parameter {f.name}: expected a {type(default).__name__}, got {v!r}") from None
+            bound = BOUNDS.get(f.name)
+            if bound is not None:
+                problem = bound.problem(v)
+                if problem is not None:
+                    raise IscrFusionError(f"parameter {f.name}: {problem}, got {_shown(v)}")
+                v = int(v) if bound.integer else float(v)
+            elif (isinstance(default, bool) and not isinstance(v, bool)) or \
+                    (isinstance(default, str) and not isinstance(v, str)):
+                raise IscrFusionError(f"parameter {f.name}: expected a {type(default).__name__}, got {_shown(v)}")
             out[f.name] = v
         c = NodeConfig(**out)
         problems = [
             (c.motion in MOTIONS, "motion", f"must be one of {', '.join(MOTIONS)}"),
-            (0 <= c.gate < 1, "gate", "must be in [0, 1)"),
-            (c.iterations >= 1, "iterations", "must be >= 1"),
-            (c.points_per_segment >= 2, "points_per_segment", "must be >= 2"),
-            (c.disks >= 2, "disks", "must be >= 2"),
-            (c.sigma > 0, "sigma", "must be > 0"),
-            (c.reorder >= 0, "reorder", "must be >= 0"),
             (c.qos_reliability in ("reliable", "best_effort"), "qos_reliability", "must be reliable or best_effort"),
-            (c.qos_depth >= 0, "qos_depth", "must be >= 0 (0: keep all)"),
-            (c.output_depth >= 1, "output_depth", "must be >= 1"),
-            (c.marker_rate >= 0, "marker_rate", "must be >= 0 (0: with every estimate)"),
-            (c.diagnostics_period > 0, "diagnostics_period", "must be > 0"),
         ]
         for ok, name, text in problems:
             if not ok:
-                raise IscrFusionError(f"parameter {name}: {text}, got {getattr(c, name)!r}")
+                raise IscrFusionError(f"parameter {name}: {text}, got {_shown(getattr(c, name))}")
         if not c.robot:
             raise IscrFusionError("no robot description: give --robot ROBOT.yaml (or --ros-args -p robot:=ROBOT.yaml)")
         return c
 
 
+def _shown(v: object) -> str:
+    """``repr(v)``, at most 60 characters."""
+    text = repr(v)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
 def declare_parameters(node: Any, config: NodeConfig) -> NodeConfig:
     """Declare every :class:`NodeConfig` field as a ROS parameter (default: ``config``'s value) and
-    return the settings with the overrides of ``--ros-args -p`` applied."""
+    return the settings with the overrides of ``--ros-args -p`` applied; an override of a name
+    the node does not have (a misspelling) is refused (``IscrFusionError`` naming it)."""
     from rcl_interfaces.msg import ParameterDescriptor
     values = {}
     for f in fields(config):
         p = node.declare_parameter(f.name, getattr(config, f.name), ParameterDescriptor(dynamic_typing=True))
         values[f.name] = p.value
+    overrides = getattr(node, "_parameter_overrides", {})  # rclpy keeps the -p overrides for this node here
+    unknown = sorted(name for name in overrides if not node.has_parameter(name))
+    if unknown:
+        known = ", ".join(f.name for f in fields(config))
+        raise IscrFusionError(f"unknown parameter{'s' if len(unknown) > 1 else ''} "
+                              f"{', '.join(_shown(n)[1:-1] for n in unknown[:5])} (the node has {known})")
     return replace(config, **values).checked()

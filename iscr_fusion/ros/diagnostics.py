@@ -17,10 +17,13 @@ these values (``KeyValue``, numbers as text):
   as ``markers_latency_*`` to the publication of its markers (published after the estimate),
   ``held`` (messages in the reorder buffer);
 * ``wrong_type_publishers``: publishers of another type on a sensor topic (their messages never
-  arrive).
+  arrive);
+* ``same_name_nodes``: other nodes in the graph with this node's name and namespace (both
+  publish the same topics).
 
-The level is ERROR with a wrong-type publisher, WARN when the recent NIS is outside its band or
-messages were late or malformed since the last report, else OK.
+The level is ERROR with a wrong-type publisher, WARN when another node has this node's name,
+the recent NIS is outside its band or messages were late or malformed since the last report,
+else OK.
 """
 
 from __future__ import annotations
@@ -61,6 +64,7 @@ class Health:
     latency_s: deque[float] = field(default_factory=lambda: deque(maxlen=RECENT))
     marker_latency_s: deque[float] = field(default_factory=lambda: deque(maxlen=RECENT))
     wrong_types: dict[tuple[str, str], str] = field(default_factory=dict)
+    same_name: int = 0
     _last_report: tuple[float, int, int, int] | None = None  # (time, estimates, late, malformed)
 
     def add_nis(self, nis: float, dof: int) -> None:
@@ -114,6 +118,10 @@ class Health:
                 problems.append(f"{c[what] - last[i]} {what} message(s)")
         kv.append(("wrong_type_publishers", "; ".join(f"{t} on {topic} ({node})"
                                                       for (topic, t), node in self.wrong_types.items())))
+        kv.append(("same_name_nodes", str(self.same_name)))
+        if self.same_name:
+            level = max(level, WARN)
+            problems.append(f"{self.same_name} other node(s) of this name")
         if self.wrong_types:
             level = ERROR
             problems.append("publisher(s) of a wrong message type on a sensor topic")

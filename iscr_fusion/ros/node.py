@@ -274,10 +274,23 @@ class EstimatorNode:
                                    f"its messages are ignored")
         self.health.wrong_types = current
 
+    def check_name(self) -> None:
+        """Warn (once, and in ``/diagnostics``) when another node of this node's name is in the graph:
+        both would publish the same topics."""
+        ns = self.node.get_namespace()
+        same = sum(1 for name, space in self.node.get_node_names_and_namespaces()
+                   if name == self.node.get_name() and space == ns)
+        self.health.same_name = max(same - 1, 0)
+        if same > 1:
+            self.warn_once("same-name", f"{same - 1} other node(s) named {self.node.get_fully_qualified_name()} "
+                                        "are running: each publishes the same estimate topics (give this one "
+                                        "another name: --ros-args -r __node:=NAME)")
+
     def report(self) -> None:
         """Publish ``/diagnostics`` (the timer callback)."""
         try:
             self.check_publishers()
+            self.check_name()
             c = self.health.counts
             for k in ("updates", "rejected", "skipped", "unknown"):
                 c[k] = self.session.tracker.counts[k]

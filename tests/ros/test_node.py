@@ -252,8 +252,27 @@ def test_invalid_robot_is_one_line(tmp_path, ros_env, edit, expected):
     assert expected in r.stderr and "Traceback" not in r.stderr
 
 
-def test_invalid_ros_parameter_is_one_line(procs, ros_env):
-    r = subprocess.run([sys.executable, "-m", "iscr_fusion", "ros", "--robot", ROBOT, "--ros-args", "-p", "gate:=1.5"],
+@pytest.mark.parametrize("param,expected", [
+    ("gate:=1.5", "parameter gate: must be in (0, 1), got 1.5"),
+    ("iterations:=1000", "parameter iterations: must be an integer from 1 to 100, got 1000"),  # as track --iterations
+    ("iterations:=10^20", "parameter iterations: expected an integer, got '10^20'"),
+    ("gatee:=0.5", "unknown parameter gatee (the node has robot, motion,"),  # a misspelling
+])
+def test_invalid_ros_parameter_is_one_line(procs, ros_env, param, expected):
+    r = subprocess.run([sys.executable, "-m", "iscr_fusion", "ros", "--robot", ROBOT, "--ros-args", "-p", param],
                        env=ros_env, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
-    assert "parameter gate: must be in [0, 1), got 1.5" in r.stderr
+    assert expected in r.stderr, r.stderr
+
+
+def test_a_second_node_of_the_same_name_is_warned_about(procs):
+    first = procs.cli("ros", "--robot", ROBOT, "--diagnostics-period", "0.2")
+    wait_for_line(first.stderr, "ready: node /iscr_fusion")
+    second = procs.cli("ros", "--robot", ROBOT, "--diagnostics-period", "0.2")
+    wait_for_line(second.stderr, "ready: node /iscr_fusion")
+    line = wait_for_line(second.stderr, "other node(s) named /iscr_fusion")
+    assert "warning: 1 other node(s) named /iscr_fusion are running" in line and "__node:=NAME" in line
+    wait_for_line(first.stderr, "other node(s) named /iscr_fusion")  # the first one sees the second too
+    for p in (first, second):
+        rc, err = stop(p)
+        assert rc == 0 and "Traceback" not in err, err

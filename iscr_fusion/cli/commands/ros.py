@@ -19,7 +19,7 @@ from ...conventions import (
     POINTS_PER_SEGMENT,
     REORDER_S,
 )
-from ..options import OutputOptions, positive, probability
+from ..options import OutputOptions, bounded
 
 if TYPE_CHECKING:
     from ...estimation.tracker import TrackEstimate
@@ -32,34 +32,37 @@ def register(sub: Any) -> None:
                     "topics (sensor_msgs/JointState), fuses them in header-stamp order and publishes "
                     "/iscr/estimate/{tip,backbone,state,markers}, /diagnostics, /robot_description and (with "
                     "tf2_msgs) /tf. Every flag is also a ROS parameter (--ros-args -p gate:=0.999). "
-                    "Ctrl-C stops it cleanly.")
+                    "Every number is bounded as its parameter is (iscr_fusion/ros/bounds.py); an unknown "
+                    "parameter name is refused. Ctrl-C stops it cleanly.")
     p.add_argument("--robot", type=Path, default=None, metavar="ROBOT.yaml",
                    help="robot description (datasets/README.md section 2; or the ROS parameter robot)")
     p.add_argument("--motion", choices=list(MOTIONS), default="random_walk", help="process model (default random_walk)")
     p.add_argument("--tendon-bias", action="store_true", help="estimate a bias per tendon with bias_sigma")
-    p.add_argument("--gate", type=probability, default=DEFAULT_GATE, metavar="P",
+    p.add_argument("--gate", type=bounded("gate"), default=DEFAULT_GATE, metavar="P",
                    help=f"chi-square gate probability per sensor group (default {DEFAULT_GATE})")
     p.add_argument("--no-gating", action="store_true", help="accept every reading")
-    p.add_argument("--iterations", type=positive(int), default=1, help="IEKF iterations per update (default 1: EKF)")
-    p.add_argument("--points-per-segment", type=positive(int), default=POINTS_PER_SEGMENT,
+    p.add_argument("--iterations", type=bounded("iterations"), default=1,
+                   help="IEKF iterations per update (default 1: EKF)")
+    p.add_argument("--points-per-segment", type=bounded("points_per_segment"), default=POINTS_PER_SEGMENT,
                    help=f"backbone frames per segment (default {POINTS_PER_SEGMENT})")
-    p.add_argument("--disks", type=positive(int), default=DISKS_PER_SEGMENT, metavar="N",
+    p.add_argument("--disks", type=bounded("disks"), default=DISKS_PER_SEGMENT, metavar="N",
                    help=f"disk links per segment in the URDF and /tf (default {DISKS_PER_SEGMENT})")
-    p.add_argument("--sigma", type=positive(), default=2.0, help="n-sigma of the covariance ellipsoids (default 2)")
+    p.add_argument("--sigma", type=bounded("sigma"), default=2.0,
+                   help="n-sigma of the covariance ellipsoids (default 2)")
     p.add_argument("--no-markers", action="store_true", help="do not publish /iscr/estimate/markers")
-    p.add_argument("--marker-rate", type=float, default=MARKER_RATE, metavar="HZ",
+    p.add_argument("--marker-rate", type=bounded("marker_rate"), default=MARKER_RATE, metavar="HZ",
                    help=f"at most HZ marker arrays per second, and always at rejections (default {MARKER_RATE:g}, "
                         f"as RViz draws; 0: with every estimate)")
     g = p.add_argument_group("input")
-    g.add_argument("--reorder", type=float, default=REORDER_S, metavar="S",
+    g.add_argument("--reorder", type=bounded("reorder"), default=REORDER_S, metavar="S",
                    help=f"longest hold of a message in the stamp-order buffer (default {REORDER_S} s; 0: none)")
     g.add_argument("--qos-reliability", choices=["reliable", "best_effort"], default="reliable",
                    help="sensor subscriptions' reliability (default reliable)")
-    g.add_argument("--qos-depth", type=int, default=0, metavar="N",
+    g.add_argument("--qos-depth", type=bounded("qos_depth"), default=0, metavar="N",
                    help="sensor subscriptions' history depth (default 0: keep all, for replays)")
-    g.add_argument("--output-depth", type=positive(int), default=OUTPUT_DEPTH, metavar="N",
+    g.add_argument("--output-depth", type=bounded("output_depth"), default=OUTPUT_DEPTH, metavar="N",
                    help=f"keep-last depth of the output topics (default {OUTPUT_DEPTH})")
-    g.add_argument("--diagnostics-period", type=positive(), default=1.0, metavar="S",
+    g.add_argument("--diagnostics-period", type=bounded("diagnostics_period"), default=1.0, metavar="S",
                    help="seconds between /diagnostics reports (default 1)")
     v = p.add_argument_group("rerun")
     v.add_argument("--rrd", type=Path, default=None, metavar="FILE.rrd", help="also write a rerun recording")

@@ -15,14 +15,12 @@ from typing import TYPE_CHECKING, Any
 from ...conventions import DEFAULT_GATE
 from ...errors import IscrFusionError
 from .. import arguments
-from ..options import OutputOptions, count, positive, probability
+from ..options import OutputOptions, bounded, count, positive
 from ..tuning import add_tune_flag
 
 if TYPE_CHECKING:
     from ..common import RunReport
 
-MAX_ITERATIONS = 100
-"""Largest ``--iterations`` of the iterated EKF."""
 DIVERGENCE_WINDOW_S = 1.0
 """Default ``--divergence-window`` [s] (:data:`iscr_fusion.estimation.health.DIVERGENCE_WINDOW_S`)."""
 
@@ -38,7 +36,7 @@ def register(sub: Any) -> None:
     p.add_argument("--gate", type=gate_probability, default=DEFAULT_GATE, metavar="P",
                    help=f"chi-square gate probability per sensor group (default {DEFAULT_GATE})")
     p.add_argument("--no-gating", action="store_true", help="accept every reading")
-    p.add_argument("--iterations", type=count(1, MAX_ITERATIONS), default=1,
+    p.add_argument("--iterations", type=bounded("iterations"), default=1,
                    help="IEKF iterations per update (default 1: EKF)")
     p.add_argument("--divergence-window", type=positive(float, 3600.0), default=DIVERGENCE_WINDOW_S, metavar="S",
                    help="re-initialise the EKF from the static solve when its NIS stays above the 99.9%% bound "
@@ -65,11 +63,8 @@ def register(sub: Any) -> None:
 
 
 def gate_probability(text: str) -> float:
-    """An argparse type: a gate probability in (0, 1)."""
-    v = probability(text)
-    if v <= 0:
-        raise argparse.ArgumentTypeError(f"must be in (0, 1), got {text}")
-    return v
+    """An argparse type: a gate probability in (0, 1) (the bound the ROS node's ``gate`` shares)."""
+    return bounded("gate")(text)
 
 
 def _gate(args: argparse.Namespace) -> float | None:
