@@ -238,18 +238,18 @@ def _records(buf: mmap.mmap, faults: dict[str, int]) -> Iterator[Record]:
             yield bytes(buf[start:start + n]), (_host(addr), port), arrival, verdict
             i += size
             continue
-        if size < 0:  # a record cut by the end: a crash while writing it
-            faults["journal_cut"] = 1
-            return
         j, records = i, 1  # damage at i: scan for the next record marker that starts a valid record
         while True:
             j = buf.find(RECORD_MARKER, j + 1)
             if j < 0:
                 j = end
                 break
-            if _valid_at(buf, j) != 0:
+            if _valid_at(buf, j) > 0:
                 break
             records += 1
+        if size < 0 and j == end:  # a record cut by the end (a crash while writing it), nothing valid after
+            faults["journal_cut"] = 1
+            return
         faults["journal_damaged"] = faults.get("journal_damaged", 0) + 1
         faults["journal_skipped_records"] = faults.get("journal_skipped_records", 0) + records
         faults["journal_skipped_bytes"] = faults.get("journal_skipped_bytes", 0) + j - i

@@ -180,3 +180,64 @@ def test_live_and_recovered_counts_are_equal(rec, iscr_module, tmp_path):
 def test_only_accepted_datagrams_are_kept_in_the_journal():
     assert len(encode_record(b"x" * 100, SENDER, 0, 1)) == jmod._RECORD.size + 4
     assert len(encode_record(b"x" * 100, ("::1", 7), 0, 0)) == jmod._RECORD.size + 104
+
+
+def _fuzz_journal(tmp_path_factory):
+    """A journal of 60 records and the offsets of its records."""
+    robot = _robot()
+    d = tmp_path_factory.mktemp("fuzz_journal")
+    write_simulation(simulate(robot, duration=0.6, rate=50.0, seed=4), d / "b")
+    packets = recording_packets(robot, read_for_robot(d / "b", robot).measurements)
+    data = _journal(d / "g.journal", packets)
+    return robot, d, data, _record_offsets(data)
+
+
+def test_fuzzed_damage_recovers_every_untouched_record(tmp_path_factory):
+    """Random edits (bytes flipped, cut, inserted, zeroed, a length rewritten): the journal reads
+    with no traceback, and every record none of whose bytes was touched comes back."""
+    from hypothesis import strategies as st
+
+    from fuzzing import FAST, fuzz_each
+    robot, d, data, offs = _fuzz_journal(tmp_path_factory)
+    ends = offs[1:] + [len(data)]
+    good = [r for r in jmod.journal_records(d / "g.journal", {})]
+
+    @st.composite
+    def edits(draw):
+        out = []
+        for _ in range(draw(st.integers(1, 4))):
+            where = draw(st.integers(len(jmod.MAGIC), len(data) - 1))
+            how = draw(st.sampled_from(["flip", "zeros", "length", "insert", "delete"]))
+            size = draw(st.integers(1, 300))
+            out.append((how, where, size, draw(st.integers(0, 2**32 - 1))))
+        return sorted(out, key=lambda e: -e[1])  # from the end: earlier offsets stay valid
+
+    def exercise(ops):
+        buf = bytearray(data)
+        touched = set()
+        for how, where, size, value in ops:
+            if how == "flip":
+                buf[where] ^= 1 << (value % 8)
+                touched.add(where)
+            elif how == "zeros":
+                buf[where:where + size] = bytes(len(buf[where:where + size]))
+                touched.update(range(where, where + size))
+            elif how == "length":
+                k = max(i for i, o in enumerate(offs) if o <= where)
+                struct.pack_into("<I", buf, offs[k] + 4, value)
+                touched.update(range(offs[k] + 4, offs[k] + 8))
+            elif how == "insert":  # the records after it shift, intact: they must come back
+                buf[where:where] = bytes([value % 256]) * size
+                touched.update(range(where - 1, where + 1))
+            else:  # (in the original offsets, widened by what the edits after it may have shifted)
+                del buf[where:where + size]
+                touched.update(range(where, where + size + 1200))
+        path = d / "fuzzed.journal"
+        path.write_bytes(bytes(buf))
+        faults = {}
+        got = list(jmod.journal_records(path, faults))
+        intact = [good[k] for k in range(len(offs)) if not touched & set(range(offs[k], ends[k]))]
+        assert all(r in got for r in intact), (ops, faults)
+        read_journal(path, robot)  # and through the decoder: no traceback
+
+    fuzz_each(FAST, "damaged journals", edits(), exercise)
