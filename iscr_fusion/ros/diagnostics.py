@@ -9,7 +9,10 @@ these values (``KeyValue``, numbers as text):
 * ``messages``, ``estimates``, ``updates``, ``rejected``, ``skipped`` (NaN/inf readings),
   ``unknown`` (names not in the description), ``late`` (older than a fused message: refused),
   ``malformed`` (unreadable messages), ``errors`` (updates that failed; the tracker restarts),
-  ``restarts`` (the stamps jumped back by more than a second, e.g. a new replay: the tracker restarts);
+  ``restarts`` (the stamps jumped back by more than a second, e.g. a new replay: the tracker restarts),
+  ``implausible_stamp`` and ``clock_jumps`` (the session's clock,
+  :class:`~iscr_fusion.estimation.clock.StampClock`: a message stamped more than 1 s ahead of it
+  or 10 s behind is dropped; the first message waits for a second that agrees);
 * ``update_rate_hz`` (estimates per second since the last report), ``cpu_s`` (the process's CPU
   time since its start, DDS threads included), ``latency_median_ms``,
   ``latency_p99_ms``, ``latency_max_ms`` (from a strings message's arrival to the publication of
@@ -44,7 +47,7 @@ RECENT = 200
 OK, WARN, ERROR = 0, 1, 2
 """``DiagnosticStatus`` levels (the message stores them as one byte)."""
 COUNTS = ("messages", "estimates", "updates", "rejected", "skipped", "unknown", "late", "malformed", "errors",
-          "restarts")
+          "restarts", "implausible_stamp", "clock_jumps")
 
 
 def nis_band(total_dof: int) -> tuple[float, float]:

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from ..conventions import EST_BACKBONE, EST_STATE, EST_TIP, ROBOT_DESCRIPTION, TF
+from ..estimation.clock import StampClock
 from ..estimation.online import OnlineSession
 from ..estimation.tracker import TrackerParams, TrackEstimate
 from ..estimation.types import Measurement
@@ -99,6 +100,7 @@ class EstimatorNode:
         self.kinds = [k for k, used in (("strings", bool(robot.string_names)),
                                         ("joints", bool(robot.joint_names or robot.tendon_names))) if used]
         self.buffer = ReorderBuffer(self.kinds, config.reorder)
+        self.stamps: StampClock[Measurement] = StampClock(lambda m: m.t_ns)
         self.health = Health()
         self.pending_arrival = 0.0
         self.callbacks = 0
@@ -167,10 +169,20 @@ class EstimatorNode:
                                                 f"later ones are counted in /diagnostics")
             return
         try:
-            self.buffer.push(m, arrival)
+            for ok in self.stamps.offer(m, round(arrival * 1e9)):  # the session's clock: no message can stall it
+                self.buffer.push(ok, arrival)
+            self._count_stamps()
             self.service(arrival, timeouts=False)  # timeouts only once DDS has given everything (the spin loop)
         except Exception as exc:  # a failure must never stop the node: count it and restart the tracker
             self._failed(exc)
+
+    def _count_stamps(self) -> None:
+        before = self.health.counts["implausible_stamp"]
+        self.health.counts.update(self.stamps.counts)
+        if self.health.counts["implausible_stamp"] > before:
+            self.warn_once("implausible", "a message stamped implausibly against the session's clock (more than "
+                                          "1 s ahead or 10 s behind) was dropped; later ones are counted in "
+                                          "/diagnostics")
 
     def _failed(self, exc: BaseException) -> None:
         self.health.counts["errors"] += 1
@@ -301,6 +313,8 @@ class EstimatorNode:
 
     def close(self) -> None:
         """Fuse what is held, publish the last estimate and a last report (before the node goes)."""
+        self.stamps.finish()  # a first message no other one confirmed: dropped
+        self._count_stamps()
         for m, arrival in self.buffer.drain():
             try:
                 self._fuse(m, arrival)
@@ -321,7 +335,7 @@ class EstimatorNode:
         nis = self.health.nis()
         text = (f"{c['messages']} messages, {c['estimates']} estimates; rejected {c['rejected']}, skipped "
                 f"{c['skipped']}, unknown {c['unknown']}, late {c['late']}, malformed {c['malformed']}, errors "
-                f"{c['errors']}")
+                f"{c['errors']}, implausible stamps {c['implausible_stamp']}")
         if nis is not None:
             inside = "inside" if nis[1] <= nis[0] <= nis[2] else "OUTSIDE"
             text += f"; NIS per dof {nis[0]:.3f} (95% band {nis[1]:.3f}..{nis[2]:.3f}, {inside})"

@@ -6,8 +6,8 @@ it received to OUT.json (then prints ``recorder done``) when it has N tip estima
 ``/diagnostics`` report of N estimates, or on SIGINT/SIGTERM.
 
 ``bad [--robot R.yaml]``: publishes a ``std_msgs/String`` on the strings topic, then on the sensor
-topics a malformed message, messages with NaN and inf, a glitch the gate rejects and good
-messages; prints ``bad done`` and keeps the String publisher alive until stdin closes.
+topics a malformed message, messages with NaN and inf, a glitch the gate rejects, one stamped
+2^31 - 1 s and good messages; prints ``bad done`` and keeps the String publisher alive until stdin closes.
 """
 from __future__ import annotations
 
@@ -137,9 +137,9 @@ def bad(args) -> int:
     while (ps.get_subscription_count() == 0 or pj.get_subscription_count() == 0) and time.monotonic() < deadline:
         time.sleep(0.01)
 
-    def js(k: int, names, values) -> JointState:
+    def js(k: int, names, values, sec: int = T0) -> JointState:
         m = JointState(name=list(names), position=[float(v) for v in values])
-        m.header.stamp.sec, m.header.stamp.nanosec = T0, k * 20_000_000
+        m.header.stamp.sec, m.header.stamp.nanosec = sec, k * 20_000_000
         return m
 
     n = len(strings)
@@ -153,6 +153,7 @@ def bad(args) -> int:
         (ps, js(4, strings, [math.nan, math.inf] + [0.0] * (n - 2))),   # NaN and inf
         (ps, js(5, strings, [0.05] + [0.0] * (n - 1))),                  # a 500-sigma glitch: rejected
         (pj, js(5, joints, [0.0] * len(joints))),
+        (ps, js(0, strings, [0.0] * n, sec=2**31 - 1)),                  # stamped 2^31 - 1 s: dropped
         (ps, js(6, strings, [0.0] * n)),                                 # good again
         (pj, js(6, joints, [0.0] * len(joints))),
     ]

@@ -200,7 +200,7 @@ def test_bad_messages_are_counted_not_fatal(procs, tmp_path):
     assert node.poll() is None
     rc, err = stop(node)
     assert rc == 0 and "Traceback" not in err, err
-    assert "stopped: 9 messages, 5 estimates" in err, err
+    assert "stopped: 10 messages, 5 estimates" in err and "implausible stamps 1" in err, err
     recorder.send_signal(signal.SIGINT)
     wait_for_line(recorder.stdout, "recorder done")
     bad.stdin.close()
@@ -211,6 +211,7 @@ def test_bad_messages_are_counted_not_fatal(procs, tmp_path):
     last = out["diagnostics"][-1][0]
     v = last["values"]
     assert int(v["malformed"]) == 1 and int(v["skipped"]) == 2 + 8 and int(v["rejected"]) >= 1, v
+    assert int(v["implausible_stamp"]) == 1 and int(v["restarts"]) == 0, v  # one message cannot blank the node
     assert "std_msgs/msg/String on /iscr/strings" in v["wrong_type_publishers"]
     assert last["level"] == 2  # ERROR while a wrong-type publisher is there
     assert any(m["ns"] == "rejected" and m["text"] == "rejected seg1/s1" for ma in out["markers"] for m in ma)
