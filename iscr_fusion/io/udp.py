@@ -33,7 +33,6 @@ counted, and the dropped ones also by sender (``faults`` keys ``sender <addr>:<p
 
 from __future__ import annotations
 
-import hashlib
 import hmac
 import ipaddress
 import os
@@ -118,7 +117,7 @@ def encode_packet(kind: int, seq: int, t_ns: int, values: Iterable[float], key: 
         return body + struct.pack("<I", zlib.crc32(body) & 0xFFFFFFFF)
     body = _HEAD2.pack(MAGIC, VERSION_HMAC, kind, len(vals), stream & 0xFFFFFFFF, seq & 0xFFFFFFFF,
                        int(t_ns)) + vals.tobytes()
-    return body + hmac.new(key, body, hashlib.sha256).digest()
+    return body + hmac.digest(key, body, "sha256")
 
 
 def new_stream_id() -> int:
@@ -265,16 +264,26 @@ class SenderGate:
         self.allow = list(allow) if allow is not None else parse_allow(None)
         self.key = key
         self._windows: dict[int, ReplayWindow] = {}
+        self._allowed: dict[str, bool] = {}
 
     def allowed(self, host: str) -> bool:
-        """Whether ``host`` is in :attr:`allow` (an IPv4-mapped IPv6 address as its IPv4 address)."""
+        """Whether ``host`` is in :attr:`allow` (an IPv4-mapped IPv6 address as its IPv4 address;
+        the answers for the last :data:`MAX_SENDERS` hosts are remembered)."""
+        known = self._allowed.get(host)
+        if known is not None:
+            return known
         try:
             ip = ipaddress.ip_address(host.split("%", 1)[0])
         except ValueError:
-            return False
-        if isinstance(ip, ipaddress.IPv6Address) and ip.ipv4_mapped is not None:
-            ip = ip.ipv4_mapped
-        return any(ip in net for net in self.allow)
+            ok = False
+        else:
+            if isinstance(ip, ipaddress.IPv6Address) and ip.ipv4_mapped is not None:
+                ip = ip.ipv4_mapped
+            ok = any(ip in net for net in self.allow)
+        if len(self._allowed) >= MAX_SENDERS:
+            self._allowed.clear()
+        self._allowed[host] = ok
+        return ok
 
     def check(self, data: bytes, sender: Address) -> int:
         """The verdict (an index of :data:`VERDICTS`) on one datagram from ``sender``."""
@@ -287,7 +296,7 @@ class SenderGate:
         if (version == VERSION_HMAC) != (self.key is not None):
             return UNAUTHENTICATED
         if self.key is not None:
-            tag = hmac.new(self.key, data[:-TAG_BYTES], hashlib.sha256).digest()
+            tag = hmac.digest(self.key, data[:-TAG_BYTES], "sha256")
             if not hmac.compare_digest(tag, data[-TAG_BYTES:]):
                 return FORGED
         window = self._windows.pop(stream, None) or ReplayWindow()
