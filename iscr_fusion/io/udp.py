@@ -25,7 +25,8 @@ loopback only) ``not_allowed``; of a wrong size, magic, version, kind, count or 
 datagram included) ``malformed``; with ``--key``, a version-1 packet, and without ``--key``, a
 version-2 packet (its tag cannot be checked), ``unauthenticated``; a version-2 packet whose tag
 is wrong ``forged``; a sequence number of its stream already seen, or older than the
-:data:`REPLAY_WINDOW` numbers below the highest, ``replayed``.  Only ``accepted`` ones go on to
+:data:`REPLAY_WINDOW` numbers below the highest, ``replayed`` (version 1: a number outside the
+window either way, until the next one continues from it, see :class:`ReplayWindow`).  Only ``accepted`` ones go on to
 the :class:`PacketDecoder` (the live rules: lost and reordered sequence numbers, the stamp
 policy and the session clock of :mod:`iscr_fusion.estimation.clock`); every datagram is
 counted, and the dropped ones also by sender (``faults`` keys ``sender <addr>:<port> <verdict>``).
@@ -223,12 +224,29 @@ def decode_packet(data: bytes, names: dict[int, list[str]]) -> Measurement:
 
 
 class ReplayWindow:
-    """The sequence numbers of one stream seen so far (the highest and a bitmask of the
-    :data:`REPLAY_WINDOW` below it; numbers compare modulo 2^32, as they wrap)."""
+    """The sequence numbers of one stream seen so far: the highest and a bitmask of the
+    :data:`REPLAY_WINDOW` below it (numbers compare modulo 2^32, as they wrap).
 
-    def __init__(self) -> None:
+    A number seen, or behind the window, is a replay.  A number ahead of the highest moves the
+    window on.  ``confirm_far`` (version 1, whose numbers start again when the sender restarts,
+    and which anyone allowed can send): a number outside the window either way is dropped
+    unless the one before it was such a number and it continues from it (ahead of it by less
+    than the window); then the window moves there (a sender that restarted or lost many packets
+    costs one packet), so no single packet can move the window far ahead and make the real
+    packets look replayed.
+    """
+
+    def __init__(self, confirm_far: bool = False) -> None:
+        self.confirm_far = confirm_far
         self.highest: int | None = None
         self.mask = 0  # bit k: highest - k seen
+        self._far: int | None = None
+
+    def _move(self, seq: int) -> None:
+        assert self.highest is not None
+        ahead = (seq - self.highest) & 0xFFFFFFFF
+        self.mask = ((self.mask << ahead) | 1) & ((1 << REPLAY_WINDOW) - 1) if ahead < REPLAY_WINDOW else 1
+        self.highest = seq
 
     def admit(self, seq: int) -> bool:
         """Whether ``seq`` is new (then it is marked seen); False for a replay."""
@@ -236,15 +254,24 @@ class ReplayWindow:
             self.highest, self.mask = seq, 1
             return True
         ahead = (seq - self.highest) & 0xFFFFFFFF
-        if 0 < ahead < 1 << 31:
-            self.mask = ((self.mask << ahead) | 1) & ((1 << REPLAY_WINDOW) - 1) if ahead < REPLAY_WINDOW else 1
-            self.highest = seq
-            return True
         back = (self.highest - seq) & 0xFFFFFFFF
-        if back >= REPLAY_WINDOW or self.mask >> back & 1:
-            return False
-        self.mask |= 1 << back
-        return True
+        if 0 < ahead < 1 << 31 and (ahead < REPLAY_WINDOW or not self.confirm_far):
+            self._move(seq)
+            self._far = None
+            return True
+        if back < REPLAY_WINDOW:
+            if self.mask >> back & 1:
+                return False
+            self.mask |= 1 << back
+            self._far = None
+            return True
+        if self.confirm_far:  # outside the window: believed when the next number continues from it
+            far, self._far = self._far, seq
+            if far is not None and 0 < (seq - far) & 0xFFFFFFFF < REPLAY_WINDOW:
+                self.highest, self.mask, self._far = far, 1, None
+                self._move(seq)
+                return True
+        return False
 
 
 class SenderGate:
@@ -299,7 +326,7 @@ class SenderGate:
             tag = hmac.digest(self.key, data[:-TAG_BYTES], "sha256")
             if not hmac.compare_digest(tag, data[-TAG_BYTES:]):
                 return FORGED
-        window = self._windows.pop(stream, None) or ReplayWindow()
+        window = self._windows.pop(stream, None) or ReplayWindow(confirm_far=version == VERSION)
         self._windows[stream] = window  # the most recent stream last
         if len(self._windows) > MAX_STREAMS:
             del self._windows[next(iter(self._windows))]
@@ -366,6 +393,8 @@ class PacketDecoder:
             gap = (seq - self._next) & 0xFFFFFFFF
             if gap < 1 << 31:
                 c["lost"] += gap
+                self._next = (seq + 1) & 0xFFFFFFFF
+            elif (self._next - 1 - seq) & 0xFFFFFFFF >= REPLAY_WINDOW:  # the sender's numbers started again
                 self._next = (seq + 1) & 0xFFFFFFFF
             else:  # an earlier number, counted lost when the gap was seen
                 c["reordered"] += 1

@@ -12,6 +12,7 @@ from iscr_fusion.estimation.replay import run_tracker
 from iscr_fusion.io.bags import read_for_robot, write_simulation
 from iscr_fusion.io.udp import (
     LiveReceiver,
+    ReplayWindow,
     SenderGate,
     encode_packet,
     packet_names,
@@ -161,3 +162,25 @@ def test_the_stamp_clock_holds_the_start_and_follows_a_real_jump():
     assert clock.counts["implausible_stamp"] == 4  # the first one, the one far ahead, two before the jump
     late = 6 * 10**10  # an outage of 60 s: the stamps moved on with the arrival clock
     assert clock.offer((502 * s) // 10 + late, 7 + late) == [(502 * s) // 10 + late]
+
+
+def test_one_packet_far_ahead_in_sequence_cannot_make_the_real_ones_replays():
+    w = ReplayWindow(confirm_far=True)  # version 1
+    assert all(w.admit(k) for k in range(100))
+    assert not w.admit(100 + 2**30)  # one forged number far ahead: dropped, the window stays
+    assert all(w.admit(k) for k in range(100, 200))
+    assert not w.admit(150) and not w.admit(5)  # seen
+    assert all(w.admit(k) for k in range(200, 5000))
+    assert [w.admit(k) for k in (0, 1, 2, 1)] == [False, True, True, False]  # restarted: one dropped
+    authenticated = ReplayWindow()  # version 2: a new stream id on restart; far ahead is an outage
+    assert all(authenticated.admit(k) for k in range(10)) and authenticated.admit(10 + 5000)
+    assert not authenticated.admit(9) and not authenticated.admit(0)
+
+
+def test_a_sender_that_restarts_its_numbers_goes_on(iscr, tmp_path):
+    rec = _session(iscr, tmp_path)
+    ms = rec.measurements
+    packets = recording_packets(iscr, ms[:60], first_seq=5000) + recording_packets(iscr, ms[60:])
+    live, rx = _receive(iscr, lambda port: send_packets(packets, "127.0.0.1", port), len(packets))
+    assert rx.counts["replayed"] == 1 and rx.counts["lost"] == 0  # the first one after the restart
+    assert len(live.t_ns) >= len(run_tracker(iscr, ms).t_ns) - 1
