@@ -497,8 +497,9 @@ _Item = tuple[bytes, Address, int, int]  # (datagram, sender, arrival_ns, verdic
 class _Reader(threading.Thread):
     """Drains the socket into a queue as fast as datagrams arrive (the tracker may lag behind),
     checking each sender (:class:`SenderGate`) and journalling each datagram; stops after
-    ``max_packets`` datagrams (every one counts, an empty one too), ``idle_timeout`` s of
-    silence or :meth:`stop`."""
+    ``max_packets`` datagrams from allowed senders (every one counts, an empty one too),
+    ``idle_timeout`` s without one, or :meth:`stop`.  Datagrams from senders outside ``--allow``
+    are counted but neither end the session nor keep it from idling out."""
 
     def __init__(self, sock: socket.socket, gate: SenderGate, journal: Journal | None,
                  max_packets: int | None, idle_timeout: float | None) -> None:
@@ -530,10 +531,11 @@ class _Reader(threading.Thread):
                 except OSError:
                     break
                 arrival = time.monotonic_ns()
-                last = arrival * 1e-9
-                self.received += 1
                 sender: Address = (str(addr[0]), int(addr[1]))
                 verdict = self.gate.check(data, sender)
+                if verdict != NOT_ALLOWED:  # others can neither end the session nor keep it from idling out
+                    last = arrival * 1e-9
+                    self.received += 1
                 if self.journal is not None:
                     self.journal(data, sender, arrival, verdict)
                 if self.queue.qsize() >= MAX_BACKLOG:

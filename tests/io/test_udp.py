@@ -105,8 +105,9 @@ def test_a_forged_sender_and_replays_are_dropped_and_counted_by_sender(iscr, tmp
 def test_without_a_key_a_sender_outside_allow_is_dropped(iscr, tmp_path):
     rec = _session(iscr, tmp_path)
     packets = recording_packets(iscr, rec.measurements)
-    live, rx = _receive(iscr, lambda port: send_packets(packets, "127.0.0.1", port), len(packets),
-                        allow=parse_allow(["10.1.2.0/24"]))
+    rx = LiveReceiver(iscr, "127.0.0.1", 0, allow=parse_allow(["10.1.2.0/24"]))
+    send_packets(packets, "127.0.0.1", rx.port)  # queued by the kernel before the receiver starts
+    live = rx.run(OnlineSession(iscr), max_packets=1, idle_timeout=0.5)  # ends idle: refused ones do not count
     assert rx.counts["not_allowed"] == len(packets) and live.t_ns == []
     assert len(rx.gate.allow) == 1 and rx.gate.allowed("10.1.2.99") and not rx.gate.allowed("10.1.3.1")
     assert SenderGate(packet_names(iscr)).allowed("::1") and not SenderGate(packet_names(iscr)).allowed("10.1.2.3")

@@ -49,7 +49,7 @@ def register(sub: Any) -> None:
                    help="with --udp: accept only packets authenticated (HMAC-SHA256, packet version 2) with "
                         "the shared key in FILE")
     p.add_argument("--max-packets", type=count(1, 1 << 62), default=None,
-                   help="with --udp: stop after this many packets")
+                   help="with --udp: stop after this many datagrams from allowed senders (an empty one too)")
     p.add_argument("--idle-timeout", type=positive(), default=None, metavar="S",
                    help="with --udp: stop when no packet arrived for S seconds")
     p.add_argument("--adaptive", action="store_true",
