@@ -79,7 +79,9 @@ def test_a_forged_sender_and_replays_are_dropped_and_counted_by_sender(iscr, tmp
     replay = run_tracker(iscr, rec.measurements)
     real = recording_packets(iscr, rec.measurements, KEY, stream=5)
     forged = [p[:-32] + bytes(32) for p in real]  # the next sequence numbers, sent first, tag unknown
-    v1 = recording_packets(iscr, rec.measurements)  # unauthenticated (version 1)
+    names = packet_names(iscr)
+    v1 = [encode_packet(1 if m.kind == "strings" else 2, k, m.t_ns + 1,  # unauthenticated (version 1): lies
+                        [0.004] * len(names[1 if m.kind == "strings" else 2])) for k, m in enumerate(rec.measurements)]
     robot, forger = _socket(), _socket()
     f_port, r_port = forger.getsockname()[1], robot.getsockname()[1]
 
