@@ -9,7 +9,10 @@ these values (``KeyValue``, numbers as text):
 * ``messages``, ``estimates``, ``updates``, ``rejected``, ``skipped`` (NaN/inf readings),
   ``unknown`` (names not in the description), ``late`` (older than a fused message: refused),
   ``malformed`` (unreadable messages), ``errors`` (updates that failed; the tracker restarts),
-  ``restarts`` (the stamps jumped back by more than a second, e.g. a new replay: the tracker restarts);
+  ``restarts`` (the stamps jumped back by more than a second, e.g. a new replay: the tracker restarts),
+  ``implausible_stamp`` and ``clock_jumps`` (the session's clock,
+  :class:`~iscr_fusion.estimation.clock.StampClock`: a message stamped more than 1 s ahead of it
+  or 10 s behind is dropped; the first message waits for a second that agrees);
 * ``update_rate_hz`` (estimates per second since the last report), ``cpu_s`` (the process's CPU
   time since its start, DDS threads included), ``latency_median_ms``,
   ``latency_p99_ms``, ``latency_max_ms`` (from a strings message's arrival to the publication of
@@ -17,10 +20,13 @@ these values (``KeyValue``, numbers as text):
   as ``markers_latency_*`` to the publication of its markers (published after the estimate),
   ``held`` (messages in the reorder buffer);
 * ``wrong_type_publishers``: publishers of another type on a sensor topic (their messages never
-  arrive).
+  arrive);
+* ``same_name_nodes``: other nodes in the graph with this node's name and namespace (both
+  publish the same topics).
 
-The level is ERROR with a wrong-type publisher, WARN when the recent NIS is outside its band or
-messages were late or malformed since the last report, else OK.
+The level is ERROR with a wrong-type publisher, WARN when another node has this node's name,
+the recent NIS is outside its band or messages were late or malformed since the last report,
+else OK.
 """
 
 from __future__ import annotations
@@ -42,7 +48,7 @@ RECENT = 200
 OK, WARN, ERROR = 0, 1, 2
 """``DiagnosticStatus`` levels (the message stores them as one byte)."""
 COUNTS = ("messages", "estimates", "updates", "rejected", "skipped", "unknown", "late", "malformed", "errors",
-          "restarts")
+          "restarts", "implausible_stamp", "clock_jumps")
 
 
 def nis_band(total_dof: int) -> tuple[float, float]:
@@ -62,6 +68,7 @@ class Health:
     latency_s: deque[float] = field(default_factory=lambda: deque(maxlen=RECENT))
     marker_latency_s: deque[float] = field(default_factory=lambda: deque(maxlen=RECENT))
     wrong_types: dict[tuple[str, str], str] = field(default_factory=dict)
+    same_name: int = 0
     _last_report: tuple[float, int, int, int] | None = None  # (time, estimates, late, malformed)
 
     def add_nis(self, nis: float, dof: int) -> None:
@@ -116,6 +123,10 @@ class Health:
                 problems.append(f"{c[what] - last[i]} {what} message(s)")
         kv.append(("wrong_type_publishers", "; ".join(f"{t} on {topic} ({node})"
                                                       for (topic, t), node in self.wrong_types.items())))
+        kv.append(("same_name_nodes", str(self.same_name)))
+        if self.same_name:
+            level = max(level, WARN)
+            problems.append(f"{self.same_name} other node(s) of this name")
         if self.wrong_types:
             level = ERROR
             problems.append("publisher(s) of a wrong message type on a sensor topic")

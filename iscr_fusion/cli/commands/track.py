@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 from ...conventions import DEFAULT_GATE
 from ...errors import IscrFusionError
 from .. import arguments
-from ..options import ModelOptions, Motion, OutputOptions, RecordingOptions, count, positive, probability
+from ..options import ModelOptions, Motion, OutputOptions, RecordingOptions, bounded, count, positive
 from ..tuning import add_tune_flag
 
 if TYPE_CHECKING:
@@ -26,14 +26,12 @@ if TYPE_CHECKING:
     from ...estimation.tracker import TrackerParams, TrackEstimate
     from ...estimation.types import Measurement
     from ...io.journal import JournalWriter
-    from ...io.udp import LiveReceiver
+    from ...io.udp import LiveReceiver, Network
     from ...kinematics.robot import Robot
     from ...viz.rerun_log import LiveViewer
     from ..common import RunReport
     from ..outputs import OutputSet
 
-MAX_ITERATIONS = 100
-"""Largest ``--iterations`` of the iterated EKF."""
 DIVERGENCE_WINDOW_S = 1.0
 """Default ``--divergence-window`` [s] (:data:`iscr_fusion.estimation.health.DIVERGENCE_WINDOW_S`)."""
 
@@ -49,14 +47,20 @@ def register(sub: Any) -> None:
     p.add_argument("--gate", type=gate_probability, default=DEFAULT_GATE, metavar="P",
                    help=f"chi-square gate probability per sensor group (default {DEFAULT_GATE})")
     p.add_argument("--no-gating", action="store_true", help="accept every reading")
-    p.add_argument("--iterations", type=count(1, MAX_ITERATIONS), default=1,
+    p.add_argument("--iterations", type=bounded("iterations"), default=1,
                    help="IEKF iterations per update (default 1: EKF)")
     p.add_argument("--divergence-window", type=positive(float, 3600.0), default=DIVERGENCE_WINDOW_S, metavar="S",
                    help="re-initialise the EKF from the static solve when its NIS stays above the 99.9%% bound "
                         f"for S seconds (default {DIVERGENCE_WINDOW_S:g})")
     p.add_argument("--udp", default=None, metavar="HOST:PORT", help="listen for live UDP sensor packets")
+    p.add_argument("--allow", action="append", default=None, metavar="ADDR[/MASK]",
+                   help="with --udp: accept packets from this address or network (repeatable; default: "
+                        "loopback only, 127.0.0.0/8 and ::1)")
+    p.add_argument("--key", type=Path, default=None, metavar="FILE",
+                   help="with --udp: accept only packets authenticated (HMAC-SHA256, packet version 2) with "
+                        "the shared key in FILE")
     p.add_argument("--max-packets", type=count(1, 1 << 62), default=None,
-                   help="with --udp: stop after this many packets")
+                   help="with --udp: stop after this many datagrams from allowed senders (an empty one too)")
     p.add_argument("--idle-timeout", type=positive(), default=None, metavar="S",
                    help="with --udp: stop when no packet arrived for S seconds")
     p.add_argument("--adaptive", action="store_true",
@@ -70,11 +74,8 @@ def register(sub: Any) -> None:
 
 
 def gate_probability(text: str) -> float:
-    """An argparse type: a gate probability in (0, 1)."""
-    v = probability(text)
-    if v <= 0:
-        raise argparse.ArgumentTypeError(f"must be in (0, 1), got {text}")
-    return v
+    """An argparse type: a gate probability in (0, 1) (the bound the ROS node's ``gate`` shares)."""
+    return bounded("gate")(text)
 
 
 @dataclass(frozen=True)
@@ -128,7 +129,8 @@ class TrackOptions:
 @dataclass(frozen=True)
 class LiveOptions:
     """``track --udp``: where to listen (``HOST:PORT``), the robot, when to stop (packets, idle
-    seconds), the journal (None: :func:`default_journal`), the outputs and the filter."""
+    seconds), the journal (None: :func:`default_journal`), the outputs, the filter, the senders
+    allowed (``--allow``; none given: loopback only) and the shared key file (``--key``)."""
 
     udp: str
     robot: Path
@@ -137,13 +139,16 @@ class LiveOptions:
     journal: Path | None
     output: OutputOptions
     filter: FilterOptions
+    allow: tuple[str, ...] = ()
+    key: Path | None = None
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> LiveOptions:
         """``--udp``, ``--robot``, ``--max-packets``, ``--idle-timeout``, ``--journal`` and the rest."""
         output = OutputOptions.from_args(args)
         return cls(str(args.udp), Path(args.robot), args.max_packets, args.idle_timeout,
-                   args.journal or default_journal(output.out, output.rrd), output, FilterOptions.from_args(args))
+                   args.journal or default_journal(output.out, output.rrd), output, FilterOptions.from_args(args),
+                   tuple(args.allow or ()), args.key)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -155,6 +160,8 @@ def run(args: argparse.Namespace) -> int:
         return run_live(LiveOptions.from_args(args))
     if not args.bags:
         raise IscrFusionError("track needs a BAG or --udp HOST:PORT")
+    if args.allow or args.key:
+        raise IscrFusionError("--allow and --key are for live sessions (--udp HOST:PORT)")
     opts = TrackOptions.from_args(args)
     return run_batch("track", BatchOptions.from_args(args, opts.recording.shared_inputs()), opts.for_input,
                      run_one, print_report)
@@ -222,14 +229,16 @@ def run_live(opts: LiveOptions) -> int:
     out = opts.output
     if out.with_truth:
         raise IscrFusionError("--with-truth copies the truth of a simulated recording; a live session has none")
-    outs = out.check([file_input(opts.robot, "robot description")],
+    outs = out.check([file_input(opts.robot, "robot description"), file_input(opts.key, "--key")],
                      [Output(opts.journal, "--journal", OUT_JOURNAL) if opts.journal else None])
-    from ...io.journal import JournalWriter
-    from ...io.udp import parse_host_port
+    from ...io.journal import JOURNAL_FAILED_EXIT, JournalWriter
+    from ...io.udp import load_key, parse_allow, parse_host_port
     from ...kinematics.robot import Robot
     from ..common import print_summary
     from ..tuning import motion_of
     host, port = parse_host_port(opts.udp)
+    allow = parse_allow(list(opts.allow))
+    key = load_key(opts.key) if opts.key is not None else None
     robot = Robot.from_yaml(opts.robot)
     if opts.filter.model.tune:
         raise IscrFusionError("--tune needs a recording (tune with iscr-fusion tune, then track --udp)")
@@ -239,14 +248,20 @@ def run_live(opts: LiveOptions) -> int:
     try:
         with stop_on_signal("stopping; writing what was received", "ignored: writing what was received"
                             ) as stop:
-            report = _receive(opts, _Live(robot, params, outs, host, port), journal, stop)
+            report = _receive(opts, _Live(robot, params, outs, host, port, allow, key), journal, stop)
             print_summary(out, report)
         keep = False
+        if journal is not None and journal.failed:
+            if not out.quiet:
+                print(journal.summary())
+            return JOURNAL_FAILED_EXIT
         return 0
     except IscrFusionError as exc:
         if journal is None or not journal.records:
             raise
-        raise IscrFusionError(f"{exc}; the {journal.records} packets received are kept in {journal.path}: "
+        which = f"the first {journal.records} packets received (the journal failed after them)" if journal.failed \
+            else f"the {journal.records} packets received"
+        raise IscrFusionError(f"{exc}; {which} are kept in {journal.path}: "
                               f"recover them with 'iscr-fusion track {journal.path} --robot {opts.robot} "
                               "--out BAG'") from None
     finally:
@@ -256,13 +271,16 @@ def run_live(opts: LiveOptions) -> int:
 
 @dataclass(frozen=True)
 class _Live:
-    """A live session's robot, tracker parameters, staged outputs and address."""
+    """A live session's robot, tracker parameters, staged outputs, address, the networks senders
+    may come from and the packets' key (None: unauthenticated)."""
 
     robot: Robot
     params: TrackerParams
     outputs: OutputSet
     host: str
     port: int
+    allow: list[Network]
+    key: bytes | None
 
 
 def _receive(opts: LiveOptions, live: _Live, journal: JournalWriter | None, stop: threading.Event) -> RunReport:
@@ -279,10 +297,12 @@ def _receive(opts: LiveOptions, live: _Live, journal: JournalWriter | None, stop
     rx = LiveReceiver(robot, live.host, live.port, on_estimate=viewer.log if viewer else None,
                       on_status=None if out.quiet else lambda line: print(f"  live: {line}", file=sys.stderr,
                                                                          flush=True),
-                      journal=journal.append if journal else None, keep=held)
+                      journal=journal.append if journal else None, keep=held, allow=live.allow, key=live.key)
     session = OnlineSession(robot, live.params, keep=held, method="ekf (live udp)")
     if not out.quiet:
-        sys.stderr.write(f"listening on {live.host}:{rx.port} (Ctrl-C to stop)\n")
+        from ...io.udp import describe_allow
+        sys.stderr.write(f"listening on {live.host}:{rx.port} for packets from {describe_allow(live.allow)}"
+                         f"{' authenticated with ' + str(opts.key) if live.key else ''} (Ctrl-C to stop)\n")
         sys.stderr.flush()
     try:
         if held:
@@ -339,8 +359,11 @@ def _streamed(opts: LiveOptions, live: _Live, rx: LiveReceiver, session: OnlineS
 
 def _warn_empty(opts: OutputOptions, rx: LiveReceiver) -> None:
     if not rx.recording.n_strings and not opts.quiet:
+        c = rx.counts
+        refused = sum(c.get(k, 0) for k in ("not_allowed", "unauthenticated", "forged", "replayed"))
         sys.stderr.write(f"iscr-fusion track: warning: no valid strings packet received "
-                         f"({rx.counts['packets']} packets, {rx.counts['malformed']} malformed)\n")
+                         f"({c['packets']} packets, {c['malformed']} malformed"
+                         f"{f', {refused} from refused senders or replayed' if refused else ''})\n")
 
 
 def summary_row(report: RunReport) -> dict[str, str]:
