@@ -31,10 +31,9 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import yaml
-
 from ..errors import OutputError
-from ..safeio import file_kind, read_text, stat_input
+from ..safeio import file_kind, stat_input
+from ..yamlio import load_file
 from .outputs import OutputSet, remove_stale_staging
 
 FILE = "file"
@@ -109,11 +108,10 @@ def check_input(inp: Input) -> os.stat_result:
 def earlier_bag_folder(path: Path) -> bool:
     """A ROS 2 bag folder: ``metadata.yaml`` and nothing but the files it lists."""
     try:
-        text = read_text(path / "metadata.yaml", "bag metadata", OutputError)
-        info = yaml.safe_load(text)["rosbag2_bagfile_information"]
-        files = {str(f) for f in info["relative_file_paths"]}
+        info = load_file(path / "metadata.yaml", "bag metadata", OutputError)["rosbag2_bagfile_information"]
+        files = {f for f in info["relative_file_paths"] if isinstance(f, str)}
         return all(e.name == "metadata.yaml" or e.name in files for e in path.iterdir())
-    except (OutputError, yaml.YAMLError, KeyError, TypeError, OSError, RecursionError):
+    except (OutputError, KeyError, TypeError, OSError):
         return False
 
 

@@ -6,6 +6,12 @@ set; every other key, every comment, the key order, flow style and indentation s
 edit of the document (:func:`write_edited` with ``io.routing_edit``).  The result is validated as
 a description before it is written, atomically (a temporary sibling renamed into place), and an
 existing output is refused unless ``force``; the output may never be the input.
+
+One dialect: the input is first read as every other command reads it
+(:func:`iscr_fusion.yamlio.load_text`: duplicate keys refused, aliases bounded), and a document
+that ruamel's YAML 1.2 reads differently from that (``yes``, ``0o17``, ``1:30``) is refused
+naming the field; the output is validated as it will be read back.  Line endings are kept: a
+file written with CRLF is edited and written with CRLF.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ from ruamel.yaml.comments import CommentedMap, CommentedSeq
 from ..errors import OutputError, RobotDescriptionError
 from ..kinematics.description import validate_description
 from ..safeio import read_text, write_text_atomic
+from ..yamlio import cut, load_text, show
 
 if TYPE_CHECKING:
     from ..estimation.tuning.result import DescriptionEdit
@@ -68,16 +75,49 @@ def _yaml(text: str) -> tuple[YAML, Any]:
     return best[1], doc
 
 
+def newline_of(text: str) -> str:
+    r"""The line ending of most of ``text``'s lines: ``"\r\n"`` or ``"\n"``."""
+    crlf = text.count("\r\n")
+    return "\r\n" if crlf and 2 * crlf >= text.count("\n") else "\n"
+
+
+def _difference(a: Any, b: Any) -> tuple[str, Any, Any] | None:
+    """The first field (a path) where two plain documents differ, with both values; None if equal
+    (values are equal when of the same type and value; NaN equals NaN)."""
+    stack: list[tuple[Any, Any, str]] = [(a, b, "")]
+    while stack:
+        a, b, where = stack.pop()
+        if isinstance(a, dict) and isinstance(b, dict) and list(a) == list(b):
+            stack.extend(reversed([(a[k], b[k], f"{where}.{cut(str(k), 60)}" if where else cut(str(k), 60))
+                                   for k in a]))
+        elif isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+            stack.extend(reversed([(x, y, f"{where}[{i}]") for i, (x, y) in enumerate(zip(a, b))]))
+        elif not (type(a) is type(b) and (a == b or (isinstance(a, float) and a != a and b != b))):
+            return where or "the document", a, b
+    return None
+
+
 def load_round_trip(path: str | Path) -> tuple[YAML, CommentedMap]:
-    """The description at ``path`` as an editable round-trip document (and the YAML that writes it back)."""
+    """The description at ``path`` as an editable round-trip document (and the YAML that writes it back).
+
+    The text must read the same in the tool's dialect (:func:`iscr_fusion.yamlio.load_text`) and
+    in ruamel's round trip (``RobotDescriptionError`` naming the first field read differently).
+    """
     path = Path(path)
-    text = read_text(path, "robot description", RobotDescriptionError)
+    text = read_text(path, "robot description", RobotDescriptionError).replace("\r\n", "\n")
+    ours = load_text(text, path, RobotDescriptionError)
     try:
         y, doc = _yaml(text)
     except RobotDescriptionError as exc:
         raise RobotDescriptionError(f"{path}: {exc}") from None
-    if not isinstance(doc, CommentedMap):
+    if not isinstance(doc, CommentedMap) or not isinstance(ours, dict):
         raise RobotDescriptionError(f"{path}: a robot description must be a YAML mapping")
+    differs = _difference(ours, plain(doc))
+    if differs is not None:
+        where, a, b = differs
+        raise RobotDescriptionError(f"{path}: {where}: YAML 1.1 (every command) reads {show(a)}, YAML 1.2 "
+                                    f"reads {show(b)}; write it so that both agree (quote a string, give a "
+                                    "float a decimal point)")
     return y, doc
 
 
@@ -119,11 +159,17 @@ def sensor(doc: CommentedMap, name: str) -> CommentedMap:
 
 
 def plain(node: Any) -> Any:
-    """A round-trip node as plain Python (dicts, lists, numbers, strings)."""
+    """A round-trip node as plain Python (dicts, lists, and scalars of the types ``bool``, ``int``,
+    ``float``, ``str`` and ``None``, not ruamel's subclasses of them)."""
     if isinstance(node, dict):
-        return {str(k): plain(v) for k, v in node.items()}
+        return {plain(k): plain(v) for k, v in node.items()}
     if isinstance(node, list):
         return [plain(v) for v in node]
+    if type(node).__name__ == "ScalarBoolean":
+        return bool(node)
+    for kind in (bool, int, float, str):
+        if isinstance(node, kind):
+            return kind(node)
     return node
 
 
@@ -137,13 +183,15 @@ def write_edited(src: str | Path, dst: str | Path, edit: Callable[[CommentedMap]
     """
     src, dst = Path(src), Path(dst)
     check_output(src, dst, force)
+    newline = newline_of(read_text(src, "robot description", RobotDescriptionError))
     y, doc = load_round_trip(src)
     edit(doc)
     validate_description(plain(doc))
     text = _dump(y, doc)
     if header:
         text = "".join(f"# {line}\n" if line else "#\n" for line in header.splitlines()) + text
-    write_text_atomic(dst, text, OutputError)
+    validate_description(load_text(text, dst, RobotDescriptionError))  # as every command will read it
+    write_text_atomic(dst, text.replace("\n", newline) if newline != "\n" else text, OutputError)
 
 
 def write_edits(src: str | Path, dst: str | Path, edits: Sequence[DescriptionEdit], force: bool = False,

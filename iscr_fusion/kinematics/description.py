@@ -11,11 +11,10 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 import numpy as np
-import yaml
 
 from ..conventions import DEFAULT_TOPICS, MOTIONS
 from ..errors import RobotDescriptionError
-from ..safeio import read_text
+from ..yamlio import cut, load_file, show
 from .limits import check_limits
 
 __all__ = ["DEFAULT_PRIOR_SIGMA", "DEFAULT_PROCESS_SIGMA", "RobotDescriptionError", "load_yaml",
@@ -58,10 +57,14 @@ def _finite(v: Any) -> bool:
         return False
 
 
+MAX_NAME = 256
+"""Longest name [characters] of a robot, frame, element, string or tendon."""
+
+
 def _show(v: Any) -> str:
-    """``repr`` of a YAML value for an error line, cut at 60 characters."""
-    r = repr(v)
-    return r if len(r) <= 60 else r[:57] + "..."
+    """A bounded ``repr`` of a YAML value for an error line (:func:`iscr_fusion.yamlio.show`: at
+    most 60 characters, cut before the whole ``repr`` is built)."""
+    return show(v)
 
 
 def _fail(where: str, msg: str) -> NoReturn:
@@ -73,7 +76,8 @@ def _check_keys(d: Any, allowed: set[str], where: str) -> None:
         _fail(where, f"must be a mapping, got {type(d).__name__}")
     for k in d:
         if k not in allowed:
-            _fail(f"{where}.{k}" if where else str(k), f"unknown key (allowed: {', '.join(sorted(allowed))})")
+            key = cut(str(k), 60)
+            _fail(f"{where}.{key}" if where else key, f"unknown key (allowed: {', '.join(sorted(allowed))})")
 
 
 def _number(d: dict[str, Any], key: str, where: str, *, default: Any = ..., positive: bool = False,
@@ -86,9 +90,9 @@ def _number(d: dict[str, Any], key: str, where: str, *, default: Any = ..., posi
     if not _finite(v):
         _fail(f"{where}.{key}", f"must be a finite number, got {_show(v)}")
     if positive and v <= 0:
-        _fail(f"{where}.{key}", f"must be > 0, got {v}")
+        _fail(f"{where}.{key}", f"must be > 0, got {_show(v)}")
     if nonnegative and v < 0:
-        _fail(f"{where}.{key}", f"must be >= 0, got {v}")
+        _fail(f"{where}.{key}", f"must be >= 0, got {_show(v)}")
     return float(v)
 
 
@@ -112,6 +116,8 @@ def _name(d: dict[str, Any], where: str) -> str:
         _fail(f"{where}.name", "missing or not a non-empty string")
     if not n.isprintable():
         _fail(f"{where}.name", f"must not contain control characters, got {_show(n)}")
+    if len(n) > MAX_NAME:
+        _fail(f"{where}.name", f"must be at most {MAX_NAME} characters, got {len(n)}: {_show(n)}")
     return n
 
 
@@ -201,6 +207,8 @@ def validate_description(d: Any) -> dict[str, Any]:
         _fail("name/base_frame", "must be strings")
     if not (out["name"].isprintable() and out["base_frame"].isprintable()):
         _fail("name/base_frame", "must not contain control characters")
+    if max(len(out["name"]), len(out["base_frame"])) > MAX_NAME:
+        _fail("name/base_frame", f"must be at most {MAX_NAME} characters")
     topics = dict(DEFAULT_TOPICS)
     if "topics" in d:
         _check_keys(d["topics"], TOPIC_KEYS, "topics")
@@ -211,7 +219,7 @@ def validate_description(d: Any) -> dict[str, Any]:
     out["topics"] = topics
     out["motion"] = d.get("motion", MOTIONS[0])
     if out["motion"] not in MOTIONS:
-        _fail("motion", f"must be one of {', '.join(MOTIONS)}, got {out['motion']!r}")
+        _fail("motion", f"must be one of {', '.join(MOTIONS)}, got {_show(out['motion'])}")
     chain = d.get("chain")
     if not isinstance(chain, list) or not chain:
         _fail("chain", "missing or empty (a list of revolute and continuum elements)")
@@ -300,16 +308,10 @@ def validate_description(d: Any) -> dict[str, Any]:
 
 
 def load_yaml(path: str | Path) -> dict[str, Any]:
-    """Read a YAML file into a mapping (``RobotDescriptionError`` if unreadable or not a mapping)."""
+    """Read a YAML file into a mapping, in the one dialect of :mod:`iscr_fusion.yamlio` (duplicate
+    keys refused, aliases bounded); ``RobotDescriptionError`` if unreadable or not a mapping."""
     path = Path(path)
-    text = read_text(path, "robot description", RobotDescriptionError)
-    try:
-        d = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        first = str(exc).splitlines()[0] if str(exc) else "syntax error"
-        raise RobotDescriptionError(f"{path}: not valid YAML ({first})") from None
-    except RecursionError:
-        raise RobotDescriptionError(f"{path}: not a robot description (YAML nested too deeply)") from None
+    d = load_file(path, "robot description", RobotDescriptionError)
     if not isinstance(d, dict):
         raise RobotDescriptionError(f"{path}: a robot description must be a YAML mapping")
     return d

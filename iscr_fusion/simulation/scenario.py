@@ -36,11 +36,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from .._typing import Array
 from ..errors import ScenarioError
-from ..safeio import read_text
+from ..yamlio import cut, load_file, show
 
 PROFILE_KEYS = {
     "constant": {"type", "value"},
@@ -79,8 +78,8 @@ def _vec(v: Any, dim: int, where: str) -> Array:
 
 
 def _show(v: Any) -> str:
-    r = repr(v)
-    return r if len(r) <= 60 else r[:57] + "..."
+    """A bounded ``repr`` (:func:`iscr_fusion.yamlio.show`)."""
+    return show(v)
 
 
 def _number(v: Any) -> float | None:
@@ -101,7 +100,7 @@ def evaluate_profile(p: dict[str, Any], t: Array, dim: int, where: str) -> Array
     kind = p["type"]
     for k in p:
         if k not in PROFILE_KEYS[kind]:
-            raise ScenarioError(f"{where}.{k}: unknown key for a {kind} profile")
+            raise ScenarioError(f"{where}.{cut(str(k), 60)}: unknown key for a {kind} profile")
 
     def num(key: str, default: Any = ...) -> float:
         if key not in p:
@@ -174,7 +173,7 @@ class Scenario:
             raise ScenarioError(f"{source}: a scenario must be a YAML mapping")
         for k in d:
             if k not in TOP_KEYS:
-                raise ScenarioError(f"{source}: {k}: unknown key (allowed: {', '.join(sorted(TOP_KEYS))})")
+                raise ScenarioError(f"{source}: {cut(str(k), 60)}: unknown key (allowed: {', '.join(sorted(TOP_KEYS))})")
         dur = d.get("duration")
         if dur is not None and not (_number(dur) is not None and 0 < dur <= MAX_DURATION_S):
             raise ScenarioError(f"{source}: duration: must be a number of seconds in (0, {MAX_DURATION_S:g}]")
@@ -213,14 +212,7 @@ class Scenario:
     def from_yaml(cls, path: str | Path) -> Scenario:
         """Load and validate a scenario file."""
         path = Path(path)
-        text = read_text(path, "scenario", ScenarioError)
-        try:
-            d = yaml.safe_load(text)
-        except yaml.YAMLError as exc:
-            raise ScenarioError(f"{path}: not valid YAML ({(str(exc).splitlines() or ['syntax error'])[0]})") from None
-        except RecursionError:
-            raise ScenarioError(f"{path}: not a scenario (YAML nested too deeply)") from None
-        return cls.from_dict(d, str(path))
+        return cls.from_dict(load_file(path, "scenario", ScenarioError), str(path))
 
     def _channel(self, chans: dict[str, list[dict[str, Any]]], names: list[str], t: Array, key: str) -> Array:
         out = np.zeros((len(t), len(names)))
