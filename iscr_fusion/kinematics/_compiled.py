@@ -24,8 +24,10 @@ states (a loop over the batch inside the kernel).  The maths is that of those mo
 * Path readings (seed eqs. 4 and 6): ``w_q = W0_q + G_q c`` at the quadrature nodes,
   ``z = sum_q weights_q |w_q| - l(0)``, ``dz/dc = sum_q weights_q (w_q / |w_q|)^T G_q``.
 
-The numba compile cache is kept on disk (``__pycache__`` beside this file, or
-``NUMBA_CACHE_DIR``): only the first run on a machine compiles (``benchmarks/`` shows the time).
+The numba compile cache is kept on disk in a folder of the user's own (``$NUMBA_CACHE_DIR``, else
+``$XDG_CACHE_HOME/iscr-fusion/numba`` or ``~/.cache/iscr-fusion/numba``), trusted only when no one
+else may write to it, and rebuilt when damaged (:mod:`~iscr_fusion.kinematics._kernel_cache`):
+only the first run on a machine compiles (``benchmarks/`` shows the time).
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ import numba
 import numpy as np
 
 from .._typing import Array, IntArray
+from ._kernel_cache import cached
 
 SMALL = 1e-4
 """Below this angle [rad] the exponential's coefficients use their Taylor series (as ``lie``)."""
@@ -47,7 +50,8 @@ SQRT3_12 = math.sqrt(3.0) / 12.0
 
 
 def _jit(fn: Callable[..., Any]) -> Callable[..., Any]:
-    return cast(Callable[..., Any], numba.njit(cache=True, nogil=True)(fn))
+    """``fn`` compiled by numba (no GIL), cached on disk by :func:`~iscr_fusion.kinematics._kernel_cache.cached`."""
+    return cast(Callable[..., Any], cached(numba.njit(nogil=True)(fn), fn))
 
 
 @_jit

@@ -173,7 +173,8 @@ class Scenario:
             raise ScenarioError(f"{source}: a scenario must be a YAML mapping")
         for k in d:
             if k not in TOP_KEYS:
-                raise ScenarioError(f"{source}: {cut(str(k), 60)}: unknown key (allowed: {', '.join(sorted(TOP_KEYS))})")
+                raise ScenarioError(f"{source}: {cut(str(k), 60)}: unknown key "
+                                    f"(allowed: {', '.join(sorted(TOP_KEYS))})")
         dur = d.get("duration")
         if dur is not None and not (_number(dur) is not None and 0 < dur <= MAX_DURATION_S):
             raise ScenarioError(f"{source}: duration: must be a number of seconds in (0, {MAX_DURATION_S:g}]")
