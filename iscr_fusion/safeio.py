@@ -6,6 +6,7 @@ never end), at most :data:`MAX_TEXT_BYTES`, and UTF-8.  :func:`file_kind` names 
 is for the one-line errors of the pre-flight and of the bag reader.  Text outputs (descriptions,
 URDFs) are written with :func:`write_text_atomic`.
 
+:func:`warn` writes the one line of a fault a run survives (``--quiet`` never hides it).
 :func:`protected` holds SIGINT and SIGTERM back while outputs are moved into place;
 :func:`stop_on_signal` turns them into a stop request for a live session (the first one stops
 it, later ones are reported and ignored while what arrived is written).
@@ -84,6 +85,16 @@ def write_text_atomic(path: str | Path, text: str, error: type[Exception]) -> No
     except OSError as exc:
         tmp.unlink(missing_ok=True)
         raise error(f"{path}: cannot write ({exc.strerror or exc})") from None
+
+
+def warn(line: str) -> None:
+    """One warning line on stderr, ``iscr-fusion: warning: {line}``: a fault the run survived but
+    the user must hear of (never hidden by ``--quiet``, which hides progress and summaries)."""
+    try:
+        sys.stderr.write(f"iscr-fusion: warning: {line}\n")
+        sys.stderr.flush()
+    except (OSError, ValueError):  # stderr closed: nothing more can be said
+        pass
 
 
 @contextmanager

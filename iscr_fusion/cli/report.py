@@ -6,6 +6,7 @@ from ..estimation.types import RunResult
 from ..evaluation.consistency import nis_statistics
 from ..io.checks import FAULT_LABELS
 from ..io.reader import SensorCounts
+from ..yamlio import cut
 
 LIVE_LABELS = {"packets": "datagrams received", "malformed": "malformed (dropped)",
                "lost": "lost (sequence numbers that never arrived intact)", "duplicate": "duplicated (dropped)",
@@ -39,7 +40,9 @@ def summary_text(res: RunResult, rec: SensorCounts, extra: list[str] | None = No
     lines += fault_lines(rec.faults)
     if rec.unknown_names:
         unknown = sorted(rec.unknown_names.items())
-        lines.append("  ignored unknown names: " + ", ".join(f"{k} ({v})" for k, v in unknown))
+        shown_names = ", ".join(f"{cut(k, 60)} ({v})" for k, v in unknown[:20])
+        more = f", and {len(unknown) - 20} more" if len(unknown) > 20 else ""
+        lines.append(f"  ignored unknown names: {shown_names}{more}")
     lines += extra or []
     return "\n".join(lines)
 

@@ -1,7 +1,7 @@
 """Checks of what a bag holds before and while it is read (``datasets/README.md`` section 3).
 
 * :func:`check_bag_path`: a bag is a regular file or a folder of regular files (a FIFO would
-  block the reader forever);
+  block the reader forever), and not a live session's journal (said in one line);
 * :func:`check_topic_types`: every topic the reader uses carries the message type it should
   (a ``std_msgs/msg/String`` on the strings topic is one line naming the topic, the type found
   and the type expected, not an ``AttributeError`` deep in the reader);
@@ -24,7 +24,8 @@ from ..errors import BagError
 from ..estimation.models import SensorSuite, StateLayout
 from ..estimation.types import Measurement
 from ..kinematics.robot import Robot
-from ..safeio import file_kind, stat_input
+from ..safeio import file_kind, stat_input, warn
+from ..yamlio import cut
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
 """The message type of both sensor topics."""
@@ -35,6 +36,8 @@ ESTIMATE_TYPES = {EST_TIP: {"geometry_msgs/msg/PoseWithCovarianceStamped"},
                   EST_BACKBONE: {"geometry_msgs/msg/PoseArray"},
                   EST_STATE: {"std_msgs/msg/Float64MultiArray"}} | TRUTH_TYPES
 """Topics of an estimate bag (section 4), and the truth topics it may carry, with their types."""
+JOURNAL_MAGIC = b"ISCRJNL1"
+"""First bytes of a live session's journal (:mod:`iscr_fusion.io.journal`), which is no bag."""
 MAX_STAMP_NS = (1 << 31) * 1_000_000_000
 """Stamps must lie in ``[0, MAX_STAMP_NS)``: ROS 2 stamps have an int32 second (until 2038)
 and receive times are unsigned."""
@@ -64,6 +67,17 @@ def check_bag_path(path: Path) -> None:
                 raise BagError(f"{e}: is a {file_kind(mode)}, not a bag file")
     elif not stat.S_ISREG(st.st_mode):
         raise BagError(f"{path}: is a {file_kind(st.st_mode)}, not a bag (a .bag file or a ROS 2 bag folder)")
+    elif _starts_with(path, JOURNAL_MAGIC):
+        raise BagError(f"{path}: is the journal of a live session, not a bag: recover it into a bag with "
+                       f"'iscr-fusion track {path} --robot ROBOT.yaml --out BAG'")
+
+
+def _starts_with(path: Path, magic: bytes) -> bool:
+    try:
+        with open(path, "rb") as f:
+            return f.read(len(magic)) == magic
+    except OSError:
+        return False
 
 
 def check_topic_types(path: Path, connections: Iterable[Any], expected: Mapping[str, set[str]]) -> None:
@@ -150,16 +164,20 @@ class StampPolicy:
 class ReadingAudit:
     """Counts, message by message, the readings every estimator drops (``non_finite``,
     ``beyond_bound``: the rule of :meth:`~iscr_fusion.estimation.models.SensorSuite.split`) and
-    the usable ones (:attr:`usable`); for streams, where the messages are not held."""
+    the usable ones (:attr:`usable`, and per topic kind :attr:`usable_of`, with the messages
+    :attr:`messages_of`); for streams, where the messages are not held."""
 
     def __init__(self, robot: Robot) -> None:
         self.robot = robot
         self.bound = SensorSuite(StateLayout(robot)).bound
         self.non_finite = self.beyond = self.usable = 0
+        self.usable_of = {"strings": 0, "joints": 0}
+        self.messages_of = {"strings": 0, "joints": 0}
 
     def add(self, m: Measurement) -> None:
         """Count the readings of one message."""
         bound = self.bound
+        usable = self.usable
         for name, v in m.readings.items():
             b = bound.get(name)
             if b is None:
@@ -170,6 +188,32 @@ class ReadingAudit:
                 self.beyond += 1
             else:
                 self.usable += 1
+        if m.kind in self.messages_of:
+            self.messages_of[m.kind] += 1
+            self.usable_of[m.kind] += self.usable - usable
+
+    def silent_faults(self, rec: Any) -> list[str]:
+        """The faults a run survives but must say (``datasets/README.md`` section 3): a sensor topic
+        the description reads with no message, and one whose messages hold no usable reading
+        (every name another robot's, say); each one line naming the topic."""
+        robot = self.robot
+        expected = {"strings": bool(robot.string_names),
+                    "joints": bool(robot.tendon_names or robot.joint_names)}
+        alone = {"strings": "the joints and tendons alone", "joints": "the strings alone"}
+        out = []
+        for kind, topic in (("strings", robot.topics["strings"]), ("joints", robot.topics["joints"])):
+            n = self.messages_of[kind]
+            if not expected[kind] or (n and self.usable_of[kind]):
+                continue
+            if n == 0:
+                out.append(f"{rec.path}: {topic} has no messages (in the time window): estimated from {alone[kind]}")
+                continue
+            some = ", ".join(cut(k, 40) for k in sorted(rec.unknown_names)[:3])
+            out.append(f"{rec.path}: none of the {n} {topic} messages has a usable reading of {robot.name}'s "
+                       f"sensors ({sum(rec.unknown_names.values())} readings with unknown names"
+                       f"{' such as ' + some if some else ''}): estimated from {alone[kind]}; is it the right "
+                       "robot description?")
+        return out
 
     @property
     def faults(self) -> dict[str, int]:
@@ -177,13 +221,17 @@ class ReadingAudit:
         return {k: v for k, v in (("non_finite", self.non_finite), ("beyond_bound", self.beyond)) if v}
 
     def finish(self, rec: Any) -> None:
-        """Count the faults into ``rec.faults`` (with the unknown names of ``rec.unknown_names``)
-        and refuse (``BagError``) a recording in which no reading is usable."""
+        """Count the faults into ``rec.faults`` (with the unknown names of ``rec.unknown_names``),
+        say the :meth:`silent_faults` (one warning line each, on stderr) and refuse (``BagError``)
+        a recording in which no reading is usable."""
         faults = self.faults
         unknown = sum(rec.unknown_names.values())
         rec.faults.update(faults | ({"unknown": unknown} if unknown else {}))
+        if self.usable:
+            for line in self.silent_faults(rec):
+                warn(line)
         if self.usable == 0:
-            some = ", ".join(sorted(rec.unknown_names)[:3])
+            some = ", ".join(cut(k, 40) for k in sorted(rec.unknown_names)[:3])
             raise BagError(f"{rec.path}: no usable reading for {self.robot.name} ({unknown} with unknown names"
                            f"{' such as ' + some if some else ''}, {faults.get('non_finite', 0)} NaN/inf, "
                            f"{faults.get('beyond_bound', 0)} beyond their bound): is it the right robot "

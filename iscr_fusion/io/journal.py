@@ -24,9 +24,10 @@ from pathlib import Path
 
 from ..errors import BagError, OutputError
 from ..kinematics.robot import Robot
+from .checks import JOURNAL_MAGIC
 from .reader import CustomStrings, Recording, read_for_robot
 
-MAGIC = b"ISCRJNL1"
+MAGIC = JOURNAL_MAGIC
 """First bytes of a journal."""
 SYNC_EVERY_S = 1.0
 """Longest time between two ``fsync`` of a journal [s]."""

@@ -17,7 +17,7 @@ import shutil
 import uuid
 from collections.abc import Iterable, Iterator
 from pathlib import Path
-from types import TracebackType
+from types import MappingProxyType, TracebackType
 from typing import Any, Literal, Protocol, TypeVar
 
 import numpy as np
@@ -33,6 +33,34 @@ from .messages import EstimateEncoder, MessageBuilder, typestore
 
 ROS2_BAG_VERSION: Literal[9] = 9
 """rosbag2 metadata version written."""
+_CHUNK_CRC_OFFSET = 1 + 8 + 8 + 8 + 8
+"""Byte offset of ``uncompressed_crc`` in an MCAP Chunk record (opcode, record length,
+message start and end time, uncompressed size)."""
+
+
+def _rosbag2_writer() -> Any:
+    """rosbags' rosbag2 ``Writer`` whose MCAP storage writes each chunk's CRC-32 (rosbags writes 0,
+    "no CRC", so that a flipped bit would go unnoticed): every MCAP reader that validates CRCs
+    (rosbags itself, ``mcap`` with ``validate_crcs=True``) then refuses a damaged chunk."""
+    from binascii import crc32
+
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.rosbag2.storage_mcap import McapWriter
+
+    class CrcMcapWriter(McapWriter):
+        def close_chunk(self) -> None:
+            crc = crc32(self.chunk.bio.getbuffer())
+            start = self.bio.tell()
+            super().close_chunk()
+            end = self.bio.tell()
+            self.bio.seek(start + _CHUNK_CRC_OFFSET)
+            self.bio.write(crc.to_bytes(4, "little"))
+            self.bio.seek(end)
+
+    class CrcWriter(Writer):
+        STORAGE_PLUGINS = MappingProxyType({**Writer.STORAGE_PLUGINS, StoragePlugin.MCAP: CrcMcapWriter})
+
+    return CrcWriter
 
 
 class BagWriter(MessageBuilder):
@@ -66,9 +94,9 @@ class BagWriter(MessageBuilder):
             from rosbags.rosbag1 import Writer as Writer1
             self._writer = Writer1(self._tmp)
         else:
-            from rosbags.rosbag2 import StoragePlugin, Writer
+            from rosbags.rosbag2 import StoragePlugin
             plugin = StoragePlugin.MCAP if self.storage == "mcap" else StoragePlugin.SQLITE3
-            self._writer = Writer(self._tmp, version=ROS2_BAG_VERSION, storage_plugin=plugin)
+            self._writer = _rosbag2_writer()(self._tmp, version=ROS2_BAG_VERSION, storage_plugin=plugin)
         self._writer.open()
         return self
 

@@ -19,7 +19,6 @@ Nothing here raises: every problem is a line (:func:`note`) and a slower start.
 
 from __future__ import annotations
 
-import contextlib
 import errno
 import importlib
 import inspect
@@ -30,6 +29,8 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
+
+from ..safeio import warn
 
 _caching: Any = importlib.import_module("numba.core.caching")  # numba's own classes (not annotated)
 FunctionCache: Any = _caching.FunctionCache
@@ -44,9 +45,7 @@ def note(kind: str, line: str) -> None:
     if kind in _SAID:
         return
     _SAID.add(kind)
-    with contextlib.suppress(OSError, ValueError):
-        sys.stderr.write(f"iscr-fusion: warning: {line}\n")
-        sys.stderr.flush()
+    warn(line)
 
 
 def unsafe_folder(path: Path, own: bool = True) -> str | None:

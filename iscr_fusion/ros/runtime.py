@@ -8,10 +8,18 @@ Either the pip wheels of the ``iscr-fusion[ros]`` extra or a sourced system ROS 
 
 from __future__ import annotations
 
+import contextlib
 import importlib
+import os
+import re
+import sys
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 from ..errors import IscrFusionError
+from ..yamlio import cut
 
 MESSAGE_PACKAGES = ("sensor_msgs", "geometry_msgs", "std_msgs", "visualization_msgs", "diagnostic_msgs")
 """Message packages the node and ros-play need (all have pip wheels)."""
@@ -50,21 +58,72 @@ def init(args: list[str] | None) -> Any:
     thread of Fast DDS: about 1 ms less CPU per estimate of the node, and the strings and joints
     topics leave in the order they are published.
     """
-    import os
-
     import rclpy
     if os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") == "rmw_fastrtps_cpp":
         os.environ.setdefault("RMW_FASTRTPS_PUBLICATION_MODE", "SYNCHRONOUS")
     from rclpy.context import Context
     from rclpy.signals import SignalHandlerOptions
     context = Context()
-    try:
-        rclpy.init(args=["iscr-fusion", *(args or [])], context=context,
-                   signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as exc:  # RCLError, ImportError of the rmw library, bad --ros-args
-        text = str(exc).strip().splitlines()
-        raise RosError(f"cannot start ROS 2 ({type(exc).__name__}: {text[0] if text else 'unknown error'})") from None
+    with _stderr_held() as held:
+        try:
+            rclpy.init(args=["iscr-fusion", *(args or [])], context=context,
+                       signal_handler_options=SignalHandlerOptions.NO)
+        except Exception as exc:  # RCLError, ImportError of the rmw library, bad --ros-args
+            held.drop()  # rcl's own "[ERROR] ... Failed to parse global arguments": ours says it
+            raise RosError(f"cannot start ROS 2 ({_reason(exc)})") from None
     return context
+
+
+def _reason(exc: BaseException) -> str:
+    """rclpy's error as a short reason: its first line without rcl's source location and empty
+    error states (``Error: error not set, at /.../arguments.c:352``)."""
+    text = (str(exc).strip().splitlines() or ["unknown error"])[0]
+    text = re.sub(r"(\.?\s*Error: error not set)?,? at [^,]*\.c:\d+\s*$", "", text)
+    text = text.replace("failed to initialize rcl: ", "")
+    if "parse" in text and ("argument" in text or "rule" in text):
+        text = f"bad --ros-args: {text}"
+    elif type(exc).__name__ == "UnknownROSArgsError":
+        text = f"bad --ros-args: unknown ROS arguments {text}"
+    return cut(f"{type(exc).__name__}: {text}", 300)
+
+
+class _Held:
+    """What the C libraries wrote to stderr while it was held (:func:`_stderr_held`)."""
+
+    def __init__(self) -> None:
+        self.keep = True
+
+    def drop(self) -> None:
+        """Do not replay it."""
+        self.keep = False
+
+
+@contextmanager
+def _stderr_held() -> Iterator[_Held]:
+    """Hold what is written to file descriptor 2 inside the block (rcl logs there from C) and
+    replay it after, unless :meth:`_Held.drop` was called; stderr is left as it was if it cannot
+    be held."""
+    held = _Held()
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+        tmp = tempfile.TemporaryFile()
+        os.dup2(tmp.fileno(), 2)
+    except (OSError, ValueError):
+        yield held
+        return
+    try:
+        yield held
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        with tmp:
+            if held.keep:
+                tmp.seek(0)
+                data = tmp.read(1 << 20)
+                if data:
+                    with contextlib.suppress(OSError):
+                        os.write(2, data)
 
 
 def sensor_qos(reliability: str, depth: int) -> Any:

@@ -51,6 +51,10 @@ def plot_name(text: str) -> str:
     return text
 
 
+MIN_TRUTH_COVERAGE = 0.9
+"""Fraction of an estimate bag's estimates the truth must share a stamp with, else a warning."""
+
+
 def evaluate_bags(est_bag: Path, truth_bag: Path | None = None, robot: Robot | None = None,
                   propagation: str = "linear") -> Evaluation:
     """Read an estimate bag (and a truth bag: else the estimate bag's own truth topics) and evaluate."""
@@ -69,7 +73,14 @@ def evaluate_bags(est_bag: Path, truth_bag: Path | None = None, robot: Robot | N
     n_seg = len(robot.segments) if robot is not None else None
     if n_seg is None and truth_bb and track.backbone:
         n_seg = guess_segments(next(iter(truth_bb.values())), track.backbone[0])
-    return evaluate_track(track, truth_tip, truth_bb, robot, n_seg, propagation)
+    ev = evaluate_track(track, truth_tip, truth_bb, robot, n_seg, propagation)
+    total = len(track.t_ns)
+    if ev.estimates < MIN_TRUTH_COVERAGE * total:
+        from ...safeio import warn
+        warn(f"{est_bag}: the truth covers only {ev.estimates} of its {total} estimates "
+             f"({100 * ev.estimates / total:.0f}%, fewer than {100 * MIN_TRUTH_COVERAGE:.0f}%): the metrics are of "
+             "those alone; is it the truth of this recording?")
+    return ev
 
 
 def _truth_of(args: argparse.Namespace, bag: Path) -> Path | None:

@@ -229,7 +229,7 @@ def run_live(args: argparse.Namespace, opts: OutputOptions) -> int:
 
 
 def _warn_empty(opts: OutputOptions, rx: Any) -> None:
-    if not rx.recording.n_strings and not opts.quiet:
+    if not rx.recording.n_strings:  # a warning: --quiet hides progress and summaries, never this
         sys.stderr.write(f"iscr-fusion track: warning: no valid strings packet received "
                          f"({rx.counts['packets']} packets, {rx.counts['malformed']} malformed)\n")
 
