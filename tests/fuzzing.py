@@ -136,3 +136,64 @@ def fuzz_each(cfg: Any, name: str, strategy: Any, exercise: Callable[[Any], Any]
 
     return drive(tally, check)
 
+
+
+MAX_MESSAGE = 1000
+"""Longest error line a fuzzed YAML may give [characters] (messages are bounded, never a whole value)."""
+
+
+def yaml_mutations(text: str) -> Any:
+    """A hypothesis strategy of YAML documents made from ``text`` (a shipped file) by the edits
+    that broke the old loaders: a key given twice (with another value), a tab at the start of a
+    line, an anchor whose value nests aliases to it ``depth`` times with ``width`` each (a few
+    hundred bytes that expand to ``width ** depth`` nodes), a merge key, a long scalar, an
+    undefined alias, a CRLF file; one to three of them per document."""
+    from hypothesis import strategies as st
+    lines = text.splitlines(keepends=True)
+    keyed = [i for i, ln in enumerate(lines) if ":" in ln and not ln.lstrip().startswith("#")]
+
+    @st.composite
+    def mutated(draw: Any) -> str:
+        out = list(lines)
+        for _ in range(draw(st.integers(1, 3))):
+            kind = draw(st.sampled_from(["duplicate", "tab", "aliases", "merge", "long", "undefined", "crlf"]))
+            i = draw(st.sampled_from(keyed))
+            line = out[i] if i < len(out) else out[-1]
+            indent = line[: len(line) - len(line.lstrip(" -"))].replace("-", " ")
+            key = line.lstrip(" -").split(":", 1)[0]
+            if kind == "duplicate":
+                value = draw(st.sampled_from(["25.0", "x", "[1, 2]", "{}", "null", "-1"]))
+                out.insert(i + 1, f"{indent}{key}: {value}\n")
+            elif kind == "tab":
+                out[i] = "\t" + line.lstrip(" ")
+            elif kind == "aliases":
+                depth, width = draw(st.integers(1, 10)), draw(st.integers(2, 9))
+                head = ["z0: &z0 [1.0, 2.0]\n"] + [f"z{k}: &z{k} [{', '.join([f'*z{k - 1}'] * width)}]\n"
+                                                   for k in range(1, depth + 1)]
+                out[i] = f"{indent}{key}: *z{depth}\n"
+                out = head + out
+            elif kind == "merge":
+                out = ["base: &base {name: merged, length: 0.2}\n"] + out
+                out.insert(i + 2, f"{indent}<<: *base\n")
+            elif kind == "long":
+                out[i] = f"{indent}{key}: {'y' * draw(st.sampled_from([300, 100_000]))}\n"
+            elif kind == "undefined":
+                out[i] = f"{indent}{key}: *{'n' * draw(st.sampled_from([3, 50_000]))}\n"
+            else:
+                out = [ln.replace("\n", "\r\n") for ln in out]
+        return "".join(out)
+
+    return mutated()
+
+
+def bounded_message(fn: Callable[[], Any]) -> Callable[[], Any]:
+    """``fn`` whose clean error must be at most :data:`MAX_MESSAGE` characters (a longer one is
+    counted as a traceback by :class:`Tally`)."""
+    def run() -> Any:
+        try:
+            return fn()
+        except IscrFusionError as exc:
+            if len(str(exc)) > MAX_MESSAGE:
+                raise AssertionError(f"an error line of {len(str(exc))} characters: {str(exc)[:200]}...") from None
+            raise
+    return run

@@ -11,7 +11,7 @@ import yaml
 from hypothesis import given
 from hypothesis import strategies as st
 
-from fuzzing import FAST, Tally, drive, fuzz_each
+from fuzzing import FAST, Tally, bounded_message, drive, fuzz_each, yaml_mutations
 from helpers import ROBOTS
 from iscr_fusion.estimation.models import SensorSuite, StateLayout
 from iscr_fusion.estimation.tracker import Tracker
@@ -99,3 +99,22 @@ def fuzz_text(cfg, name, tmp_path):
 
 def test_fuzzed_yaml_text_gives_a_robot_or_one_error(tmp_path):
     fuzz_text(FAST, "robot description text", tmp_path)
+
+
+def fuzz_yaml_edits(cfg, name, tmp_path):
+    """Descriptions with duplicate keys, tabs, nested aliases, merges, long scalars, CRLF: a robot
+    or one bounded error line, never a traceback, never gigabytes."""
+    tally = Tally(name)
+
+    @cfg
+    @given(yaml_mutations((ROBOTS / "iscr.yaml").read_text()))
+    def check(text):
+        p = tmp_path / "r.yaml"
+        p.write_bytes(text.encode())
+        tally.run(bounded_message(lambda: Robot.from_yaml(p)))
+
+    return drive(tally, check)
+
+
+def test_fuzzed_yaml_edits_give_a_robot_or_one_bounded_error(tmp_path):
+    fuzz_yaml_edits(FAST, "robot description YAML edits", tmp_path)

@@ -11,7 +11,7 @@ import yaml
 from hypothesis import given
 from hypothesis import strategies as st
 
-from fuzzing import FAST, Tally, drive, fuzz_each
+from fuzzing import FAST, Tally, bounded_message, drive, fuzz_each, yaml_mutations
 from helpers import ROBOT, SCENARIOS
 from iscr_fusion.kinematics.robot import Robot
 from iscr_fusion.simulation.scenario import Scenario
@@ -96,3 +96,21 @@ def fuzz_text(cfg, name, tmp_path):
 
 def test_fuzzed_scenario_text_gives_a_scenario_or_one_error(tmp_path):
     fuzz_text(FAST, "scenario text", tmp_path)
+
+
+def fuzz_yaml_edits(cfg, name, tmp_path):
+    """Scenarios with duplicate keys, tabs, nested aliases, merges, long scalars, CRLF."""
+    tally = Tally(name)
+
+    @cfg
+    @given(yaml_mutations((SCENARIOS / "tip_load.yaml").read_text()))
+    def check(text):
+        p = tmp_path / "s.yaml"
+        p.write_bytes(text.encode())
+        tally.run(bounded_message(lambda: Scenario.from_yaml(p)))
+
+    return drive(tally, check)
+
+
+def test_fuzzed_scenario_yaml_edits_give_a_scenario_or_one_bounded_error(tmp_path):
+    fuzz_yaml_edits(FAST, "scenario YAML edits", tmp_path)

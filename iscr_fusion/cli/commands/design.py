@@ -138,6 +138,7 @@ def run(args: argparse.Namespace) -> int:
     if args.max_turns is not None and args.max_turns < 0:
         raise dz.DesignError(f"--max-turns must be >= 0, got {args.max_turns:g}")
     robot = Robot.from_yaml(robot_path)
+    _, doc = load_round_trip(robot_path)  # read as every command reads it, before any work
     overrides = {"radius": list(args.radius) if args.radius is not None else None,
                  "min_spacing_deg": args.min_spacing_deg, "max_turns": args.max_turns, "min_end": args.min_end}
     segs = [s for s in robot.segments if len(s.strings) or args.strings]
@@ -178,7 +179,6 @@ def run(args: argparse.Namespace) -> int:
         for sd in result.segments:
             set_strings(doc, sd.name, [dict(name=s.name, sigma=s.sigma, **s.fields(sd.length)) for s in sd.after])
 
-    _, doc = load_round_trip(robot_path)
     edit(doc)
     designed = Robot.from_dict(plain(doc))
     before = analyze_robot(robot, states=shapes, workspace=workspace)
