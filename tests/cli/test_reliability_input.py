@@ -58,7 +58,7 @@ class Case:
 
 def _nested_aliases(depth: int) -> str:
     """A description whose ``encoder_sigma`` is ``depth`` levels of lists of 9 aliases each (9^depth
-    leaves in a few hundred bytes)."""
+    leaves in a few hundred bytes; from depth 6 on more than a million nodes: ``a6`` on line 7)."""
     lines = ["a0: &a0 [1, 1, 1, 1, 1, 1, 1, 1, 1]"]
     lines += [f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 9)}]" for i in range(1, depth + 1)]
     text = yaml.safe_dump(ROBOT_YAML, sort_keys=False)
@@ -73,7 +73,7 @@ def add_inputs(root: Path) -> None:
     from iscr_fusion.io.journal import MAGIC
     from iscr_fusion.kinematics.robot import Robot
     text = (root / "r.yaml").read_text()
-    (root / "bomb6.yaml").write_text(_nested_aliases(6))
+    (root / "bomb5.yaml").write_text(_nested_aliases(5))
     (root / "bomb7.yaml").write_text(_nested_aliases(7))
     (root / "bomb9.yaml").write_text(_nested_aliases(9))
     (root / "dup_length.yaml").write_text(text.replace("    length: 0.25\n", "    length: 0.25\n    length: 25.0\n", 1))
@@ -125,16 +125,16 @@ def cases() -> list[Case]:
         Case("cache_truncated_nbc", cache, analyze, 0, damaged, (NUMBA_DIR,), cache="truncate", warnings=1),
         Case("cache_random_nbi", cache, analyze, 0, damaged, (NUMBA_DIR,), cache="random_index", warnings=1),
         Case("cache_zero_length_files", cache, analyze, 0, damaged, (NUMBA_DIR,), cache="zero", warnings=1),
-        Case("aliases_depth_6", bomb, ("summary", "--robot", "bomb6.yaml"), 2,
-             r"bomb6.yaml: chain\[0\] \(j1\)\.encoder_sigma: must be a finite number, got \[\[\[\[.{0,60}$"),
+        Case("aliases_depth_5", bomb, ("summary", "--robot", "bomb5.yaml"), 2,
+             r"bomb5.yaml: chain\[0\] \(j1\)\.encoder_sigma: must be a finite number, got \[\[\[\[.{0,60}$"),
         Case("aliases_depth_7", bomb, ("summary", "--robot", "bomb7.yaml"), 2,
-             r"bomb7.yaml: not valid YAML at line 8, column \d+: aliases expand this value to more than 1000000 nodes"),
+             r"bomb7.yaml: not valid YAML at line 7, column 5: aliases expand this value to more than 1000000 nodes"),
         Case("aliases_depth_9", bomb, ("track", "rec", "--robot", "bomb9.yaml", "--out", "t"), 2,
-             r"bomb9.yaml: not valid YAML at line 8, column \d+: aliases expand this value to more than 1000000 nodes"),
+             r"bomb9.yaml: not valid YAML at line 7, column 5: aliases expand this value to more than 1000000 nodes"),
         Case("scenario_aliases", bomb, ("simulate", *R, "--scenario", "bomb9.yaml", "--out", "t"), 2,
-             r"bomb9.yaml: not valid YAML at line 8, column \d+: aliases expand"),
+             r"bomb9.yaml: not valid YAML at line 7, column 5: aliases expand"),
         Case("ros_robot_parameter_aliases", bomb, ("ros", "--ros-args", "-p", "robot:=bomb9.yaml"), 2,
-             r"bomb9.yaml: not valid YAML at line 8, column \d+: aliases expand"),
+             r"bomb9.yaml: not valid YAML at line 7, column 5: aliases expand"),
         Case("duplicate_length_summary", two, ("summary", "--robot", "dup_length.yaml"), 2,
              r"dup_length.yaml: not valid YAML at line \d+, column 5: duplicate key 'length' \(first at line \d+\)"),
         Case("duplicate_length_track", two, ("track", "rec", "--robot", "dup_length.yaml", "--out", "t"), 2,
@@ -161,7 +161,7 @@ def cases() -> list[Case]:
         Case("joints_topic_empty_smooth", wrong, ("smooth", "no_joints", *R, "--out", "t", "--quiet"), 0,
              WARNING + r"no_joints: /joint_states has no messages", ("t",), warnings=1),
         Case("evaluate_against_half_the_truth", wrong, ("evaluate", "est_old", "--truth", "rec_half"), 0,
-             WARNING + r"est_old: the truth covers only \d+ of its 100 estimates \(\d+%, fewer than 90%\)",
+             WARNING + r"est_old: the truth covers only \d+ of its 101 estimates \(\d+%, fewer than 90%\)",
              warnings=1),
         Case("evaluate_json_still_warns", wrong, ("evaluate", "est_old", "--truth", "rec_half", "--json"), 0,
              WARNING + r"the truth covers only", warnings=1),
@@ -286,7 +286,7 @@ def test_outputs_with_warnings_are_complete(results):
     for case in ("another_robots_strings", "joints_topic_empty", "joints_topic_empty_smooth"):
         bag = results[case]["work"] / "t"
         est = read_estimates(bag)
-        assert len(est.t_ns) == 100 and np.all(np.isfinite(est.tip)), case
+        assert len(est.t_ns) == 101 and np.all(np.isfinite(est.tip)), case
         with open(next(bag.glob("*.mcap")), "rb") as f:
             n = sum(1 for _ in make_reader(f, validate_crcs=True).iter_messages())
         assert n >= 300, case
