@@ -1,7 +1,8 @@
 """The one YAML dialect of every file the tool reads (``datasets/README.md`` section 2).
 
 Robot descriptions, scenarios, the description ``design`` and ``tune`` edit, ``ros -p
-robot:=...`` and bag metadata are all read by :func:`load_text` (or :func:`load_file`): PyYAML's
+robot:=...`` and bag metadata are all read by :func:`load_text` (their text read with
+:func:`iscr_fusion.safeio.read_text`): PyYAML's
 safe loader (YAML 1.1: ``yes``/``no`` are booleans, ``0o17`` is a string) with four rules of its own:
 
 * a **duplicate key** in one mapping is refused, naming the key and both lines (PyYAML alone keeps
@@ -30,9 +31,7 @@ import yaml
 from yaml.events import AliasEvent
 from yaml.nodes import MappingNode, Node, SequenceNode
 
-from .safeio import read_text
-
-__all__ = ["MAX_ALIASES", "MAX_NODES", "SHOWN", "cut", "load_file", "load_text", "show"]
+__all__ = ["MAX_ALIASES", "MAX_NODES", "SHOWN", "cut", "load_text", "show"]
 
 MAX_ALIASES = 1000
 """Alias uses (``*name``) in one document."""
@@ -76,7 +75,7 @@ def show(v: Any, limit: int = SHOWN) -> str:
                 pending.append((False, x))
             if len(item) > limit:
                 pending.append((True, ", ..."))
-            pending.append((True, closing))
+            pending.append((True, "," + closing if isinstance(item, tuple) and len(item) == 1 else closing))
             stack.extend(reversed(pending))
             piece = opening
         elif isinstance(item, dict):
@@ -215,9 +214,3 @@ def load_text(text: str, source: str | Path, error: type[Exception]) -> Any:
     finally:
         if loader is not None:
             loader.dispose()
-
-
-def load_file(path: str | Path, what: str, error: type[Exception]) -> Any:
-    """:func:`load_text` of the file at ``path`` (read with :func:`~iscr_fusion.safeio.read_text`:
-    a regular UTF-8 file of at most 4 MiB); ``what`` names it in the messages."""
-    return load_text(read_text(path, what, error), path, error)

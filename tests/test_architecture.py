@@ -2,7 +2,7 @@
 
 Layers, each importing only from layers below it:
 ``cli`` -> {``viz``, ``io``, ``evaluation``, ``simulation``, ``ros``} -> ``estimation`` ->
-``kinematics`` -> the helpers (``errors``, ``conventions``, ``resources``, ``safeio``, ``_typing``,
+``kinematics`` -> the helpers (``errors``, ``conventions``, ``resources``, ``safeio``, ``yamlio``, ``_typing``,
 ``_version``).  Nothing imports ``cli`` (but the entry point ``__main__``); the package root
 re-exports the public API (lazily) from the layers; siblings of the
 middle layer do not import each other, but ``viz`` draws ``evaluation``'s metric objects;
@@ -19,7 +19,7 @@ import pytest
 from helpers import ROOT
 
 PKG = ROOT / "iscr_fusion"
-HELPERS = {"errors", "conventions", "resources", "safeio", "_typing", "_version"}
+HELPERS = {"errors", "conventions", "resources", "safeio", "yamlio", "_typing", "_version"}
 MIDDLE = {"viz", "io", "evaluation", "simulation", "ros"}
 SIBLING_EDGES = {("viz", "evaluation")}  # plots draw the metric objects; evaluation never imports viz
 RANK = {**{h: 0 for h in HELPERS}, "kinematics": 1, "estimation": 2, **{m: 3 for m in MIDDLE}, "cli": 4}

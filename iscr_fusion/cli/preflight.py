@@ -32,8 +32,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import OutputError
-from ..safeio import file_kind, stat_input
-from ..yamlio import load_file
+from ..safeio import file_kind, read_text, stat_input
+from ..yamlio import load_text
 from .outputs import OutputSet, remove_stale_staging
 
 FILE = "file"
@@ -108,7 +108,8 @@ def check_input(inp: Input) -> os.stat_result:
 def earlier_bag_folder(path: Path) -> bool:
     """A ROS 2 bag folder: ``metadata.yaml`` and nothing but the files it lists."""
     try:
-        info = load_file(path / "metadata.yaml", "bag metadata", OutputError)["rosbag2_bagfile_information"]
+        meta = path / "metadata.yaml"
+        info = load_text(read_text(meta, "bag metadata", OutputError), meta, OutputError)["rosbag2_bagfile_information"]
         files = {f for f in info["relative_file_paths"] if isinstance(f, str)}
         return all(e.name == "metadata.yaml" or e.name in files for e in path.iterdir())
     except (OutputError, KeyError, TypeError, OSError):

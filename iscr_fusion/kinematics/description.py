@@ -14,7 +14,8 @@ import numpy as np
 
 from ..conventions import DEFAULT_TOPICS, MOTIONS
 from ..errors import RobotDescriptionError
-from ..yamlio import cut, load_file, show
+from ..safeio import read_text
+from ..yamlio import cut, load_text, show
 from .limits import check_limits
 
 __all__ = ["DEFAULT_PRIOR_SIGMA", "DEFAULT_PROCESS_SIGMA", "RobotDescriptionError", "load_yaml",
@@ -311,7 +312,7 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
     """Read a YAML file into a mapping, in the one dialect of :mod:`iscr_fusion.yamlio` (duplicate
     keys refused, aliases bounded); ``RobotDescriptionError`` if unreadable or not a mapping."""
     path = Path(path)
-    d = load_file(path, "robot description", RobotDescriptionError)
+    d = load_text(read_text(path, "robot description", RobotDescriptionError), path, RobotDescriptionError)
     if not isinstance(d, dict):
         raise RobotDescriptionError(f"{path}: a robot description must be a YAML mapping")
     return d

@@ -39,7 +39,8 @@ import numpy as np
 
 from .._typing import Array
 from ..errors import ScenarioError
-from ..yamlio import cut, load_file, show
+from ..safeio import read_text
+from ..yamlio import cut, load_text, show
 
 PROFILE_KEYS = {
     "constant": {"type", "value"},
@@ -213,7 +214,7 @@ class Scenario:
     def from_yaml(cls, path: str | Path) -> Scenario:
         """Load and validate a scenario file."""
         path = Path(path)
-        return cls.from_dict(load_file(path, "scenario", ScenarioError), str(path))
+        return cls.from_dict(load_text(read_text(path, "scenario", ScenarioError), path, ScenarioError), str(path))
 
     def _channel(self, chans: dict[str, list[dict[str, Any]]], names: list[str], t: Array, key: str) -> Array:
         out = np.zeros((len(t), len(names)))

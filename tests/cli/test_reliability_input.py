@@ -57,12 +57,14 @@ class Case:
 
 
 def _nested_aliases(depth: int) -> str:
-    """A description whose ``encoder_sigma`` is ``depth`` levels of lists of 9 aliases each (9^depth
-    leaves in a few hundred bytes; from depth 6 on more than a million nodes: ``a6`` on line 7)."""
-    lines = ["a0: &a0 [1, 1, 1, 1, 1, 1, 1, 1, 1]"]
-    lines += [f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 9)}]" for i in range(1, depth + 1)]
+    """A description whose first ``encoder_sigma`` is ``depth`` levels of lists of 9 (the anchored
+    list of the level below, then 8 aliases of it), on one line: 9^depth leaves in a few hundred
+    bytes (from depth 7 on, more than a million nodes)."""
+    value = "&a0 [1, 1, 1, 1, 1, 1, 1, 1, 1]"
+    for k in range(1, depth + 1):
+        value = f"&a{k} [{value}, {', '.join([f'*a{k - 1}'] * 8)}]"
     text = yaml.safe_dump(ROBOT_YAML, sort_keys=False)
-    return "\n".join(lines) + "\n" + text.replace("encoder_sigma: 0.0005", f"encoder_sigma: *a{depth}", 1)
+    return text.replace("encoder_sigma: 0.0005", f"encoder_sigma: {value}", 1)
 
 
 def add_inputs(root: Path) -> None:
@@ -128,13 +130,13 @@ def cases() -> list[Case]:
         Case("aliases_depth_5", bomb, ("summary", "--robot", "bomb5.yaml"), 2,
              r"bomb5.yaml: chain\[0\] \(j1\)\.encoder_sigma: must be a finite number, got \[\[\[\[.{0,60}$"),
         Case("aliases_depth_7", bomb, ("summary", "--robot", "bomb7.yaml"), 2,
-             r"bomb7.yaml: not valid YAML at line 7, column 5: aliases expand this value to more than 1000000 nodes"),
+             r"bomb7.yaml: not valid YAML at line \d+, column \d+: aliases expand this value to more than 1000000 nodes"),
         Case("aliases_depth_9", bomb, ("track", "rec", "--robot", "bomb9.yaml", "--out", "t"), 2,
-             r"bomb9.yaml: not valid YAML at line 7, column 5: aliases expand this value to more than 1000000 nodes"),
+             r"bomb9.yaml: not valid YAML at line \d+, column \d+: aliases expand this value to more than 1000000 nodes"),
         Case("scenario_aliases", bomb, ("simulate", *R, "--scenario", "bomb9.yaml", "--out", "t"), 2,
-             r"bomb9.yaml: not valid YAML at line 7, column 5: aliases expand"),
+             r"bomb9.yaml: not valid YAML at line \d+, column \d+: aliases expand"),
         Case("ros_robot_parameter_aliases", bomb, ("ros", "--ros-args", "-p", "robot:=bomb9.yaml"), 2,
-             r"bomb9.yaml: not valid YAML at line 7, column 5: aliases expand"),
+             r"bomb9.yaml: not valid YAML at line \d+, column \d+: aliases expand"),
         Case("duplicate_length_summary", two, ("summary", "--robot", "dup_length.yaml"), 2,
              r"dup_length.yaml: not valid YAML at line \d+, column 5: duplicate key 'length' \(first at line \d+\)"),
         Case("duplicate_length_track", two, ("track", "rec", "--robot", "dup_length.yaml", "--out", "t"), 2,
