@@ -166,7 +166,7 @@ def cases() -> list[Case]:
              WARNING + r"est_old: the truth covers only \d+ of its 101 estimates \(\d+%, fewer than 90%\)",
              warnings=1),
         Case("evaluate_json_still_warns", wrong, ("evaluate", "est_old", "--truth", "rec_half", "--json"), 0,
-             WARNING + r"the truth covers only", warnings=1),
+             WARNING + r"est_old: the truth covers only", warnings=1),
         Case("mcap_bit_flipped", wrong, ("evaluate", "est_flip", "--truth", "rec"), 2,
              r"est_flip: cannot read bag \(ReaderError: Chunk checksum mismatch"),
         Case("design_keeps_crlf", wrong, ("design", "--robot", "crlf.yaml", "--out", "d.yaml", "--starts", "1",

@@ -83,3 +83,31 @@ def test_typed_edits_change_only_their_values(tmp_path):
     with pytest.raises(KeyError, match="no string or tendon named 'seg9/s1'"):
         write_edits(src, tmp_path / "bad.yaml", [Edit("seg9/s1", "sigma", 1e-4)])
     assert not (tmp_path / "bad.yaml").exists()
+
+
+def test_crlf_line_endings_are_kept(tmp_path):
+    """An edited CRLF file is written with CRLF on every line (the header's too), never mixed."""
+    from iscr_fusion.estimation.tuning.result import DescriptionEdit as Edit
+    src = tmp_path / "crlf.yaml"
+    src.write_bytes((ROBOTS / "iscr.yaml").read_text().replace("\n", "\r\n").encode())
+    write_edits(src, tmp_path / "out.yaml", [Edit("seg2/s3", "sigma", 1.5e-4)], header="tuned\n\nby a test")
+    data = (tmp_path / "out.yaml").read_bytes()
+    assert data.count(b"\n") == data.count(b"\r\n") > 50 and b"sigma: 0.00015" in data
+    assert Robot.from_yaml(tmp_path / "out.yaml").segment("seg2").strings.sigmas[2] == 1.5e-4
+    write_edits(ROBOTS / "iscr.yaml", tmp_path / "lf.yaml", [])
+    assert b"\r" not in (tmp_path / "lf.yaml").read_bytes()
+
+
+def test_a_file_read_differently_by_yaml_1_1_and_1_2_is_refused(tmp_path):
+    """One dialect: what ``design``/``tune`` edit must read as every other command reads it."""
+    text = (ROBOTS / "iscr.yaml").read_text()
+    for old, new, field in (("phase_deg: 90,", "phase_deg: 1:30,", r"chain\[3\]\.strings\[1\]\.phase_deg"),
+                            ("base_frame: base", "base_frame: yes", "base_frame")):
+        src = tmp_path / "in.yaml"
+        src.write_text(text.replace(old, new, 1))
+        with pytest.raises(RobotDescriptionError, match=field + r": YAML 1.1 \(every command\) reads"):
+            write_edits(src, tmp_path / "out.yaml", [])
+        assert not (tmp_path / "out.yaml").exists()
+    src.write_text(text.replace("    length: 0.25\n", "    length: 0.25\n    length: 25.0\n", 1))
+    with pytest.raises(RobotDescriptionError, match=r"duplicate key 'length' \(first at line \d+\)"):
+        write_edits(src, tmp_path / "out.yaml", [])
