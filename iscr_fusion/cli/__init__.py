@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 from ..errors import IscrFusionError
+from ..yamlio import cut
 from .outputs import Terminated, committed_since, discard_open, install_signal_handlers
 from .parser import build_parser
 
@@ -75,6 +76,10 @@ def _interrupted(prog: str, mark: list[Path], exc: KeyboardInterrupt) -> int:
     return EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED
 
 
+MAX_ERROR_LINE = 2000
+"""Longest error line [characters]: a message that would be longer (a value quoted whole) is cut."""
+
+
 def _one_line(exc: BaseException) -> str:
-    text = " ".join(str(exc).split("\n"))
-    return text if text else type(exc).__name__
+    text = " ".join(str(exc)[: 2 * MAX_ERROR_LINE].split("\n"))
+    return cut(text, MAX_ERROR_LINE) if text else type(exc).__name__
