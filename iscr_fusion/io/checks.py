@@ -193,7 +193,7 @@ class ReadingAudit:
             self.usable_of[m.kind] += self.usable - usable
 
     def silent_faults(self, rec: Any) -> list[str]:
-        """The faults a run survives but must say (``datasets/README.md`` section 3): a sensor topic
+        """The faults a run survives but must say (``datasets/README.md`` section 5): a sensor topic
         the description reads with no message, and one whose messages hold no usable reading
         (every name another robot's, say); each one line naming the topic."""
         robot = self.robot
