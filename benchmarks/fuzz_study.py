@@ -55,7 +55,11 @@ def fuzzers(cfg: object, tmp: Path) -> dict[str, Callable[[], object]]:
     return {"descriptions": lambda: test_fuzz_description.fuzz_descriptions(cfg, "robot descriptions"),
             "description-text": lambda: test_fuzz_description.fuzz_text(cfg, "robot description text",
                                                                          in_dir("dt")),
+            "description-yaml-edits": lambda: test_fuzz_description.fuzz_yaml_edits(
+                cfg, "robot description YAML edits", in_dir("dy")),
             "scenarios": lambda: test_fuzz_scenario.fuzz(cfg, "scenarios"),
+            "scenario-yaml-edits": lambda: test_fuzz_scenario.fuzz_yaml_edits(cfg, "scenario YAML edits",
+                                                                                in_dir("sy")),
             "scenario-text": lambda: test_fuzz_scenario.fuzz_text(cfg, "scenario text", in_dir("st")),
             "streams": lambda: test_fuzz_streams.fuzz(cfg, "measurement streams (EKF, static, smoother)",
                                                       smoother=True),
