@@ -253,6 +253,7 @@ def design_command(opts: DesignOptions) -> int:
     if b.max_turns is not None and b.max_turns < 0:
         raise dz.DesignError(f"--max-turns must be >= 0, got {b.max_turns:g}")
     robot = Robot.from_yaml(opts.robot)
+    _, doc = load_round_trip(opts.robot)  # read as every command reads it, before any work
     segs = [s for s in robot.segments if len(s.strings) or opts.strings]
     constraints = {s.name: dz.segment_constraints(robot, s, b.overrides()) for s in segs}
     for s in segs:  # bounds that no routing satisfies: before any work
@@ -268,7 +269,6 @@ def design_command(opts: DesignOptions) -> int:
         for sd in result.segments:
             set_strings(doc, sd.name, [dict(name=s.name, sigma=s.sigma, **s.fields(sd.length)) for s in sd.after])
 
-    _, doc = load_round_trip(opts.robot)
     edit(doc)
     designed = Robot.from_dict(plain(doc))
     before = analyze_robot(robot, states=ws.shapes, workspace=ws.label)

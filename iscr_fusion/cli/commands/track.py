@@ -358,7 +358,7 @@ def _streamed(opts: LiveOptions, live: _Live, rx: LiveReceiver, session: OnlineS
 
 
 def _warn_empty(opts: OutputOptions, rx: LiveReceiver) -> None:
-    if not rx.recording.n_strings and not opts.quiet:
+    if not rx.recording.n_strings:  # a warning: --quiet hides progress and summaries, never this
         c = rx.counts
         refused = sum(c.get(k, 0) for k in ("not_allowed", "unauthenticated", "forged", "replayed"))
         sys.stderr.write(f"iscr-fusion track: warning: no valid strings packet received "
