@@ -39,6 +39,7 @@ import math
 import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -66,6 +67,54 @@ class Fed:
     estimate: TrackEstimate
 
 
+@dataclass
+class SmoothedState:
+    """One fixed-lag smoothed estimate: ``t_ns`` (its measurement's stamp), ``mean``, ``cov`` (its
+    marginal covariance); ``smoothed``: it is the smoothed stream beside an EKF (its own topics),
+    not the only stream of a run (``smooth --window``)."""
+
+    t_ns: int
+    mean: Array
+    cov: Array
+    smoothed: bool = True
+
+
+class LagSmoother(Protocol):
+    """What the session needs of the fixed-lag smoother beside its EKF
+    (:class:`~iscr_fusion.estimation.smoother.FixedLagSmoother`): it takes the EKF's final estimates
+    as initial values and the same messages, and gives smoothed estimates (``t_ns``, ``mean``,
+    ``cov``) as they leave its window."""
+
+    window_s: float
+    busy_s: float
+    n_estimates: int
+
+    def initial(self, t_ns: int, mean: Array) -> None: ...
+
+    def add(self, m: Measurement) -> list[SmoothedState]: ...
+
+    def finish(self) -> list[SmoothedState]: ...
+
+    def reset(self) -> None: ...
+
+    def set_window(self, window_s: float) -> None: ...
+
+
+@dataclass(frozen=True)
+class LagBudget:
+    """When a live session's smoother cannot keep up (:meth:`OnlineSession.smoothed`).
+
+    The smoother's time per message and the interval between messages (wall clock) are averaged
+    exponentially (weight ``alpha``); once ``settle`` messages have passed since the last change,
+    a smoother time above ``share`` of the interval halves the window, down to ``min_window_s``.
+    """
+
+    share: float = 0.5
+    alpha: float = 0.05
+    settle: int = 100
+    min_window_s: float = 0.02
+
+
 class OnlineSession:
     """The online EKF over a stream of measurements (see the module docstring).
 
@@ -75,10 +124,15 @@ class OnlineSession:
     params : the tracker's settings (:class:`~iscr_fusion.estimation.tracker.TrackerParams`).
     keep : hold every estimate in :attr:`result` (else only counts and a NIS tally).
     method : the name of :attr:`result`.
+    smoother : a fixed-lag smoother run beside the EKF on the same messages (:class:`LagSmoother`):
+        :meth:`feed` only queues each message for it, :meth:`smoothed` runs it (after the caller
+        has the EKF's estimate out), :meth:`end_smoothing` ends it.
+    budget : with a smoother, shorten its window when it cannot keep up (:class:`LagBudget`; a live
+        session: replays leave it None, so that their smoothed stream does not depend on the clock).
     """
 
     def __init__(self, robot: Robot, params: TrackerParams | None = None, *, keep: bool = True,
-                 method: str = "ekf") -> None:
+                 method: str = "ekf", smoother: LagSmoother | None = None, budget: LagBudget | None = None) -> None:
         self.tracker = Tracker(robot, params)
         layout = self.tracker.layout
         self.keep = keep
@@ -89,6 +143,15 @@ class OnlineSession:
         self._pending: tuple[Measurement, TrackEstimate] | None = None
         self.busy_s = 0.0
         """Seconds spent in :meth:`feed` and :meth:`flush` (the tracker's own time)."""
+        self.smoother = smoother
+        self.budget = budget
+        self.lag_changes: list[str] = []
+        """Each shortening of the smoother's window, as a line (the summary's, ``/diagnostics``')."""
+        self._inbox: list[Measurement] = []
+        self._cost = self._interval = 0.0
+        self._since_change = 0
+        self._last_arrival: float | None = None
+        self._window0 = smoother.window_s if smoother is not None else 0.0
 
     @property
     def pending_stamp(self) -> int | None:
@@ -109,8 +172,55 @@ class OnlineSession:
                 res.nis_tally.add(est.nis, est.nis_dof)
         if m.kind == "strings" and not est.refused:
             self._pending = (m, est)
+        if self.smoother is not None and not est.refused:
+            self._inbox.append(m)
+            if self.budget is not None:
+                if self._last_arrival is not None:
+                    a = self.budget.alpha
+                    self._interval += a * ((t0 - self._last_arrival) - self._interval)
+                self._last_arrival = t0
         self.busy_s += time.perf_counter() - t0
         return Fed(final, est)
+
+    def smoothed(self) -> list[SmoothedState]:
+        """Run the smoother over the messages fed since the last call: the smoothed estimates that
+        left its window (``t_ns``, ``mean``, ``cov``), oldest first (none without a smoother).
+
+        With a :class:`LagBudget`, the smoother's time per message is compared with the interval
+        between messages, and the window halved when it cannot keep up (:attr:`lag_changes`)."""
+        sm = self.smoother
+        if sm is None or not self._inbox:
+            return []
+        inbox, self._inbox = self._inbox, []
+        c0 = time.perf_counter()
+        out: list[SmoothedState] = []
+        for m in inbox:
+            out += sm.add(m)
+        if self.budget is not None:
+            self._adapt((time.perf_counter() - c0) / len(inbox), len(inbox))
+        return out
+
+    def _adapt(self, cost: float, n: int) -> None:
+        """Average the smoother's cost per message; halve the window when it exceeds the budget."""
+        b = self.budget
+        sm = self.smoother
+        assert b is not None and sm is not None
+        self._cost += b.alpha * (cost - self._cost)
+        self._since_change += n
+        if (self._since_change >= b.settle and self._interval > 0 and self._cost > b.share * self._interval
+                and sm.window_s > b.min_window_s):
+            new = max(sm.window_s / 2, b.min_window_s)
+            self.lag_changes.append(f"window {sm.window_s:g} s -> {new:g} s: smoothing took {self._cost * 1e3:.2f} ms "
+                                    f"per message, the messages came every {self._interval * 1e3:.2f} ms")
+            sm.set_window(new)
+            self._since_change = 0
+
+    def end_smoothing(self) -> list[SmoothedState]:
+        """The end of the stream (after :meth:`flush`): the smoother's remaining estimates."""
+        if self.smoother is None:
+            return []
+        out = self.smoothed()
+        return out + self.smoother.finish()
 
     def flush(self) -> TrackEstimate | None:
         """Make the pending strings estimate final now (at the end of a stream, or when a transport
@@ -141,6 +251,8 @@ class OnlineSession:
             res.measured.append({k: v for k, v in m.readings.items() if math.isfinite(as_reading(v))})
         else:
             res.n_estimates = (res.n_estimates or 0) + 1
+        if self.smoother is not None:
+            self.smoother.initial(m.t_ns, mean)
         return dataclasses.replace(est, t_ns=m.t_ns, mean=mean, cov=cov)
 
     def restart(self) -> None:
@@ -148,9 +260,12 @@ class OnlineSession:
         failed, or a recording that started again)."""
         self.tracker.reset()
         self._pending = None
+        if self.smoother is not None:
+            self._inbox.clear()
+            self.smoother.reset()
 
     def run(self, measurements: Iterable[Measurement], progress: Callable[[int, int], None] | None = None,
-            total: int = 0) -> Iterator[TrackEstimate]:
+            total: int = 0) -> Iterator[TrackEstimate | SmoothedState]:
         """The one loop: feed every message, yield each estimate as soon as it is final, flush at the
         end and :meth:`finish`.  ``progress(done, total)`` is called every :data:`PROGRESS_EVERY`
         messages and at the end.  Nothing is held but what ``keep`` asks for."""
@@ -159,15 +274,19 @@ class OnlineSession:
             final = self.feed(m).final
             if final is not None:
                 yield final
+            if self.smoother is not None:
+                yield from self.smoothed()
             if progress is not None and done % PROGRESS_EVERY == 0:
                 progress(done + 1, max(total, done + 1))
             done += 1
         last = self.flush()
         if progress is not None and done:
             progress(done, max(total, done))
+        rest = self.end_smoothing()
         self.finish()
         if last is not None:
             yield last
+        yield from rest
 
     def finish(self) -> RunResult:
         """:attr:`result` with the tracker's counts, its time (``elapsed_s``), and the adaptive noise's
@@ -179,4 +298,11 @@ class OnlineSession:
         if tr.adaptive is not None:
             res.info["adaptive process noise (last scales)"] = tr.adaptive.summary()
         res.info |= tr.health.info()
+        sm = self.smoother
+        if sm is not None:
+            line = (f"{sm.n_estimates} estimates, lag {self._window0:g} s, {sm.busy_s:.2f} s smoothing "
+                    f"beside the EKF's {self.busy_s:.2f} s")
+            res.info["fixed-lag smoother"] = line
+            res.info["fixed-lag window"] = ("; ".join(self.lag_changes) if self.lag_changes
+                                            else f"{sm.window_s:g} s throughout")
         return res

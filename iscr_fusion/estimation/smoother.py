@@ -33,10 +33,10 @@ reported in the result's ``info``.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import time
-from collections.abc import Callable, Iterable, Iterator, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from typing import Any
 
 import gtsam
@@ -52,7 +52,7 @@ from .batch_graph import LINEARIZE_CHUNK, BatchProblem
 from .batch_graph import X as X
 from .chain import chain_marginals
 from .models import SensorSuite, StateLayout, as_reading
-from .online import OnlineSession
+from .online import OnlineSession, SmoothedState
 from .optimizer import RELATIVE_TOL, levenberg_marquardt
 from .propagate import symmetrize
 from .tracker import TrackerParams
@@ -63,15 +63,6 @@ PROGRESS_EVERY = 100
 """States between two progress callbacks of the fixed-lag smoother."""
 RELINEARIZE_THRESHOLD = 1e-3
 """ISAM2 relinearisation threshold of the fixed-lag smoother [state units]."""
-
-
-@dataclass
-class SmoothedState:
-    """One fixed-lag estimate: ``t_ns``, ``mean``, ``cov`` (what the estimate writers take)."""
-
-    t_ns: int
-    mean: Array
-    cov: Array
 
 
 class Smoother:
@@ -105,7 +96,7 @@ class Smoother:
         attach_nearest(times, (m for m in measurements if m.kind == "joints"), attached)
         return times, attached
 
-    def state_factors(self, k: int, times: list[int], readings: list[dict[str, float]],
+    def state_factors(self, k: int, times: Sequence[int] | Mapping[int, int], readings: list[dict[str, float]],
                       conditioning: Conditioning | None = None) -> tuple[list[Any], list[int]]:
         """The factors that state ``k`` brings: the prior (``k = 0``) or the process factor from
         state ``k - 1``, the conditioning prior (when there is one), then its measurement factors;
@@ -259,95 +250,218 @@ class Smoother:
 
     def smooth_stream(self, measurements: Iterable[Measurement], window_s: float, out: RunResult,
                       progress: Callable[[int, int], None] | None = None) -> Iterator[SmoothedState]:
-        """Fixed-lag smoothing in one pass over a stream of messages in stamp order.
+        """Fixed-lag smoothing in one pass over a stream of messages in stamp order: the smoothed
+        stream of an :class:`~iscr_fusion.estimation.online.OnlineSession` whose EKF has this
+        smoother's motion and biases (the default gate), i.e. ``track --lag S`` with the same
+        settings gives the same estimates (:class:`FixedLagSmoother`).
 
-        The EKF runs alongside for the initial values; a state gets its factors once the next
-        strings message with a later stamp arrives (the joints messages between are then attached
-        to the nearer state, as :meth:`attach` does), and its fixed-lag estimate is yielded when it
-        is about to leave the window.  Memory is bounded by the window.  ``out`` gets ``info``,
-        ``n_estimates`` and, in ``elapsed_s``, the time spent smoothing.  Every state gets the
-        conditioning prior decided on the stream's first window (:meth:`stream_conditioning`).
+        The EKF gives the initial values; a state gets its factors once the next strings message
+        with a later stamp arrives (the joints messages between are then attached to the nearer
+        state, as :meth:`attach` does), and its fixed-lag estimate is yielded when it is about to
+        leave the window (and every state still in the window at the end).  Memory is bounded by
+        the window.  ``out`` gets ``info``, ``n_estimates`` and, in ``elapsed_s``, the time spent
+        smoothing.  Every state gets the conditioning prior decided on the stream's first window
+        (:meth:`stream_conditioning`).
         """
         conditioning, measurements = self.stream_conditioning(measurements, window_s)
-        prm = gtsam.ISAM2Params()
-        prm.setRelinearizeThreshold(RELINEARIZE_THRESHOLD)
-        prm.relinearizeSkip = 1
-        fls = gtsam.IncrementalFixedLagSmoother(float(window_s), prm)
-        ekf = self._ekf()
-        ekf_mean: dict[int, Array] = {}
-        last_mean, _ = self.layout.prior()
-        times: list[int] = []  # the times of every state added (ints: small)
-        pending: list[tuple[int, list[dict[str, float]]]] = []  # (state index, readings) not yet added
-        joints: list[Measurement] = []  # joints messages not yet attached
-        live: list[int] = []
-        t_first: int | None = None
-        out.n_estimates = 0
-        busy = 0.0
-
-        def take(j: int) -> SmoothedState:
-            out.n_estimates = (out.n_estimates or 0) + 1
-            return SmoothedState(times[j], np.asarray(fls.calculateEstimateVector(X(j))),
-                                 symmetrize(fls.marginalCovariance(X(j))))
-
-        def attach_joints(states: list[tuple[int, list[dict[str, float]]]]) -> None:
-            """The buffered joints messages onto the nearest of ``states`` (as :meth:`attach`)."""
-            if states:
-                attach_nearest([times[k] for k, _ in states], joints, [r for _, r in states])
-                joints.clear()
-
-        def add_pending() -> Iterator[SmoothedState]:
-            nonlocal last_mean
-            for k, readings in pending:
-                tk = (times[k] - (t_first or 0)) * 1e-9
-                while live and (times[live[0]] - (t_first or 0)) * 1e-9 < tk - window_s:
-                    yield take(live.pop(0))
-                g = gtsam.NonlinearFactorGraph()
-                for f in self.state_factors(k, times, readings, conditioning)[0]:
-                    g.add(f)
-                last_mean = ekf_mean.pop(times[k], last_mean)
-                v = gtsam.Values()
-                v.insert(X(k), np.asarray(last_mean, dtype=float))
-                fls.update(g, v, {X(k): tk})
-                live.append(k)
-                if progress and (k % PROGRESS_EVERY == 0):
-                    progress(k + 1, k + 1)
-            pending.clear()
-
+        fls = FixedLagSmoother(self.robot, window_s, self.motion, self.tendon_bias, self.robust,
+                               conditioning=conditioning, decide_conditioning=False)
+        fls.progress = progress
+        session = OnlineSession(self.robot, TrackerParams(motion=self.motion, tendon_bias=self.tendon_bias),
+                                keep=False, smoother=fls)
         for m in measurements:
-            c0 = time.perf_counter()
-            done = ekf.feed(m).final
-            if done is not None:
-                ekf_mean[done.t_ns] = done.mean
-            ready: list[SmoothedState] = []
-            if m.kind == "joints":
-                joints.append(m)
-            else:
-                if t_first is None:
-                    t_first = m.t_ns
-                if pending and m.t_ns > times[pending[-1][0]]:
-                    times.append(m.t_ns)
-                    new = (len(times) - 1, [m.readings])
-                    attach_joints(pending + [new])
-                    ready = list(add_pending())
-                    pending.append(new)
-                else:
-                    times.append(m.t_ns)
-                    pending.append((len(times) - 1, [m.readings]))
-                    if len(pending) == 1 and joints:
-                        attach_joints(pending)  # joints before the first strings message: the first state
-            busy += time.perf_counter() - c0
-            yield from ready
-        c0 = time.perf_counter()
-        done = ekf.flush()
-        if done is not None:
-            ekf_mean[done.t_ns] = done.mean
-        attach_joints(pending)
-        rest = list(add_pending())
-        rest += [take(j) for j in live]
-        busy += time.perf_counter() - c0
-        yield from rest
-        out.elapsed_s = busy
-        out.info = {"states": len(times), "window": f"{window_s:g} s"}
+            session.feed(m)
+            for s in session.smoothed():
+                yield dataclasses.replace(s, smoothed=False)  # the run's one stream
+        session.flush()
+        for s in session.end_smoothing():
+            yield dataclasses.replace(s, smoothed=False)
+        out.n_estimates = fls.n_estimates
+        out.elapsed_s = fls.busy_s
+        out.info = {"states": fls.n_states, "window": f"{window_s:g} s"}
         if conditioning is not None:
             out.info["conditioning"] = conditioning.describe()
 
+
+class FixedLagSmoother:
+    """A fixed-lag smoother fed one message at a time (gtsam ``IncrementalFixedLagSmoother`` over the
+    factors of :meth:`Smoother.state_factors`): the smoothed stream beside an
+    :class:`~iscr_fusion.estimation.online.OnlineSession`'s EKF, and ``smooth --window``.
+
+    One state ``X(k)`` per strings message.  State ``k`` (stamp ``t_k``) gets its factors -- the
+    process factor from ``k - 1`` with ``dt = t_k - t_{k-1}``, the conditioning prior, its strings
+    readings and the joints messages nearest to it (:func:`~iscr_fusion.estimation.types.attach_nearest`)
+    -- once a strings message with a later stamp arrives; its initial value is the EKF's final
+    estimate at ``t_k`` (:meth:`initial`; the last one given before, else the prior).  Before state
+    ``k`` is added, every state ``j`` with ``t_j < t_k - S`` (``S`` the window, seconds from the first
+    strings message) leaves the window: its estimate then, the mean ``E[x_j | z_{<=k-1}]`` of the
+    linearised window (ISAM2, relinearisation threshold :data:`RELINEARIZE_THRESHOLD`) and its
+    marginal covariance (symmetrised), is emitted, stamped ``t_j``.  So each state is emitted once,
+    about ``S`` after its stamp, and :meth:`finish` emits the states still in the window.  The
+    window holds about ``S`` times the strings rate states: the work per message does not grow
+    with the stream, nor does memory.
+
+    With the constant-velocity model and ``decide_conditioning``, the conditioning prior is that of
+    :meth:`Smoother.stream_conditioning`: the messages of the first ``S`` seconds are held until a
+    later one arrives, then decided on and smoothed (the smoothed stream is ``S`` behind anyway).
+
+    :meth:`set_window` shortens the window (a live session that cannot keep up): states older than
+    the new window leave it at the next state added.
+
+    Parameters
+    ----------
+    robot : the description.  window_s : the lag ``S`` [s].  motion, tendon_bias, robust : as
+    :class:`Smoother`.  conditioning : a conditioning prior decided by the caller (with
+    ``decide_conditioning=False``).
+    """
+
+    def __init__(self, robot: Robot, window_s: float, motion: str = "random_walk", tendon_bias: bool = False,
+                 robust: str | None = None, conditioning: Conditioning | None = None,
+                 decide_conditioning: bool = True) -> None:
+        if not window_s > 0:
+            raise ValueError(f"the window must be > 0 s, not {window_s!r}")
+        self.config = Smoother(robot, motion, tendon_bias, robust)
+        self.layout = self.config.layout
+        self.window_s = float(window_s)
+        self.progress: Callable[[int, int], None] | None = None
+        self._conditioning = conditioning
+        self._decide = decide_conditioning and self.layout.motion == "constant_velocity"
+        self.n_estimates = 0
+        self.n_states = 0
+        self.busy_s = 0.0
+        """Seconds spent smoothing (:meth:`add`, :meth:`finish`)."""
+        self._start()
+
+    def _start(self) -> None:
+        prm = gtsam.ISAM2Params()
+        prm.setRelinearizeThreshold(RELINEARIZE_THRESHOLD)
+        prm.relinearizeSkip = 1
+        self.fls = gtsam.IncrementalFixedLagSmoother(self.window_s, prm)
+        self._ekf_mean: dict[int, Array] = {}
+        self._last_mean, _ = self.layout.prior()
+        self._times: dict[int, int] = {}  # the times of the states pending or in the window
+        self._pending: list[tuple[int, list[dict[str, float]]]] = []  # (state index, readings) not yet added
+        self._joints: list[Measurement] = []  # joints messages not yet attached
+        self._live: list[int] = []
+        self._t_first: int | None = None
+        self._head: list[Measurement] | None = [] if self._decide and self._conditioning is None else None
+        self._next = 0
+        self._oldest = 0
+
+    def reset(self) -> None:
+        """Start again with an empty window (the EKF restarted; the counts are kept)."""
+        self._start()
+
+    @property
+    def states_in_window(self) -> int:
+        """States added to gtsam's window and not yet emitted."""
+        return len(self._live)
+
+    def set_window(self, window_s: float) -> None:
+        """Change the lag ``S`` [s] (gtsam's ``setSmootherLag``): it applies from the next state added."""
+        self.window_s = float(window_s)
+        self.fls.setSmootherLag(self.window_s)
+
+    def initial(self, t_ns: int, mean: Array) -> None:
+        """The EKF's final estimate at ``t_ns``: the initial value of the state stamped ``t_ns``."""
+        self._ekf_mean[int(t_ns)] = mean
+
+    def add(self, m: Measurement) -> list[SmoothedState]:
+        """Take one message (in stamp order): the estimates that left the window."""
+        c0 = time.perf_counter()
+        out: list[SmoothedState] = []
+        if self._head is not None:
+            self._head.append(m)
+            if m.t_ns - self._head[0].t_ns <= self.window_s * 1e9:
+                self.busy_s += time.perf_counter() - c0
+                return out
+            head, self._head = self._head, None
+            first = [h for h in head if h.t_ns - head[0].t_ns <= self.window_s * 1e9]
+            self._conditioning = conditioning_directions(self.layout, first)
+            for h in head:
+                out += self._add(h)
+        else:
+            out = self._add(m)
+        self.busy_s += time.perf_counter() - c0
+        return out
+
+    def finish(self) -> list[SmoothedState]:
+        """The end of the stream: every state still pending or in the window, estimated now."""
+        c0 = time.perf_counter()
+        out: list[SmoothedState] = []
+        if self._head is not None:  # the stream ended within its first window
+            head, self._head = self._head, None
+            self._conditioning = conditioning_directions(self.layout, head) if head else None
+            for h in head:
+                out += self._add(h)
+        self._attach_joints(self._pending)
+        out += self._add_pending()
+        out += [self._take(j) for j in self._live]
+        self._live.clear()
+        self.busy_s += time.perf_counter() - c0
+        return out
+
+    @property
+    def conditioning(self) -> Conditioning | None:
+        """The conditioning prior at every state (None without one, or before it is decided)."""
+        return self._conditioning
+
+    def _add(self, m: Measurement) -> list[SmoothedState]:
+        ready: list[SmoothedState] = []
+        pending = self._pending
+        if m.kind == "joints":
+            self._joints.append(m)
+            return ready
+        if self._t_first is None:
+            self._t_first = m.t_ns
+        k = self._next
+        self._next += 1
+        self.n_states += 1
+        self._times[k] = m.t_ns
+        new = (k, [m.readings])
+        if pending and m.t_ns > self._times[pending[-1][0]]:
+            self._attach_joints(pending + [new])
+            ready = self._add_pending()
+            pending.append(new)
+        else:
+            pending.append(new)
+            if len(pending) == 1 and self._joints:
+                self._attach_joints(pending)  # joints before the first strings message: the first state
+        return ready
+
+    def _take(self, j: int) -> SmoothedState:
+        self.n_estimates += 1
+        return SmoothedState(self._times[j], np.asarray(self.fls.calculateEstimateVector(X(j))),
+                             symmetrize(self.fls.marginalCovariance(X(j))))
+
+    def _attach_joints(self, states: list[tuple[int, list[dict[str, float]]]]) -> None:
+        """The buffered joints messages onto the nearest of ``states`` (as :meth:`Smoother.attach`)."""
+        if states:
+            attach_nearest([self._times[k] for k, _ in states], self._joints, [r for _, r in states])
+            self._joints.clear()
+
+    def _add_pending(self) -> list[SmoothedState]:
+        out: list[SmoothedState] = []
+        times, live = self._times, self._live
+        t_first = self._t_first or 0
+        for k, readings in self._pending:
+            tk = (times[k] - t_first) * 1e-9
+            while live and (times[live[0]] - t_first) * 1e-9 < tk - self.window_s:
+                out.append(self._take(live.pop(0)))
+            g = gtsam.NonlinearFactorGraph()
+            for f in self.config.state_factors(k, times, readings, self._conditioning)[0]:
+                g.add(f)
+            self._last_mean = self._ekf_mean.pop(times[k], self._last_mean)
+            for t in [t for t in self._ekf_mean if t < times[k]]:
+                del self._ekf_mean[t]  # means of stamps no state has (bounded memory)
+            v = gtsam.Values()
+            v.insert(X(k), np.asarray(self._last_mean, dtype=float))
+            self.fls.update(g, v, {X(k): tk})
+            live.append(k)
+            while self._oldest < min(live[0], k - 1):  # the times no factor needs any more (bounded memory)
+                times.pop(self._oldest, None)
+                self._oldest += 1
+            if self.progress and (k % PROGRESS_EVERY == 0):
+                self.progress(k + 1, k + 1)
+        self._pending.clear()
+        return out
