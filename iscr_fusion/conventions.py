@@ -23,6 +23,14 @@ EST_BACKBONE = "/iscr/estimate/backbone"
 """Estimate bags: backbone frames, ``geometry_msgs/msg/PoseArray``."""
 EST_STATE = "/iscr/estimate/state"
 """Estimate bags: state mean then covariance, ``std_msgs/msg/Float64MultiArray``."""
+EST_SMOOTHED_TIP = "/iscr/estimate/smoothed/tip"
+"""``--lag S``: the fixed-lag smoother's tip (as :data:`EST_TIP`), stamped with its measurement time."""
+EST_SMOOTHED_BACKBONE = "/iscr/estimate/smoothed/backbone"
+"""``--lag S``: the fixed-lag smoother's backbone (as :data:`EST_BACKBONE`)."""
+EST_SMOOTHED_STATE = "/iscr/estimate/smoothed/state"
+"""``--lag S``: the fixed-lag smoother's state and marginal covariance (as :data:`EST_STATE`)."""
+SMOOTHED_TOPICS = {EST_TIP: EST_SMOOTHED_TIP, EST_BACKBONE: EST_SMOOTHED_BACKBONE, EST_STATE: EST_SMOOTHED_STATE}
+"""Each estimate topic and its smoothed stream's topic."""
 
 DEFAULT_GATE = 0.9999
 """Chi-square probability of the EKF's per-group innovation gate."""

@@ -103,18 +103,20 @@ def _require_strings(items: Iterable[Any], stream: SensorCounts, robot: Robot) -
 
 
 def write_stream(opts: OutputOptions, robot: Robot, stream: Any, estimates: Iterable[Any], n_q: int,
-                 require_strings: bool = True, names: Sequence[str] = ()) -> int:
+                 require_strings: bool = True, names: Sequence[str] = (), smoothed: bool = False) -> int:
     """Propagate a stream of estimates (``t_ns``, ``mean``, ``cov``) to the tip and backbone and
     write them as they come to the staged ``--out`` (or only consume them without ``--out``),
     then move the run's outputs into place; returns the number.  ``stream`` is the
     :class:`~iscr_fusion.io.stream.MeasurementStream` read (a recording without strings messages
     is refused, its half-written output discarded, unless not ``require_strings``); ``names`` the
-    estimation state's names (its axial strains stretch the outputs)."""
+    estimation state's names (its axial strains stretch the outputs); ``smoothed``: the stream also
+    carries a fixed-lag smoother's estimates (marked ``smoothed``, written on their own topics; the
+    number returned counts the others)."""
     items = _require_strings(estimates, stream, robot) if require_strings else iter(estimates)
     outs = opts.outputs
     with outs, writing():
         if opts.out is None:
-            n = sum(1 for _ in items)
+            n = sum(1 for e in items if not getattr(e, "smoothed", False))
         else:
             from ..estimation.propagate import propagate_stream, strain_columns
             from ..io.writer import write_estimates
@@ -122,7 +124,7 @@ def write_stream(opts: OutputOptions, robot: Robot, stream: Any, estimates: Iter
                                 propagate_stream(robot, items, n_q, opts.points_per_segment,
                                                  propagation=opts.propagation,
                                                  strain=strain_columns(robot, names)),
-                                robot.base_frame, storage=opts.storage, robot=robot)
+                                robot.base_frame, storage=opts.storage, robot=robot, smoothed=smoothed)
         outs.commit()
     return n
 
@@ -141,17 +143,23 @@ def finish_report(opts: OutputOptions, robot: Robot, rec: Recording, res: RunRes
     viewer = log_viewer and opts.live_viewer
     ests = to_estimates(robot, res, opts.points_per_segment, opts.propagation) \
         if opts.out is not None or opts.viewer else []
+    lagged = []
+    if res.smoothed is not None and (opts.out is not None or opts.viewer):
+        lagged = to_estimates(robot, res.smoothed, opts.points_per_segment, opts.propagation)
+        for e in lagged:
+            e.smoothed = True
     if ests:
         res.info["tip and backbone covariance"] = f"{opts.propagation} propagation"
     outs = opts.outputs
     with outs, writing():
         if opts.out is not None:
             from ..io.writer import write_estimates
-            write_estimates(outs.staged(opts.out), ests, robot.base_frame, storage=opts.storage, robot=robot)
+            write_estimates(outs.staged(opts.out), ests + lagged, robot.base_frame, storage=opts.storage, robot=robot,
+                            smoothed=res.smoothed is not None)
         if viewer or opts.rrd is not None:
             from ..viz.rerun_log import log_run
             log_run(robot, res, ests, rec.truth_backbone, rrd=outs.path(opts.rrd), spawn=opts.spawn and viewer,
-                    connect=opts.connect if viewer else None, sigma=opts.sigma)
+                    connect=opts.connect if viewer else None, sigma=opts.sigma, smoothed=lagged)
         outs.commit()
     return RunReport(res, rec, len(ests) if opts.out is not None else None)
 

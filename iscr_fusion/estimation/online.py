@@ -300,9 +300,11 @@ class OnlineSession:
         res.info |= tr.health.info()
         sm = self.smoother
         if sm is not None:
-            line = (f"{sm.n_estimates} estimates, lag {self._window0:g} s, {sm.busy_s:.2f} s smoothing "
-                    f"beside the EKF's {self.busy_s:.2f} s")
-            res.info["fixed-lag smoother"] = line
+            msgs = max(tr.counts["updates"] + tr.counts["refused"], 1)
+            res.info["fixed-lag smoother"] = (
+                f"{sm.n_estimates} smoothed estimates beside the EKF's {res.estimate_count}, lag {self._window0:g} s; "
+                f"{sm.busy_s:.2f} s smoothing beside the EKF's {self.busy_s:.2f} s "
+                f"({1e3 * sm.busy_s / msgs:.2f} ms against {1e3 * self.busy_s / msgs:.2f} ms per update)")
             res.info["fixed-lag window"] = ("; ".join(self.lag_changes) if self.lag_changes
                                             else f"{sm.window_s:g} s throughout")
         return res

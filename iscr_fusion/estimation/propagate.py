@@ -163,8 +163,11 @@ def propagate_stream(robot: Robot, estimates: Iterable[Any], n_q: int,
     e.g. :class:`~iscr_fusion.estimation.tracker.TrackEstimate`), ``chunk`` at a time: constant memory."""
     it = iter(estimates)
     while batch := list(itertools.islice(it, chunk)):
-        yield from propagate(robot, [e.t_ns for e in batch], [e.mean for e in batch], [e.cov for e in batch], n_q,
-                             points_per_segment, propagation, strain)
+        out = propagate(robot, [e.t_ns for e in batch], [e.mean for e in batch], [e.cov for e in batch], n_q,
+                        points_per_segment, propagation, strain)
+        for e, o in zip(batch, out):
+            o.smoothed = bool(getattr(e, "smoothed", False))  # a smoothed stream beside the EKF keeps its mark
+        yield from out
 
 
 def to_estimates(robot: Robot, res: RunResult, points_per_segment: int = POINTS_PER_SEGMENT,

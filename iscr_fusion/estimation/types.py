@@ -101,6 +101,8 @@ class Estimate:
     backbone: Array
     backbone_cov: Array | None = None
     strain: tuple[tuple[int, int], ...] = ()
+    smoothed: bool = False
+    """The fixed-lag smoother's stream beside the EKF (written on the ``/iscr/estimate/smoothed/*`` topics)."""
 
 
 @dataclass
@@ -173,6 +175,8 @@ class RunResult:
     """Streamed runs keep their NIS here (and no per-estimate lists)."""
     n_estimates: int | None = None
     """Streamed runs: the number of estimates (the lists above stay empty)."""
+    smoothed: RunResult | None = None
+    """A held run with ``--lag``: the fixed-lag smoother's stream beside the EKF's."""
 
     @property
     def estimate_count(self) -> int:

@@ -19,7 +19,7 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-from ..conventions import EST_BACKBONE, EST_STATE, EST_TIP, TRUTH_BACKBONE, TRUTH_STATE, TRUTH_TIP
+from ..conventions import EST_BACKBONE, EST_STATE, EST_TIP, SMOOTHED_TOPICS, TRUTH_BACKBONE, TRUTH_STATE, TRUTH_TIP
 from ..errors import BagError
 from ..estimation.models import SensorSuite, StateLayout
 from ..estimation.types import Measurement
@@ -33,7 +33,8 @@ TRUTH_TYPES = {TRUTH_TIP: {"geometry_msgs/msg/PoseStamped"}, TRUTH_BACKBONE: {"g
 """Truth topics of simulated bags and their message types."""
 ESTIMATE_TYPES = {EST_TIP: {"geometry_msgs/msg/PoseWithCovarianceStamped"},
                   EST_BACKBONE: {"geometry_msgs/msg/PoseArray"},
-                  EST_STATE: {"std_msgs/msg/Float64MultiArray"}} | TRUTH_TYPES
+                  EST_STATE: {"std_msgs/msg/Float64MultiArray"}}
+ESTIMATE_TYPES |= {SMOOTHED_TOPICS[k]: v for k, v in ESTIMATE_TYPES.items()} | TRUTH_TYPES
 """Topics of an estimate bag (section 4), and the truth topics it may carry, with their types."""
 MAX_STAMP_NS = (1 << 31) * 1_000_000_000
 """Stamps must lie in ``[0, MAX_STAMP_NS)``: ROS 2 stamps have an int32 second (until 2038)

@@ -31,7 +31,15 @@ from typing import Any, Protocol
 import numpy as np
 
 from .._typing import Array
-from ..conventions import DEFAULT_TOPICS, EST_BACKBONE, EST_STATE, EST_TIP, TRUTH_BACKBONE, TRUTH_TIP
+from ..conventions import (
+    DEFAULT_TOPICS,
+    EST_BACKBONE,
+    EST_STATE,
+    EST_TIP,
+    SMOOTHED_TOPICS,
+    TRUTH_BACKBONE,
+    TRUTH_TIP,
+)
 from ..errors import BagError
 from ..estimation.types import EstimateTrack, Measurement, strings_of
 from ..kinematics.robot import Robot
@@ -476,9 +484,13 @@ class EstimateBag(EstimateTrack):
     truth_backbone: dict[int, Array] = field(default_factory=dict)
 
 
-def read_estimates(path: str | Path) -> EstimateBag:
-    """Read an estimate bag (``datasets/README.md`` section 4 topics) and any truth topics it carries."""
+def read_estimates(path: str | Path, smoothed: bool = False) -> EstimateBag:
+    """Read an estimate bag (``datasets/README.md`` section 4 topics) and any truth topics it carries;
+    ``smoothed``: the fixed-lag smoother's stream (``/iscr/estimate/smoothed/*``, ``--lag S``) instead
+    of the EKF's."""
     path = Path(path)
+    tip_topic, bb_topic, state_topic = ((SMOOTHED_TOPICS[EST_TIP], SMOOTHED_TOPICS[EST_BACKBONE],
+                                         SMOOTHED_TOPICS[EST_STATE]) if smoothed else (EST_TIP, EST_BACKBONE, EST_STATE))
     tips: dict[int, tuple[Array, Array]] = {}
     bbs: dict[int, Array] = {}
     states: dict[int, tuple[Array, Array]] = {}
@@ -487,21 +499,21 @@ def read_estimates(path: str | Path) -> EstimateBag:
     with open_reader(path) as reader:
         topics = {c.topic for c in reader.connections}
         check_topic_types(path, reader.connections, ESTIMATE_TYPES)
-        if EST_TIP not in topics:
-            raise BagError(f"{path}: no {EST_TIP} topic (is it an estimate bag?)")
+        if tip_topic not in topics:
+            raise BagError(f"{path}: no {tip_topic} topic (is it an estimate bag{', of track --lag' if smoothed else ''}?)")
         ros1 = not reader.is2
-        read = {EST_TIP, EST_BACKBONE, EST_STATE, TRUTH_TIP, TRUTH_BACKBONE}
+        read = {tip_topic, bb_topic, state_topic, TRUTH_TIP, TRUTH_BACKBONE}
         conns = [c for c in reader.connections if c.topic in read]
         try:
             for conn, t_bag, raw in messages(path, reader, conns):
                 topic = conn.topic
-                if topic == EST_TIP:
+                if topic == tip_topic:
                     t, T, C = wire.decode_pose_with_covariance(raw, ros1)
                     tips[t or int(t_bag)] = (T, C)
-                elif topic == EST_BACKBONE:
+                elif topic == bb_topic:
                     t, F = wire.decode_pose_array(raw, ros1)
                     bbs[t or int(t_bag)] = F
-                elif topic == EST_STATE:
+                elif topic == state_topic:
                     dims, d = wire.decode_float64_array(raw, ros1)
                     k = int(dims[0][1]) if dims else 0
                     if len(d) != k + k * k:

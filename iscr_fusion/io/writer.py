@@ -23,7 +23,20 @@ from typing import Any, Literal, Protocol, TypeVar
 import numpy as np
 
 from .._typing import Array, IntArray
-from ..conventions import EST_BACKBONE, EST_STATE, EST_TIP, STORAGES, TF, TRUTH_BACKBONE, TRUTH_STATE, TRUTH_TIP
+from ..conventions import (
+    EST_BACKBONE,
+    EST_SMOOTHED_BACKBONE,
+    EST_SMOOTHED_STATE,
+    EST_SMOOTHED_TIP,
+    EST_STATE,
+    EST_TIP,
+    SMOOTHED_TOPICS,
+    STORAGES,
+    TF,
+    TRUTH_BACKBONE,
+    TRUTH_STATE,
+    TRUTH_TIP,
+)
 from ..errors import BagError
 from ..estimation.types import Estimate
 from ..kinematics.robot import Robot
@@ -158,10 +171,16 @@ def _chunks(items: Iterable[_T], n: int) -> Iterator[list[_T]]:
 
 
 def write_estimates(path: str | Path, estimates: Iterable[Estimate], base_frame: str,
-                    storage: str = "mcap", force: bool = False, robot: Robot | None = None) -> int:
-    """Write estimates as in ``datasets/README.md`` section 4; returns the number written.
+                    storage: str = "mcap", force: bool = False, robot: Robot | None = None,
+                    smoothed: bool = False) -> int:
+    """Write estimates as in ``datasets/README.md`` section 4; returns the number written (of the
+    EKF's stream when there are two).
 
     With ``robot``, also ``/robot_description`` and ``/tf`` (section 8, :mod:`iscr_fusion.io.tf`).
+    With ``smoothed`` (``--lag S``), the estimates marked ``smoothed`` (the fixed-lag smoother's
+    stream beside the EKF) go to ``/iscr/estimate/smoothed/{tip,backbone,state}``
+    (:data:`~iscr_fusion.conventions.SMOOTHED_TOPICS`), in the same messages, their receive time
+    their stamp; ``/tf`` follows the EKF's stream only.
 
     ``estimates`` may be a generator: it is consumed in chunks of :data:`WRITE_CHUNK`, each
     chunk's poses converted to pose rows in one vectorised call and each topic's messages of the
@@ -179,8 +198,18 @@ def write_estimates(path: str | Path, estimates: Iterable[Estimate], base_frame:
         for topic, types in ESTIMATE_TYPES.items():  # every topic, so that an empty run reads back
             if topic in (EST_TIP, EST_BACKBONE, EST_STATE):
                 w.declare(topic, next(iter(types)))
+                if smoothed:
+                    w.declare(SMOOTHED_TOPICS[topic], next(iter(types)))
         k = len(tf.edges) if tf is not None else 0
-        for chunk in _chunks(estimates, WRITE_CHUNK):
+        for both in _chunks(estimates, WRITE_CHUNK):
+            lagged = [e for e in both if e.smoothed]
+            if lagged:
+                if not smoothed:
+                    raise ValueError("smoothed estimates given without smoothed=True")
+                _write_smoothed(w, enc, lagged)
+            chunk = [e for e in both if not e.smoothed]
+            if not chunk:
+                continue
             m = len(chunk)
             t = np.array([int(e.t_ns) for e in chunk], dtype=np.int64)
             counts = [len(e.backbone) for e in chunk]
@@ -203,6 +232,24 @@ def write_estimates(path: str | Path, estimates: Iterable[Estimate], base_frame:
                 w.write_raw(EST_STATE, wire.FLOAT64_ARRAY, states[i], ti)
             n += m
     return n
+
+
+def _write_smoothed(w: BagWriter, enc: EstimateEncoder, chunk: list[Estimate]) -> None:
+    """The smoothed stream's tip, backbone and state messages of a chunk (no ``/tf``)."""
+    m = len(chunk)
+    t = np.array([int(e.t_ns) for e in chunk], dtype=np.int64)
+    counts = [len(e.backbone) for e in chunk]
+    frames = np.concatenate([np.stack([e.tip for e in chunk])] + [e.backbone for e in chunk if len(e.backbone)])
+    rows = wire.matrices_to_poses(frames)
+    bbs = np.split(rows[m:], np.cumsum(counts)[:-1])
+    seqs = w.take_seqs(m * 2).reshape(m, 2)
+    tips = enc.tips(t, chunk, rows[:m], seqs[:, 0])
+    backbones = enc.backbones(t, bbs, seqs[:, 1])
+    states = enc.states(chunk)
+    for i, ti in enumerate(t.tolist()):
+        w.write_raw(EST_SMOOTHED_TIP, wire.POSE_WITH_COVARIANCE, tips[i], ti)
+        w.write_raw(EST_SMOOTHED_BACKBONE, wire.POSE_ARRAY, backbones[i], ti)
+        w.write_raw(EST_SMOOTHED_STATE, wire.FLOAT64_ARRAY, states[i], ti)
 
 
 class SimulatedRecording(Protocol):

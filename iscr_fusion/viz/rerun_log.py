@@ -22,6 +22,7 @@ import shutil
 import socket
 import sys
 from pathlib import Path
+from typing import Any
 from urllib.parse import urlparse
 
 import numpy as np
@@ -219,6 +220,36 @@ def log_estimate(rec: rr.RecordingStream, robot: Robot, est: Estimate, sigma: fl
                                                         radii=0.0012))
 
 
+SMOOTHED_COLOR = [170, 70, 240]
+"""The fixed-lag smoother's stream (``--lag``) is drawn in this colour beside the EKF's orange."""
+
+
+def log_smoothed(rec: rr.RecordingStream, est: Estimate, sigma: float, t0_ns: int) -> None:
+    """The fixed-lag smoother's estimate (``--lag``) at its own stamp: its backbone, its tip ellipsoid
+    and its state's mean under ``world/smoothed`` and ``plots/smoothed``, in :data:`SMOOTHED_COLOR`."""
+    rec.set_time("ros_time", timestamp=np.datetime64(int(est.t_ns), "ns"))
+    rec.set_time("time", duration=(est.t_ns - t0_ns) * 1e-9)
+    rec.log("world/smoothed/backbone", rr.LineStrips3D([est.backbone[:, :3, 3]], colors=[SMOOTHED_COLOR],
+                                                       radii=0.0016))
+    h, q = ellipsoid(est.tip_cov[:3, :3], sigma)
+    rec.log("world/smoothed/tip", rr.Ellipsoids3D(centers=[est.tip[:3, 3]], half_sizes=[h],
+                                                  quaternions=[rr.Quaternion(xyzw=q)], colors=[SMOOTHED_COLOR],
+                                                  fill_mode=rr.components.FillMode.MajorWireframe,
+                                                  labels=[f"smoothed tip {sigma:g} sigma"]))
+
+
+def log_smoothed_series(rec: rr.RecordingStream, names: list[str], smoothed: list[Estimate], t0_ns: int) -> None:
+    """The smoothed stream's state means, in bulk, under ``plots/smoothed/state``."""
+    if not smoothed:
+        return
+    t = np.array([e.t_ns for e in smoothed], dtype=np.int64)
+    means = np.array([e.mean for e in smoothed])
+    for i, name in enumerate(names):
+        path = f"plots/smoothed/state/{name}/mean"
+        _series(rec, path, t, means[:, i], t0_ns)
+        rec.log(path, rr.SeriesLines(colors=[SMOOTHED_COLOR], names=[f"{name} smoothed"], widths=1.5), static=True)
+
+
 def _series(rec: rr.RecordingStream, path: str, t_ns: IntArray, values: Array, t0_ns: int) -> None:
     ok = np.isfinite(values)
     if not ok.any():
@@ -283,9 +314,11 @@ def _partial(rrd: Path) -> Path:
 
 def log_run(robot: Robot, res: RunResult, ests: list[Estimate], truth_backbone: dict[int, Array] | None = None,
             rrd: Path | None = None, spawn: bool = False, connect: str | None = None, sigma: float = 2.0,
-            points_per_segment: int = POINTS_PER_SEGMENT) -> None:
+            points_per_segment: int = POINTS_PER_SEGMENT, smoothed: list[Estimate] | None = None) -> None:
     """Write a whole run to rerun (file and/or viewer); the file appears only when complete.
 
+    ``smoothed``: a fixed-lag smoother's stream beside the EKF (``--lag``), drawn beside it
+    (:func:`log_smoothed`).
     ``truth_backbone`` (``t_ns -> (N, 4, 4)``, simulated recordings) is drawn beside the estimate.
     The file is encoded in memory and written here (an ``OSError`` on a full disk; nothing is
     left); viewers get their own stream."""
@@ -304,7 +337,10 @@ def log_run(robot: Robot, res: RunResult, ests: list[Estimate], truth_backbone: 
             _axes(rec, "world/base", [np.eye(4)], 0.08, static=True)
             for est in ests:
                 log_estimate(rec, robot, est, sigma, t0, pps, truth.get(est.t_ns))
+            for est in smoothed or []:
+                log_smoothed(rec, est, sigma, t0)
             log_series(rec, robot, res, t0)
+            log_smoothed_series(rec, res.state_names, smoothed or [], t0)
         if viewer is not None:
             close_stream(viewer, viewer=True)
             viewer = None
@@ -351,6 +387,15 @@ class LiveViewer:
         if est.nis is not None:
             self.rec.log("plots/nis/nis", rr.Scalars(est.nis))
             self.rec.log("plots/nis/bound", rr.Scalars(float(chi2.ppf(0.975, est.nis_dof))))
+
+    def log_smoothed(self, est: Any) -> None:
+        """Log one estimate of the fixed-lag smoother beside the EKF (``t_ns``, ``mean``, ``cov``:
+        :class:`~iscr_fusion.estimation.online.SmoothedState`), propagated to the tip and backbone."""
+        from ..estimation.propagate import propagate
+        e = propagate(self.robot, [est.t_ns], [est.mean], [est.cov], self.robot.state_size, self.pps)[0]
+        log_smoothed(self.rec, e, self.sigma, self.t0 if self.t0 is not None else est.t_ns)
+        for i, name in enumerate(self.robot.state_names):
+            self.rec.log(f"plots/smoothed/state/{name}/mean", rr.Scalars(est.mean[i]))
 
     def close(self) -> None:
         """Flush (bounded in time) and disconnect."""

@@ -23,6 +23,8 @@ if TYPE_CHECKING:
 
 MAX_ITERATIONS = 100
 """Largest ``--iterations`` of the iterated EKF."""
+MAX_LAG_S = 60.0
+"""Largest ``--lag`` [s] (the window's states are all held in the smoother)."""
 DIVERGENCE_WINDOW_S = 1.0
 """Default ``--divergence-window`` [s] (:data:`iscr_fusion.estimation.health.DIVERGENCE_WINDOW_S`)."""
 
@@ -48,6 +50,10 @@ def register(sub: Any) -> None:
                    help="with --udp: stop after this many packets")
     p.add_argument("--idle-timeout", type=positive(), default=None, metavar="S",
                    help="with --udp: stop when no packet arrived for S seconds")
+    p.add_argument("--lag", type=positive(float, MAX_LAG_S), default=None, metavar="S",
+                   help="also run a fixed-lag smoother over the last S seconds beside the EKF (the same messages "
+                        "and models; the estimates of smooth --window S): each state's smoothed estimate, stamped "
+                        "with its measurement time, once it is S old, on /iscr/estimate/smoothed/*")
     p.add_argument("--adaptive", action="store_true",
                    help="adapt the process noise to the recent innovations (covariance matching, bounded)")
     add_tune_flag(p)
@@ -79,6 +85,20 @@ def _params(args: argparse.Namespace, motion: str) -> Any:
                          health=HealthConfig(window_s=float(args.divergence_window)))
 
 
+def session_for(robot: Any, params: Any, lag_s: float | None, *, keep: bool, method: str = "ekf",
+                live: bool = False) -> Any:
+    """The :class:`~iscr_fusion.estimation.online.OnlineSession` of a run: with ``lag_s``, a
+    :class:`~iscr_fusion.estimation.smoother.FixedLagSmoother` over the last ``lag_s`` seconds beside
+    its EKF (same motion and biases); ``live``: its window is shortened when it cannot keep up."""
+    from ...estimation.online import LagBudget, OnlineSession
+    smoother = None
+    if lag_s is not None:
+        from ...estimation.smoother import FixedLagSmoother
+        smoother = FixedLagSmoother(robot, lag_s, params.motion, params.tendon_bias)
+    return OnlineSession(robot, params, keep=keep, method=method, smoother=smoother,
+                         budget=LagBudget() if live and smoother is not None else None)
+
+
 def run(args: argparse.Namespace) -> int:
     from ..batch import run_batch
     opts = OutputOptions.from_args(args)
@@ -97,7 +117,6 @@ def run_one(args: argparse.Namespace) -> RunReport:
     from ..common import prepare
     opts = OutputOptions.from_args(args)
     robot, custom = prepare(args, opts)  # the pre-flight first: a refused run ends before the imports below
-    from ...estimation.online import OnlineSession
     from ...estimation.replay import run_tracker
     from ...io.journal import is_journal
     from ..common import RunReport, checked, finish_report, open_stream, read_prepared, write_stream
@@ -109,21 +128,47 @@ def run_one(args: argparse.Namespace) -> RunReport:
         if args.tune:
             robot, args.motion, noise = tuned_for_estimator(args, robot, rec, _gate(args))
         with Progress("track", quiet=opts.quiet, unit="msg") as bar:
-            res = run_tracker(robot, rec.measurements, _params(args, motion_of(args, robot)), progress=bar.callback)
+            if args.lag is None:
+                res = run_tracker(robot, rec.measurements, _params(args, motion_of(args, robot)),
+                                  progress=bar.callback)
+            else:
+                res = held_with_lag(session_for(robot, _params(args, motion_of(args, robot)), args.lag, keep=True),
+                                    rec.measurements, bar.callback)
         res.info.update(noise)
         res.info.update(weak_info(robot, rec.measurements, res))
         return finish_report(opts, robot, rec, res)
-    session = OnlineSession(robot, _params(args, motion_of(args, robot)), keep=False)
+    session = session_for(robot, _params(args, motion_of(args, robot)), args.lag, keep=False)
     layout = session.tracker.layout
     watch = WeakWatch(robot)
     with Progress("track", quiet=opts.quiet, unit="msg") as bar, open_stream(args, robot, custom) as stream:
         ests = session.run(watch.measurements(checked(robot, stream)), bar.callback, stream.total)
-        n = write_stream(opts, robot, stream, watch.estimates(ests), layout.n_q, names=layout.names)
+        n = write_stream(opts, robot, stream, watch.estimates(ests), layout.n_q, names=layout.names,
+                         smoothed=args.lag is not None)
     res = session.result
     res.info.update(watch.info())
     if n:
         res.info["tip and backbone covariance"] = f"{opts.propagation} propagation"
     return RunReport(res, stream, n if opts.out is not None else None)
+
+
+def held_with_lag(session: Any, measurements: Any, progress: Any = None) -> Any:
+    """Run ``session`` (with a smoother) over a held recording: its result, with the smoothed
+    stream as ``result.smoothed`` (a :class:`~iscr_fusion.estimation.types.RunResult`)."""
+    from ...estimation.online import SmoothedState
+    smoothed = [e for e in session.run(measurements, progress, len(measurements)) if isinstance(e, SmoothedState)]
+    return attach_smoothed(session, smoothed)
+
+
+def attach_smoothed(session: Any, smoothed: list[Any]) -> Any:
+    """``session.result`` with ``smoothed`` (estimates of its fixed-lag smoother) as ``result.smoothed``."""
+    from ...estimation.types import RunResult
+    res = session.result
+    layout = session.tracker.layout
+    sm = RunResult(f"fixed-lag smoother ({session.smoother.window_s:g} s lag)", [e.t_ns for e in smoothed],
+                   [e.mean for e in smoothed], [e.cov for e in smoothed], layout.n_q, list(layout.names))
+    sm.elapsed_s = session.smoother.busy_s
+    res.smoothed = sm
+    return res
 
 
 def default_journal(out: Path | None, rrd: Path | None) -> Path | None:
@@ -149,7 +194,7 @@ def run_live(args: argparse.Namespace, opts: OutputOptions) -> int:
     journal_path = args.journal or default_journal(opts.out, opts.rrd)
     opts.check([file_input(args.robot, "robot description")],
                [Output(journal_path, "--journal", OUT_JOURNAL) if journal_path else None])
-    from ...estimation.online import OnlineSession
+    from ...estimation.online import SmoothedState
     from ...io.checks import ReadingAudit, reading_faults
     from ...io.journal import JournalWriter
     from ...io.udp import LiveReceiver, parse_host_port
@@ -176,7 +221,8 @@ def run_live(args: argparse.Namespace, opts: OutputOptions) -> int:
                               on_status=None if opts.quiet else lambda line: print(f"  live: {line}", file=sys.stderr,
                                                                                   flush=True),
                               journal=journal.append if journal else None, keep=held)
-            session = OnlineSession(robot, _params(args, args.motion), keep=held, method="ekf (live udp)")
+            session = session_for(robot, _params(args, args.motion), args.lag, keep=held, method="ekf (live udp)",
+                                  live=True)
             layout = session.tracker.layout
             if not opts.quiet:
                 sys.stderr.write(f"listening on {host}:{rx.port} (Ctrl-C to stop)\n")
@@ -191,12 +237,23 @@ def run_live(args: argparse.Namespace, opts: OutputOptions) -> int:
 
             def shown(ests: Any) -> Any:
                 for est in ests:
-                    rx.show(est)
+                    if isinstance(est, SmoothedState):
+                        if viewer is not None:
+                            viewer.log_smoothed(est)
+                    else:
+                        rx.show(est)
                     yield est
 
             try:
-                if held:
+                if held and args.lag is not None:
+                    smoothed = [e for e in shown(session.run(rx.measurements(args.max_packets, args.idle_timeout,
+                                                                             stop)))
+                                if isinstance(e, SmoothedState)]
+                    rx.finish(session.result)
+                    res = attach_smoothed(session, smoothed)
+                elif held:
                     res = rx.run(session, args.max_packets, args.idle_timeout, stop)
+                if held:
                     rx.recording.faults.update(reading_faults(robot, rx.recording.measurements)[0])  # type: ignore[union-attr]
                     if viewer is not None:
                         viewer.close()  # fed live: finish writes the bag, the .rrd and the summary
@@ -206,7 +263,7 @@ def run_live(args: argparse.Namespace, opts: OutputOptions) -> int:
                 else:
                     ms = audited(rx.measurements(args.max_packets, args.idle_timeout, stop))
                     n = write_stream(opts, robot, rx.recording, shown(session.run(ms)), layout.n_q,
-                                     require_strings=False, names=layout.names)
+                                     require_strings=False, names=layout.names, smoothed=args.lag is not None)
                     res = session.result
                     rx.finish(res)
                     _warn_empty(opts, rx)
