@@ -18,6 +18,9 @@ from ..conventions import (
 )
 from ..errors import IscrFusionError
 
+MAX_LAG_S = 60.0
+"""Largest ``lag`` [s] (the window's states are all held in the smoother)."""
+
 
 @dataclass(frozen=True)
 class NodeConfig:
@@ -33,7 +36,8 @@ class NodeConfig:
     publish the marker array.  marker_rate : at most this many marker arrays per second [Hz] (wall
     clock; 0: with every estimate), and always when readings are (or stop being) rejected.
     diagnostics_period : seconds between diagnostics reports (and checks of the sensor topics'
-    publishers).
+    publishers).  lag : a fixed-lag smoother over the last ``lag`` seconds beside the EKF
+    (``/iscr/estimate/smoothed/*``; 0: none).
     """
 
     robot: str = ""
@@ -52,6 +56,7 @@ class NodeConfig:
     markers: bool = True
     marker_rate: float = MARKER_RATE
     diagnostics_period: float = 1.0
+    lag: float = 0.0
 
     def checked(self) -> NodeConfig:
         """The settings with their types enforced (``IscrFusionError`` naming a bad one)."""
@@ -90,6 +95,7 @@ class NodeConfig:
             (c.output_depth >= 1, "output_depth", "must be >= 1"),
             (c.marker_rate >= 0, "marker_rate", "must be >= 0 (0: with every estimate)"),
             (c.diagnostics_period > 0, "diagnostics_period", "must be > 0"),
+            (0 <= c.lag <= MAX_LAG_S, "lag", f"must be from 0 (no smoother) to {MAX_LAG_S:g} s"),
         ]
         for ok, name, text in problems:
             if not ok:

@@ -17,10 +17,16 @@ these values (``KeyValue``, numbers as text):
   as ``markers_latency_*`` to the publication of its markers (published after the estimate),
   ``held`` (messages in the reorder buffer);
 * ``wrong_type_publishers``: publishers of another type on a sensor topic (their messages never
-  arrive).
+  arrive);
+* with a fixed-lag smoother (``lag``): ``smoothed`` (its estimates), ``lag_window_s`` (its window
+  now), ``lag_shortened`` (how often it was halved as it could not keep up, and the last reason),
+  ``smoothed_latency_median_ms`` / ``_p99_ms`` / ``_max_ms`` (from the arrival of the message
+  after which an estimate left the window to its publication) and ``smoothed_behind_median_s`` /
+  ``_max_s`` (the newest fused stamp minus the published smoothed stamp).
 
-The level is ERROR with a wrong-type publisher, WARN when the recent NIS is outside its band or
-messages were late or malformed since the last report, else OK.
+The level is ERROR with a wrong-type publisher, WARN when the recent NIS is outside its band,
+messages were late or malformed since the last report or the smoother's window was shortened
+since the last report, else OK.
 """
 
 from __future__ import annotations
@@ -61,6 +67,12 @@ class Health:
     latency_s: deque[float] = field(default_factory=lambda: deque(maxlen=RECENT))
     marker_latency_s: deque[float] = field(default_factory=lambda: deque(maxlen=RECENT))
     wrong_types: dict[tuple[str, str], str] = field(default_factory=dict)
+    smoothed_latency_s: deque[float] = field(default_factory=lambda: deque(maxlen=RECENT))
+    smoothed_behind_s: deque[float] = field(default_factory=lambda: deque(maxlen=RECENT))
+    lag_window_s: float | None = None
+    """The fixed-lag smoother's window now (None without one)."""
+    lag_changes: list[str] = field(default_factory=list)
+    _reported_changes: int = 0
     _last_report: tuple[float, int, int, int] | None = None  # (time, estimates, late, malformed)
 
     def add_nis(self, nis: float, dof: int) -> None:
@@ -108,6 +120,22 @@ class Health:
                 kv += [(f"{name}_median_ms", f"{np.median(ms):.3f}"),
                        (f"{name}_p99_ms", f"{np.percentile(ms, 99):.3f}"), (f"{name}_max_ms", f"{ms.max():.3f}")]
         kv.append(("held", str(held)))
+        if self.lag_window_s is not None:
+            kv += [("smoothed", str(c.get("smoothed", 0))), ("lag_window_s", f"{self.lag_window_s:g}"),
+                   ("lag_shortened", f"{len(self.lag_changes)}" + (f" (last: {self.lag_changes[-1]})"
+                                                                    if self.lag_changes else ""))]
+            if self.smoothed_latency_s:
+                ms = 1e3 * np.array(self.smoothed_latency_s)
+                kv += [("smoothed_latency_median_ms", f"{np.median(ms):.3f}"),
+                       ("smoothed_latency_p99_ms", f"{np.percentile(ms, 99):.3f}"),
+                       ("smoothed_latency_max_ms", f"{ms.max():.3f}")]
+            if self.smoothed_behind_s:
+                kv += [("smoothed_behind_median_s", f"{np.median(self.smoothed_behind_s):.4f}"),
+                       ("smoothed_behind_max_s", f"{max(self.smoothed_behind_s):.4f}")]
+            if len(self.lag_changes) > self._reported_changes:
+                level = max(level, WARN)
+                problems.append(self.lag_changes[-1])
+                self._reported_changes = len(self.lag_changes)
         for what, i in (("late", 2), ("malformed", 3)):
             if c[what] > last[i]:
                 level = max(level, WARN)

@@ -40,7 +40,8 @@ STRING_WIDTH = 0.001
 REJECTED_WIDTH = 0.004
 JOINT_MARK = 0.03
 """Diameter [m] of the sphere at a rejected joint reading."""
-COLORS = {"backbone": (1.0, 0.55, 0.0, 1.0), "disk": (0.85, 0.55, 0.15, 0.6), "ellipsoid": (1.0, 0.8, 0.0, 0.3),
+COLORS = {"smoothed": (0.67, 0.27, 0.94, 1.0), "smoothed_tip": (0.67, 0.27, 0.94, 0.5),
+          "backbone": (1.0, 0.55, 0.0, 1.0), "disk": (0.85, 0.55, 0.15, 0.6), "ellipsoid": (1.0, 0.8, 0.0, 0.3),
           "tip": (1.0, 0.25, 0.25, 0.5), "string": (0.35, 0.63, 1.0, 0.9), "rejected": (0.9, 0.0, 0.0, 1.0)}
 
 
@@ -173,3 +174,28 @@ def _set_scale(v: Vector3, a: list[float]) -> None:
 def _set_points(m: Marker, P: Array) -> None:
     for point, (x, y, z) in zip(m.points, P.tolist()):
         point.x, point.y, point.z = x, y, z
+
+
+class SmoothedMarkers:
+    """The markers of the fixed-lag smoother's estimates (``--lag``, ``/iscr/estimate/smoothed/markers``):
+    namespaces ``smoothed/backbone`` (a line strip through the backbone frames) and ``smoothed/tip``
+    (the tip's ``n``-sigma ellipsoid), in purple beside the EKF's orange; built once, updated in place."""
+
+    def __init__(self, n_frames: int, sigma: float, frame_id: str) -> None:
+        self.sigma = sigma
+        self.header = Header(frame_id=frame_id)
+        self.backbone = Marker(ns="smoothed/backbone", id=0, type=Marker.LINE_STRIP, action=Marker.ADD,
+                               color=_color("smoothed"), scale=Vector3(x=LINE_WIDTH))
+        self.backbone.header = self.header
+        self.backbone.points = [Point() for _ in range(n_frames)]
+        self.tip = Marker(ns="smoothed/tip", id=0, type=Marker.SPHERE, action=Marker.ADD, color=_color("smoothed_tip"))
+        self.tip.header = self.header
+
+    def build(self, t_ns: int, tip: Array, tip_cov: Array, frames: Array) -> MarkerArray:
+        """The markers of one smoothed estimate (stamp, tip pose and covariance, backbone frames)."""
+        self.header.stamp = stamp(t_ns)
+        _set_points(self.backbone, frames[:, :3, 3])
+        at, qt = ellipsoids(tip_cov[None, :3, :3], self.sigma)
+        set_pose(self.tip.pose, tip[:3, 3].tolist(), qt[0].tolist())
+        _set_scale(self.tip.scale, at[0].tolist())
+        return MarkerArray(markers=[self.backbone, self.tip])

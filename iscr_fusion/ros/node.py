@@ -13,6 +13,12 @@ stamp and the base frame on
   ``/iscr/estimate/state`` (``Float64MultiArray``, :func:`~iscr_fusion.ros.messages.state_array`),
 * ``/iscr/estimate/markers`` (``MarkerArray``, :mod:`iscr_fusion.ros.markers`),
 * ``/tf`` (``tf2_msgs/TFMessage``) when ``tf2_msgs`` is importable (a system ROS 2),
+* with ``lag`` > 0, a fixed-lag smoother over the last ``lag`` seconds runs beside the EKF on the
+  same session (:class:`~iscr_fusion.estimation.smoother.FixedLagSmoother`), after the EKF's
+  estimate is out: each state's smoothed estimate, stamped with its measurement time, about
+  ``lag`` behind, on ``/iscr/estimate/smoothed/{tip,backbone,state}`` and (purple)
+  ``/iscr/estimate/smoothed/markers``; when it cannot keep up its window is halved
+  (:class:`~iscr_fusion.estimation.online.LagBudget`, reported on ``/diagnostics``),
 
 and the node reports on ``/diagnostics`` (:mod:`iscr_fusion.ros.diagnostics`) and serves the URDF
 on ``/robot_description`` (transient-local).  Bad messages are counted, never fatal.
@@ -29,8 +35,8 @@ from typing import Any
 
 import numpy as np
 
-from ..conventions import EST_BACKBONE, EST_STATE, EST_TIP, ROBOT_DESCRIPTION, TF
-from ..estimation.online import OnlineSession
+from ..conventions import EST_BACKBONE, EST_STATE, EST_TIP, ROBOT_DESCRIPTION, SMOOTHED_TOPICS, TF
+from ..estimation.online import LagBudget, OnlineSession, SmoothedState
 from ..estimation.tracker import TrackerParams, TrackEstimate
 from ..estimation.types import Measurement
 from ..kinematics.robot import Robot
@@ -50,6 +56,7 @@ from .runtime import (
 
 NODE_NAME = "iscr_fusion"
 MARKERS = "/iscr/estimate/markers"
+SMOOTHED_MARKERS = "/iscr/estimate/smoothed/markers"
 DIAGNOSTICS = "/diagnostics"
 SENSOR_TYPE = "sensor_msgs/msg/JointState"
 POLL_S = 0.1
@@ -75,7 +82,8 @@ class EstimatorNode:
 
     def __init__(self, node: Any, robot: Robot, config: NodeConfig,
                  on_estimate: Callable[[TrackEstimate], None] | None = None,
-                 clock: Callable[[], float] = time.perf_counter) -> None:
+                 clock: Callable[[], float] = time.perf_counter,
+                 on_smoothed: Callable[[SmoothedState], None] | None = None) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseArray, PoseWithCovarianceStamped
         from rclpy.event_handler import SubscriptionEventCallbacks
@@ -91,16 +99,23 @@ class EstimatorNode:
         self.config = config
         self.on_estimate = on_estimate
         self.clock = clock
+        self.on_smoothed = on_smoothed
+        smoother = None
+        if config.lag > 0:  # gtsam is imported only then
+            from ..estimation.smoother import FixedLagSmoother
+            smoother = FixedLagSmoother(robot, config.lag, config.motion, config.tendon_bias)
         self.session = OnlineSession(robot, TrackerParams(motion=config.motion, tendon_bias=config.tendon_bias,
                                                           gate=None if config.no_gating else config.gate,
                                                           iterations=config.iterations),
-                                     keep=False, method="ekf (ros)")
+                                     keep=False, method="ekf (ros)", smoother=smoother,
+                                     budget=LagBudget() if smoother is not None else None)
         self.names = list(self.session.tracker.layout.names)
         self.kinds = [k for k, used in (("strings", bool(robot.string_names)),
                                         ("joints", bool(robot.joint_names or robot.tendon_names))) if used]
         self.buffer = ReorderBuffer(self.kinds, config.reorder)
         self.health = Health()
         self.pending_arrival = 0.0
+        self.last_arrival = 0.0
         self.callbacks = 0
         self.last_markers: float | None = None
         self.marked_rejected = False
@@ -118,6 +133,18 @@ class EstimatorNode:
         self.pub_description.publish(String(data=urdf_xml(robot, config.disks)))
         self.tf_class = tf_message_class()
         self.pub_tf = node.create_publisher(self.tf_class, TF, out) if self.tf_class is not None else None
+        self.smoothed_out: tuple[Any, ...] | None = None
+        if smoother is not None:
+            from .markers import SmoothedMarkers
+            self.smoothed_messages = EstimateMessages(robot.base_frame, config.points_per_segment * len(robot.segments),
+                                                      self.names)
+            self.smoothed_markers = SmoothedMarkers(config.points_per_segment * len(robot.segments), config.sigma,
+                                                    robot.base_frame)
+            self.smoothed_out = (node.create_publisher(PoseWithCovarianceStamped, SMOOTHED_TOPICS[EST_TIP], out),
+                                 node.create_publisher(PoseArray, SMOOTHED_TOPICS[EST_BACKBONE], out),
+                                 node.create_publisher(Float64MultiArray, SMOOTHED_TOPICS[EST_STATE], out),
+                                 node.create_publisher(MarkerArray, SMOOTHED_MARKERS, out) if config.markers else None)
+            self.last_smoothed_markers: float | None = None
         qos = sensor_qos(config.qos_reliability, config.qos_depth)
         self.topics = {k: robot.topics[k] for k in self.kinds}
         self.subscriptions = [
@@ -156,7 +183,7 @@ class EstimatorNode:
     def receive(self, kind: str, msg: Any) -> None:
         """A sensor message arrived (the subscription callback); never raises."""
         from .messages import BadMessage, measurement
-        arrival = self.clock()
+        arrival = self.last_arrival = self.clock()
         self.callbacks += 1
         self.health.counts["messages"] += 1
         try:
@@ -188,6 +215,8 @@ class EstimatorNode:
         if t is not None and (self.buffer.complete(t, now) or
                               (timeouts and self.buffer.timed_out(self.pending_arrival, now))):
             self.publish()
+        if self.smoothed_out is not None:
+            self.publish_smoothed(self.session.smoothed())  # after the EKF's estimates are out
 
     def next_deadline(self, now: float) -> float | None:
         """The next time [s, ``clock``] something may be released or published without new input."""
@@ -250,6 +279,45 @@ class EstimatorNode:
                 say(f"warning: the estimate callback failed ({type(exc).__name__}: {exc}); it is switched off")
                 self.on_estimate = None
 
+    def publish_smoothed(self, smoothed: list[SmoothedState]) -> None:
+        """Publish the fixed-lag smoother's estimates (tip, backbone, state, markers at most at
+        ``marker_rate``), each stamped with its measurement time."""
+        assert self.smoothed_out is not None
+        pub_tip, pub_backbone, pub_state, pub_markers = self.smoothed_out
+        pps = self.config.points_per_segment
+        newest = self.session.tracker.t_ns
+        h = self.health
+        for s in smoothed:
+            est = TrackEstimate(t_ns=s.t_ns, mean=s.mean, cov=s.cov, robot=self.robot, n_q=self.session.tracker.layout.n_q,
+                                strain=self.session.tracker.strain)
+            frames = est.frames(pps)
+            msgs = self.smoothed_messages
+            msgs.update(s.t_ns, est.tip, est.tip_cov, frames, s.mean, s.cov)
+            pub_tip.publish(msgs.tip)
+            pub_backbone.publish(msgs.backbone)
+            pub_state.publish(msgs.state)
+            h.counts["smoothed"] = h.counts.get("smoothed", 0) + 1
+            h.smoothed_latency_s.append(self.clock() - self.last_arrival)
+            if newest is not None:
+                h.smoothed_behind_s.append((newest - s.t_ns) * 1e-9)
+            now = self.clock()
+            rate = self.config.marker_rate
+            if pub_markers is not None and (rate == 0 or self.last_smoothed_markers is None
+                                            or now - self.last_smoothed_markers >= 1.0 / rate):
+                self.last_smoothed_markers = now
+                pub_markers.publish(self.smoothed_markers.build(s.t_ns, est.tip, est.tip_cov, frames))
+            if self.on_smoothed is not None:
+                try:
+                    self.on_smoothed(s)
+                except Exception as exc:
+                    say(f"warning: the smoothed-estimate callback failed ({type(exc).__name__}: {exc}); it is "
+                        "switched off")
+                    self.on_smoothed = None
+        sm = self.session.smoother
+        if sm is not None:
+            h.lag_window_s = sm.window_s
+            h.lag_changes = list(self.session.lag_changes)
+
     def _markers_due(self, est: TrackEstimate) -> bool:
         now = self.clock()
         rate = self.config.marker_rate
@@ -295,10 +363,15 @@ class EstimatorNode:
                 self._failed(exc)
         if self.session.pending_stamp is not None:
             self.publish()
+        if self.smoothed_out is not None:
+            try:
+                self.publish_smoothed(self.session.end_smoothing())
+            except Exception as exc:
+                self._failed(exc)
         self.report()
         from rclpy.duration import Duration
         for pub in (self.pub_tip, self.pub_backbone, self.pub_state, self.pub_markers, self.pub_diagnostics,
-                    self.pub_tf):
+                    self.pub_tf, *(self.smoothed_out or ())):
             if pub is not None:  # deliver the last messages before the node goes (bounded)
                 pub.wait_for_all_acked(Duration(seconds=CLOSE_ACK_S))
 
@@ -312,6 +385,10 @@ class EstimatorNode:
         if nis is not None:
             inside = "inside" if nis[1] <= nis[0] <= nis[2] else "OUTSIDE"
             text += f"; NIS per dof {nis[0]:.3f} (95% band {nis[1]:.3f}..{nis[2]:.3f}, {inside})"
+        if self.health.lag_window_s is not None:
+            changes = self.session.lag_changes
+            text += (f"; {c.get('smoothed', 0)} smoothed estimates, window {self.health.lag_window_s:g} s"
+                     + (f" (shortened {len(changes)} times: {changes[-1]})" if changes else ""))
         return text
 
 
@@ -354,6 +431,10 @@ def start_line(node: Any, en: EstimatorNode) -> str:
     r = en.robot
     subs = ", ".join(en.topics.values()) or "nothing (the description has no sensors)"
     outs = [EST_TIP, EST_BACKBONE, EST_STATE] + ([MARKERS] if c.markers else []) + [DIAGNOSTICS, ROBOT_DESCRIPTION]
+    if c.lag > 0:
+        outs += [SMOOTHED_TOPICS[t] for t in (EST_TIP, EST_BACKBONE, EST_STATE)] + ([SMOOTHED_MARKERS] if c.markers
+                                                                                    else [])
+        outs[-1] += f" (fixed lag {c.lag:g} s)"
     tf = ("/tf on" if en.pub_tf is not None else
           "/tf off: tf2_msgs is not importable (it has no pip wheel; source a ROS 2 installation to publish /tf)")
     return (f"ready: node {node.get_fully_qualified_name()}, robot {r.name!r} (state {len(en.names)}), "
@@ -362,7 +443,8 @@ def start_line(node: Any, en: EstimatorNode) -> str:
 
 
 def run_node(config: NodeConfig, ros_args: list[str] | None = None,
-             on_estimate: Callable[[TrackEstimate], None] | None = None) -> EstimatorNode:
+             on_estimate: Callable[[TrackEstimate], None] | None = None,
+             on_smoothed: Callable[[SmoothedState], None] | None = None) -> EstimatorNode:
     """Run the node until Ctrl-C or SIGTERM; returns it (its counts) after a clean shutdown.
 
     Raises
@@ -384,7 +466,7 @@ def run_node(config: NodeConfig, ros_args: list[str] | None = None,
                 from None
         config = declare_parameters(node, config)
         robot = Robot.from_yaml(config.robot)
-        en = EstimatorNode(node, robot, config, on_estimate)
+        en = EstimatorNode(node, robot, config, on_estimate, on_smoothed=on_smoothed)
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         with _Stop() as stop:  # late messages are counted by the session, not warned about

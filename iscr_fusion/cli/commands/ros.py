@@ -19,7 +19,7 @@ from ...conventions import (
     POINTS_PER_SEGMENT,
     REORDER_S,
 )
-from ..options import OutputOptions, positive, probability
+from ..options import OutputOptions, nonnegative, positive, probability
 
 if TYPE_CHECKING:
     from ...estimation.tracker import TrackEstimate
@@ -46,6 +46,10 @@ def register(sub: Any) -> None:
     p.add_argument("--disks", type=positive(int), default=DISKS_PER_SEGMENT, metavar="N",
                    help=f"disk links per segment in the URDF and /tf (default {DISKS_PER_SEGMENT})")
     p.add_argument("--sigma", type=positive(), default=2.0, help="n-sigma of the covariance ellipsoids (default 2)")
+    p.add_argument("--lag", type=nonnegative, default=0.0, metavar="S",
+                   help="also run a fixed-lag smoother over the last S seconds beside the EKF, publishing "
+                        "/iscr/estimate/smoothed/{tip,backbone,state,markers} (stamped with their measurement "
+                        "time, about S behind; default 0: none)")
     p.add_argument("--no-markers", action="store_true", help="do not publish /iscr/estimate/markers")
     p.add_argument("--marker-rate", type=float, default=MARKER_RATE, metavar="HZ",
                    help=f"at most HZ marker arrays per second, and always at rejections (default {MARKER_RATE:g}, "
@@ -86,6 +90,10 @@ class _Viewer:
                                      points_per_segment=o.points_per_segment)
         self.viewer.log(est)
 
+    def log_smoothed(self, est: Any) -> None:
+        if self.viewer is not None:  # opened by the EKF's first estimate, which comes first
+            self.viewer.log_smoothed(est)
+
     def close(self) -> None:
         if self.viewer is not None:
             self.viewer.close()
@@ -108,10 +116,11 @@ def run(args: argparse.Namespace) -> int:
                         qos_reliability=args.qos_reliability, qos_depth=int(args.qos_depth),
                         output_depth=int(args.output_depth), markers=not args.no_markers,
                         marker_rate=float(args.marker_rate),
-                        diagnostics_period=float(args.diagnostics_period))
+                        diagnostics_period=float(args.diagnostics_period), lag=float(args.lag))
     viewer = _Viewer(opts) if opts.viewer else None
     try:
-        run_node(config, args.ros_args, on_estimate=viewer.log if viewer else None)
+        run_node(config, args.ros_args, on_estimate=viewer.log if viewer else None,
+                 on_smoothed=viewer.log_smoothed if viewer else None)
     finally:
         if viewer is not None:
             viewer.close()
