@@ -125,8 +125,9 @@ class OnlineSession:
     keep : hold every estimate in :attr:`result` (else only counts and a NIS tally).
     method : the name of :attr:`result`.
     smoother : a fixed-lag smoother run beside the EKF on the same messages (:class:`LagSmoother`):
-        :meth:`feed` only queues each message for it, :meth:`smoothed` runs it (after the caller
-        has the EKF's estimate out), :meth:`end_smoothing` ends it.
+        :meth:`feed` only queues each message for it, without the readings the EKF's gate rejected
+        (the same gating), and never a refused one; :meth:`smoothed` runs it (after the caller has
+        the EKF's estimate out), :meth:`end_smoothing` ends it.
     budget : with a smoother, shorten its window when it cannot keep up (:class:`LagBudget`; a live
         session: replays leave it None, so that their smoothed stream does not depend on the clock).
     """
@@ -172,8 +173,10 @@ class OnlineSession:
                 res.nis_tally.add(est.nis, est.nis_dof)
         if m.kind == "strings" and not est.refused:
             self._pending = (m, est)
-        if self.smoother is not None and not est.refused:
-            self._inbox.append(m)
+        if self.smoother is not None and not est.refused:  # what the EKF's gate rejected, the smoother never sees
+            self._inbox.append(m if not est.rejected else
+                               Measurement(m.t_ns, m.kind, {k: v for k, v in m.readings.items()
+                                                            if k not in set(est.rejected)}))
             if self.budget is not None:
                 if self._last_arrival is not None:
                     a = self.budget.alpha

@@ -253,7 +253,8 @@ class Smoother:
         """Fixed-lag smoothing in one pass over a stream of messages in stamp order: the smoothed
         stream of an :class:`~iscr_fusion.estimation.online.OnlineSession` whose EKF has this
         smoother's motion and biases (the default gate), i.e. ``track --lag S`` with the same
-        settings gives the same estimates (:class:`FixedLagSmoother`).
+        settings gives the same estimates (:class:`FixedLagSmoother`).  Readings the EKF's gate
+        rejects are left out of the graph (as ``track --lag`` leaves them out: one gating).
 
         The EKF gives the initial values; a state gets its factors once the next strings message
         with a later stamp arrives (the joints messages between are then attached to the nearer

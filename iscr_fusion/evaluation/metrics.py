@@ -76,6 +76,8 @@ class Evaluation:
     coverage_backbone_2sigma: float | None = None
     expected_coverage_2sigma: float = COVERAGE_2SIGMA_3D
     series: dict[str, list[float]] = field(default_factory=dict, repr=False)
+    smoothed: Evaluation | None = None
+    """The fixed-lag smoother's stream of the same bag (``track --lag``), evaluated the same way."""
 
     def table(self, name: str = "estimate") -> str:
         """The terminal table."""
@@ -99,12 +101,22 @@ class Evaluation:
                else f", backbone {100 * self.coverage_backbone_2sigma:.1f}%")
             + f" (expected {100 * self.expected_coverage_2sigma:.1f}%)",
         ]
+        if self.smoothed is not None:
+            s = self.smoothed
+            rows += [s.table(f"{name} (fixed-lag smoothed stream)"),
+                     f"  smoothed / EKF: tip position RMS {s.tip_position.rms / max(self.tip_position.rms, 1e-300):.3f}, "
+                     f"orientation RMS {s.tip_orientation.rms / max(self.tip_orientation.rms, 1e-300):.3f}"]
         return "\n".join(rows)
 
     def to_json(self) -> str:
-        """The metrics as JSON (series left out)."""
+        """The metrics as JSON (series left out; a smoothed stream's under ``smoothed``)."""
         d = asdict(self)
         d.pop("series")
+        if isinstance(d.get("smoothed"), dict):
+            d["smoothed"].pop("series", None)
+            d["smoothed"].pop("smoothed", None)
+        elif d.get("smoothed") is None:
+            d.pop("smoothed", None)
         return json.dumps(d, indent=2)
 
 

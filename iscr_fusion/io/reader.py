@@ -482,6 +482,8 @@ class EstimateBag(EstimateTrack):
 
     truth_tip: dict[int, Array] = field(default_factory=dict)
     truth_backbone: dict[int, Array] = field(default_factory=dict)
+    topics: set[str] = field(default_factory=set)
+    """Every topic of the bag (e.g. whether it carries a smoothed stream, ``track --lag``)."""
 
 
 def read_estimates(path: str | Path, smoothed: bool = False) -> EstimateBag:
@@ -532,4 +534,4 @@ def read_estimates(path: str | Path, smoothed: bool = False) -> EstimateBag:
     return EstimateBag(ts, np.stack([tips[t][0] for t in ts]) if len(ts) else np.zeros((0, 4, 4)),
                        np.stack([tips[t][1] for t in ts]) if len(ts) else np.zeros((0, 6, 6)),
                        [bbs[t] for t in ts if t in bbs], [s[0] for s in st], [s[1] for s in st],
-                       truth_tip, truth_bb)
+                       truth_tip, truth_bb, topics=topics)

@@ -13,6 +13,7 @@ import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from ...conventions import EST_TIP, SMOOTHED_TOPICS
 from ...errors import IscrFusionError
 
 if TYPE_CHECKING:
@@ -53,7 +54,8 @@ def plot_name(text: str) -> str:
 
 def evaluate_bags(est_bag: Path, truth_bag: Path | None = None, robot: Robot | None = None,
                   propagation: str = "linear") -> Evaluation:
-    """Read an estimate bag (and a truth bag: else the estimate bag's own truth topics) and evaluate."""
+    """Read an estimate bag (and a truth bag: else the estimate bag's own truth topics) and evaluate;
+    a bag of ``track --lag`` has its fixed-lag smoother's stream evaluated too (``.smoothed``)."""
     from ...evaluation.metrics import evaluate_track, guess_segments
     from ...io.reader import BagQuery, read_estimates, read_recording
     track = read_estimates(est_bag)
@@ -69,7 +71,12 @@ def evaluate_bags(est_bag: Path, truth_bag: Path | None = None, robot: Robot | N
     n_seg = len(robot.segments) if robot is not None else None
     if n_seg is None and truth_bb and track.backbone:
         n_seg = guess_segments(next(iter(truth_bb.values())), track.backbone[0])
-    return evaluate_track(track, truth_tip, truth_bb, robot, n_seg, propagation)
+    ev = evaluate_track(track, truth_tip, truth_bb, robot, n_seg, propagation)
+    if SMOOTHED_TOPICS[EST_TIP] in track.topics:
+        lagged = read_estimates(est_bag, smoothed=True)
+        if len(lagged.t_ns):
+            ev.smoothed = evaluate_track(lagged, truth_tip, truth_bb, robot, n_seg, propagation)
+    return ev
 
 
 def _truth_of(args: argparse.Namespace, bag: Path) -> Path | None:
@@ -129,4 +136,5 @@ def summary_row(report: tuple[str, Evaluation]) -> dict[str, str]:
     return {"estimates": str(ev.estimates), "tip RMS [mm]": f"{ev.tip_position.rms:.2f}",
             "tip max [mm]": f"{ev.tip_position.max:.2f}", "orientation RMS [deg]": f"{ev.tip_orientation.rms:.2f}",
             "tip NEES (3 dof)": f"{ev.nees_position:.2f}", "2-sigma coverage": f"{100 * ev.coverage_tip_2sigma:.0f}%",
+            **({"smoothed tip RMS [mm]": f"{ev.smoothed.tip_position.rms:.2f}"} if ev.smoothed is not None else {}),
             "json": json.dumps(json.loads(ev.to_json()))}
