@@ -103,9 +103,10 @@ class Evaluation:
         ]
         if self.smoothed is not None:
             s = self.smoothed
+            tiny = 1e-300
             rows += [s.table(f"{name} (fixed-lag smoothed stream)"),
-                     f"  smoothed / EKF: tip position RMS {s.tip_position.rms / max(self.tip_position.rms, 1e-300):.3f}, "
-                     f"orientation RMS {s.tip_orientation.rms / max(self.tip_orientation.rms, 1e-300):.3f}"]
+                     f"  smoothed / EKF: tip position RMS {s.tip_position.rms / max(self.tip_position.rms, tiny):.3f}, "
+                     f"orientation RMS {s.tip_orientation.rms / max(self.tip_orientation.rms, tiny):.3f}"]
         return "\n".join(rows)
 
     def to_json(self) -> str:

@@ -491,8 +491,9 @@ def read_estimates(path: str | Path, smoothed: bool = False) -> EstimateBag:
     ``smoothed``: the fixed-lag smoother's stream (``/iscr/estimate/smoothed/*``, ``--lag S``) instead
     of the EKF's."""
     path = Path(path)
-    tip_topic, bb_topic, state_topic = ((SMOOTHED_TOPICS[EST_TIP], SMOOTHED_TOPICS[EST_BACKBONE],
-                                         SMOOTHED_TOPICS[EST_STATE]) if smoothed else (EST_TIP, EST_BACKBONE, EST_STATE))
+    tip_topic, bb_topic, state_topic = (EST_TIP, EST_BACKBONE, EST_STATE)
+    if smoothed:
+        tip_topic, bb_topic, state_topic = (SMOOTHED_TOPICS[t] for t in (EST_TIP, EST_BACKBONE, EST_STATE))
     tips: dict[int, tuple[Array, Array]] = {}
     bbs: dict[int, Array] = {}
     states: dict[int, tuple[Array, Array]] = {}
@@ -502,7 +503,8 @@ def read_estimates(path: str | Path, smoothed: bool = False) -> EstimateBag:
         topics = {c.topic for c in reader.connections}
         check_topic_types(path, reader.connections, ESTIMATE_TYPES)
         if tip_topic not in topics:
-            raise BagError(f"{path}: no {tip_topic} topic (is it an estimate bag{', of track --lag' if smoothed else ''}?)")
+            what = "an estimate bag of track --lag" if smoothed else "an estimate bag"
+            raise BagError(f"{path}: no {tip_topic} topic (is it {what}?)")
         ros1 = not reader.is2
         read = {tip_topic, bb_topic, state_topic, TRUTH_TIP, TRUTH_BACKBONE}
         conns = [c for c in reader.connections if c.topic in read]

@@ -357,7 +357,8 @@ class LiveReceiver:
         packet and showing each estimate as it becomes final; the session's result with the
         packet counts (:meth:`finish`)."""
         for est in session.run(self.measurements(max_packets, idle_timeout, stop)):
-            self.show(est)
+            if isinstance(est, TrackEstimate):  # (a session's smoothed stream, --lag, is shown by its caller)
+                self.show(est)
         self.finish(session.result)
         return session.result
 

@@ -288,8 +288,8 @@ class EstimatorNode:
         newest = self.session.tracker.t_ns
         h = self.health
         for s in smoothed:
-            est = TrackEstimate(t_ns=s.t_ns, mean=s.mean, cov=s.cov, robot=self.robot, n_q=self.session.tracker.layout.n_q,
-                                strain=self.session.tracker.strain)
+            est = TrackEstimate(t_ns=s.t_ns, mean=s.mean, cov=s.cov, robot=self.robot,
+                                n_q=self.session.tracker.layout.n_q, strain=self.session.tracker.strain)
             frames = est.frames(pps)
             msgs = self.smoothed_messages
             msgs.update(s.t_ns, est.tip, est.tip_cov, frames, s.mean, s.cov)

@@ -90,7 +90,7 @@ def test_the_window_is_bounded(iscr):
         s.feed(m)
         s.smoothed()
         sizes.append(s.smoother.states_in_window)
-        assert len(s.smoother._times) <= s.smoother.states_in_window + 3  # noqa: SLF001  memory bounded too
+        assert len(s.smoother._times) <= s.smoother.states_in_window + 3  # memory bounded too
         assert len(s.smoother.fls.timestamps()) <= 0.2 * 50 + 2
     assert max(sizes) <= 0.2 * 50 + 2 and max(sizes[len(sizes) // 2:]) == max(sizes[: len(sizes) // 2])
 

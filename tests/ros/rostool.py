@@ -1,6 +1,8 @@
 """Helper processes of the ROS tests (run with ``python rostool.py MODE ...``), each its own DDS participant.
 
-``record OUT.json [--expect N] [--timeout S]``: subscribes to every output of ``iscr-fusion ros``,
+``record OUT.json [--expect N] [--timeout S] [--smoothed]``: subscribes to every output of ``iscr-fusion ros``
+(with ``--smoothed`` also the fixed-lag smoother's ``/iscr/estimate/smoothed/*``, each tip recorded with
+the newest EKF tip stamp received before it, and N smoothed tips awaited too),
 prints ``recorder ready`` once each subscription has matched the node's publisher, and writes what
 it received to OUT.json (then prints ``recorder done``) when it has N tip estimates and a
 ``/diagnostics`` report of N estimates, or on SIGINT/SIGTERM.
@@ -86,7 +88,28 @@ def record(args) -> int:
                                     "hardware_id": s.hardware_id, "values": {v.key: v.value for v in s.values}}
                                    for s in m.status])
 
-    subs = [node.create_subscription(PoseWithCovarianceStamped, "/iscr/estimate/tip", on_tip, KEEP_ALL),
+    def on_smoothed_tip(m):
+        out["smoothed_tip"].append({"t": ns(m.header.stamp), "frame": m.header.frame_id, "pose": pose(m.pose.pose),
+                                    "cov": list(m.pose.covariance),
+                                    "newest": out["tip"][-1]["t"] if out["tip"] else None})
+
+    def on_smoothed_state(m):
+        out["smoothed_state"].append({"labels": [d.label for d in m.layout.dim], "data": list(m.data)})
+
+    def on_smoothed_markers(m):
+        out["smoothed_markers"].append([{"ns": k.ns, "t": ns(k.header.stamp), "points": len(k.points)}
+                                        for k in m.markers])
+
+    smoothed = []
+    if args.smoothed:
+        out.update(smoothed_tip=[], smoothed_state=[], smoothed_markers=[])
+        smoothed = [node.create_subscription(PoseWithCovarianceStamped, "/iscr/estimate/smoothed/tip", on_smoothed_tip,
+                                             KEEP_ALL),
+                    node.create_subscription(Float64MultiArray, "/iscr/estimate/smoothed/state", on_smoothed_state,
+                                             KEEP_ALL),
+                    node.create_subscription(MarkerArray, "/iscr/estimate/smoothed/markers", on_smoothed_markers,
+                                             KEEP_ALL)]
+    subs = smoothed + [node.create_subscription(PoseWithCovarianceStamped, "/iscr/estimate/tip", on_tip, KEEP_ALL),
             node.create_subscription(PoseArray, "/iscr/estimate/backbone", on_backbone, KEEP_ALL),
             node.create_subscription(Float64MultiArray, "/iscr/estimate/state", on_state, KEEP_ALL),
             node.create_subscription(MarkerArray, "/iscr/estimate/markers", on_markers, KEEP_ALL),
@@ -101,6 +124,8 @@ def record(args) -> int:
     def done() -> bool:
         if args.expect is None or not out["robot_description"] or \
                 min(len(out[k]) for k in ("tip", "backbone", "state", "markers")) < args.expect:
+            return False
+        if args.smoothed and min(len(out[k]) for k in ("smoothed_tip", "smoothed_state")) < args.expect:
             return False
         return any(int(s["values"].get("estimates", -1)) >= args.expect for d in out["diagnostics"] for s in d)
 
@@ -174,6 +199,7 @@ def main() -> int:
     r.add_argument("out")
     r.add_argument("--expect", type=int, default=None)
     r.add_argument("--timeout", type=float, default=60.0)
+    r.add_argument("--smoothed", action="store_true")
     b = sub.add_parser("bad")
     b.add_argument("--robot", required=True)
     a = p.parse_args()
