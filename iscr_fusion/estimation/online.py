@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
@@ -149,6 +150,9 @@ class OnlineSession:
         self.lag_changes: list[str] = []
         """Each shortening of the smoother's window, as a line (the summary's, ``/diagnostics``')."""
         self._inbox: list[Measurement] = []
+        self.lock = threading.Lock()
+        """Held while the smoother runs (:meth:`smoothed`, :meth:`end_smoothing`, :meth:`restart`):
+        a :class:`SmoothingThread` runs it beside the thread that feeds the EKF."""
         self._cost = self._interval = 0.0
         self._since_change = 0
         self._last_arrival: float | None = None
@@ -194,13 +198,14 @@ class OnlineSession:
         sm = self.smoother
         if sm is None or not self._inbox:
             return []
-        inbox, self._inbox = self._inbox, []
-        c0 = time.perf_counter()
-        out: list[SmoothedState] = []
-        for m in inbox:
-            out += sm.add(m)
-        if self.budget is not None:
-            self._adapt((time.perf_counter() - c0) / len(inbox), len(inbox))
+        with self.lock:
+            inbox, self._inbox = self._inbox, []  # (a message fed meanwhile goes to the new inbox)
+            c0 = time.perf_counter()
+            out: list[SmoothedState] = []
+            for m in inbox:
+                out += sm.add(m)
+            if self.budget is not None and inbox:
+                self._adapt((time.perf_counter() - c0) / len(inbox), len(inbox))
         return out
 
     def _adapt(self, cost: float, n: int) -> None:
@@ -223,7 +228,8 @@ class OnlineSession:
         if self.smoother is None:
             return []
         out = self.smoothed()
-        return out + self.smoother.finish()
+        with self.lock:
+            return out + self.smoother.finish()
 
     def flush(self) -> TrackEstimate | None:
         """Make the pending strings estimate final now (at the end of a stream, or when a transport
@@ -264,8 +270,9 @@ class OnlineSession:
         self.tracker.reset()
         self._pending = None
         if self.smoother is not None:
-            self._inbox.clear()
-            self.smoother.reset()
+            with self.lock:
+                self._inbox = []
+                self.smoother.reset()
 
     def run(self, measurements: Iterable[Measurement], progress: Callable[[int, int], None] | None = None,
             total: int = 0) -> Iterator[TrackEstimate | SmoothedState]:
@@ -311,3 +318,52 @@ class OnlineSession:
             res.info["fixed-lag window"] = ("; ".join(self.lag_changes) if self.lag_changes
                                             else f"{sm.window_s:g} s throughout")
         return res
+
+
+class SmoothingThread:
+    """Runs a session's smoother (:meth:`OnlineSession.smoothed`) in a thread of its own, so that the
+    thread feeding the EKF (a ROS node's callbacks) never waits for it: :meth:`notify` after
+    :meth:`OnlineSession.feed` wakes it; ``deliver`` gets each batch of smoothed estimates (in the
+    smoothing thread); :meth:`stop` ends it (then :meth:`OnlineSession.end_smoothing`).
+
+    The smoother holds the GIL while its Python factors run, so the interpreter's switch interval
+    (``switch_s``, set process-wide while the thread runs) bounds how long the feeding thread can
+    wait for it."""
+
+    def __init__(self, session: OnlineSession, deliver: Callable[[list[SmoothedState]], None],
+                 switch_s: float = 5e-4) -> None:
+        import sys
+        self.session = session
+        self.deliver = deliver
+        self.failed: BaseException | None = None
+        self._wake = threading.Event()
+        self._stop = False
+        self._old_switch = sys.getswitchinterval()
+        sys.setswitchinterval(switch_s)
+        self._thread = threading.Thread(target=self._run, name="iscr-fusion smoother", daemon=True)
+        self._thread.start()
+
+    def notify(self) -> None:
+        """New messages were fed: smooth them."""
+        self._wake.set()
+
+    def _run(self) -> None:
+        while True:
+            self._wake.wait()
+            self._wake.clear()
+            if self._stop:
+                return
+            try:
+                out = self.session.smoothed()
+                if out:
+                    self.deliver(out)
+            except Exception as exc:  # reported by the owner (which restarts the session)
+                self.failed = exc
+
+    def stop(self) -> None:
+        """End the thread (what it has not smoothed yet stays queued in the session)."""
+        import sys
+        self._stop = True
+        self._wake.set()
+        self._thread.join()
+        sys.setswitchinterval(self._old_switch)

@@ -14,8 +14,9 @@ stamp and the base frame on
 * ``/iscr/estimate/markers`` (``MarkerArray``, :mod:`iscr_fusion.ros.markers`),
 * ``/tf`` (``tf2_msgs/TFMessage``) when ``tf2_msgs`` is importable (a system ROS 2),
 * with ``lag`` > 0, a fixed-lag smoother over the last ``lag`` seconds runs beside the EKF on the
-  same session (:class:`~iscr_fusion.estimation.smoother.FixedLagSmoother`), after the EKF's
-  estimate is out: each state's smoothed estimate, stamped with its measurement time, about
+  same session (:class:`~iscr_fusion.estimation.smoother.FixedLagSmoother`), in a thread of its
+  own (:class:`~iscr_fusion.estimation.online.SmoothingThread`; the callbacks that feed the EKF
+  never wait for it): each state's smoothed estimate, stamped with its measurement time, about
   ``lag`` behind, on ``/iscr/estimate/smoothed/{tip,backbone,state}`` and (purple)
   ``/iscr/estimate/smoothed/markers``; when it cannot keep up its window is halved
   (:class:`~iscr_fusion.estimation.online.LagBudget`, reported on ``/diagnostics``),
@@ -36,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from ..conventions import EST_BACKBONE, EST_STATE, EST_TIP, ROBOT_DESCRIPTION, SMOOTHED_TOPICS, TF
-from ..estimation.online import LagBudget, OnlineSession, SmoothedState
+from ..estimation.online import LagBudget, OnlineSession, SmoothedState, SmoothingThread
 from ..estimation.tracker import TrackerParams, TrackEstimate
 from ..estimation.types import Measurement
 from ..kinematics.robot import Robot
@@ -134,6 +135,7 @@ class EstimatorNode:
         self.tf_class = tf_message_class()
         self.pub_tf = node.create_publisher(self.tf_class, TF, out) if self.tf_class is not None else None
         self.smoothed_out: tuple[Any, ...] | None = None
+        self.smoothing: SmoothingThread | None = None
         if smoother is not None:
             from .markers import SmoothedMarkers
             self.smoothed_messages = EstimateMessages(robot.base_frame, config.points_per_segment * len(robot.segments),
@@ -145,6 +147,7 @@ class EstimatorNode:
                                  node.create_publisher(Float64MultiArray, SMOOTHED_TOPICS[EST_STATE], out),
                                  node.create_publisher(MarkerArray, SMOOTHED_MARKERS, out) if config.markers else None)
             self.last_smoothed_markers: float | None = None
+            self.smoothing = SmoothingThread(self.session, self.publish_smoothed)
         qos = sensor_qos(config.qos_reliability, config.qos_depth)
         self.topics = {k: robot.topics[k] for k in self.kinds}
         self.subscriptions = [
@@ -215,8 +218,11 @@ class EstimatorNode:
         if t is not None and (self.buffer.complete(t, now) or
                               (timeouts and self.buffer.timed_out(self.pending_arrival, now))):
             self.publish()
-        if self.smoothed_out is not None:
-            self.publish_smoothed(self.session.smoothed())  # after the EKF's estimates are out
+        if self.smoothed_out is not None and self.smoothing is not None:
+            self.smoothing.notify()  # the smoother runs in its own thread: the EKF never waits for it
+            if self.smoothing.failed is not None:
+                exc, self.smoothing.failed = self.smoothing.failed, None
+                self._failed(exc)
 
     def next_deadline(self, now: float) -> float | None:
         """The next time [s, ``clock``] something may be released or published without new input."""
@@ -365,6 +371,9 @@ class EstimatorNode:
             self.publish()
         if self.smoothed_out is not None:
             try:
+                if self.smoothing is not None:
+                    self.smoothing.stop()
+                    self.smoothing = None
                 self.publish_smoothed(self.session.end_smoothing())
             except Exception as exc:
                 self._failed(exc)

@@ -7,13 +7,13 @@ import time
 
 import numpy as np
 import pytest
+from test_node import recorded, stop
 
 from helpers import ROBOT, wait_for_line
 from iscr_fusion.cli import main as cli
 from iscr_fusion.io.bags import read_estimates, write_simulation
 from iscr_fusion.kinematics.robot import Robot
 from iscr_fusion.simulation.simulate import simulate
-from test_node import recorded, stop
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 LAG = 0.2
