@@ -159,3 +159,27 @@ def test_the_summary_reports_both_streams(iscr, recording):
     line = s.result.info["fixed-lag smoother"]
     assert line.startswith(f"{k} smoothed estimates beside the EKF's {k}, lag 0.2 s") and "ms per update" in line
     assert s.result.info["fixed-lag window"] == "0.2 s throughout"
+
+
+def test_a_smoothing_thread_gives_the_same_stream(iscr, recording):
+    """The node's smoothing thread (fed from another thread, notified after every message) gives the
+    stream the synchronous session gives, in order, and leaves the switch interval as it was."""
+    import sys
+
+    from iscr_fusion.estimation.online import SmoothingThread
+    _, ms = recording
+    before = sys.getswitchinterval()
+    s = session(iscr, 0.2)
+    got: list = []
+    worker = SmoothingThread(s, got.extend)
+    assert sys.getswitchinterval() == pytest.approx(5e-4)
+    for m in ms:
+        s.feed(m)
+        worker.notify()
+    worker.stop()
+    assert sys.getswitchinterval() == before and worker.failed is None
+    s.flush()
+    got += s.end_smoothing()
+    want = [e for e in session(iscr, 0.2).run(ms) if isinstance(e, SmoothedState)]
+    assert [e.t_ns for e in got] == [e.t_ns for e in want]
+    assert max(np.abs(a.mean - b.mean).max() for a, b in zip(got, want)) == 0.0
