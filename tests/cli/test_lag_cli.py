@@ -56,7 +56,11 @@ def test_track_lag_writes_both_streams_the_smoothed_one_is_smooth_window(runs):
     # the held run (drawn to rerun) gives the same two streams
     held, held_s = read_estimates(runs / "held"), read_estimates(runs / "held", smoothed=True)
     assert close(held, lag, 1e-12) and close(held_s, smoothed, 1e-12)
-    assert (runs / "held.rrd").stat().st_size > 10_000
+    from rerun.chunk import RrdReader
+    ents = {ch.entity_path for ch in RrdReader(str(runs / "held.rrd")).stream()}
+    for e in ("/world/backbone", "/world/smoothed/backbone", "/world/smoothed/tip", "/plots/state/j1/mean",
+              "/plots/smoothed/state/j1/mean"):
+        assert e in ents, e  # rerun shows both streams
 
 
 def test_the_summary_shows_both_streams(runs, capsys, tmp_path):
