@@ -4,11 +4,12 @@ side by side in one run (``python benchmarks/bench_lag.py [--no-ros] [SECONDS]``
 Part 1, in process (no DDS): one :class:`~iscr_fusion.estimation.online.OnlineSession` per setting
 replays a simulated recording of the default robot at 100 and 200 Hz (a strings and a joints
 message per tick); per tick, the CPU time of the EKF (``feed``) and of the smoother
-(``smoothed``), and the smoother's cost in the first and the last third of the recording (it
-must not grow).  The same smoothing problem is also run through gtsam's ``BatchFixedLagSmoother``
-(the same factors and initial values, one ``update`` per state) for the speed comparison the issue
-asks for, and its estimates compared with the incremental smoother's (the batch smoother's Python
-binding has no ``marginalCovariance``: it is timed without the marginals, which favours it).
+(``smoothed``), and the smoother's cost in the last third of the recording over that in the
+middle third (after the window has filled: it must not grow).  The same smoothing problem is also
+run through gtsam's ``BatchFixedLagSmoother`` (the same factors and initial values, one
+``update`` per state) for the speed comparison the issue asks for, and its estimates compared with
+the incremental smoother's (the batch smoother's Python binding has no ``marginalCovariance``: it
+is timed without the marginals, which favours it).
 
 Part 2, over DDS (unless ``--no-ros``): ``iscr-fusion ros`` alone and with ``--lag 0.1 / 0.2 / 0.5``,
 each in its own process, fed at 100 and 200 Hz from here (as ``bench_ros.py``); from its
@@ -52,7 +53,7 @@ def in_process(seconds: float) -> None:
     from iscr_fusion.kinematics.robot import Robot
     robot = Robot.from_yaml(ROBOT)
     print(f"\nin process: default robot, {seconds:g} s per rate, CPU per tick (a strings and a joints message)")
-    print(f"{'rate':>5} | {'lag [s]':>7} | {'EKF [ms]':>8} | {'smoother [ms]':>13} | {'first/last third':>16} | "
+    print(f"{'rate':>5} | {'lag [s]':>7} | {'EKF [ms]':>8} | {'smoother [ms]':>13} | {'last/middle 3rd':>16} | "
           f"{'budget [ms]':>11} | {'fits in a tick':>14}")
     for rate in RATES:
         ms = ticks(rate, seconds)
@@ -74,7 +75,7 @@ def in_process(seconds: float) -> None:
             ekf = 2e3 * sum(ekf_t) / len(ms)
             smo = 2e3 * sum(sm_t) / len(ms)
             third = len(sm_t) // 3
-            growth = (sum(sm_t[-third:]) / max(sum(sm_t[:third]), 1e-12)) if lag is not None else float("nan")
+            growth = (sum(sm_t[-third:]) / max(sum(sm_t[third:2 * third]), 1e-12)) if lag is not None else float("nan")
             per_tick = 1e3 / rate
             fits = "-" if lag is None else ("yes" if ekf + smo < per_tick else "NO")
             print(f"{rate:5.0f} | {'EKF alone' if lag is None else f'{lag:7g}':>7} | {ekf:8.3f} | "
