@@ -66,3 +66,17 @@ def test_ros_play_flags_and_bad_input(tmp_path, capsys):
         main(["ros-play", str(tmp_path / "missing"), "--rate", "-1"])
     assert exc.value.code == 2
     assert "argument --rate: must be from 0" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("lag, ok", [(0.0, True), (0.2, True), (60.0, True), (-0.1, False), (60.5, False),
+                                     (float("nan"), False), ("0.2", False)])
+def test_the_lag_parameter_is_checked(lag, ok):
+    """``lag`` (``--lag``, ROS parameter ``lag``): 0 (no smoother) to 60 s; anything else is one line."""
+    from iscr_fusion.errors import IscrFusionError
+    from iscr_fusion.ros.config import NodeConfig
+    c = NodeConfig(robot=ROBOT, lag=lag)
+    if ok:
+        assert c.checked().lag == lag
+    else:
+        with pytest.raises(IscrFusionError, match="parameter lag"):
+            c.checked()
