@@ -63,6 +63,11 @@ PROGRESS_EVERY = 100
 """States between two progress callbacks of the fixed-lag smoother."""
 RELINEARIZE_THRESHOLD = 1e-3
 """ISAM2 relinearisation threshold of the fixed-lag smoother [state units]."""
+RELINEARIZE_SKIP = 10
+"""ISAM2 checks which states to relinearise every this many updates (``relinearizeSkip``).  Every
+update relinearised the window's factors when it was 1 (each new state moves them all); at 10 the
+fixed-lag smoother costs about a quarter and its estimates stay within 1e-3 of the converged
+window's (``BatchFixedLagSmoother``; ``benchmarks/bench_lag.py``)."""
 
 
 class Smoother:
@@ -336,7 +341,7 @@ class FixedLagSmoother:
     def _start(self) -> None:
         prm = gtsam.ISAM2Params()
         prm.setRelinearizeThreshold(RELINEARIZE_THRESHOLD)
-        prm.relinearizeSkip = 1
+        prm.relinearizeSkip = RELINEARIZE_SKIP
         self.fls = gtsam.IncrementalFixedLagSmoother(self.window_s, prm)
         self._ekf_mean: dict[int, Array] = {}
         self._last_mean, _ = self.layout.prior()

@@ -143,9 +143,10 @@ def test_windowed_smoothing_uses_the_batch_conditioning(iscr, monkeypatch):
     """With an unobserved mode (strings only, constant velocity) the fixed-lag smoother holds the same
     prior along it as the batch smoother: along the conditioning directions its standard deviations
     are within 0.95..1.2 of the batch ones (measured 0.97..1.17 with a 1 s window) and its means within
-    one batch sigma (measured 0.62 sigma at most: ISAM2 relinearises a state only when its step
-    exceeds 1e-3, and the readings see this mode only through second-order terms).  Without the prior
-    in the window (as before) the standard deviations are 2.3..14 times the batch ones."""
+    one batch sigma (measured 0.74 sigma at most: ISAM2 relinearises a state only when its step
+    exceeds 1e-3, checked every 10 updates, and the readings see this mode only through
+    second-order terms).  Without the prior in the window (as before) the standard deviations are
+    2.3..14 times the batch ones."""
     ms = strings_only(iscr, 4.0)
     batch = Smoother(iscr, motion="constant_velocity").smooth(ms)
     lag = Smoother(iscr, motion="constant_velocity").smooth_incremental(ms, 1.0)
