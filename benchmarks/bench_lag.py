@@ -93,11 +93,14 @@ def batch_against_incremental(seconds: float) -> None:
     from iscr_fusion.estimation.types import attach_nearest
     from iscr_fusion.kinematics.robot import Robot
     robot = Robot.from_yaml(ROBOT)
-    print("\ngtsam's fixed-lag smoothers on the same factors and initial values (the EKF's), one update per state")
-    print(f"{'rate':>5} | {'lag [s]':>7} | {'incremental [ms/state]':>22} | {'batch [ms/state]':>16} | "
-          f"{'batch / incremental':>19} | {'max |mean diff|':>15}")
-    for rate in RATES:
-        ms = ticks(rate, min(seconds, 3.0))
+    from iscr_fusion.estimation.smoother import RELINEARIZE_SKIP
+    print("\ngtsam's fixed-lag smoothers on the same factors and initial values (the EKF's), one update per state, "
+          f"100 Hz, {min(seconds, 2.0):g} s: ISAM2 relinearisation checked every {RELINEARIZE_SKIP} updates (the "
+          "smoother's), every update (before), and the batch smoother (LM over the window at each update)")
+    print(f"{'rate':>5} | {'lag [s]':>7} | {f'incr. skip {RELINEARIZE_SKIP} [ms]':>18} | {'incr. skip 1 [ms]':>17} | "
+          f"{'batch [ms]':>10} | {'batch / incr.':>13} | {'max |diff| to batch':>19} | {'(skip 1)':>8}")
+    for rate in RATES[:1]:
+        ms = ticks(rate, min(seconds, 2.0))
         for lag in LAGS:
             # the states, their readings and the EKF's initial values, as the session builds them
             ekf = OnlineSession(robot, keep=False)
@@ -116,11 +119,11 @@ def batch_against_incremental(seconds: float) -> None:
                     g.add(f)
                 graphs.append(g)
             results = {}
-            for name in ("incremental", "batch"):
-                if name == "incremental":
+            for name in ("incremental", "skip1", "batch"):
+                if name != "batch":
                     prm = gtsam.ISAM2Params()
                     prm.setRelinearizeThreshold(1e-3)
-                    prm.relinearizeSkip = 1
+                    prm.relinearizeSkip = RELINEARIZE_SKIP if name == "incremental" else 1
                     fls = gtsam.IncrementalFixedLagSmoother(lag, prm)
                 else:
                     fls = gtsam.BatchFixedLagSmoother(lag)
@@ -132,16 +135,19 @@ def batch_against_incremental(seconds: float) -> None:
                     while live and (times[live[0]] - times[0]) * 1e-9 < tk - lag:
                         j = live.pop(0)
                         out[j] = (np.asarray(fls.calculateEstimateVector(X(j))),
-                                  fls.marginalCovariance(X(j)) if name == "incremental" else None)
+                                  fls.marginalCovariance(X(j)) if name != "batch" else None)
                     v = gtsam.Values()
                     v.insert(X(k), np.asarray(init.get(t), dtype=float))
                     fls.update(graphs[k], v, {X(k): tk})
                     live.append(k)
                 results[name] = (1e3 * (time.process_time() - c0) / len(times), out)
-            inc, bat = results["incremental"], results["batch"]
-            common = sorted(set(inc[1]) & set(bat[1]))
-            diff = max(float(np.abs(inc[1][j][0] - bat[1][j][0]).max()) for j in common) if common else float("nan")
-            print(f"{rate:5.0f} | {lag:7g} | {inc[0]:22.3f} | {bat[0]:16.3f} | {bat[0] / inc[0]:19.2f} | {diff:15.2e}")
+            inc, one, bat = results["incremental"], results["skip1"], results["batch"]
+
+            def diff(a: tuple, b: tuple = bat) -> float:
+                common = sorted(set(a[1]) & set(b[1]))
+                return max(float(np.abs(a[1][j][0] - b[1][j][0]).max()) for j in common) if common else float("nan")
+            print(f"{rate:5.0f} | {lag:7g} | {inc[0]:18.3f} | {one[0]:17.3f} | {bat[0]:10.3f} | "
+                  f"{bat[0] / inc[0]:13.2f} | {diff(inc):19.2e} | {diff(one):8.2e}")
 
 
 def over_dds(seconds: float) -> None:
