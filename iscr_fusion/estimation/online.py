@@ -30,6 +30,14 @@ out of it: ``track``'s replay (:func:`~iscr_fusion.estimation.replay.run_tracker
 :meth:`feed` is the one place every measurement passes, once: what later runs beside the EKF on the
 same measurements (a fixed-lag smoother stream, per-sensor fault isolation) belongs there, and
 a transport's own checks (of the sender) before it.
+
+* *The smoothed stream* (optional, ``track --lag S``, ``ros --lag S``, ``smooth --window S``): a
+  fixed-lag smoother (:class:`LagSmoother`, :class:`~iscr_fusion.estimation.smoother.FixedLagSmoother`)
+  gets every message :meth:`feed` fused (without the readings the gate rejected) and every final
+  EKF estimate (its initial values); :meth:`smoothed` runs it once the EKF's estimate is out, and
+  :meth:`run` yields its :class:`SmoothedState` s among the EKF's estimates as they leave its
+  window.  A live session can run it in a thread of its own (:class:`SmoothingThread`) and
+  shorten its window when it cannot keep up (:class:`LagBudget`).
 """
 
 from __future__ import annotations

@@ -17,9 +17,12 @@ are an EKF pass over the same messages.  Both forms of the graph, batched and of
 (:mod:`iscr_fusion.estimation.factor_rows`) and give the same answer (tested).
 
 For recordings too long for one batch, ``window_s`` selects gtsam's
-``IncrementalFixedLagSmoother`` over those factors: each state's estimate is taken when it is
-about to leave the window (a fixed-lag smoothed estimate), and the rest at the end;
-:meth:`Smoother.smooth_stream` does it in one pass over a stream of messages.
+``IncrementalFixedLagSmoother`` over those factors (:class:`FixedLagSmoother`, fed one message at
+a time): each state's estimate is taken when it is about to leave the window (a fixed-lag
+smoothed estimate), and the rest at the end; :meth:`Smoother.smooth_stream` does it in one pass
+over a stream of messages, as the smoothed stream of an
+:class:`~iscr_fusion.estimation.online.OnlineSession` (the same one ``track --lag`` runs beside its
+EKF, so the two give the same estimates).
 
 With the constant-velocity model, a direction the readings do not see to first order gets the
 conditioning prior at every state (:func:`~iscr_fusion.estimation.weak.conditioning_directions`),
