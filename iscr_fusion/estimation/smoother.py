@@ -372,7 +372,8 @@ class FixedLagSmoother:
         self.fls.setSmootherLag(self.window_s)
 
     def initial(self, t_ns: int, mean: Array) -> None:
-        """The EKF's final estimate at ``t_ns``: the initial value of the state stamped ``t_ns``."""
+        """The EKF's final estimate at ``t_ns``: the initial value of the state stamped ``t_ns`` (may be
+        called from another thread than :meth:`add`: one dictionary store)."""
         self._ekf_mean[int(t_ns)] = mean
 
     def add(self, m: Measurement) -> list[SmoothedState]:
@@ -461,8 +462,8 @@ class FixedLagSmoother:
             for f in self.config.state_factors(k, times, readings, self._conditioning)[0]:
                 g.add(f)
             self._last_mean = self._ekf_mean.pop(times[k], self._last_mean)
-            for t in [t for t in self._ekf_mean if t < times[k]]:
-                del self._ekf_mean[t]  # means of stamps no state has (bounded memory)
+            for t in [t for t in list(self._ekf_mean) if t < times[k]]:  # (list(): one step, while
+                self._ekf_mean.pop(t, None)  # another thread may add) means of stamps no state has
             v = gtsam.Values()
             v.insert(X(k), np.asarray(self._last_mean, dtype=float))
             self.fls.update(g, v, {X(k): tk})
