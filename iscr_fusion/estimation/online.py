@@ -115,7 +115,8 @@ class LagBudget:
 
     The smoother's time per message and the interval between messages (wall clock) are averaged
     exponentially (weight ``alpha``); once ``settle`` messages have passed since the last change,
-    a smoother time above ``share`` of the interval halves the window, down to ``min_window_s``.
+    a smoother time above ``share`` of the interval halves the window, down to ``min_window_s``
+    (it does not grow back: a session that could not keep up once is not trusted to again).
     """
 
     share: float = 0.5

@@ -20,8 +20,9 @@ these values (``KeyValue``, numbers as text):
   arrive);
 * with a fixed-lag smoother (``lag``): ``smoothed`` (its estimates), ``lag_window_s`` (its window
   now), ``lag_shortened`` (how often it was halved as it could not keep up, and the last reason),
-  ``smoothed_latency_median_ms`` / ``_p99_ms`` / ``_max_ms`` (from the arrival of the message
-  after which an estimate left the window to its publication) and ``smoothed_behind_median_s`` /
+  ``smoothed_latency_median_ms`` / ``_p99_ms`` / ``_max_ms`` (from the arrival of the newest
+  message received, the one after which an estimate left the window or a later one, to its
+  publication) and ``smoothed_behind_median_s`` /
   ``_max_s`` (the newest fused stamp minus the published smoothed stamp).
 
 The level is ERROR with a wrong-type publisher, WARN when the recent NIS is outside its band,
