@@ -285,9 +285,10 @@ class EstimatorNode:
                 say(f"warning: the estimate callback failed ({type(exc).__name__}: {exc}); it is switched off")
                 self.on_estimate = None
 
-    def publish_smoothed(self, smoothed: list[SmoothedState]) -> None:
+    def publish_smoothed(self, smoothed: list[SmoothedState], at_end: bool = False) -> None:
         """Publish the fixed-lag smoother's estimates (tip, backbone, state, markers at most at
-        ``marker_rate``), each stamped with its measurement time."""
+        ``marker_rate``), each stamped with its measurement time (``at_end``: the states still in the
+        window when the node stops, left out of the latency statistics)."""
         assert self.smoothed_out is not None
         pub_tip, pub_backbone, pub_state, pub_markers = self.smoothed_out
         pps = self.config.points_per_segment
@@ -303,9 +304,10 @@ class EstimatorNode:
             pub_backbone.publish(msgs.backbone)
             pub_state.publish(msgs.state)
             h.counts["smoothed"] = h.counts.get("smoothed", 0) + 1
-            h.smoothed_latency_s.append(self.clock() - self.last_arrival)
-            if newest is not None:
-                h.smoothed_behind_s.append((newest - s.t_ns) * 1e-9)
+            if not at_end:
+                h.smoothed_latency_s.append(self.clock() - self.last_arrival)
+                if newest is not None:
+                    h.smoothed_behind_s.append((newest - s.t_ns) * 1e-9)
             now = self.clock()
             rate = self.config.marker_rate
             if pub_markers is not None and (rate == 0 or self.last_smoothed_markers is None
@@ -374,7 +376,7 @@ class EstimatorNode:
                 if self.smoothing is not None:
                     self.smoothing.stop()
                     self.smoothing = None
-                self.publish_smoothed(self.session.end_smoothing())
+                self.publish_smoothed(self.session.end_smoothing(), at_end=True)
             except Exception as exc:
                 self._failed(exc)
         self.report()

@@ -21,7 +21,7 @@ RATE = 25.0
 
 
 @pytest.mark.slow
-def test_the_node_publishes_the_smoothed_stream_lag_behind(procs, tmp_path):
+def test_the_node_publishes_the_smoothed_stream_lag_behind(procs, tmp_path, capsys):
     robot = Robot.from_yaml(ROBOT)
     sim = simulate(robot, duration=3.0, rate=RATE, seed=17, outlier_rate=0.02)
     write_simulation(sim, tmp_path / "rec")
@@ -64,7 +64,11 @@ def test_the_node_publishes_the_smoothed_stream_lag_behind(procs, tmp_path):
     # the node's own report: the window, the smoothed latency and how far behind
     v = out["diagnostics"][-1][0]["values"]
     assert int(v["smoothed"]) == n and "smoothed_latency_p99_ms" in v
+    assert float(v["smoothed_latency_max_ms"]) < 2000.0  # (not the states published when the node stopped)
     assert LAG <= float(v["smoothed_behind_median_s"]) <= LAG + 2.0 / RATE + 1e-9, v
+    with capsys.disabled():
+        print(f"\n  ros --lag {LAG:g}: smoothed {np.median(behind):.3f} s behind (median), window shortened "
+              f"{v['lag_shortened']}, smoothed latency p99 {v['smoothed_latency_p99_ms']} ms")
     # the values of track --lag (unless the node had to shorten its window: then it says so)
     if v["lag_shortened"] == "0":
         assert float(v["lag_window_s"]) == LAG
