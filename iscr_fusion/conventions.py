@@ -32,6 +32,14 @@ published by the live node, and in estimate bags at most :data:`BAG_MARKER_RATE`
 BAG_MARKER_RATE = 10.0
 """Most marker arrays per second of stamp time [Hz] in an estimate bag (a bag's size then grows with
 its duration, not with its message rate; RViz and Foxglove interpolate nothing, 10 Hz looks smooth)."""
+EST_SMOOTHED_TIP = "/iscr/estimate/smoothed/tip"
+"""``--lag S``: the fixed-lag smoother's tip (as :data:`EST_TIP`), stamped with its measurement time."""
+EST_SMOOTHED_BACKBONE = "/iscr/estimate/smoothed/backbone"
+"""``--lag S``: the fixed-lag smoother's backbone (as :data:`EST_BACKBONE`)."""
+EST_SMOOTHED_STATE = "/iscr/estimate/smoothed/state"
+"""``--lag S``: the fixed-lag smoother's state and marginal covariance (as :data:`EST_STATE`)."""
+SMOOTHED_TOPICS = {EST_TIP: EST_SMOOTHED_TIP, EST_BACKBONE: EST_SMOOTHED_BACKBONE, EST_STATE: EST_SMOOTHED_STATE}
+"""Each estimate topic and its smoothed stream's topic."""
 
 DEFAULT_GATE = 0.9999
 """Chi-square probability of the EKF's per-group innovation gate."""

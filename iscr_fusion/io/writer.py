@@ -28,9 +28,13 @@ from ..conventions import (
     BAG_MARKER_RATE,
     EST_BACKBONE,
     EST_MARKERS,
+    EST_SMOOTHED_BACKBONE,
+    EST_SMOOTHED_STATE,
+    EST_SMOOTHED_TIP,
     EST_STATE,
     EST_TIP,
     SIMULATED_LATENCY_NS,
+    SMOOTHED_TOPICS,
     STORAGES,
     TF,
     TRUTH_BACKBONE,
@@ -188,14 +192,20 @@ def _chunks(items: Iterable[_T], n: int) -> Iterator[list[_T]]:
 
 def write_estimates(path: str | Path, estimates: Iterable[Estimate], base_frame: str,
                     storage: str = "mcap", force: bool = False, robot: Robot | None = None,
-                    truth: Path | None = None, sigma: float = 2.0, marker_rate: float = BAG_MARKER_RATE) -> int:
-    """Write estimates as in ``datasets/README.md`` section 4; returns the number written.
+                    truth: Path | None = None, sigma: float = 2.0, marker_rate: float = BAG_MARKER_RATE,
+                    smoothed: bool = False) -> int:
+    """Write estimates as in ``datasets/README.md`` section 4; returns the number written (of the
+    EKF's stream when there are two).
 
     With ``robot``, also ``/robot_description`` and ``/tf`` (section 8, :mod:`iscr_fusion.io.tf`)
     and the RViz markers (``/iscr/estimate/markers``: backbone, ``sigma`` ellipsoids, string
     paths; at most ``marker_rate`` arrays per second of stamp time, :mod:`iscr_fusion.io.markers`).
     With ``truth`` (a simulated recording), its truth topics stamped from the first estimate to the
     last are copied in, in time order with the estimates (:mod:`iscr_fusion.io.truth`).
+    With ``smoothed`` (``--lag S``), the estimates marked ``smoothed`` (the fixed-lag smoother's
+    stream beside the EKF) go to ``/iscr/estimate/smoothed/{tip,backbone,state}``
+    (:data:`~iscr_fusion.conventions.SMOOTHED_TOPICS`), in the same messages, their receive time
+    their stamp; ``/tf`` and the markers follow the EKF's stream only.
 
     ``estimates`` may be a generator: it is consumed in chunks of :data:`WRITE_CHUNK`, each
     chunk's poses converted to pose rows in one vectorised call and each topic's messages of the
@@ -215,13 +225,18 @@ def write_estimates(path: str | Path, estimates: Iterable[Estimate], base_frame:
         for topic, types in ESTIMATE_TYPES.items():  # every topic, so that an empty run reads back
             if topic in (EST_TIP, EST_BACKBONE, EST_STATE):
                 w.declare(topic, next(iter(types)))
+                if smoothed:
+                    w.declare(SMOOTHED_TOPICS[topic], next(iter(types)))
         if robot is not None:
             from .markers import MARKER_ARRAY, register_marker_types
             register_marker_types(w.ts, w.ros1)
             w.declare(EST_MARKERS, MARKER_ARRAY)
         pending = next(truth_msgs, None)
         k = len(tf.edges) if tf is not None else 0
-        for chunk in _chunks(estimates, WRITE_CHUNK):
+        for both in _chunks(estimates, WRITE_CHUNK):
+            chunk = _ekf_of(w, enc, both, smoothed)
+            if not chunk:
+                continue
             m = len(chunk)
             t = np.array([int(e.t_ns) for e in chunk], dtype=np.int64)
             counts = [len(e.backbone) for e in chunk]
@@ -272,6 +287,33 @@ def _write_truth(w: BagWriter, msg: Any, base_frame: str) -> None:
     from .truth import encode_truth
     msgtype, data = encode_truth(msg, base_frame, w.ros1, w.next_seq(msg.topic))
     w.write_raw(msg.topic, msgtype, data, msg.t_ns)
+
+
+def _ekf_of(w: BagWriter, enc: EstimateEncoder, both: list[Estimate], smoothed: bool) -> list[Estimate]:
+    """Write a chunk's smoothed estimates (``smoothed`` must then be set); its EKF estimates."""
+    lagged = [e for e in both if e.smoothed]
+    if lagged:
+        if not smoothed:
+            raise ValueError("smoothed estimates given without smoothed=True")
+        _write_smoothed(w, enc, lagged)
+    return [e for e in both if not e.smoothed]
+
+
+def _write_smoothed(w: BagWriter, enc: EstimateEncoder, chunk: list[Estimate]) -> None:
+    """The smoothed stream's tip, backbone and state messages of a chunk (no ``/tf``)."""
+    m = len(chunk)
+    t = np.array([int(e.t_ns) for e in chunk], dtype=np.int64)
+    counts = [len(e.backbone) for e in chunk]
+    frames = np.concatenate([np.stack([e.tip for e in chunk])] + [e.backbone for e in chunk if len(e.backbone)])
+    rows = wire.matrices_to_poses(frames)
+    bbs = np.split(rows[m:], np.cumsum(counts)[:-1])
+    tips = enc.tips(t, chunk, rows[:m], w.take_seqs(m, EST_SMOOTHED_TIP))
+    backbones = enc.backbones(t, bbs, w.take_seqs(m, EST_SMOOTHED_BACKBONE))
+    states = enc.states(chunk)
+    for i, ti in enumerate(t.tolist()):
+        w.write_raw(EST_SMOOTHED_TIP, wire.POSE_WITH_COVARIANCE, tips[i], ti)
+        w.write_raw(EST_SMOOTHED_BACKBONE, wire.POSE_ARRAY, backbones[i], ti)
+        w.write_raw(EST_SMOOTHED_STATE, wire.FLOAT64_ARRAY, states[i], ti)
 
 
 class SimulatedRecording(Protocol):

@@ -32,9 +32,10 @@ REJECTED_WIDTH = 0.004
 """Width [m] of the path of a rejected reading."""
 JOINT_MARK = 0.03
 """Diameter [m] of the sphere at a rejected joint reading."""
-COLORS = {"backbone": (1.0, 0.55, 0.0, 1.0), "disk": (0.85, 0.55, 0.15, 0.6), "ellipsoid": (1.0, 0.8, 0.0, 0.3),
+COLORS = {"smoothed": (0.67, 0.27, 0.94, 1.0), "smoothed_tip": (0.67, 0.27, 0.94, 0.5),
+          "backbone": (1.0, 0.55, 0.0, 1.0), "disk": (0.85, 0.55, 0.15, 0.6), "ellipsoid": (1.0, 0.8, 0.0, 0.3),
           "tip": (1.0, 0.25, 0.25, 0.5), "string": (0.35, 0.63, 1.0, 0.9), "rejected": (0.9, 0.0, 0.0, 1.0)}
-"""RGBA of each kind of marker."""
+"""RGBA of each kind of marker (the fixed-lag smoother's shape purple beside the EKF's orange)."""
 
 
 def ellipsoids(covs: Array, sigma: float) -> tuple[Array, Array]:

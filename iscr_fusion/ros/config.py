@@ -17,6 +17,9 @@ from ..conventions import (
 from ..errors import IscrFusionError
 from .bounds import BOUNDS
 
+MAX_LAG_S = 60.0
+"""Largest ``lag`` [s] (the window's states are all held in the smoother)."""
+
 
 @dataclass(frozen=True)
 class NodeConfig:
@@ -32,7 +35,8 @@ class NodeConfig:
     publish the marker array.  marker_rate : at most this many marker arrays per second [Hz] (wall
     clock; 0: with every estimate), and always when readings are (or stop being) rejected.
     diagnostics_period : seconds between diagnostics reports (and checks of the sensor topics'
-    publishers).
+    publishers).  lag : a fixed-lag smoother over the last ``lag`` seconds beside the EKF
+    (``/iscr/estimate/smoothed/*``; 0: none).
     """
 
     robot: str = ""
@@ -51,6 +55,7 @@ class NodeConfig:
     markers: bool = True
     marker_rate: float = MARKER_RATE
     diagnostics_period: float = 1.0
+    lag: float = 0.0
 
     def checked(self) -> NodeConfig:
         """The settings with their types and bounds enforced (``IscrFusionError`` naming a bad one);
@@ -73,6 +78,7 @@ class NodeConfig:
         problems = [
             (c.motion in MOTIONS, "motion", f"must be one of {', '.join(MOTIONS)}"),
             (c.qos_reliability in ("reliable", "best_effort"), "qos_reliability", "must be reliable or best_effort"),
+            (0 <= c.lag <= MAX_LAG_S, "lag", f"must be from 0 (no smoother) to {MAX_LAG_S:g} s"),
         ]
         for ok, name, text in problems:
             if not ok:

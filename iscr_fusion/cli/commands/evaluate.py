@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from ...conventions import EST_TIP, SMOOTHED_TOPICS
 from ...errors import IscrFusionError
 from ..options import PROPAGATION_CHOICES, Propagation, one_of
 from ..preflight import file_input
@@ -60,7 +61,8 @@ MIN_TRUTH_COVERAGE = 0.9
 
 def evaluate_bags(est_bag: Path, truth_bag: Path | None = None, robot: Robot | None = None,
                   propagation: Propagation = "linear") -> Evaluation:
-    """Read an estimate bag (and a truth bag: else the estimate bag's own truth topics) and evaluate."""
+    """Read an estimate bag (and a truth bag: else the estimate bag's own truth topics) and evaluate;
+    a bag of ``track --lag`` has its fixed-lag smoother's stream evaluated too (``.smoothed``)."""
     from ...evaluation.metrics import evaluate_track, guess_segments
     from ...io.reader import BagQuery, read_estimates, read_recording
     track = read_estimates(est_bag)
@@ -83,6 +85,10 @@ def evaluate_bags(est_bag: Path, truth_bag: Path | None = None, robot: Robot | N
         warn(f"{est_bag}: the truth covers only {ev.estimates} of its {total} estimates "
              f"({100 * ev.estimates / total:.0f}%, fewer than {100 * MIN_TRUTH_COVERAGE:.0f}%): the metrics are of "
              "those alone; is it the truth of this recording?")
+    if SMOOTHED_TOPICS[EST_TIP] in track.topics:
+        lagged = read_estimates(est_bag, smoothed=True)
+        if len(lagged.t_ns):
+            ev.smoothed = evaluate_track(lagged, truth_tip, truth_bb, robot, n_seg, propagation)
     return ev
 
 
@@ -197,4 +203,5 @@ def summary_row(report: EvaluateReport) -> dict[str, str]:
     return {"estimates": str(ev.estimates), "tip RMS [mm]": f"{ev.tip_position.rms:.2f}",
             "tip max [mm]": f"{ev.tip_position.max:.2f}", "orientation RMS [deg]": f"{ev.tip_orientation.rms:.2f}",
             "tip NEES (3 dof)": f"{ev.nees_position:.2f}", "2-sigma coverage": f"{100 * ev.coverage_tip_2sigma:.0f}%",
+            **({"smoothed tip RMS [mm]": f"{ev.smoothed.tip_position.rms:.2f}"} if ev.smoothed is not None else {}),
             "json": json.dumps(json.loads(ev.to_json()))}

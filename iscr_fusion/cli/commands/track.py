@@ -23,7 +23,7 @@ from ..tuning import add_tune_flag
 
 if TYPE_CHECKING:
     from ...estimation.online import OnlineSession
-    from ...estimation.tracker import TrackerParams, TrackEstimate
+    from ...estimation.tracker import TrackerParams
     from ...estimation.types import Measurement
     from ...io.journal import JournalWriter
     from ...io.udp import LiveReceiver, Network
@@ -32,6 +32,8 @@ if TYPE_CHECKING:
     from ..common import RunReport
     from ..outputs import OutputSet
 
+MAX_LAG_S = 60.0
+"""Largest ``--lag`` [s] (the window's states are all held in the smoother)."""
 DIVERGENCE_WINDOW_S = 1.0
 """Default ``--divergence-window`` [s] (:data:`iscr_fusion.estimation.health.DIVERGENCE_WINDOW_S`)."""
 
@@ -63,6 +65,10 @@ def register(sub: Any) -> None:
                    help="with --udp: stop after this many datagrams from allowed senders (an empty one too)")
     p.add_argument("--idle-timeout", type=positive(), default=None, metavar="S",
                    help="with --udp: stop when no packet arrived for S seconds")
+    p.add_argument("--lag", type=positive(float, MAX_LAG_S), default=None, metavar="S",
+                   help="also run a fixed-lag smoother over the last S seconds beside the EKF (the same messages "
+                        "and models; the estimates of smooth --window S): each state's smoothed estimate, stamped "
+                        "with its measurement time, once it is S old, on /iscr/estimate/smoothed/*")
     p.add_argument("--adaptive", action="store_true",
                    help="adapt the process noise to the recent innovations (covariance matching, bounded)")
     add_tune_flag(p)
@@ -82,20 +88,22 @@ def gate_probability(text: str) -> float:
 class FilterOptions:
     """How the EKF filters: the model (:class:`~iscr_fusion.cli.options.ModelOptions`), the
     chi-square gate probability (None: ``--no-gating``), IEKF iterations, the divergence window
-    [s] and adaptive process noise."""
+    [s], adaptive process noise and the fixed-lag smoother's window [s] (None: no smoother)."""
 
     model: ModelOptions
     gate: float | None
     iterations: int
     divergence_window_s: float
     adaptive: bool
+    lag_s: float | None = None
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> FilterOptions:
         """``--motion``, ``--tendon-bias``, ``--tune``, ``--gate``/``--no-gating``, ``--iterations``,
-        ``--divergence-window``, ``--adaptive``."""
+        ``--divergence-window``, ``--adaptive``, ``--lag``."""
         return cls(ModelOptions.from_args(args), None if args.no_gating else float(args.gate), int(args.iterations),
-                   float(args.divergence_window), bool(args.adaptive))
+                   float(args.divergence_window), bool(args.adaptive),
+                   None if args.lag is None else float(args.lag))
 
     def params(self, motion: Motion) -> TrackerParams:
         """The tracker's :class:`~iscr_fusion.estimation.tracker.TrackerParams` with ``motion``."""
@@ -151,6 +159,20 @@ class LiveOptions:
                    tuple(args.allow or ()), args.key)
 
 
+def session_for(robot: Any, params: Any, lag_s: float | None, *, keep: bool, method: str = "ekf",
+                live: bool = False) -> Any:
+    """The :class:`~iscr_fusion.estimation.online.OnlineSession` of a run: with ``lag_s``, a
+    :class:`~iscr_fusion.estimation.smoother.FixedLagSmoother` over the last ``lag_s`` seconds beside
+    its EKF (same motion and biases); ``live``: its window is shortened when it cannot keep up."""
+    from ...estimation.online import LagBudget, OnlineSession
+    smoother = None
+    if lag_s is not None:
+        from ...estimation.smoother import FixedLagSmoother
+        smoother = FixedLagSmoother(robot, lag_s, params.motion, params.tendon_bias)
+    return OnlineSession(robot, params, keep=keep, method=method, smoother=smoother,
+                         budget=LagBudget() if live and smoother is not None else None)
+
+
 def run(args: argparse.Namespace) -> int:
     from ..batch import BatchOptions, run_batch
     from ..common import print_report
@@ -174,7 +196,6 @@ def run_one(opts: TrackOptions) -> RunReport:
     from ..common import prepare
     rec_opts, out, filt = opts.recording, opts.output, opts.filter
     prepared = prepare(rec_opts, out)  # the pre-flight first: a refused run ends before the imports below
-    from ...estimation.online import OnlineSession
     from ...estimation.replay import run_tracker
     from ...io.journal import is_journal
     from ..common import RunReport, checked, finish_report, open_stream, read_prepared, write_stream
@@ -189,21 +210,46 @@ def run_one(opts: TrackOptions) -> RunReport:
             tuned = tuned_for_estimator(filt.model, robot, rec, filt.gate, out.quiet)
             robot, motion, noise = tuned.robot, tuned.motion, tuned.info
         with Progress("track", quiet=out.quiet, unit="msg") as bar:
-            res = run_tracker(robot, rec.measurements, filt.params(motion), progress=bar.callback)
+            if filt.lag_s is None:
+                res = run_tracker(robot, rec.measurements, filt.params(motion), progress=bar.callback)
+            else:
+                res = held_with_lag(session_for(robot, filt.params(motion), filt.lag_s, keep=True),
+                                    rec.measurements, bar.callback)
         res.info.update(noise)
         res.info.update(weak_info(robot, rec.measurements, res))
         return finish_report(out, prepared.outputs, robot, rec, res)
-    session = OnlineSession(robot, filt.params(motion), keep=False)
+    session = session_for(robot, filt.params(motion), filt.lag_s, keep=False)
     layout = session.tracker.layout
     watch = WeakWatch(robot)
     with Progress("track", quiet=out.quiet, unit="msg") as bar, open_stream(rec_opts, prepared) as stream:
         ests = session.run(watch.measurements(checked(robot, stream)), bar.callback, stream.total)
-        n = write_stream(out, prepared.outputs, robot, stream, watch.estimates(ests), layout)
+        n = write_stream(out, prepared.outputs, robot, stream, watch.estimates(ests), layout,
+                         smoothed=filt.lag_s is not None)
     res = session.result
     res.info.update(watch.info())
     if n:
         res.info["tip and backbone covariance"] = f"{out.propagation} propagation"
     return RunReport(res, stream, n if out.out is not None else None)
+
+
+def held_with_lag(session: Any, measurements: Any, progress: Any = None) -> Any:
+    """Run ``session`` (with a smoother) over a held recording: its result, with the smoothed
+    stream as ``result.smoothed`` (a :class:`~iscr_fusion.estimation.types.RunResult`)."""
+    from ...estimation.online import SmoothedState
+    smoothed = [e for e in session.run(measurements, progress, len(measurements)) if isinstance(e, SmoothedState)]
+    return attach_smoothed(session, smoothed)
+
+
+def attach_smoothed(session: Any, smoothed: list[Any]) -> Any:
+    """``session.result`` with ``smoothed`` (estimates of its fixed-lag smoother) as ``result.smoothed``."""
+    from ...estimation.types import RunResult
+    res = session.result
+    layout = session.tracker.layout
+    sm = RunResult(f"fixed-lag smoother ({session.smoother.window_s:g} s lag)", [e.t_ns for e in smoothed],
+                   [e.mean for e in smoothed], [e.cov for e in smoothed], layout.n_q, list(layout.names))
+    sm.elapsed_s = session.smoother.busy_s
+    res.smoothed = sm
+    return res
 
 
 def default_journal(out: Path | None, rrd: Path | None) -> Path | None:
@@ -285,7 +331,6 @@ class _Live:
 
 def _receive(opts: LiveOptions, live: _Live, journal: JournalWriter | None, stop: threading.Event) -> RunReport:
     """Receive and track until a stop condition, then write every output; the run's report."""
-    from ...estimation.online import OnlineSession
     from ...io.udp import LiveReceiver
     out, robot = opts.output, live.robot
     held = out.rrd is not None
@@ -298,7 +343,7 @@ def _receive(opts: LiveOptions, live: _Live, journal: JournalWriter | None, stop
                       on_status=None if out.quiet else lambda line: print(f"  live: {line}", file=sys.stderr,
                                                                          flush=True),
                       journal=journal.append if journal else None, keep=held, allow=live.allow, key=live.key)
-    session = OnlineSession(robot, live.params, keep=held, method="ekf (live udp)")
+    session = session_for(robot, live.params, opts.filter.lag_s, keep=held, method="ekf (live udp)", live=True)
     if not out.quiet:
         from ...io.udp import describe_allow
         sys.stderr.write(f"listening on {live.host}:{rx.port} for packets from {describe_allow(live.allow)}"
@@ -307,7 +352,7 @@ def _receive(opts: LiveOptions, live: _Live, journal: JournalWriter | None, stop
     try:
         if held:
             return _held(opts, live, rx, session, stop, viewer)
-        return _streamed(opts, live, rx, session, stop)
+        return _streamed(opts, live, rx, session, stop, viewer)
     finally:
         if viewer is not None:
             viewer.close()
@@ -319,7 +364,15 @@ def _held(opts: LiveOptions, live: _Live, rx: LiveReceiver, session: OnlineSessi
     from ...io.checks import reading_faults
     from ...io.reader import Recording
     from ..common import finish_report
-    res = rx.run(session, opts.max_packets, opts.idle_timeout_s, stop)
+    if opts.filter.lag_s is None:
+        res = rx.run(session, opts.max_packets, opts.idle_timeout_s, stop)
+    else:
+        from ...estimation.online import SmoothedState
+        smoothed = [e for e in _shown(rx, viewer, session.run(rx.measurements(opts.max_packets, opts.idle_timeout_s,
+                                                                               stop)))
+                    if isinstance(e, SmoothedState)]
+        rx.finish(session.result)
+        res = attach_smoothed(session, smoothed)
     rec = rx.recording
     assert isinstance(rec, Recording)  # keep=True: the receiver holds the session
     rec.faults.update(reading_faults(live.robot, rec.measurements)[0])
@@ -330,7 +383,7 @@ def _held(opts: LiveOptions, live: _Live, rx: LiveReceiver, session: OnlineSessi
 
 
 def _streamed(opts: LiveOptions, live: _Live, rx: LiveReceiver, session: OnlineSession,
-              stop: threading.Event) -> RunReport:
+              stop: threading.Event, viewer: LiveViewer | None) -> RunReport:
     """Without ``--rrd``: tracked and written in one pass."""
     from ...io.checks import ReadingAudit
     from ..common import RunReport, write_stream
@@ -343,18 +396,26 @@ def _streamed(opts: LiveOptions, live: _Live, rx: LiveReceiver, session: OnlineS
             yield m
         rx.recording.faults.update(audit.faults)
 
-    def shown(ests: Iterable[TrackEstimate]) -> Iterator[TrackEstimate]:
-        for est in ests:
-            rx.show(est)
-            yield est
-
     ms = audited(rx.measurements(opts.max_packets, opts.idle_timeout_s, stop))
-    n = write_stream(opts.output, live.outputs, robot, rx.recording, shown(session.run(ms)),
-                     session.tracker.layout, require_strings=False)
+    n = write_stream(opts.output, live.outputs, robot, rx.recording, _shown(rx, viewer, session.run(ms)),
+                     session.tracker.layout, require_strings=False, smoothed=opts.filter.lag_s is not None)
     res = session.result
     rx.finish(res)
     _warn_empty(opts.output, rx)
     return RunReport(res, rx.recording, n if opts.output.out is not None else None)
+
+
+def _shown(rx: LiveReceiver, viewer: LiveViewer | None, ests: Iterable[Any]) -> Iterator[Any]:
+    """The session's estimates, each shown as it passes: the EKF's by the receiver's status line
+    (and its viewer), the fixed-lag smoother's in the viewer."""
+    from ...estimation.online import SmoothedState
+    for est in ests:
+        if isinstance(est, SmoothedState):
+            if viewer is not None:
+                viewer.log_smoothed(est)
+        else:
+            rx.show(est)
+        yield est
 
 
 def _warn_empty(opts: OutputOptions, rx: LiveReceiver) -> None:
