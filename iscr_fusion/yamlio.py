@@ -119,7 +119,7 @@ class _Loader(yaml.SafeLoader):
         if self.check_event(AliasEvent):
             self.aliases += 1
             if self.aliases > MAX_ALIASES:
-                raise _Refused(f"more than {MAX_ALIASES} aliases", self.peek_event().start_mark)  # type: ignore[no-untyped-call]
+                raise _Refused(f"more than {MAX_ALIASES} aliases", self.peek_event().start_mark)  # type: ignore[no-untyped-call]  # PyYAML's
         node: Node | None = super().compose_node(parent, index)
         return node
 

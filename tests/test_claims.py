@@ -96,7 +96,10 @@ PARAMETERS = (
     # fixed values of the design, not measurements: (module, phrase)
     ("iscr_fusion/evaluation/metrics.py", "samples 1 s apart"),
     ("iscr_fusion/io/udp.py", "paced in bursts of 1 ms"),
-    ("iscr_fusion/io/writer.py", "stamp + 1 ms"),
+    ("iscr_fusion/conventions.py", "stamp + 1 ms"),
+    ("iscr_fusion/estimation/clock.py", "2^31 - 1 s changes nothing"),  # the one bad packet
+    ("iscr_fusion/estimation/clock.py", "is implausible [ns] (1 s)"),  # the plausibility bounds
+    ("iscr_fusion/estimation/clock.py", "is implausible [ns] (10 s)"),
     ("iscr_fusion/ros/play.py", "its default is 3 s"),
     ("iscr_fusion/ros/play.py", "to 3 s by default"),
     ("iscr_fusion/simulation/scenario.py", "``factor`` times faster"),  # the scenario's speed-up key

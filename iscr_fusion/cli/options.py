@@ -83,7 +83,7 @@ class OutputOptions:
                    sigma=float(given.get("sigma", d.sigma)),
                    points_per_segment=int(given.get("points_per_segment", d.points_per_segment)),
                    propagation=one_of(given.get("propagation", d.propagation), PROPAGATION_CHOICES, "--propagation"),
-                   quiet=bool(given.get("quiet", d.quiet)))
+                   quiet=bool(given.get("quiet", d.quiet)), with_truth=bool(given.get("with_truth", d.with_truth)))
 
     def elsewhere(self, out: Path | None) -> OutputOptions:
         """These options for one input of several (``--out-dir``): ``out`` instead, quiet."""

@@ -257,7 +257,7 @@ def _records(buf: mmap.mmap, faults: dict[str, int]) -> Iterator[Record]:
 
 
 def _records_v1(f: object, faults: dict[str, int]) -> Iterator[Record]:
-    read = f.read  # type: ignore[attr-defined]
+    read = f.read  # type: ignore[attr-defined]  # a binary file object (typed object for the v1 reader)
     while True:
         head = read(_LEN.size)
         if len(head) < _LEN.size:

@@ -627,7 +627,7 @@ class LiveReceiver:
                 try:
                     item = reader.queue.get(timeout=POLL_S)
                 except queue.Empty:
-                    item = ()  # type: ignore[assignment]
+                    item = ()  # type: ignore[assignment]  # the empty item: nothing arrived in POLL_S
                 except KeyboardInterrupt:
                     interrupted = True
                     reader.stop()

@@ -97,7 +97,7 @@ def cache_root() -> tuple[Path | None, str]:
 ROOT, WHY = cache_root()
 
 
-class _Locator(_caching._SourceFileBackedLocatorMixin, _caching._CacheLocator):  # type: ignore[misc]
+class _Locator(_caching._SourceFileBackedLocatorMixin, _caching._CacheLocator):  # type: ignore[misc]  # numba is untyped
     """The kernels of one source file cache in ``ROOT/<numba's subfolder for that file>``."""
 
     def __init__(self, py_func: Callable[..., Any], py_file: str) -> None:
@@ -117,7 +117,7 @@ class _Locator(_caching._SourceFileBackedLocatorMixin, _caching._CacheLocator): 
         tempfile.TemporaryFile(dir=path).close()
 
 
-class _Impl(_caching.CompileResultCacheImpl):  # type: ignore[misc]
+class _Impl(_caching.CompileResultCacheImpl):  # type: ignore[misc]  # numba is untyped
     """numba's cache of compile results, located only by :class:`_Locator` (never by numba's
     list of locators, nor by ``NUMBA_CACHE_LOCATOR_CLASSES``)."""
 
@@ -136,7 +136,7 @@ def _interrupt(exc: BaseException) -> bool:
     return isinstance(exc, MemoryError) or isinstance(exc.__cause__ or exc.__context__, KeyboardInterrupt)
 
 
-class _CheckedCache(FunctionCache):  # type: ignore[misc]
+class _CheckedCache(FunctionCache):  # type: ignore[misc]  # numba is untyped
     """numba's per-kernel cache, which treats a file it cannot read back as missing (and removes
     it), and a file it cannot write as not cached."""
 

@@ -48,6 +48,8 @@ class Bound:
 
 MAX_ITERATIONS = 100
 """Largest number of IEKF iterations per update."""
+MAX_LAG_S = 60.0
+"""Largest fixed-lag smoother window [s] (the window's states are all held in the smoother)."""
 
 BOUNDS: dict[str, Bound] = {
     "gate": Bound(0.0, 1.0, lo_open=True, hi_open=True),
@@ -60,8 +62,10 @@ BOUNDS: dict[str, Bound] = {
     "output_depth": Bound(1, 100_000, integer=True),
     "marker_rate": Bound(0.0, 1000.0),
     "diagnostics_period": Bound(0.0, 3600.0, lo_open=True),
+    "lag": Bound(0.0, MAX_LAG_S),
 }
 """Every bounded setting by its ROS parameter name (the flag is ``--`` and the name with ``-``
 for ``_``): the chi-square gate probability, IEKF iterations, backbone frames and URDF disks per
 segment, the n-sigma of the drawn ellipsoids, the reorder hold [s], the sensor and output QoS
-depths, the marker rate [Hz] and the diagnostics period [s]."""
+depths, the marker rate [Hz], the diagnostics period [s] and the fixed-lag smoother's window [s]
+(0: none; ``track --lag`` takes the same bound, 0 excluded as it has no "off" value)."""

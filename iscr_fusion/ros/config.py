@@ -17,9 +17,6 @@ from ..conventions import (
 from ..errors import IscrFusionError
 from .bounds import BOUNDS
 
-MAX_LAG_S = 60.0
-"""Largest ``lag`` [s] (the window's states are all held in the smoother)."""
-
 
 @dataclass(frozen=True)
 class NodeConfig:
@@ -78,7 +75,6 @@ class NodeConfig:
         problems = [
             (c.motion in MOTIONS, "motion", f"must be one of {', '.join(MOTIONS)}"),
             (c.qos_reliability in ("reliable", "best_effort"), "qos_reliability", "must be reliable or best_effort"),
-            (0 <= c.lag <= MAX_LAG_S, "lag", f"must be from 0 (no smoother) to {MAX_LAG_S:g} s"),
         ]
         for ok, name, text in problems:
             if not ok:

@@ -77,6 +77,9 @@ def test_the_choices_are_the_conventions_names():
     assert DEFAULT_PROPAGATION in PROPAGATION_CHOICES
     from iscr_fusion.cli.commands.tune import METHOD_CHOICES
     assert METHOD_CHOICES == TUNE_METHODS
+    from iscr_fusion.cli.commands.export import FORMAT_CHOICES
+    from iscr_fusion.conventions import EXPORT_FORMATS
+    assert FORMAT_CHOICES == EXPORT_FORMATS
     assert one_of("unscented", PROPAGATION_CHOICES, "--propagation") == "unscented"
     with pytest.raises(ValueError, match="--motion must be one of random_walk, constant_velocity, not 'jump'"):
         one_of("jump", MOTION_CHOICES, "--motion")
@@ -130,6 +133,7 @@ RUNS = {  # every command, and each of its paths: one recording, several, stream
     "demo": (["demo", "--out", ROBOT], 2),
     "ros_play": (["ros-play", "{out}/missing"], 2),
     "ros": (["ros", "--robot", "{out}/missing.yaml"], 2),
+    "export": (["export", "{t}", "--format", "csv", "--out", "{out}/t.csv"], 0),
 }
 
 
@@ -222,16 +226,26 @@ REQUIRED = {"track": ["BAG", "--out", "o"], "smooth": ["BAG", "--out", "o"], "st
 """What each command needs besides ``--robot`` (``BAG``: a recording)."""
 
 
+NO_ROBOT = {"export": (["missing.bag", "--format", "tum", "--out", "o.tum"], "missing.bag", "estimate bag")}
+"""Commands without ``--robot``: their arguments with an input that is not there, and its role."""
+
+
 @pytest.mark.parametrize("command", _subcommands())
 def test_every_command_goes_through_the_one_preflight(command, recs, tmp_path, monkeypatch, capsys):
-    """A robot description that is not there: the pre-flight's own line, exit status 2, nothing
-    written -- from every command, before it reads anything else."""
+    """A robot description (or, for a command without one, an input) that is not there: the
+    pre-flight's own line, exit status 2, nothing written -- from every command, before it reads
+    anything else."""
     monkeypatch.chdir(tmp_path)
-    argv = [command, *[str(recs / "a") if a == "BAG" else a for a in REQUIRED.get(command, [])],
-            "--robot", "missing.yaml"]
+    if command in NO_ROBOT:
+        args, missing, role = NO_ROBOT[command]
+        argv = [command, *args]
+    else:
+        argv = [command, *[str(recs / "a") if a == "BAG" else a for a in REQUIRED.get(command, [])],
+                "--robot", "missing.yaml"]
+        missing, role = "missing.yaml", "robot description"
     capsys.readouterr()
     assert main(argv) == 2
     err = capsys.readouterr().err
-    assert err == f"iscr-fusion {command}: error: missing.yaml: cannot read robot description " \
+    assert err == f"iscr-fusion {command}: error: {missing}: cannot read {role} " \
                   "(no such file or directory)\n", err
     assert list(tmp_path.iterdir()) == []

@@ -19,7 +19,7 @@ from ...conventions import (
     POINTS_PER_SEGMENT,
     REORDER_S,
 )
-from ..options import OutputOptions, bounded, nonnegative
+from ..options import OutputOptions, bounded
 
 if TYPE_CHECKING:
     from ...estimation.tracker import TrackEstimate
@@ -49,7 +49,7 @@ def register(sub: Any) -> None:
                    help=f"disk links per segment in the URDF and /tf (default {DISKS_PER_SEGMENT})")
     p.add_argument("--sigma", type=bounded("sigma"), default=2.0,
                    help="n-sigma of the covariance ellipsoids (default 2)")
-    p.add_argument("--lag", type=nonnegative, default=0.0, metavar="S",
+    p.add_argument("--lag", type=bounded("lag"), default=0.0, metavar="S",
                    help="also run a fixed-lag smoother over the last S seconds beside the EKF, publishing "
                         "/iscr/estimate/smoothed/{tip,backbone,state,markers} (stamped with their measurement "
                         "time, about S behind; default 0: none)")

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 from ...conventions import DEFAULT_GATE
 from ...errors import IscrFusionError
+from ...ros.bounds import MAX_LAG_S
 from .. import arguments
 from ..options import ModelOptions, Motion, OutputOptions, RecordingOptions, bounded, count, positive
 from ..tuning import add_tune_flag
@@ -32,8 +33,6 @@ if TYPE_CHECKING:
     from ..common import RunReport
     from ..outputs import OutputSet
 
-MAX_LAG_S = 60.0
-"""Largest ``--lag`` [s] (the window's states are all held in the smoother)."""
 DIVERGENCE_WINDOW_S = 1.0
 """Default ``--divergence-window`` [s] (:data:`iscr_fusion.estimation.health.DIVERGENCE_WINDOW_S`)."""
 
