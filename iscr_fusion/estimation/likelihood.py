@@ -262,14 +262,18 @@ class Linearization:
                 F, Q = self.layout.process(m.dt_key * 1e-9)
                 Qi = np.asarray(np.linalg.inv(Q), dtype=np.float64)
                 self._process[m.dt_key] = (F, Q, Qi)
-        self.random_walk = self.layout.motion == "random_walk"
+        self.random_walk = self.layout.motion == "random_walk" and self.layout.robot.shape_prior is None
+        self.general = self.layout.robot.shape_prior is not None  # F of a mechanics prior: F X F^T in full
         self.readings = int(sum(len(m.z) for m in steps))
         self._gids = np.concatenate([m.gids for m in steps]) if steps else np.zeros(0, dtype=np.int64)
 
-    def _transition(self, X: Array, dt: float) -> Array:
+    def _transition(self, X: Array, dt: float, F: Array | None = None) -> Array:
         """``F X F^T`` for the constant-velocity ``F = I + dt E`` (``E`` moves each rate onto its
         state, :meth:`StateLayout.process`), for one covariance or a stack (..., n, n): two row and
         column updates, ``O(n^2)`` instead of two ``O(n^3)`` products."""
+        if self.general and F is not None:
+            out: Array = F @ X @ F.T
+            return out
         n, r = self.layout.n_q, self.layout.rate_slice
         Y = X.copy()
         Y[..., :n, :] += dt * X[..., r, :]
@@ -314,7 +318,7 @@ class Linearization:
                     P.flat[:: n + 1] += q
                 else:
                     x = F @ x
-                    P = self._transition(P, st.dt_key * 1e-9) + Q * DD
+                    P = self._transition(P, st.dt_key * 1e-9, F) + Q * DD
             xp, Pp = x, P
             upd = simple_update(x, P, st.H, (st.sigma * r[st.gids]) ** 2, st.z - st.H @ x)
             ll -= 0.5 * (upd.nis + upd.log_det_s + len(st.z) * LOG_2PI)
@@ -405,9 +409,9 @@ class Linearization:
                         pre = grow[st.dt_key] = (Q * DD, Q[None] * dDD)
                     dt = st.dt_key * 1e-9
                     x = F @ x
-                    P = self._transition(P, dt) + pre[0]
+                    P = self._transition(P, dt, F) + pre[0]
                     dx = dx @ F.T
-                    dP = self._transition(dP, dt) + pre[1]
+                    dP = self._transition(dP, dt, F) + pre[1]
             H = st.H
             m = len(st.z)
             rv = (st.sigma * r[st.gids]) ** 2

@@ -34,6 +34,17 @@ Process models
 
 Prior: mean zero, ``prior_sigma`` on ``q``; ``prior_sigma`` per second on ``qdot``;
 ``10 bias_sigma`` (m) on each bias; ``axial_strain_sigma`` on each strain.
+
+Mechanics prior (a description's ``prior:`` section, ``docs/prior.md``): the segments' coefficients
+``c`` take the zero-mean prior ``N(0, S)`` with the learnt second moment ``S`` (full, across
+segments), and under the random walk they follow the Ornstein–Uhlenbeck process
+``dc = A c dt + dW``, ``Cov(dW) = Q_c dt`` (``Q_c = diag(process_sigma^2)``), with the drift
+``A = -Q_c S^-1 / 2``, whose stationary covariance is ``S`` (``A S + S A^T + Q_c = 0``).  In the
+whitened coordinates ``y = V^T L^-1 c`` (``S = L L^T``, ``L^-1 Q_c L^-T = V diag(w) V^T``) it
+decouples: ``F = L V diag(exp(-w dt / 2)) V^T L^-1`` and ``Q = L V diag(1 - exp(-w dt)) V^T L^T``
+(exact for any ``dt``; as ``S`` grows it tends to the random walk).  Directions the readings do
+not see thus keep the variance the mechanics gives them.  The constant-velocity model keeps its
+process (the prior then sets only the initial covariance).
 """
 
 from __future__ import annotations
@@ -99,6 +110,20 @@ class StateLayout:
             self.names += [f"{nm}/rate" for nm in self.robot.state_names]
         self.names += [f"{nm}/bias" for nm in self.bias_index]
         self.names += [f"{nm}/strain" for nm in self.strain_index]
+        self._ou = self._reversion()
+
+    def _reversion(self) -> tuple[IntArray, Array, Array, Array] | None:
+        """The mean-reverting process of a mechanics prior (module docstring): the prior's columns,
+        ``L V`` and ``V^T L^-1`` (``S = L L^T``, ``L^-1 Q_c L^-T = V diag(w) V^T``) and ``w``."""
+        sp = self.robot.shape_prior
+        if sp is None or self.motion != "random_walk":
+            return None
+        cols = sp.cols
+        Lc = np.linalg.cholesky(sp.second_moment)
+        Li = np.linalg.inv(Lc)
+        Qc = np.diag(self.robot.process_sigma[cols] ** 2)
+        w, V = np.linalg.eigh(Li @ Qc @ Li.T)
+        return cols, Lc @ V, V.T @ Li, np.clip(w, 0.0, None)
 
     def full(self, x: Array) -> Array:
         """An estimation state from ``x`` (..., size) or (..., n_q): ``x`` itself, or a robot state ``q``
@@ -128,7 +153,11 @@ class StateLayout:
         if self.strain_index:
             sig.append(np.array([self.robot.segment(nm).axial_strain_sigma for nm in self.strain_index], dtype=float))
         s = np.concatenate(sig)
-        return np.zeros(self.size), np.diag(s**2)
+        P = np.diag(s**2)
+        sp = self.robot.shape_prior
+        if sp is not None:  # the learnt prior over the coefficients (and their rates' scale)
+            P[np.ix_(sp.cols, sp.cols)] = sp.second_moment
+        return np.zeros(self.size), P
 
     def _bias_sigma(self, tendon: str) -> float:
         return self._bias_sigmas[tendon]
@@ -142,6 +171,14 @@ class StateLayout:
         s2 = self.robot.process_sigma**2
         if self.motion == "random_walk":
             Q[:n, :n] = np.diag(s2 * dt)
+            if self._ou is not None:  # mean-reverting towards the prior's zero mean, stationary covariance S
+                cols, LV, VtLi, w = self._ou
+                f = np.exp(-0.5 * w * dt)
+                q = -np.expm1(-w * dt)
+                ix = np.ix_(cols, cols)
+                F[ix] = (LV * f[None, :]) @ VtLi
+                Qs = (LV * q[None, :]) @ LV.T
+                Q[ix] = 0.5 * (Qs + Qs.T)
         else:
             r = self.rate_slice
             F[:n, r] = dt * np.eye(n)

@@ -1,8 +1,10 @@
 """Uncertainty of the tip and the backbone from a state covariance (first order, or unscented).
 
-``tip_cov = J P_q J^T`` with ``J = robot.tip_jacobian(q)`` (rows ``dp/dq``, then ``dtheta/dq``;
-``datasets/README.md`` section 4) and ``P_q`` the robot-state block of the estimation
-covariance.  A backbone point's 3x3 position covariance is ``J_p P_q J_p^T`` with ``J_p = dp/dq``.
+``tip_cov = J P_q J^T + D`` with ``J = robot.tip_jacobian(q)`` (rows ``dp/dq``, then ``dtheta/dq``;
+``datasets/README.md`` section 4), ``P_q`` the robot-state block of the estimation
+covariance and ``D = robot.tip_discrepancy`` the model discrepancy of a mechanics prior (what its
+basis misses of the simulated rods, ``docs/prior.md``; zero without one).
+A backbone point's 3x3 position covariance is ``J_p P_q J_p^T`` with ``J_p = dp/dq``.
 
 Axial strain
 ------------
@@ -101,7 +103,7 @@ def _stretched(robot: Robot, X: Array, P: Array, n_q: int, strain: StrainColumns
 def tip_with_covariance(robot: Robot, q: Array, P_q: Array) -> tuple[Array, Array]:
     """Tip pose (4x4) and its 6x6 covariance over (x, y, z, rot x, rot y, rot z), base frame."""
     T, J = robot.tip_and_jacobian(q)
-    return T, symmetrize(J @ P_q @ J.T)
+    return T, symmetrize(J @ P_q @ J.T) + robot.tip_discrepancy
 
 
 def stretched_tip_with_covariance(robot: Robot, x: Array, P: Array, n_q: int,
@@ -115,7 +117,7 @@ def stretched_tip_with_covariance(robot: Robot, x: Array, P: Array, n_q: int,
     T = T.copy()
     T[:3, 3] += Gt[0] @ np.asarray(x)[idx[n_q:]]
     Ja = np.hstack([J, np.vstack([Gt[0], np.zeros_like(Gt[0])])])
-    return T, symmetrize(Ja @ np.asarray(P)[np.ix_(idx, idx)] @ Ja.T)
+    return T, symmetrize(Ja @ np.asarray(P)[np.ix_(idx, idx)] @ Ja.T) + robot.tip_discrepancy
 
 
 def backbone_with_covariance(robot: Robot, q: Array, P_q: Array,
@@ -149,7 +151,7 @@ def propagate(robot: Robot, t_ns: Sequence[int], means: Sequence[Array] | Array,
     if strain:
         _check_points(points_per_segment)
         T, F, J, Jp, Pq = _stretched(robot, X, P, n_q, strain, T, J, F, Jp)
-    C = symmetrize(J @ Pq @ np.swapaxes(J, -1, -2))
+    C = symmetrize(J @ Pq @ np.swapaxes(J, -1, -2)) + robot.tip_discrepancy
     B, N = Jp.shape[:2]
     JpP = (Jp.reshape(B, N * 3, -1) @ Pq).reshape(Jp.shape)  # one product per estimate, then 3x3 blocks
     Fc = symmetrize(JpP @ np.swapaxes(Jp, -1, -2))
@@ -203,7 +205,7 @@ def tip_with_covariance_unscented(robot: Robot, q: Array, P_q: Array) -> tuple[A
     along its base-to-tip direction to second order) it keeps what the linearisation drops.
     """
     T = robot.tip(q)
-    return T, _tip_spread(robot.tip(sigma_points(q, P_q)), T)  # one batched call over the sigma points
+    return T, _tip_spread(robot.tip(sigma_points(q, P_q)), T) + robot.tip_discrepancy  # one batched call
 
 
 def backbone_with_covariance_unscented(robot: Robot, q: Array, P_q: Array,
@@ -283,4 +285,4 @@ def _propagate_stretched(robot: Robot, q: Array, P_q: Array, points_per_segment:
     Ts = robot.tip(pts[:, :n])
     Ts[:, :3, 3] += np.einsum("bie,be->bi", Gt, pts[:, n:])
     Fq[..., :3, 3] += np.einsum("bnie,be->bni", Gb, pts[:, n:])
-    return Ts[0], _tip_spread(Ts[1:], Ts[0]), Fq[0], _position_spread(Fq[1:], Fq[0])
+    return Ts[0], _tip_spread(Ts[1:], Ts[0]) + robot.tip_discrepancy, Fq[0], _position_spread(Fq[1:], Fq[0])

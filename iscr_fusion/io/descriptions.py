@@ -178,3 +178,34 @@ def check_output(src: Path, dst: Path, force: bool) -> None:
         raise OutputError(f"{dst}: exists already (use --force to replace it)")
     if not dst.parent.is_dir():
         raise OutputError(f"{dst.parent}: no such directory")
+
+
+def _flow_node(v: Any) -> Any:
+    """A plain value as the document holds it: mappings as block maps, lists of numbers as flow
+    sequences, lists of lists as block sequences of flow rows, numbers rounded."""
+    if isinstance(v, dict):
+        m = CommentedMap()
+        for k, x in v.items():
+            m[k] = _flow_node(x)
+        return m
+    if isinstance(v, list) and v and all(isinstance(x, list) for x in v):
+        return CommentedSeq([_flow_node(x) for x in v])
+    if isinstance(v, list):
+        return flow_list(list(v))
+    if isinstance(v, float):
+        return number(v)
+    return v
+
+
+def write_prior(src: str | Path, dst: str | Path, section: dict[str, Any], force: bool = False,
+                header: str | None = None) -> None:
+    """Write ``dst``: the description ``src`` with its top-level ``prior:`` section set to ``section``
+    (replacing any there was) and each segment's ``modes`` set to the prior's basis
+    (``section["modes"]``), every other line unchanged (:func:`write_edited`)."""
+    def edit(doc: CommentedMap) -> None:
+        for name, modes in section["modes"].items():
+            element(doc, name)["modes"] = flow_list(list(modes))
+        doc.pop("prior", None)
+        doc["prior"] = _flow_node(section)
+
+    write_edited(src, dst, edit, force=force, header=header)

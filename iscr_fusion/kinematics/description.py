@@ -21,7 +21,7 @@ from .limits import check_limits
 __all__ = ["DEFAULT_PRIOR_SIGMA", "DEFAULT_PROCESS_SIGMA", "RobotDescriptionError", "load_yaml",
            "validate_description"]
 
-TOP_KEYS = {"name", "base_frame", "topics", "chain", "motion"}
+TOP_KEYS = {"name", "base_frame", "topics", "chain", "motion", "prior"}
 TOPIC_KEYS = {"strings", "joints"}
 REVOLUTE_KEYS = {"type", "name", "axis", "origin", "encoder_sigma", "process_sigma", "prior_sigma"}
 CONTINUUM_KEYS = {"type", "name", "origin", "length", "modes", "prior_sigma", "process_sigma",
@@ -296,6 +296,56 @@ def validate_description(d: Any) -> dict[str, Any]:
         elements.append(seg)
     out["chain"] = elements
     check_limits(out)
+    if "prior" in d:
+        out["prior"] = _validate_prior(d["prior"], elements)
+    return out
+
+
+PRIOR_KEYS = {"modes", "samples", "dropped", "seed", "envelope", "mc_error", "mean", "covariance", "discrepancy"}
+DISCREPANCY_KEYS = {"tip", "strings"}
+
+
+def _matrix(v: Any, where: str, n: int) -> np.ndarray[Any, np.dtype[np.float64]]:
+    if not isinstance(v, list) or len(v) != n or not all(
+            isinstance(r, list) and len(r) == n and all(_finite(x) for x in r) for r in v):
+        _fail(where, f"must be a {n} x {n} list of lists of finite numbers")
+    return np.array(v, dtype=float)
+
+
+def _validate_prior(p: Any, elements: list[dict[str, Any]]) -> dict[str, Any]:
+    """The ``prior:`` section (``docs/prior.md``): the learnt Gaussian over every segment's
+    coefficients (chain order), its basis (which must be the segments' ``modes``) and the model
+    discrepancy; written by ``iscr-fusion prior``."""
+    _check_keys(p, PRIOR_KEYS, "prior")
+    segs = [e for e in elements if e["type"] == "continuum"]
+    modes = p.get("modes")
+    if not isinstance(modes, dict) or set(modes) != {e["name"] for e in segs}:
+        _fail("prior.modes", "must map every segment's name to the basis the prior was learnt in")
+    for e in segs:
+        if modes[e["name"]] != e["modes"]:
+            _fail(f"prior.modes.{e['name']}", f"the prior was learnt with modes {modes[e['name']]} but the segment "
+                                              f"has {e['modes']}: run iscr-fusion prior again")
+    n = sum(sum(e["modes"]) for e in segs)
+    mean = p.get("mean")
+    if not isinstance(mean, list) or len(mean) != n or not all(_finite(x) for x in mean):
+        _fail("prior.mean", f"must be a list of {n} finite numbers (every segment's coefficients)")
+    cov = _matrix(p.get("covariance"), "prior.covariance", n)
+    if not np.allclose(cov, cov.T, rtol=1e-6, atol=1e-12) or np.linalg.eigvalsh(0.5 * (cov + cov.T)).min() <= 0:
+        _fail("prior.covariance", "must be symmetric positive definite")
+    disc = p.get("discrepancy", {})
+    _check_keys(disc, DISCREPANCY_KEYS, "prior.discrepancy")
+    tip = _matrix(disc.get("tip", np.zeros((6, 6)).tolist()), "prior.discrepancy.tip", 6)
+    if not np.allclose(tip, tip.T, rtol=1e-6, atol=1e-15) or np.linalg.eigvalsh(0.5 * (tip + tip.T)).min() < -1e-15:
+        _fail("prior.discrepancy.tip", "must be symmetric positive semi-definite")
+    strings = disc.get("strings", {})
+    known = {q["name"] for e in segs for q in e["strings"]}
+    if not isinstance(strings, dict) or not all(k in known and _finite(v) and v >= 0 for k, v in strings.items()):
+        _fail("prior.discrepancy.strings", "must map string names of the description to stds >= 0 [m]")
+    out = {k: p[k] for k in ("samples", "dropped", "seed", "envelope", "mc_error") if k in p}
+    out.update({"modes": {k: list(v) for k, v in modes.items()}, "mean": [float(x) for x in mean],
+                "covariance": (0.5 * (cov + cov.T)).tolist(),
+                "discrepancy": {"tip": (0.5 * (tip + tip.T)).tolist(),
+                                "strings": {k: float(v) for k, v in strings.items()}}})
     return out
 
 

@@ -71,12 +71,42 @@ class Revolute:
         return out
 
 
-def _path_spec(p: dict[str, Any], length: float) -> PathSpec:
+def _path_spec(p: dict[str, Any], length: float, discrepancy: float = 0.0) -> PathSpec:
+    """A path of the description; ``discrepancy`` [m] (a mechanics prior's reading residual) adds
+    in quadrature to its ``sigma``."""
     t = p.get("table", {})
     routing = Routing(p["routing"], radius=p.get("radius", 0.0), phase=np.deg2rad(p.get("phase_deg", 0.0)),
                       turns=p.get("turns", 0.0), segment_length=length,
                       table_s=tuple(t.get("s", ())), table_rx=tuple(t.get("rx", ())), table_ry=tuple(t.get("ry", ())))
-    return PathSpec(p["name"], routing, p["end"], p["sigma"], p.get("bias_sigma"))
+    sigma = float(np.hypot(p["sigma"], discrepancy)) if discrepancy else p["sigma"]
+    return PathSpec(p["name"], routing, p["end"], sigma, p.get("bias_sigma"))
+
+
+@dataclass(frozen=True)
+class ShapePriorModel:
+    """A mechanics prior over the segments' coefficients (``docs/prior.md``).
+
+    ``cols`` (n_c,) : the coefficients' indices in the robot state; ``second_moment`` (n_c, n_c)
+    [1/m^2] : ``C + mu mu^T`` of the learnt mean ``mu`` and covariance ``C``, the covariance of the
+    zero-mean Gaussian the estimators take; ``tip`` (6, 6) : the tip's model-discrepancy covariance
+    (position [m^2], rotation [rad^2]).
+    """
+
+    cols: IntArray
+    mean: Array
+    cov: Array
+    second_moment: Array
+    tip: Array
+
+    @classmethod
+    def of(cls, robot: Robot) -> ShapePriorModel:
+        """The prior of ``robot.description["prior"]`` (validated)."""
+        p = robot.description["prior"]
+        cols = np.concatenate([np.arange(robot.state_size)[robot.slices[s.name]] for s in robot.segments])
+        mu = np.asarray(p["mean"], dtype=float)
+        C = np.asarray(p["covariance"], dtype=float)
+        S = C + np.outer(mu, mu)
+        return cls(cols.astype(np.int64), mu, C, 0.5 * (S + S.T), np.asarray(p["discrepancy"]["tip"], dtype=float))
 
 
 class Robot:
@@ -110,6 +140,10 @@ class Robot:
         """Every tendon of every segment, in description (chain) order."""
         self.joint_names = [j.name for j in self.joints]
         """Every revolute joint, in chain order."""
+        self.shape_prior = ShapePriorModel.of(self) if "prior" in self.description else None
+        """The learnt mechanics prior (the description's ``prior:`` section), or None."""
+        self.tip_discrepancy = self.shape_prior.tip if self.shape_prior is not None else np.zeros((6, 6))
+        """6x6 model-discrepancy covariance added to every tip covariance (zero without a prior)."""
         self._stack = self._tip_stack()
         self._chain_data = self._chain_arrays()
         self._n_max = max((seg.n_coeffs for seg in self.segments), default=0)
@@ -151,6 +185,7 @@ class Robot:
     def from_dict(cls, d: dict[str, Any]) -> Robot:
         """Build a robot from a description mapping (validated; ``RobotDescriptionError`` if invalid)."""
         v = validate_description(d)
+        extra = v["prior"]["discrepancy"]["strings"] if "prior" in v else {}
         elements: list[Revolute | Segment] = []
         for e in v["chain"]:
             origin = pose_from_xyzrpy(e["origin"])
@@ -161,7 +196,8 @@ class Robot:
                 L = e["length"]
                 elements.append(Segment(
                     e["name"], L, tuple(e["modes"]), origin,
-                    [_path_spec(p, L) for p in e["strings"]], [_path_spec(p, L) for p in e["tendons"]],
+                    [_path_spec(p, L, extra.get(p["name"], 0.0)) for p in e["strings"]],
+                    [_path_spec(p, L) for p in e["tendons"]],
                     per_coefficient(e["prior_sigma"], tuple(e["modes"])),
                     per_coefficient(e["process_sigma"], tuple(e["modes"])),
                     e["stiffness"], e["magnus_order"], e["magnus_steps"], e["quadrature_order"],

@@ -10,6 +10,7 @@ from . import (
     demo,
     design,
     evaluate,
+    prior,
     ros,
     ros_play,
     simulate,
@@ -21,4 +22,4 @@ from . import (
     urdf,
 )
 
-COMMANDS = [summary, analyze, design, simulate, track, smooth, static, tune, evaluate, demo, urdf, ros, ros_play]
+COMMANDS = [summary, analyze, design, simulate, track, smooth, static, tune, prior, evaluate, demo, urdf, ros, ros_play]
