@@ -1,0 +1,153 @@
+"""The mechanics prior (issue 21): loads anywhere on the Cosserat rod, the learnt prior, the
+``prior:`` section, the mean-reverting process, and the estimators on Cosserat truth under loads."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from iscr_fusion.errors import RobotDescriptionError
+from iscr_fusion.estimation.models import StateLayout
+from iscr_fusion.estimation.propagate import tip_with_covariance
+from iscr_fusion.io.descriptions import write_prior
+from iscr_fusion.kinematics.robot import Robot
+from iscr_fusion.simulation.cosserat import CosseratRobot
+from iscr_fusion.simulation.loads import LoadedRod, Loads
+from iscr_fusion.simulation.prior import Envelope, PriorError, learn_prior
+
+ROBOTS = Path(__file__).resolve().parents[2] / "datasets" / "robots"
+SINGLE = ROBOTS / "single_segment.yaml"
+
+
+@pytest.fixture(scope="module")
+def single() -> Robot:
+    return Robot.from_yaml(SINGLE)
+
+
+def test_tip_loads_and_tensions_agree_with_the_tip_shooting(single: Robot) -> None:
+    rng = np.random.default_rng(3)
+    B = 4
+    loads = Loads.zeros(single, B)
+    loads.tip_force = rng.normal(size=(B, 3)) * 0.3
+    loads.tip_moment = rng.normal(size=(B, 3)) * 0.02
+    loads.tensions = rng.uniform(0, 3, size=(B, len(single.tendon_names)))
+    sol = LoadedRod(single).solve(loads)
+    ref = CosseratRobot(single).solve(loads.joints, loads.tensions, loads.tip_force, loads.tip_moment)
+    assert sol.converged.all() and ref.converged.all()
+    assert np.abs(sol.tip - ref.tip).max() < 1e-7
+
+
+def test_small_point_and_distributed_loads_bend_as_a_cantilever(single: Robot) -> None:
+    """Euler–Bernoulli: a force F at s = a deflects the tip by F a^2 (3 L - a) / (6 EI); a uniform
+    load w by w L^4 / (8 EI) (small loads: linear within 0.5%)."""
+    EI, L = 0.02, 0.25
+    loads = Loads.zeros(single, 2, 1)
+    F, w = 1e-3, 1e-3
+    loads.point_force[0, 0] = [F, 0.0, 0.0]
+    loads.point_s[0, 0] = 0.5 * L
+    loads.distributed[1, 0] = [0.0, w, 0.0]
+    sol = LoadedRod(single).solve(loads)
+    assert sol.converged.all()
+    a = 0.5 * L
+    assert sol.tip[0, 0, 3] == pytest.approx(F * a**2 * (3 * L - a) / (6 * EI), rel=5e-3)
+    assert sol.tip[1, 1, 3] == pytest.approx(w * L**4 / (8 * EI), rel=5e-3)
+
+
+def test_envelope_rejects_bad_keys() -> None:
+    with pytest.raises(PriorError, match="loads.bogus: unknown key"):
+        Envelope.from_mapping({"bogus": 1})
+    with pytest.raises(PriorError, match="deflection"):
+        Envelope.from_mapping({"deflection": 2.0})
+    with pytest.raises(PriorError, match="every load kind has weight 0"):
+        Envelope.from_mapping({k: 0 for k in ("tip_force", "tip_moment", "distributed", "point_forces",
+                                              "point_moments", "tendons")})
+    assert Envelope.from_mapping({"deflection": 0.25, "max_points": 0}).deflection == 0.25
+
+
+@pytest.fixture(scope="module")
+def small_prior(single: Robot) -> object:
+    return learn_prior(single, Envelope(deflection=0.3), samples=12, seed=5, modes=[(4, 4, 2)])
+
+
+@pytest.mark.slow
+def test_prior_is_positive_definite_and_the_same_for_the_same_seed(single: Robot, small_prior: object) -> None:
+    again = learn_prior(single, Envelope(deflection=0.3), samples=12, seed=5, modes=[(4, 4, 2)], jobs=2)
+    assert np.array_equal(small_prior.cov, again.cov)  # type: ignore[attr-defined]
+    assert np.array_equal(small_prior.mean, again.mean)  # type: ignore[attr-defined]
+    assert np.linalg.eigvalsh(small_prior.cov).min() > 0  # type: ignore[attr-defined]
+    other = learn_prior(single, Envelope(deflection=0.3), samples=12, seed=6, modes=[(4, 4, 2)])
+    assert not np.array_equal(small_prior.cov, other.cov)  # type: ignore[attr-defined]
+
+
+def _with_prior(tmp_path: Path, prior: object) -> Path:
+    out = tmp_path / "r_prior.yaml"
+    write_prior(SINGLE, out, prior.to_section())  # type: ignore[attr-defined]
+    return out
+
+
+def test_prior_section_round_trip_keeps_every_other_line(tmp_path: Path, small_prior: object) -> None:
+    out = _with_prior(tmp_path, small_prior)
+    src = SINGLE.read_text().splitlines()
+    got = out.read_text().splitlines()
+    changed = [a for a in src if a not in got]
+    assert changed == ["    modes: [3, 3, 1]"]
+    assert "    modes: [4, 4, 2]" in got and "prior:" in got
+    r = Robot.from_yaml(out)
+    assert r.shape_prior is not None
+    assert np.allclose(r.shape_prior.cov, small_prior.cov, rtol=1e-5, atol=1e-9)  # type: ignore[attr-defined]
+    with pytest.raises(Exception, match="exists already"):
+        write_prior(SINGLE, out, small_prior.to_section())  # type: ignore[attr-defined]
+    text = out.read_text().replace("    modes: [4, 4, 2]", "    modes: [3, 3, 1]")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(text)
+    with pytest.raises(RobotDescriptionError, match="prior.modes.seg1: the prior was learnt with modes"):
+        Robot.from_yaml(bad)
+
+
+def test_mean_reverting_process_keeps_the_prior_stationary(tmp_path: Path, small_prior: object) -> None:
+    r = Robot.from_yaml(_with_prior(tmp_path, small_prior))
+    lay = StateLayout(r)
+    x0, P = lay.prior()
+    assert np.all(x0 == 0)
+    cols = r.shape_prior.cols  # type: ignore[union-attr]
+    assert np.allclose(P[np.ix_(cols, cols)], r.shape_prior.second_moment)  # type: ignore[union-attr]
+    for dt in (1e-3, 0.02, 1.0, 100.0):
+        F, Q = lay.process(dt)
+        assert np.allclose(F @ P @ F.T + Q, P, atol=1e-10 * np.abs(P).max())
+        assert np.linalg.eigvalsh(Q[np.ix_(cols, cols)]).min() > 0
+    # short steps: the random walk's diffusion diag(process_sigma^2) dt
+    F, Q = lay.process(1e-8)
+    assert np.allclose(Q[np.ix_(cols, cols)] / 1e-8, np.diag(r.process_sigma[cols] ** 2), rtol=1e-3, atol=1e-3)
+    # without a prior nothing changes: the random walk
+    F0, _ = StateLayout(Robot.from_yaml(SINGLE)).process(0.5)
+    assert np.array_equal(F0, np.eye(len(F0)))
+
+
+def test_tip_covariance_carries_the_discrepancy(tmp_path: Path, small_prior: object) -> None:
+    r = Robot.from_yaml(_with_prior(tmp_path, small_prior))
+    q = r.zero_state()
+    _, C = tip_with_covariance(r, q, np.zeros((r.state_size, r.state_size)))
+    assert np.allclose(C, small_prior.tip_discrepancy, rtol=1e-5)  # type: ignore[attr-defined]
+    s = r.segments[0].strings.sigmas
+    base = Robot.from_yaml(SINGLE).segments[0].strings.sigmas
+    assert np.all(s >= base) and np.any(s > base)
+
+
+def test_cli_prior_writes_and_refuses_to_overwrite(tmp_path: Path) -> None:
+    out = tmp_path / "p.yaml"
+    loads = tmp_path / "loads.yaml"
+    loads.write_text("deflection: 0.2\nmax_points: 1\n")
+    cmd = [sys.executable, "-m", "iscr_fusion", "prior", "--robot", str(SINGLE), "--out", str(out), "--samples",
+           "10", "--modes", "3,3,2", "--loads", str(loads)]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    assert "Monte-Carlo error" in p.stdout and Robot.from_yaml(out).shape_prior is not None
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 2 and "exists already" in p.stderr and "Traceback" not in p.stderr
+    loads.write_text("deflection: -1\n")
+    p = subprocess.run(cmd + ["--force"], capture_output=True, text=True, timeout=600)
+    assert p.returncode == 2 and "deflection" in p.stderr and "Traceback" not in p.stderr
