@@ -4,7 +4,8 @@
 ``datasets/README.md`` section 4), ``P_q`` the robot-state block of the estimation
 covariance and ``D = robot.tip_discrepancy`` the model discrepancy of a mechanics prior (what its
 basis misses of the simulated rods, ``docs/prior.md``; zero without one).
-A backbone point's 3x3 position covariance is ``J_p P_q J_p^T`` with ``J_p = dp/dq``.
+A backbone point's 3x3 position covariance is ``J_p P_q J_p^T + D_p`` with ``J_p = dp/dq`` and
+``D_p = robot.backbone_discrepancy(...)`` the prior's discrepancy at that point.
 
 Axial strain
 ------------
@@ -125,7 +126,7 @@ def backbone_with_covariance(robot: Robot, q: Array, P_q: Array,
     """Backbone frames (N, 4, 4) and 3x3 position covariances (N, 3, 3) in the base frame."""
     F, Jp = robot.backbone_and_jacobians(q, points_per_segment)
     assert Jp is not None
-    return F, symmetrize(Jp @ P_q @ np.swapaxes(Jp, -1, -2))
+    return F, symmetrize(Jp @ P_q @ np.swapaxes(Jp, -1, -2)) + robot.backbone_discrepancy(points_per_segment)
 
 
 PROPAGATE_CHUNK = 256
@@ -154,7 +155,7 @@ def propagate(robot: Robot, t_ns: Sequence[int], means: Sequence[Array] | Array,
     C = symmetrize(J @ Pq @ np.swapaxes(J, -1, -2)) + robot.tip_discrepancy
     B, N = Jp.shape[:2]
     JpP = (Jp.reshape(B, N * 3, -1) @ Pq).reshape(Jp.shape)  # one product per estimate, then 3x3 blocks
-    Fc = symmetrize(JpP @ np.swapaxes(Jp, -1, -2))
+    Fc = symmetrize(JpP @ np.swapaxes(Jp, -1, -2)) + robot.backbone_discrepancy(points_per_segment)
     return [Estimate(int(t), X[k], P[k], T[k], C[k], F[k], Fc[k], tuple(strain)) for k, t in enumerate(t_ns)]
 
 
@@ -213,7 +214,8 @@ def backbone_with_covariance_unscented(robot: Robot, q: Array, P_q: Array,
     """Backbone frames (N, 4, 4) at the mean ``q`` and their 3x3 position covariances (N, 3, 3) by
     the unscented transform (as :func:`tip_with_covariance_unscented`, positions only)."""
     F = robot.backbone(q, points_per_segment)
-    return F, _position_spread(robot.backbone(sigma_points(q, P_q), points_per_segment), F)
+    return F, (_position_spread(robot.backbone(sigma_points(q, P_q), points_per_segment), F)
+               + robot.backbone_discrepancy(points_per_segment))
 
 
 def _tip_spread(Ts: Array, T: Array) -> Array:
@@ -285,4 +287,5 @@ def _propagate_stretched(robot: Robot, q: Array, P_q: Array, points_per_segment:
     Ts = robot.tip(pts[:, :n])
     Ts[:, :3, 3] += np.einsum("bie,be->bi", Gt, pts[:, n:])
     Fq[..., :3, 3] += np.einsum("bnie,be->bni", Gb, pts[:, n:])
-    return Ts[0], _tip_spread(Ts[1:], Ts[0]) + robot.tip_discrepancy, Fq[0], _position_spread(Fq[1:], Fq[0])
+    return (Ts[0], _tip_spread(Ts[1:], Ts[0]) + robot.tip_discrepancy, Fq[0],
+            _position_spread(Fq[1:], Fq[0]) + robot.backbone_discrepancy(points_per_segment))

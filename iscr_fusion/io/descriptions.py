@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 
 from ruamel.yaml import YAML
 from ruamel.yaml.comments import CommentedMap, CommentedSeq
+from ruamel.yaml.representer import RoundTripRepresenter
 
 from ..errors import OutputError, RobotDescriptionError
 from ..kinematics.description import validate_description
@@ -180,6 +181,22 @@ def check_output(src: Path, dst: Path, force: bool) -> None:
         raise OutputError(f"{dst.parent}: no such directory")
 
 
+class _Float(float):
+    """A float written with a decimal point and a signed exponent (``1.0e-10``, never ``1e-10``,
+    which YAML 1.1 readers such as PyYAML take for a string), to :data:`DIGITS` digits."""
+
+
+def _represent_float(representer: Any, data: _Float) -> Any:
+    text = f"{float(data):.{DIGITS}g}"
+    mantissa, _, exponent = text.partition("e")
+    if "." not in mantissa and mantissa.lstrip("-").isdigit():
+        mantissa += ".0"
+    return representer.represent_scalar("tag:yaml.org,2002:float", mantissa + ("e" + exponent if exponent else ""))
+
+
+RoundTripRepresenter.add_representer(_Float, _represent_float)
+
+
 def _flow_node(v: Any) -> Any:
     """A plain value as the document holds it: mappings as block maps, lists of numbers as flow
     sequences, lists of lists as block sequences of flow rows, numbers rounded."""
@@ -191,9 +208,11 @@ def _flow_node(v: Any) -> Any:
     if isinstance(v, list) and v and all(isinstance(x, list) for x in v):
         return CommentedSeq([_flow_node(x) for x in v])
     if isinstance(v, list):
-        return flow_list(list(v))
+        seq = CommentedSeq([_flow_node(x) for x in v])
+        seq.fa.set_flow_style()
+        return seq
     if isinstance(v, float):
-        return number(v)
+        return _Float(v)
     return v
 
 

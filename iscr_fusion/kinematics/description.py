@@ -302,7 +302,7 @@ def validate_description(d: Any) -> dict[str, Any]:
 
 
 PRIOR_KEYS = {"modes", "samples", "dropped", "seed", "envelope", "mc_error", "mean", "covariance", "discrepancy"}
-DISCREPANCY_KEYS = {"tip", "strings"}
+DISCREPANCY_KEYS = {"tip", "strings", "backbone"}
 
 
 def _matrix(v: Any, where: str, n: int) -> np.ndarray[Any, np.dtype[np.float64]]:
@@ -341,11 +341,23 @@ def _validate_prior(p: Any, elements: list[dict[str, Any]]) -> dict[str, Any]:
     known = {q["name"] for e in segs for q in e["strings"]}
     if not isinstance(strings, dict) or not all(k in known and _finite(v) and v >= 0 for k, v in strings.items()):
         _fail("prior.discrepancy.strings", "must map string names of the description to stds >= 0 [m]")
+    backbone = disc.get("backbone", {})
+    if not isinstance(backbone, dict) or not set(backbone) <= {e["name"] for e in segs}:
+        _fail("prior.discrepancy.backbone", "must map segment names to lists of 3x3 covariances [m^2]")
+    bb: dict[str, list[Any]] = {}
+    for name, mats in backbone.items():
+        where = f"prior.discrepancy.backbone.{name}"
+        if not isinstance(mats, list) or len(mats) < 2:
+            _fail(where, "must be a list of at least 2 3x3 covariances (evenly spaced from the base to the end)")
+        ms = [_matrix(m, f"{where}[{i}]", 3) for i, m in enumerate(mats)]
+        if any(np.linalg.eigvalsh(0.5 * (m + m.T)).min() < -1e-15 for m in ms):
+            _fail(where, "every covariance must be positive semi-definite")
+        bb[name] = [(0.5 * (m + m.T)).tolist() for m in ms]
     out = {k: p[k] for k in ("samples", "dropped", "seed", "envelope", "mc_error") if k in p}
     out.update({"modes": {k: list(v) for k, v in modes.items()}, "mean": [float(x) for x in mean],
                 "covariance": (0.5 * (cov + cov.T)).tolist(),
                 "discrepancy": {"tip": (0.5 * (tip + tip.T)).tolist(),
-                                "strings": {k: float(v) for k, v in strings.items()}}})
+                                "strings": {k: float(v) for k, v in strings.items()}, "backbone": bb}})
     return out
 
 

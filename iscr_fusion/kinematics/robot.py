@@ -144,9 +144,29 @@ class Robot:
         """The learnt mechanics prior (the description's ``prior:`` section), or None."""
         self.tip_discrepancy = self.shape_prior.tip if self.shape_prior is not None else np.zeros((6, 6))
         """6x6 model-discrepancy covariance added to every tip covariance (zero without a prior)."""
+        self._backbone_d: dict[int, Array] = {}
         self._stack = self._tip_stack()
         self._chain_data = self._chain_arrays()
         self._n_max = max((seg.n_coeffs for seg in self.segments), default=0)
+
+    def backbone_discrepancy(self, points_per_segment: int = POINTS_PER_SEGMENT) -> Array:
+        """(N, 3, 3) model-discrepancy covariances [m^2] of the backbone points (``points_per_segment``
+        evenly spaced per segment, both ends): a mechanics prior's, interpolated linearly in
+        ``s / L`` between its points; zero without one."""
+        out = self._backbone_d.get(points_per_segment)
+        if out is None:
+            S = len(self.segments)
+            out = np.zeros((S, points_per_segment, 3, 3))
+            given = self.description.get("prior", {}).get("discrepancy", {}).get("backbone", {})
+            f = np.linspace(0.0, 1.0, points_per_segment)
+            for i, seg in enumerate(self.segments):
+                if seg.name in given:
+                    m = np.asarray(given[seg.name], dtype=float)
+                    g = np.linspace(0.0, 1.0, len(m))
+                    out[i] = np.stack([np.interp(f, g, m[:, a, b]) for a in range(3) for b in range(3)],
+                                      axis=-1).reshape(points_per_segment, 3, 3)
+            out = self._backbone_d[points_per_segment] = out.reshape(S * points_per_segment, 3, 3)
+        return out
 
     @property
     def sensor_names(self) -> set[str]:

@@ -21,10 +21,11 @@
    The Monte-Carlo error of ``C`` is stated as the bootstrap standard error of ``|C|_F`` relative
    to ``|C|_F`` and of the prior's tip-position std.
 5. **Discrepancy**: what the basis misses of each simulated rod: the tip error
-   ``e = [p_rod - p(c); log(R_rod R(c)^T)]`` (second moment, 6x6) and each string's reading
+   ``e = [p_rod - p(c); log(R_rod R(c)^T)]`` (second moment, 6x6), the backbone's position error
+   at :data:`BACKBONE_POINTS` points per segment (second moment, 3x3 each) and each string's reading
    residual ``z_rod - z(c)`` after the mean axial strain (a common offset per segment, which the
-   strain state absorbs) is removed (RMS per string) -- added by the estimators to the tip
-   covariance and to the readings' noise.
+   strain state absorbs) is removed (RMS per string) -- added by the estimators to the tip and
+   backbone covariances and to the readings' noise.
 """
 
 from __future__ import annotations
@@ -34,9 +35,8 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
-from numpy.typing import NDArray
-
 import numpy as np
+from numpy.typing import NDArray
 
 from .._typing import Array
 from ..errors import IscrFusionError
@@ -52,6 +52,8 @@ TIP_FLOOR = (1e-5, 1e-4)
 """Discrepancy floor: std of the tip position [m] and rotation [rad]."""
 PROBE = 1e-3
 """Load fraction of the linear probe that sets each sample's scale."""
+BACKBONE_POINTS = 11
+"""Points per segment (evenly spaced, both ends) of the backbone's discrepancy."""
 CHUNK = 32
 """Samples solved together (one task of ``--jobs``)."""
 BOOTSTRAP = 200
@@ -180,6 +182,7 @@ class _Chunk:
     coeffs: Array      # (B, n_c) fitted coefficients of every segment
     tip_error: Array   # (B, 6)
     reading_res: Array  # (B, n_strings)
+    backbone_error: Array  # (B, S, BACKBONE_POINTS, 3)
     deflection: Array  # (B,) reached lateral tip deflection [m]
     converged: NDArray[np.bool_]   # (B,)
 
@@ -199,9 +202,15 @@ def _solve_chunk(description: dict[str, Any], modes: list[tuple[int, int, int]],
     e = np.concatenate([sol.tip[:, :3, 3] - Tc[:, :3, 3],
                         so3_log(sol.tip[:, :3, :3] @ np.swapaxes(Tc[:, :3, :3], -1, -2))], axis=1)
     res = reading_residuals(rich, sol.s, sol.u, sol.v, coeffs)
+    S = len(robot.segments)
+    Fm = rich.backbone(coeffs_to_state(rich, coeffs), BACKBONE_POINTS).reshape(len(coeffs), S, BACKBONE_POINTS, 4, 4)
+    Fr = np.stack([f[:, np.rint(np.linspace(0, f.shape[1] - 1, BACKBONE_POINTS)).astype(int)] for f in sol.frames],
+                  axis=1)
+    be = Fr[..., :3, 3] - Fm[..., :3, 3]
     conv = (np.asarray(probe.converged, dtype=bool) & np.asarray(sol.converged, dtype=bool)
             & np.isfinite(coeffs).all(axis=1) & np.isfinite(e).all(axis=1))
-    return _Chunk(coeffs, e, res, lateral_deflection(robot, sol.tip[:, :3, 3]), conv)
+    conv &= np.isfinite(be).all(axis=(1, 2, 3))
+    return _Chunk(coeffs, e, res, be, lateral_deflection(robot, sol.tip[:, :3, 3]), conv)
 
 
 def rich_robot(robot: Robot, modes: list[tuple[int, int, int]]) -> Robot:
@@ -274,6 +283,7 @@ class ShapePrior:
     cov: Array
     tip_discrepancy: Array
     string_discrepancy: dict[str, float]
+    backbone_discrepancy: Array  # (S, BACKBONE_POINTS, 3, 3) [m^2]
     samples: int
     dropped: int
     seed: int
@@ -293,7 +303,9 @@ class ShapePrior:
             "mean": [float(x) for x in self.mean],
             "covariance": [[float(x) for x in row] for row in self.cov],
             "discrepancy": {"tip": [[float(x) for x in row] for row in self.tip_discrepancy],
-                            "strings": {k: float(v) for k, v in self.string_discrepancy.items()}},
+                            "strings": {k: float(v) for k, v in self.string_discrepancy.items()},
+                            "backbone": {k: [[[float(x) for x in r] for r in m] for m in self.backbone_discrepancy[i]]
+                                         for i, k in enumerate(self.modes)}},
         }
 
 
@@ -341,6 +353,7 @@ def learn_prior(robot: Robot, envelope: Envelope | None = None, samples: int = 2
     C = np.concatenate([p.coeffs for p in parts])[conv]
     E = np.concatenate([p.tip_error for p in parts])[conv]
     Rr = np.concatenate([p.reading_res for p in parts])[conv]
+    Be = np.concatenate([p.backbone_error for p in parts])[conv]
     defl = np.concatenate([p.deflection for p in parts])[conv]
     if len(C) < 10:
         raise PriorError(f"only {len(C)} of {samples} simulated rods converged: too few for a prior")
@@ -352,7 +365,8 @@ def learn_prior(robot: Robot, envelope: Envelope | None = None, samples: int = 2
     sd = {nm: float(np.sqrt(np.mean(Rr[:, i] ** 2))) for i, nm in enumerate(names)}
     rel_c, rel_t = mc_errors(rich, C, np.random.default_rng(seed + 1))
     L = robot_length(robot)
-    return ShapePrior({s.name: m for s, m in zip(robot.segments, modes)}, mean, 0.5 * (cov + cov.T), tip_d, sd,
+    bb = np.einsum("bski,bskj->skij", Be, Be) / len(Be) + TIP_FLOOR[0] ** 2 * np.eye(3)
+    return ShapePrior({s.name: m for s, m in zip(robot.segments, modes)}, mean, 0.5 * (cov + cov.T), tip_d, sd, bb,
                       len(C), int((~conv).sum()), seed, env, rel_c, rel_t,
                       (float(np.median(defl) / L), float(np.percentile(defl, 90) / L), float(defl.max() / L)))
 

@@ -22,9 +22,10 @@ from iscr_fusion.cli import main
 from iscr_fusion.cli.parser import build_parser
 from reliability import fresh_copy, leftovers, tree_digest
 
-SKIP_COMMANDS = {"demo", "design", "ros", "ros-play"}
+SKIP_COMMANDS = {"demo", "design", "prior", "ros", "ros-play"}
 """Long or live commands, each with its own bad-input tests (the demo: tests/cli/test_demo.py;
-`design`, minutes of optimisation at valid flags: tests/cli/test_design_cli.py; the ROS node and
+`design`, minutes of optimisation at valid flags: tests/cli/test_design_cli.py; `prior`, tens of
+seconds of Cosserat rods at valid flags: tests/simulation/test_prior.py; the ROS node and
 ros-play, which run until stopped: tests/ros/). Their flags are bounded like every other's."""
 SKIP_FLAGS = {"--udp", "--spawn", "--connect", "--help", "-h", "--version"}
 NUMBERS = ["nan", "inf", "-inf", "-1", "0", "-0", "1e-9", "0.5", "1", "2", "3", "1e308", "1e400", "99999999999999999999",

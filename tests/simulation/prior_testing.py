@@ -116,3 +116,12 @@ def run_ekf(robot: Robot, rec: Recording) -> RunResult:
 def run_smoother(robot: Robot, rec: Recording) -> RunResult:
     """The factor-graph smoother over a recording."""
     return Smoother(robot).smooth(rec.measurements)
+
+
+def tuned(robot: Robot, rec: Recording) -> Robot:
+    """The robot with the noise tuned on the recording (``iscr-fusion tune``, no truth)."""
+    from iscr_fusion.estimation.tune import tune
+    return tune(robot, rec.measurements).tuned_robot
+
+
+ESTIMATORS = {"EKF": run_ekf, "smoother": run_smoother}

@@ -58,7 +58,7 @@ def test_small_point_and_distributed_loads_bend_as_a_cantilever(single: Robot) -
 
 
 def test_envelope_rejects_bad_keys() -> None:
-    with pytest.raises(PriorError, match="loads.bogus: unknown key"):
+    with pytest.raises(PriorError, match=r"loads\.bogus: unknown key"):
         Envelope.from_mapping({"bogus": 1})
     with pytest.raises(PriorError, match="deflection"):
         Envelope.from_mapping({"deflection": 2.0})
@@ -104,7 +104,7 @@ def test_prior_section_round_trip_keeps_every_other_line(tmp_path: Path, small_p
     text = out.read_text().replace("    modes: [4, 4, 2]", "    modes: [3, 3, 1]")
     bad = tmp_path / "bad.yaml"
     bad.write_text(text)
-    with pytest.raises(RobotDescriptionError, match="prior.modes.seg1: the prior was learnt with modes"):
+    with pytest.raises(RobotDescriptionError, match=r"prior\.modes\.seg1: the prior was learnt with modes"):
         Robot.from_yaml(bad)
 
 
@@ -151,3 +151,17 @@ def test_cli_prior_writes_and_refuses_to_overwrite(tmp_path: Path) -> None:
     loads.write_text("deflection: -1\n")
     p = subprocess.run(cmd + ["--force"], capture_output=True, text=True, timeout=600)
     assert p.returncode == 2 and "deflection" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_backbone_covariance_carries_the_discrepancy(tmp_path: Path, small_prior: object) -> None:
+    from iscr_fusion.estimation.propagate import backbone_with_covariance, backbone_with_covariance_unscented
+    r = Robot.from_yaml(_with_prior(tmp_path, small_prior))
+    q = r.zero_state()
+    Z = np.zeros((r.state_size, r.state_size))
+    d = small_prior.backbone_discrepancy[0]  # type: ignore[attr-defined]
+    for f in (backbone_with_covariance, backbone_with_covariance_unscented):
+        _, C = f(r, q, Z, len(d))
+        assert np.allclose(C, d, rtol=1e-5, atol=1e-15)
+    _, C = backbone_with_covariance(r, q, Z, 2)  # the two ends
+    assert np.allclose(C, d[[0, -1]], rtol=1e-5, atol=1e-15)
+    assert np.all(Robot.from_yaml(SINGLE).backbone_discrepancy(5) == 0)
