@@ -165,3 +165,19 @@ def test_backbone_covariance_carries_the_discrepancy(tmp_path: Path, small_prior
     _, C = backbone_with_covariance(r, q, Z, 2)  # the two ends
     assert np.allclose(C, d[[0, -1]], rtol=1e-5, atol=1e-15)
     assert np.all(Robot.from_yaml(SINGLE).backbone_discrepancy(5) == 0)
+
+
+def test_tuned_string_sigma_is_written_without_the_discrepancy(tmp_path: Path, small_prior: object) -> None:
+    """``tune`` scales the effective sigma (own and discrepancy in quadrature); what it writes is the
+    own part, so that loading the description adds the discrepancy once."""
+    from iscr_fusion.estimation.tuning.edits import noise_edits
+    from iscr_fusion.estimation.tuning.parameters import NoiseParameter
+    r = Robot.from_yaml(_with_prior(tmp_path, small_prior))
+    seg = r.segments[0]
+    p = NoiseParameter("seg1 strings sigma", "sensors", "seg1", -1, np.zeros(0, dtype=np.int64), 0,
+                       seg.strings.sigmas.copy(), "m", "sigma", tuple(seg.strings.names))
+    assert noise_edits(r, [(p, 1.0)], "random_walk") == []
+    edits = noise_edits(r, [(p, 2.0)], "random_walk")
+    d = r.description["prior"]["discrepancy"]["strings"]
+    for e, eff in zip(edits, seg.strings.sigmas):
+        assert e.value == pytest.approx(np.sqrt((2 * eff) ** 2 - d[e.name] ** 2), rel=1e-9)

@@ -47,11 +47,35 @@ def noise_edits(robot: Robot, scaled: Sequence[tuple[NoiseParameter, float]], mo
             base = segment_process.setdefault(p.element, list(_element(robot.description, p.element)[p.key]))
             base[p.component] = float(base[p.component] * s)
         else:
-            out += [DescriptionEdit(name, p.key, float(v * s)) for name, v in zip(p.entries, p.sigmas)]
+            out += [DescriptionEdit(name, p.key, _own(robot, name, p.key, float(v), float(s)))
+                    for name, v in zip(p.entries, p.sigmas)]
     out += [DescriptionEdit(name, "process_sigma", tuple(v)) for name, v in segment_process.items()]
     if motion != robot.description.get("motion", "random_walk"):
         out.append(DescriptionEdit("", "motion", motion))
     return [e for e in out if not _same(_entry(robot.description, e).get(e.key), e.value)]
+
+
+OWN_FLOOR = 0.01
+"""A string's own sigma is at least this share of its tuned effective sigma (below: a mechanics
+prior's discrepancy alone would exceed what the recording shows)."""
+
+
+def _own(robot: Robot, name: str, key: str, effective: float, scale: float) -> float:
+    """The ``sigma`` to write when the effective reading std ``effective`` is scaled by ``scale``.
+
+    A mechanics prior's discrepancy ``d`` of the string adds in quadrature to its own ``sigma``
+    when the description is loaded (``docs/prior.md``): the own part of the scaled effective std,
+    ``sqrt(scale^2 sigma^2 + (scale^2 - 1) d^2)`` (at least :data:`OWN_FLOOR` of it), is written;
+    without a discrepancy, ``scale * effective``."""
+    d = robot.description.get("prior", {}).get("discrepancy", {}).get("strings", {}).get(name, 0.0) \
+        if key == "sigma" else 0.0
+    if not d:
+        return effective * scale
+    own = float(_entry(robot.description, DescriptionEdit(name, key, 0.0))[key])
+    if scale == 1.0:
+        return own
+    v = scale**2 * own**2 + (scale**2 - 1.0) * d**2
+    return float(max(v, (OWN_FLOOR * scale * effective) ** 2) ** 0.5)
 
 
 def description_edits(before: dict[str, Any], after: dict[str, Any]) -> list[DescriptionEdit]:
