@@ -32,24 +32,25 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT / "tests" / "simulation")]
 
 
-def timing(samples: int) -> None:
+def timing(samples: int, given: Path | None) -> None:
     from iscr_fusion.estimation.tracker import Tracker
     from iscr_fusion.kinematics.robot import Robot
     from iscr_fusion.simulation.simulate import simulate
     with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp) / "iscr_prior.yaml"
+        out = given if given is not None else Path(tmp) / "iscr_prior.yaml"
         cmd = [sys.executable, "-m", "iscr_fusion", "prior", "--robot", str(ROOT / "datasets/robots/iscr.yaml"),
                "--out", str(out), "--samples", str(samples)]
-        t0 = time.perf_counter()
-        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-        p = subprocess.run(cmd, capture_output=True, text=True)
-        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-        wall = time.perf_counter() - t0
-        if p.returncode:
-            raise SystemExit(p.stderr)
-        print(f"iscr-fusion prior, default robot, {samples} rods: {wall:.1f} s wall, "
-              f"{r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime:.1f} s CPU")
-        print("  " + "\n  ".join(p.stdout.strip().splitlines()))
+        if given is None:
+            t0 = time.perf_counter()
+            r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            p = subprocess.run(cmd, capture_output=True, text=True)
+            r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            wall = time.perf_counter() - t0
+            if p.returncode:
+                raise SystemExit(p.stderr)
+            print(f"iscr-fusion prior, default robot, {samples} rods: {wall:.1f} s wall, "
+                  f"{r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime:.1f} s CPU")
+            print("  " + "\n  ".join(p.stdout.strip().splitlines()))
         base = Robot.from_yaml(ROOT / "datasets/robots/iscr.yaml")
         pri = Robot.from_yaml(out)
         sim = simulate(base, duration=20.0, rate=50.0, seed=1)
@@ -109,10 +110,14 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=100)
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--skip-timing", action="store_true")
+    ap.add_argument("--skip-accuracy", action="store_true")
+    ap.add_argument("--prior", type=Path, default=None,
+                    help="an iscr.yaml prior already made (the EKF's speed only, no prior run timed)")
     a = ap.parse_args()
     if not a.skip_timing:
-        timing(a.samples)
-    accuracy(a.seeds)
+        timing(a.samples, a.prior)
+    if not a.skip_accuracy:
+        accuracy(a.seeds)
 
 
 if __name__ == "__main__":

@@ -28,9 +28,10 @@ def test_prior_is_consistent_under_loads_it_was_not_fitted_on(kind: str) -> None
     """The prior's description with its noise tuned on the recording, against the tuned description
     without the prior, EKF and smoother, 3 seeds.  Asserted: every recording's tip NEES <= 5.5 and at
     least 85% inside the 95% bound (the issue's upper band and coverage, met); NEES >= 0.8 (the
-    issue's 1.5 is not met on the tip moment: 1.15-1.47, too cautious); mean error over the seeds
-    within 20% of the tuned estimator without the prior (the issue's 10% is not met: +5% to +18%;
-    measured by benchmarks/bench_prior.py)."""
+    issue's 1.5 is not met on the tip moment: mean 1.38 smoother, 1.53 EKF, too cautious); mean
+    error over the seeds within 20% of the tuned estimator without the prior (the issue's 10% is
+    met only by the EKF on the distributed load and the tip moment: +6% to +16% measured by
+    benchmarks/bench_prior.py)."""
     base = Robot.from_yaml(ROBOTS / "single_segment.yaml")
     prior = Robot.from_yaml(ROBOTS / "single_segment_prior.yaml")
     errors: dict[str, list[tuple[float, float]]] = {name: [] for name in ESTIMATORS}
