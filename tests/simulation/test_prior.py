@@ -181,3 +181,21 @@ def test_tuned_string_sigma_is_written_without_the_discrepancy(tmp_path: Path, s
     d = r.description["prior"]["discrepancy"]["strings"]
     for e, eff in zip(edits, seg.strings.sigmas):
         assert e.value == pytest.approx(np.sqrt((2 * eff) ** 2 - d[e.name] ** 2), rel=1e-9)
+
+
+def test_every_estimator_starts_from_the_prior(tmp_path: Path, small_prior: object) -> None:
+    """The EKF (every online transport feeds an OnlineSession over it), the smoother's prior factor
+    and the static solve take the prior's covariance."""
+    from iscr_fusion.estimation.factor_rows import prior_matrices
+    from iscr_fusion.estimation.online import OnlineSession
+    from iscr_fusion.estimation.static import solve_shape
+    r = Robot.from_yaml(_with_prior(tmp_path, small_prior))
+    sp = r.shape_prior
+    assert sp is not None
+    ix = np.ix_(sp.cols, sp.cols)
+    assert np.allclose(OnlineSession(r).tracker.ekf.P[ix], sp.second_moment)
+    _, R0 = prior_matrices(StateLayout(r))
+    assert np.allclose(np.linalg.inv(R0.T @ R0)[ix], sp.second_moment, rtol=1e-8, atol=1e-12)
+    # the static solve with no readings returns the prior
+    sol = solve_shape(r, {})
+    assert np.allclose(sol.cov[ix], sp.second_moment, rtol=1e-6, atol=1e-12)
