@@ -35,8 +35,8 @@ def test_tip_loads_and_tensions_agree_with_the_tip_shooting(single: Robot) -> No
     loads.tip_force = rng.normal(size=(B, 3)) * 0.3
     loads.tip_moment = rng.normal(size=(B, 3)) * 0.02
     loads.tensions = rng.uniform(0, 3, size=(B, len(single.tendon_names)))
-    sol = LoadedRod(single).solve(loads)
-    ref = CosseratRobot(single).solve(loads.joints, loads.tensions, loads.tip_force, loads.tip_moment)
+    sol = LoadedRod(single, steps=40, coarse_steps=10).solve(loads)
+    ref = CosseratRobot(single, steps=40).solve(loads.joints, loads.tensions, loads.tip_force, loads.tip_moment)
     assert sol.converged.all() and ref.converged.all()
     assert np.abs(sol.tip - ref.tip).max() < 1e-7
 
@@ -137,20 +137,33 @@ def test_tip_covariance_carries_the_discrepancy(tmp_path: Path, small_prior: obj
     assert np.all(s >= base) and np.any(s > base)
 
 
-def test_cli_prior_writes_and_refuses_to_overwrite(tmp_path: Path) -> None:
+@pytest.mark.slow
+def test_cli_prior_writes_a_loadable_description(tmp_path: Path) -> None:
     out = tmp_path / "p.yaml"
     loads = tmp_path / "loads.yaml"
     loads.write_text("deflection: 0.2\nmax_points: 1\n")
-    cmd = [sys.executable, "-m", "iscr_fusion", "prior", "--robot", str(SINGLE), "--out", str(out), "--samples",
-           "10", "--modes", "3,3,2", "--loads", str(loads)]
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    p = subprocess.run([sys.executable, "-m", "iscr_fusion", "prior", "--robot", str(SINGLE), "--out", str(out),
+                        "--samples", "10", "--modes", "3,3,2", "--loads", str(loads)],
+                       capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr
     assert "Monte-Carlo error" in p.stdout and Robot.from_yaml(out).shape_prior is not None
+
+
+def test_cli_prior_refuses_bad_input_before_any_work(tmp_path: Path) -> None:
+    out = tmp_path / "p.yaml"
+    out.write_text("earlier\n")
+    loads = tmp_path / "loads.yaml"
+    loads.write_text("deflection: 0.2\n")
+    cmd = [sys.executable, "-m", "iscr_fusion", "prior", "--robot", str(SINGLE), "--out", str(out), "--samples", "10",
+           "--loads", str(loads)]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert p.returncode == 2 and "exists already" in p.stderr and "Traceback" not in p.stderr
     loads.write_text("deflection: -1\n")
     p = subprocess.run(cmd + ["--force"], capture_output=True, text=True, timeout=600)
     assert p.returncode == 2 and "deflection" in p.stderr and "Traceback" not in p.stderr
+    p = subprocess.run(cmd[:-2] + ["--modes", "3,3", "--force"], capture_output=True, text=True, timeout=600)
+    assert p.returncode == 2 and "--modes" in p.stderr and "Traceback" not in p.stderr
+    assert out.read_text() == "earlier\n"
 
 
 def test_backbone_covariance_carries_the_discrepancy(tmp_path: Path, small_prior: object) -> None:
