@@ -305,10 +305,14 @@ PRIOR_KEYS = {"modes", "samples", "dropped", "seed", "envelope", "mc_error", "me
 DISCREPANCY_KEYS = {"tip", "strings", "backbone"}
 
 
+PRIOR_BOUND = 1e6
+"""Largest magnitude of any number of a ``prior:`` section (1/m, 1/m^2, m^2, rad^2)."""
+
+
 def _matrix(v: Any, where: str, n: int) -> np.ndarray[Any, np.dtype[np.float64]]:
     if not isinstance(v, list) or len(v) != n or not all(
-            isinstance(r, list) and len(r) == n and all(_finite(x) for x in r) for r in v):
-        _fail(where, f"must be a {n} x {n} list of lists of finite numbers")
+            isinstance(r, list) and len(r) == n and all(_finite(x) and abs(x) <= PRIOR_BOUND for x in r) for r in v):
+        _fail(where, f"must be a {n} x {n} list of lists of finite numbers within +-{PRIOR_BOUND:g}")
     return np.array(v, dtype=float)
 
 
@@ -327,10 +331,10 @@ def _validate_prior(p: Any, elements: list[dict[str, Any]]) -> dict[str, Any]:
                                               f"has {e['modes']}: run iscr-fusion prior again")
     n = sum(sum(e["modes"]) for e in segs)
     mean = p.get("mean")
-    if not isinstance(mean, list) or len(mean) != n or not all(_finite(x) for x in mean):
+    if not isinstance(mean, list) or len(mean) != n or not all(_finite(x) and abs(x) <= PRIOR_BOUND for x in mean):
         _fail("prior.mean", f"must be a list of {n} finite numbers (every segment's coefficients)")
     cov = _matrix(p.get("covariance"), "prior.covariance", n)
-    if not np.allclose(cov, cov.T, rtol=1e-6, atol=1e-12) or np.linalg.eigvalsh(0.5 * (cov + cov.T)).min() <= 0:
+    if not np.allclose(cov, cov.T, rtol=1e-6, atol=1e-12) or not np.linalg.eigvalsh(0.5 * (cov + cov.T)).min() > 0:
         _fail("prior.covariance", "must be symmetric positive definite")
     disc = p.get("discrepancy", {})
     _check_keys(disc, DISCREPANCY_KEYS, "prior.discrepancy")
@@ -339,8 +343,9 @@ def _validate_prior(p: Any, elements: list[dict[str, Any]]) -> dict[str, Any]:
         _fail("prior.discrepancy.tip", "must be symmetric positive semi-definite")
     strings = disc.get("strings", {})
     known = {q["name"] for e in segs for q in e["strings"]}
-    if not isinstance(strings, dict) or not all(k in known and _finite(v) and v >= 0 for k, v in strings.items()):
-        _fail("prior.discrepancy.strings", "must map string names of the description to stds >= 0 [m]")
+    if not isinstance(strings, dict) or not all(k in known and _finite(v) and 0 <= v <= 1.0
+                                                for k, v in strings.items()):
+        _fail("prior.discrepancy.strings", "must map string names of the description to stds in [0, 1] m")
     backbone = disc.get("backbone", {})
     if not isinstance(backbone, dict) or not set(backbone) <= {e["name"] for e in segs}:
         _fail("prior.discrepancy.backbone", "must map segment names to lists of 3x3 covariances [m^2]")

@@ -212,3 +212,24 @@ def test_every_estimator_starts_from_the_prior(tmp_path: Path, small_prior: obje
     # the static solve with no readings returns the prior
     sol = solve_shape(r, {})
     assert np.allclose(sol.cov[ix], sp.second_moment, rtol=1e-6, atol=1e-12)
+
+
+@pytest.mark.parametrize("change,match", [
+    (lambda p: p.update(mean=p["mean"][:-1]), r"prior\.mean: must be a list of"),
+    (lambda p: p["covariance"][0].__setitem__(0, -1.0), r"prior\.covariance: must be symmetric positive definite"),
+    (lambda p: p["covariance"][0].__setitem__(1, 1e300), r"prior\.covariance: must be a"),
+    (lambda p: p["discrepancy"]["strings"].update({"nobody": 1e-4}), r"prior\.discrepancy\.strings"),
+    (lambda p: p["discrepancy"].update(tip=[[1.0]]), r"prior\.discrepancy\.tip: must be a 6 x 6"),
+    (lambda p: p.update(bogus=1), r"prior\.bogus: unknown key"),
+])
+def test_a_bad_prior_section_is_one_clear_error(small_prior: object, change: object, match: str) -> None:
+    import copy
+    d = copy.deepcopy(Robot.from_yaml(SINGLE).description)
+    sec = copy.deepcopy(small_prior.to_section())  # type: ignore[attr-defined]
+    for e in d["chain"]:
+        if e["type"] == "continuum":
+            e["modes"] = list(sec["modes"][e["name"]])
+    change(sec)  # type: ignore[operator]
+    d["prior"] = sec
+    with pytest.raises(RobotDescriptionError, match=match):
+        Robot.from_dict(d)
