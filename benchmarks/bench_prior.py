@@ -72,12 +72,12 @@ def timing(samples: int, given: Path | None) -> None:
               f"prior's basis {b:,.0f}, ratio {b / a:.2f}")
 
 
-def accuracy(seeds: int) -> None:
+def accuracy(seeds: int, prior_robot: Path) -> None:
     from prior_testing import ESTIMATORS, KINDS, loaded_recording, tip_figures, tuned
 
     from iscr_fusion.kinematics.robot import Robot
     base = Robot.from_yaml(ROOT / "datasets/robots/single_segment.yaml")
-    pri = Robot.from_yaml(ROOT / "datasets/robots/single_segment_prior.yaml")
+    pri = Robot.from_yaml(prior_robot)
     rows: dict[tuple[str, str, str], list] = {}
     for kind in KINDS:
         for seed in range(seeds):
@@ -111,13 +111,15 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--skip-timing", action="store_true")
     ap.add_argument("--skip-accuracy", action="store_true")
+    ap.add_argument("--prior-robot", type=Path, default=ROOT / "datasets/robots/single_segment_prior.yaml",
+                    help="the single-segment description with a prior for the accuracy table (default the shipped one)")
     ap.add_argument("--prior", type=Path, default=None,
                     help="an iscr.yaml prior already made (the EKF's speed only, no prior run timed)")
     a = ap.parse_args()
     if not a.skip_timing:
         timing(a.samples, a.prior)
     if not a.skip_accuracy:
-        accuracy(a.seeds)
+        accuracy(a.seeds, a.prior_robot)
 
 
 if __name__ == "__main__":
