@@ -32,7 +32,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -43,7 +43,7 @@ from ..errors import IscrFusionError
 from ..kinematics.basis import curvature_basis
 from ..kinematics.lie import so3_log
 from ..kinematics.robot import Robot
-from .cosserat import path_lengths
+from .cosserat import path_lengths, stiffness
 from .loads import LoadedRod, Loads
 
 VARIANCE_FLOOR = 0.05**2
@@ -139,7 +139,7 @@ def draw_loads(robot: Robot, envelope: Envelope, n: int, rng: np.random.Generato
     S = len(segs)
     J = envelope.max_points
     loads = Loads.zeros(robot, n, J)
-    EI = np.array([float(s.stiffness.get("EI", 0.02)) for s in segs])
+    EI = np.array([float(stiffness(s)[0][0]) for s in segs])
     L = np.array([s.length for s in segs])
     w = envelope.weights()[None, :] * rng.uniform(size=(n, 6))
     last = S - 1
@@ -291,7 +291,6 @@ class ShapePrior:
     mc_cov_rel_error: float
     mc_tip_std_rel_error: float
     deflection_reached: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    extra: dict[str, Any] = field(default_factory=dict)
 
     def to_section(self) -> dict[str, Any]:
         """The ``prior:`` mapping of a description (plain numbers and lists)."""

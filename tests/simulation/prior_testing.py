@@ -14,7 +14,7 @@ from iscr_fusion.estimation.propagate import to_estimates
 from iscr_fusion.estimation.smoother import Smoother
 from iscr_fusion.estimation.types import Measurement, RunResult
 from iscr_fusion.kinematics.robot import Robot
-from iscr_fusion.simulation.cosserat import path_lengths
+from iscr_fusion.simulation.cosserat import path_lengths, stiffness
 from iscr_fusion.simulation.loads import LoadedRod, Loads
 from iscr_fusion.simulation.prior import PROBE, lateral_deflection, robot_length
 
@@ -35,7 +35,7 @@ def loaded_recording(robot: Robot, kind: str, seed: int, samples: int = 30, defl
     about ``deflection`` of the robot's length at full load (linear probe), readings with noise."""
     rng = np.random.default_rng(seed)
     seg = robot.segments[-1]
-    EI, L = float(seg.stiffness.get("EI", 0.02)), seg.length
+    EI, L = float(stiffness(seg)[0][0]), seg.length
     phi = rng.uniform(0, 2 * np.pi)
     lateral = np.array([np.cos(phi), np.sin(phi), 0.0])
     one = Loads.zeros(robot, 1, 1)
