@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any
 
 from ruamel.yaml import YAML
 from ruamel.yaml.comments import CommentedMap, CommentedSeq
+from ruamel.yaml.representer import RoundTripRepresenter
 
 from ..errors import OutputError, RobotDescriptionError
 from ..kinematics.description import validate_description
@@ -226,3 +227,52 @@ def check_output(src: Path, dst: Path, force: bool) -> None:
         raise OutputError(f"{dst}: exists already (use --force to replace it)")
     if not dst.parent.is_dir():
         raise OutputError(f"{dst.parent}: no such directory")
+
+
+class _Float(float):
+    """A float written with a decimal point and a signed exponent (``1.0e-10``, never ``1e-10``,
+    which YAML 1.1 readers such as PyYAML take for a string), to :data:`DIGITS` digits."""
+
+
+def _represent_float(representer: Any, data: _Float) -> Any:
+    text = f"{float(data):.{DIGITS}g}"
+    mantissa, _, exponent = text.partition("e")
+    if "." not in mantissa and mantissa.lstrip("-").isdigit():
+        mantissa += ".0"
+    return representer.represent_scalar("tag:yaml.org,2002:float", mantissa + ("e" + exponent if exponent else ""))
+
+
+RoundTripRepresenter.add_representer(_Float, _represent_float)
+
+
+def _flow_node(v: Any) -> Any:
+    """A plain value as the document holds it: mappings as block maps, lists of numbers as flow
+    sequences, lists of lists as block sequences of flow rows, numbers rounded."""
+    if isinstance(v, dict):
+        m = CommentedMap()
+        for k, x in v.items():
+            m[k] = _flow_node(x)
+        return m
+    if isinstance(v, list) and v and all(isinstance(x, list) for x in v):
+        return CommentedSeq([_flow_node(x) for x in v])
+    if isinstance(v, list):
+        seq = CommentedSeq([_flow_node(x) for x in v])
+        seq.fa.set_flow_style()
+        return seq
+    if isinstance(v, float):
+        return _Float(v)
+    return v
+
+
+def write_prior(src: str | Path, dst: str | Path, section: dict[str, Any], force: bool = False,
+                header: str | None = None) -> None:
+    """Write ``dst``: the description ``src`` with its top-level ``prior:`` section set to ``section``
+    (replacing any there was) and each segment's ``modes`` set to the prior's basis
+    (``section["modes"]``), every other line unchanged (:func:`write_edited`)."""
+    def edit(doc: CommentedMap) -> None:
+        for name, modes in section["modes"].items():
+            element(doc, name)["modes"] = flow_list(list(modes))
+        doc.pop("prior", None)
+        doc["prior"] = _flow_node(section)
+
+    write_edited(src, dst, edit, force=force, header=header)

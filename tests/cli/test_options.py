@@ -134,6 +134,7 @@ RUNS = {  # every command, and each of its paths: one recording, several, stream
     "ros_play": (["ros-play", "{out}/missing"], 2),
     "ros": (["ros", "--robot", "{out}/missing.yaml"], 2),
     "export": (["export", "{t}", "--format", "csv", "--out", "{out}/t.csv"], 0),
+    "prior": (["prior", "--robot", "{out}/missing.yaml", "--out", "{out}/p.yaml"], 2),
 }
 
 
@@ -222,7 +223,7 @@ def _subcommands() -> list[str]:
 
 REQUIRED = {"track": ["BAG", "--out", "o"], "smooth": ["BAG", "--out", "o"], "static": ["BAG", "--out", "o"],
             "tune": ["BAG", "--out", "o.yaml"], "evaluate": ["BAG"], "simulate": ["--out", "o"],
-            "design": ["--out", "o.yaml"], "urdf": ["--out", "o.urdf"], "ros-play": ["BAG"], "demo": ["--out", "o"]}
+            "design": ["--out", "o.yaml"], "prior": ["--out", "o.yaml"], "urdf": ["--out", "o.urdf"], "ros-play": ["BAG"], "demo": ["--out", "o"]}
 """What each command needs besides ``--robot`` (``BAG``: a recording)."""
 
 

@@ -11,6 +11,7 @@ from . import (
     design,
     evaluate,
     export,
+    prior,
     ros,
     ros_play,
     simulate,
@@ -22,5 +23,5 @@ from . import (
     urdf,
 )
 
-COMMANDS = [summary, analyze, design, simulate, track, smooth, static, tune, evaluate, export, demo, urdf, ros,
-            ros_play]
+COMMANDS = [summary, analyze, design, simulate, track, smooth, static, tune, prior, evaluate, export, demo, urdf,
+            ros, ros_play]
