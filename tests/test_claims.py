@@ -100,6 +100,8 @@ PARAMETERS = (
     ("iscr_fusion/estimation/clock.py", "2^31 - 1 s changes nothing"),  # the one bad packet
     ("iscr_fusion/estimation/clock.py", "is implausible [ns] (1 s)"),  # the plausibility bounds
     ("iscr_fusion/estimation/clock.py", "is implausible [ns] (10 s)"),
+    ("iscr_fusion/ros/diagnostics.py", "stamped more than 1 s ahead of it"),  # the same bounds
+    ("iscr_fusion/ros/diagnostics.py", "or 10 s behind is dropped"),
     ("iscr_fusion/ros/play.py", "its default is 3 s"),
     ("iscr_fusion/ros/play.py", "to 3 s by default"),
     ("iscr_fusion/simulation/scenario.py", "``factor`` times faster"),  # the scenario's speed-up key

@@ -32,11 +32,12 @@ JOINT_STATE = "sensor_msgs/msg/JointState"
 TRUTH_TYPES = {TRUTH_TIP: {"geometry_msgs/msg/PoseStamped"}, TRUTH_BACKBONE: {"geometry_msgs/msg/PoseArray"},
                TRUTH_STATE: {"std_msgs/msg/Float64MultiArray"}}
 """Truth topics of simulated bags and their message types."""
-ESTIMATE_TYPES = {EST_TIP: {"geometry_msgs/msg/PoseWithCovarianceStamped"},
-                  EST_BACKBONE: {"geometry_msgs/msg/PoseArray"},
-                  EST_STATE: {"std_msgs/msg/Float64MultiArray"}}
-ESTIMATE_TYPES |= {SMOOTHED_TOPICS[k]: v for k, v in ESTIMATE_TYPES.items()} | TRUTH_TYPES
-"""Topics of an estimate bag (section 4), and the truth topics it may carry, with their types."""
+_EKF_TYPES = {EST_TIP: {"geometry_msgs/msg/PoseWithCovarianceStamped"},
+              EST_BACKBONE: {"geometry_msgs/msg/PoseArray"},
+              EST_STATE: {"std_msgs/msg/Float64MultiArray"}}
+ESTIMATE_TYPES = _EKF_TYPES | {SMOOTHED_TOPICS[k]: v for k, v in _EKF_TYPES.items()} | TRUTH_TYPES
+"""Topics of an estimate bag (section 4: the EKF's, a fixed-lag smoother's), and the truth topics it
+may carry, with their types."""
 JOURNAL_MAGIC = b"ISCRJNL"
 """First bytes of a live session's journal of any format (:mod:`iscr_fusion.io.journal`: ``ISCRJNL1``,
 ``ISCRJNL2``), which is no bag."""
