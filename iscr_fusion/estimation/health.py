@@ -18,8 +18,9 @@
   with one of its sensor streams for good, whatever the other says -- the filter is reported
   (``diverged``, with the time in :attr:`HealthMonitor.events`) and re-initialised from the static solve
   (:func:`~iscr_fusion.estimation.static.solve_shape` with the prior, from the straight shape)
-  of the latest strings and joints readings: the robot state and its covariance from the
-  solve, rates and biases from the prior.  The window then starts again.  A tracker with
+  of the latest strings and joints readings of the sensors not isolated
+  (:mod:`~iscr_fusion.estimation.faults`; their innovation windows start again): the robot state
+  and its covariance from the solve, rates and biases from the prior.  The window then starts again.  A tracker with
   adaptive process noise (``TrackerParams(adaptive=True)``) answers a sustained excess by
   itself, raising its process noise over its covariance-matching window: its divergence needs
   that window's updates (:data:`~iscr_fusion.estimation.adaptive.WINDOW`) more above the
@@ -223,6 +224,11 @@ class HealthMonitor:
         layout = tr.layout
         x0, P0 = layout.prior()
         readings: Mapping[str, float] = {**self._last.get("joints", {}), **self._last.get("strings", {})}
+        faults = getattr(tr, "faults", None)  # only the healthy sensors (estimation.faults)
+        if faults is not None:
+            isolated = faults.isolated
+            readings = {k: v for k, v in readings.items() if k not in isolated}
+            faults.restart_innovations()
         try:
             sol = solve_shape(tr.robot, readings, prior=True)
             if np.all(np.isfinite(sol.mean)) and np.all(np.isfinite(sol.cov)):

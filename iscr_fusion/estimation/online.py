@@ -24,8 +24,8 @@ out of it: ``track``'s replay (:func:`~iscr_fusion.estimation.replay.run_tracker
 * *The record*: :attr:`result`, a :class:`~iscr_fusion.estimation.types.RunResult`.  With
   ``keep=True`` it holds every estimate; with ``keep=False`` nothing but counts and a
   :class:`~iscr_fusion.estimation.types.NisTally` (bounded memory: a stream, a node running for
-  hours).  :meth:`finish` writes the counts, the time spent in the tracker and the health and
-  adaptive-noise summaries into it.
+  hours).  :meth:`finish` writes the counts, the time spent in the tracker and the health,
+  sensor-fault and adaptive-noise summaries into it.
 
 :meth:`feed` is the one place every measurement passes, once: what later runs beside the EKF on the
 same measurements (a fixed-lag smoother stream, per-sensor fault isolation) belongs there, and
@@ -179,4 +179,5 @@ class OnlineSession:
         if tr.adaptive is not None:
             res.info["adaptive process noise (last scales)"] = tr.adaptive.summary()
         res.info |= tr.health.info()
+        res.info |= tr.faults.info()  # the isolated sensors, by name
         return res

@@ -21,6 +21,10 @@ Faults:
   filterpy's update then takes the readings that are kept.
 * NaN/inf readings and readings beyond their geometric bound are skipped and counted; unknown
   names are ignored and counted (both by :meth:`~iscr_fusion.estimation.models.SensorSuite.split`).
+* Sensor faults (:mod:`~iscr_fusion.estimation.faults`, :attr:`Tracker.faults`): every sensor's
+  readings and prior innovations are watched over a window; a sensor found stuck, at its
+  geometric bound or with inconsistent innovations is isolated (its readings left out by name,
+  counted as ``isolated``) until it recovers.
 * Numerical health (:mod:`~iscr_fusion.estimation.health`, after every :meth:`Tracker.fuse`): a
   covariance that is not symmetric positive definite is repaired and counted; a filter whose
   NIS stays above its 99.9% bound is reported and re-initialised from the static solve.  A state
@@ -56,6 +60,7 @@ from .._typing import Array, IntArray
 from ..conventions import DEFAULT_GATE, MOTIONS, POINTS_PER_SEGMENT
 from ..kinematics.robot import Robot
 from .adaptive import AdaptiveProcessNoise
+from .faults import FaultConfig, SensorFaultMonitor, normalised_innovations
 from .health import HealthConfig, HealthMonitor
 from .kalman import innovation_covariance
 from .models import Evaluation, SensorSuite, StackedSensors, StateLayout
@@ -100,6 +105,8 @@ class TrackerParams:
         (:class:`~iscr_fusion.estimation.adaptive.AdaptiveProcessNoise`).
     health : settings of the numerical health monitor
         (:class:`~iscr_fusion.estimation.health.HealthConfig`).
+    faults : settings of the per-sensor fault detection and isolation
+        (:class:`~iscr_fusion.estimation.faults.FaultConfig`).
     """
 
     motion: str = "random_walk"
@@ -108,6 +115,7 @@ class TrackerParams:
     iterations: int = 1
     adaptive: bool = False
     health: HealthConfig = field(default_factory=HealthConfig)
+    faults: FaultConfig = field(default_factory=FaultConfig)
 
     def __post_init__(self) -> None:
         if self.motion not in MOTIONS:
@@ -222,6 +230,7 @@ class Tracker:
         self._process: dict[int, tuple[Array, Array]] = {}
         self.adaptive = AdaptiveProcessNoise(self.layout) if p.adaptive else None
         self._blocks: dict[tuple[int, ...], tuple[IntArray, Array, Array]] = {}
+        self.faults = SensorFaultMonitor(self.suite, p.faults)
         self.health = HealthMonitor(self, p.health)
 
     def reset(self, mean: Array | None = None, cov: Array | None = None) -> None:
@@ -354,17 +363,34 @@ class Tracker:
         self.counts["skipped"] += skipped
         self.counts["unknown"] += len(unknown)
         if not groups:
+            self.faults.observe(t_ns, readings)  # the bound and stuck tests see every reading
             self.health.innovation(_NONE, _NONE_S)
             return self._estimate(t_ns, skipped=skipped)
         ekf = self.ekf
         x_prior = ekf.x
         stack = self.suite.stacked(groups)
         h, H = stack.evaluate(x_prior)  # the message's one evaluation: the gate's and filterpy's
-        names = [g[1] for g in groups]
         z = np.concatenate([g[2] for g in groups]) if len(groups) > 1 else groups[0][2]
         r = stack.sigma ** 2
         _, S = innovation_covariance(ekf.P, H, r)
         y = z - h
+        isolated = self.faults.observe(t_ns, readings, stack.names, normalised_innovations(y, S)
+                                       if self.faults.config.enabled else None)
+        if isolated:  # leave the isolated sensors out by name (estimation.faults), then as before
+            groups = [(m, [nm for nm in g_names if nm not in isolated],
+                       zg[[nm not in isolated for nm in g_names]]) for m, g_names, zg in groups]
+            groups = [g for g in groups if g[1]]
+            self.counts["isolated"] = self.counts.get("isolated", 0) + len(isolated)
+            if not groups:
+                self.health.innovation(_NONE, _NONE_S)
+                return self._estimate(t_ns, skipped=skipped)
+            stack = self.suite.stacked(groups)
+            h, H = stack.evaluate(x_prior)
+            z = np.concatenate([g[2] for g in groups]) if len(groups) > 1 else groups[0][2]
+            r = stack.sigma ** 2
+            _, S = innovation_covariance(ekf.P, H, r)
+            y = z - h
+        names = [g[1] for g in groups]
         if self.adaptive is not None:  # before the gate: every reading counts
             edges = np.cumsum([0, *stack.sizes])
             self.adaptive.observe(groups, [Evaluation(nm, h[a:b], H[a:b], stack.sigma[a:b])

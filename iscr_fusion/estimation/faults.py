@@ -1,0 +1,364 @@
+"""Sensor fault detection and isolation: each string, tendon and encoder watched by name.
+
+:class:`SensorFaultMonitor` keeps, per sensor ``i`` (every name of the
+:class:`~iscr_fusion.estimation.models.SensorSuite`), its last ``N`` (:attr:`FaultConfig.window`)
+readings ``z_k`` and, where an estimator predicts it, its last ``N`` normalised innovations at the
+prior, ``nu_i = (S^-1 y)_i / sqrt((S^-1)_ii)`` of the message's innovations ``y = z - h(x^-)``
+with covariance ``S = H P^- H^T + R`` (before the gate, so a rejected reading still counts).  This
+is the generalised likelihood ratio of a fault on sensor ``i`` alone (an unknown offset along
+``e_i``): ``nu_i^2 = max_b [y^T S^-1 y - (y - b e_i)^T S^-1 (y - b e_i)]``, ``N(0, 1)`` for a healthy
+sensor of a consistent filter, and, unlike ``y_i / sqrt(S_ii)``, it points at the faulty sensor
+rather than at the neighbours whose innovations the fault's pull on the state has raised (a
+segment's strings alone barely outnumber its modes).  Three tests run on a full window; ``alpha``
+(:attr:`FaultConfig.false_alarm`, 1e-6) is each test's false-alarm probability per window on a
+healthy sensor:
+
+* *stuck* (the reading no longer moves with the robot nor with its noise): with the window's
+  ``M = N/2`` disjoint consecutive pairs, ``D = sum_j (z_{2j+1} - z_{2j})^2 / (2 sigma_i^2)``.  For a
+  healthy sensor, white noise of std ``sigma_i`` alone makes ``D ~ chi2(M)`` (the pairs do not
+  overlap, so their differences are independent); the robot's motion only adds a non-centrality,
+  which makes ``D`` larger.  Stuck when ``D < chi2.ppf(alpha, M)``, or when the same statistic over
+  the window's last 4 readings (2 pairs) is below ``chi2.ppf(alpha, 2) = -2 ln(1 - alpha)`` (2e-6:
+  a reading that repeats itself exactly is found after 4 readings, before its growing error has
+  fooled the gate into rejecting the sensors that move).  A sensor is isolated as stuck only
+  while fewer than half the sensors of its message kind (the strings topic; the joints topic) are
+  stuck too: a whole message frozen is a transport fault, which the divergence check of
+  :mod:`~iscr_fusion.estimation.health` answers (the others do not move either).
+* *at its bound*: a finite reading with ``|z| >= b_i``, the geometric bound of
+  :attr:`~iscr_fusion.estimation.models.SensorSuite.bound` (a string or tendon cannot change by its
+  whole straight length; readings beyond it are dropped by every estimator already, readings *at*
+  it are not).  Isolated after :attr:`FaultConfig.bound_readings` (3) consecutive such readings: a
+  single glitch is the gate's job.
+* *innovations* (a jump, a drift, a bias, or a stuck value while the robot moves):
+  ``T = sum_k min(nu_k^2, c^2)`` over the window, ``c = 3`` (:attr:`FaultConfig.clip`).  For a
+  consistent filter the innovations are white, ``sum_k nu_k^2 ~ chi2(N)``, and the clipped ``T`` is
+  smaller, so the bound below keeps its false-alarm probability ``<= alpha``; the clip makes one
+  glitch (an outlier, which the gate rejects) add at most ``c^2 = 9``: it takes about six readings
+  beyond ``3 sigma`` in one window, a persistent fault, to fail the test.  Model error (a Cosserat
+  rod against the modal model, a tip load) inflates every sensor of a group alike, so the bound is scaled by the group's common inflation,
+  ``lambda_g = max(1, median_{j in g} T_j / N)`` (the group: one model, e.g. a segment's strings; the
+  median of the group is not moved by one faulty member).  Inconsistent when
+  ``T > lambda_g chi2.ppf(1 - alpha, N)``.  At most one sensor of a group is isolated by this test
+  per message (the largest ``T / bound``), and never more than half of a group: a fault pulls the
+  state and with it its neighbours' innovations, the isolation of the worst one removes that pull.
+  Strings and tendons only: an encoder is the one sensor of its joint, so an offset in it cannot be
+  told from the joint's motion (a lagging motion model makes its innovations large with no fault);
+  the stuck and bound tests watch encoders too.
+
+An isolated sensor is excluded by name from the update (its rows left out before the gate); its
+innovations are still computed (against the state the others give), so that it can be
+re-admitted.  *Hysteresis*: a sensor is re-admitted when every test has passed, at the stricter
+re-admission level ``beta`` (:attr:`FaultConfig.readmit_level`, 1%: ``D >= chi2.ppf(beta, M)``,
+``T <= lambda_g chi2.ppf(1 - beta, N)``, no reading at its bound in the window), for
+:attr:`FaultConfig.readmit_readings` consecutive readings (default ``N``): the window that saw the
+fault has passed and a whole clean one after it.
+
+Readings, not seconds, make the window: at 50 Hz the default 20 readings are 0.4 s, so a stuck or
+bound sensor is isolated about 0.4 s after its fault begins.  Limits: a sensor quantised more
+coarsely than its ``sigma`` and at rest reads a constant, which the stuck test takes for a fault
+(describe its ``sigma`` as at least its resolution); a slow drift is found once its innovations
+exceed the group's by the bound above, not before.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.stats import chi2
+
+from .._typing import Array, IntArray
+from .models import EncoderModel, SensorSuite
+
+STUCK = "stuck"
+BOUND = "at its geometric bound"
+INNOVATIONS = "inconsistent innovations"
+REASONS = (STUCK, BOUND, INNOVATIONS)
+"""Why a sensor is isolated (as the summary and ``/diagnostics`` name it)."""
+
+
+@dataclass(frozen=True)
+class FaultConfig:
+    """Settings of :class:`SensorFaultMonitor` (see the module docstring).
+
+    enabled : watch and isolate (False: every reading is used, as before issue 23).
+    window : readings per sensor in a window ``N`` (even, >= 4).
+    false_alarm : ``alpha``, each test's false-alarm probability per window.
+    readmit_level : ``beta``, the re-admission level of every test (hysteresis; > ``alpha``).
+    readmit_readings : consecutive passing readings before re-admission (0: ``window``).
+    bound_readings : consecutive readings at or beyond the bound that isolate.
+    clip : ``c``, each ``|nu_k|`` is clipped at ``c`` in the innovation test (one glitch adds at most ``c^2``).
+    """
+
+    enabled: bool = True
+    window: int = 20
+    false_alarm: float = 1e-6
+    readmit_level: float = 0.01
+    readmit_readings: int = 0
+    bound_readings: int = 3
+    clip: float = 3.0
+
+    def __post_init__(self) -> None:
+        if int(self.window) != self.window or self.window < 4 or self.window % 2:
+            raise ValueError(f"window must be an even whole number >= 4, not {self.window!r}")
+        if not 0.0 < self.false_alarm < self.readmit_level < 0.5:
+            raise ValueError("need 0 < false_alarm < readmit_level < 0.5, not "
+                             f"{self.false_alarm!r}, {self.readmit_level!r}")
+        if self.readmit_readings < 0 or self.bound_readings < 1:
+            raise ValueError("readmit_readings must be >= 0 and bound_readings >= 1")
+
+
+@dataclass
+class Isolation:
+    """One period a sensor was left out: ``name``, ``reason``, from ``start_ns`` to ``end_ns``
+    (None while it lasts)."""
+
+    name: str
+    reason: str
+    start_ns: int
+    end_ns: int | None = None
+
+    def covers(self, t_ns: int) -> bool:
+        """Whether the sensor was isolated at ``t_ns``."""
+        return self.start_ns <= t_ns and (self.end_ns is None or t_ns < self.end_ns)
+
+
+@dataclass
+class SensorFaultMonitor:
+    """Per-sensor windows, tests and isolations (see the module docstring)."""
+
+    suite: SensorSuite
+    config: FaultConfig = field(default_factory=FaultConfig)
+
+    def __post_init__(self) -> None:
+        c = self.config
+        self.names: list[str] = self.suite.names
+        self._index = {n: i for i, n in enumerate(self.names)}
+        m = len(self.names)
+        self._sigma = np.concatenate([np.asarray(md.sigma, dtype=float) for md in self.suite.models]) if m else \
+            np.zeros(0)
+        self._bound = np.array([self.suite.bound[n] for n in self.names], dtype=float)
+        self._group = np.concatenate([np.full(len(md.names), g) for g, md in enumerate(self.suite.models)]).astype(
+            int) if m else np.zeros(0, dtype=int)
+        self._group_size = np.bincount(self._group, minlength=len(self.suite.models)) if m else np.zeros(0, int)
+        self._path = np.array([not isinstance(self.suite.owner[n], EncoderModel) for n in self.names], dtype=bool)
+        self._joints_kind = np.array([isinstance(self.suite.owner[n], EncoderModel) or
+                                      self.suite.owner[n].kind == "tendons" for n in self.names], dtype=bool)
+        N = int(c.window)
+        self._N = N
+        self._z = np.zeros((N, m))
+        self._z_n = np.zeros(m, dtype=np.int64)   # readings seen (ring position = count % N)
+        self._nu = np.zeros((N, m))
+        self._nu_n = np.zeros(m, dtype=np.int64)
+        self._at_bound = np.zeros(m, dtype=np.int64)   # consecutive readings at or beyond the bound
+        self._bound_seen = np.full(m, -1, dtype=np.int64)  # reading count of the last one at the bound
+        self._passing = np.zeros(m, dtype=np.int64)   # consecutive readings passing re-admission
+        self._isolated = np.zeros(m, dtype=bool)
+        self._reason: dict[str, str] = {}
+        self.isolations: list[Isolation] = []
+        self.left_out = 0
+        """Readings left out of updates because their sensor was isolated."""
+        M = N // 2
+        a, b = c.false_alarm, c.readmit_level
+        self._stuck_lo, self._stuck_ok = float(chi2.ppf(a, M)), float(chi2.ppf(b, M))
+        self._stuck_short = float(chi2.ppf(a, 2))
+        self._innov_hi, self._innov_ok = float(chi2.ppf(1 - a, N)), float(chi2.ppf(1 - b, N))
+        self._readmit = int(c.readmit_readings) or N
+        self._clip = float(c.clip) ** 2
+        self._plans: dict[tuple[str, ...], tuple[IntArray, IntArray]] = {}
+        self._order = (np.arange(N)[:, None])
+        self._t_first: int | None = None
+
+    # ------------------------------------------------------------------ state
+    @property
+    def isolated(self) -> dict[str, str]:
+        """Isolated sensors now: name -> reason."""
+        return dict(self._reason)
+
+    def restart_innovations(self) -> None:
+        """Forget the innovation windows (the filter was re-initialised: its old innovations say
+        nothing of the sensors now); reading windows, bound counts and isolations are kept."""
+        self._nu_n[:] = 0
+
+    def _plan(self, names: tuple[str, ...]) -> tuple[IntArray, IntArray]:
+        """Positions in the message of its known names, and their sensor indices (cached)."""
+        p = self._plans.get(names)
+        if p is None:
+            if len(self._plans) > 256:
+                self._plans.clear()
+            pos = [k for k, n in enumerate(names) if n in self._index]
+            p = self._plans[names] = (np.array(pos, dtype=int), np.array([self._index[names[k]] for k in pos],
+                                                                          dtype=int))
+        return p
+
+    # ------------------------------------------------------------------ feeding
+    def observe(self, t_ns: int, readings: Mapping[str, float], names: Sequence[str] = (),
+                nu: Array | None = None) -> frozenset[str]:
+        """One message: its raw ``readings`` (every known name; non-finite values ignored) and, for
+        the evaluated ``names``, their normalised innovations ``nu`` (:func:`normalised_innovations`).
+        Updates the windows, runs the tests of the sensors it touched and returns the names of this
+        message that are isolated (to be left out of the update)."""
+        if not self.config.enabled or not readings:
+            return frozenset()
+        if self._t_first is None:
+            self._t_first = int(t_ns)
+        N = self._N
+        pos, idx = self._plan(tuple(readings))
+        if not len(idx):
+            return frozenset()
+        try:
+            vals = np.fromiter(readings.values(), dtype=float, count=len(readings))[pos]
+        except (TypeError, ValueError):
+            vals = np.array([_as_float(v) for v in readings.values()])[pos]
+        ok = np.isfinite(vals)
+        idx, vals = idx[ok], vals[ok]
+        if not len(idx):
+            return frozenset()
+        self._z[self._z_n[idx] % N, idx] = vals
+        self._z_n[idx] += 1
+        at = np.abs(vals) >= self._bound[idx]
+        self._at_bound[idx] = np.where(at, self._at_bound[idx] + 1, 0)
+        self._bound_seen[idx[at]] = self._z_n[idx[at]]
+        if names and nu is not None and len(nu):
+            _, iv = self._plan(tuple(names))
+            nu2 = np.minimum(np.asarray(nu, dtype=float) ** 2, self._clip)
+            good = np.isfinite(nu2)
+            iv, nu2 = iv[good], nu2[good]
+            self._nu[self._nu_n[iv] % N, iv] = nu2
+            self._nu_n[iv] += 1
+        self._decide(int(t_ns), idx)
+        if not self._isolated[idx].any():
+            return frozenset()
+        out = frozenset(self.names[i] for i in idx[self._isolated[idx]])
+        self.left_out += len(out)
+        return out
+
+    # ------------------------------------------------------------------ tests
+    def _stuck_statistic(self, idx: IntArray) -> tuple[Array, Array]:
+        """``D`` of the sensors ``idx`` over the whole window and over its last 4 readings (2 pairs;
+        NaN where the window is not full)."""
+        N = self._N
+        n = self._z_n[idx]
+        rows = (n[None, :] + self._order) % N  # oldest first
+        Z = self._z[rows, idx[None, :]]
+        with np.errstate(over="ignore", invalid="ignore"):  # hostile readings (1e300): D = inf, not stuck
+            d2 = (Z[1::2] - Z[0::2]) ** 2 / (2.0 * self._sigma[idx] ** 2)
+        full = n >= N
+        return np.where(full, np.sum(d2, axis=0), np.nan), np.where(full, d2[-2] + d2[-1], np.nan)
+
+    def _innovation_ratio(self, idx: IntArray) -> tuple[Array, Array]:
+        """``T / (lambda_g chi2.ppf(1 - alpha, N))`` and the same at the re-admission level, of the
+        sensors ``idx`` (NaN where their window is not full)."""
+        N = self._N
+        full = self._nu_n >= N
+        T = np.where(full, self._nu.sum(axis=0), np.nan)
+        per = T / N
+        groups = self._group[idx]
+        lam_g: dict[int, float] = {}
+        for g in np.unique(groups).tolist():
+            members = per[(self._group == g) & full]
+            lam_g[g] = max(1.0, float(np.median(members))) if len(members) >= 3 else 1.0
+        lam = np.array([lam_g[g] for g in groups.tolist()])
+        Ti = T[idx]
+        return Ti / (lam * self._innov_hi), Ti / (lam * self._innov_ok)
+
+    def _decide(self, t_ns: int, idx: IntArray) -> None:
+        """Run the tests of the sensors ``idx`` and isolate or re-admit them."""
+        D, D_short = self._stuck_statistic(idx)
+        stuck = (D < self._stuck_lo) | (D_short < self._stuck_short)  # NaN: not tested
+        # "while others move": fewer than half of the sensors of the same message kind are stuck
+        kind = self._joints_kind[idx]
+        for joints in (False, True):
+            sel = kind == joints
+            if sel.any() and 2 * int(np.count_nonzero(stuck[sel])) >= int(np.count_nonzero(sel)):
+                stuck[sel] = False
+        at_bound = self._at_bound[idx] >= self.config.bound_readings
+        ratio, ratio_ok = self._innovation_ratio(idx)
+        inconsistent = (ratio > 1.0) & self._path[idx]
+        # at most one per group per message, never more than half of a group
+        for g in np.unique(self._group[idx[inconsistent]]):
+            cand = np.flatnonzero(inconsistent & (self._group[idx] == g))
+            already = int(np.count_nonzero(self._isolated & (self._group == g)))
+            worst = cand[int(np.argmax(ratio[cand]))]
+            inconsistent[cand] = False
+            if not self._isolated[idx[worst]] and 2 * (already + 1) <= self._group_size[g]:
+                inconsistent[worst] = True
+        for k, i in enumerate(idx.tolist()):
+            if self._isolated[i]:
+                continue
+            reason = STUCK if stuck[k] else BOUND if at_bound[k] else INNOVATIONS if inconsistent[k] else None
+            if reason is not None:
+                self._isolate(i, reason, t_ns)
+        iso = np.flatnonzero(self._isolated[idx])
+        if not len(iso):
+            return
+        ii = idx[iso]
+        clean = ~(D[iso] < self._stuck_ok) & ~(ratio_ok[iso] > 1.0)  # NaN (window not full) passes
+        clean &= (self._bound_seen[ii] < 0) | (self._z_n[ii] - self._bound_seen[ii] >= self._N)
+        clean &= (self._z_n[ii] >= self._N)
+        self._passing[ii] = np.where(clean, self._passing[ii] + 1, 0)
+        for i in ii[self._passing[ii] >= self._readmit].tolist():
+            self._readmit_sensor(i, t_ns)
+
+    def _isolate(self, i: int, reason: str, t_ns: int) -> None:
+        name = self.names[i]
+        self._isolated[i] = True
+        self._passing[i] = 0
+        self._reason[name] = reason
+        self.isolations.append(Isolation(name, reason, t_ns))
+
+    def _readmit_sensor(self, i: int, t_ns: int) -> None:
+        name = self.names[i]
+        self._isolated[i] = False
+        self._passing[i] = 0
+        self._reason.pop(name, None)
+        self._nu_n[i] = 0  # its innovations while isolated were against the others' state
+        for iso in reversed(self.isolations):
+            if iso.name == name and iso.end_ns is None:
+                iso.end_ns = t_ns
+                break
+
+    # ------------------------------------------------------------------ reporting
+    def info(self) -> dict[str, object]:
+        """The summary line (for :attr:`RunResult.info`), empty when no sensor was isolated."""
+        if not self.isolations:
+            return {}
+        t0 = self._t_first or 0
+        parts = []
+        for iso in self.isolations:
+            end = "to the end" if iso.end_ns is None else f"re-admitted at {(iso.end_ns - t0) * 1e-9:.2f} s"
+            parts.append(f"{iso.name} ({iso.reason}, from {(iso.start_ns - t0) * 1e-9:.2f} s, {end})")
+        return {"isolated sensors": "; ".join(parts)}
+
+    def intervals(self) -> list[Isolation]:
+        """Every isolation period (copies), in the order they began."""
+        return [Isolation(i.name, i.reason, i.start_ns, i.end_ns) for i in self.isolations]
+
+
+def normalised_innovations(y: Array, S: Array) -> Array:
+    """``nu_i = (S^-1 y)_i / sqrt((S^-1)_ii)`` of innovations ``y`` with covariance ``S`` (the module
+    docstring); NaN where ``S`` is not positive definite."""
+    try:
+        Si = np.linalg.inv(S)
+    except np.linalg.LinAlgError:
+        return np.full(len(y), np.nan)
+    d = np.diagonal(Si)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out: Array = (Si @ y) / np.sqrt(d)
+    return out
+
+
+def _as_float(v: object) -> float:
+    try:
+        return float(v)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def without_isolated(readings: Mapping[str, float], t_ns: int, periods: Sequence[Isolation]) -> dict[str, float]:
+    """``readings`` without the sensors isolated at ``t_ns`` in ``periods`` (the smoother's and the
+    static solve's mask)."""
+    out = {k: v for k, v in readings.items() if not any(p.name == k and p.covers(t_ns) for p in periods)}
+    return out
