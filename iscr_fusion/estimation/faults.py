@@ -35,7 +35,8 @@ healthy sensor:
   smaller, so the bound below keeps its false-alarm probability ``<= alpha``; the clip makes one
   glitch (an outlier, which the gate rejects) add at most ``c^2 = 9``: it takes about six readings
   beyond ``3 sigma`` in one window, a persistent fault, to fail the test.  Model error (a Cosserat
-  rod against the modal model, a tip load) inflates every sensor of a group alike, so the bound is scaled by the group's common inflation,
+  rod against the modal model, a tip load) inflates every sensor of a group alike, so the bound
+  is scaled by the group's common inflation,
   ``lambda_g = max(1, median_{j in g} T_j / N)`` (the group: one model, e.g. a segment's strings; the
   median of the group is not moved by one faulty member).  Inconsistent when
   ``T > lambda_g chi2.ppf(1 - alpha, N)``.  At most one sensor of a group is isolated by this test
