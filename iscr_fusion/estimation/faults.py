@@ -68,6 +68,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import NDArray
 from scipy.stats import chi2
 
 from .._typing import Array, IntArray
@@ -138,30 +139,33 @@ class SensorFaultMonitor:
         self.names: list[str] = self.suite.names
         self._index = {n: i for i, n in enumerate(self.names)}
         m = len(self.names)
-        self._sigma = np.concatenate([np.asarray(md.sigma, dtype=float) for md in self.suite.models]) if m else \
-            np.zeros(0)
+        models = self.suite.models
+        self._sigma = np.concatenate([np.asarray(md.sigma, dtype=float) for md in models]) if m else np.zeros(0)
         self._bound = np.array([self.suite.bound[n] for n in self.names], dtype=float)
-        self._group = np.concatenate([np.full(len(md.names), g) for g, md in enumerate(self.suite.models)]).astype(
-            int) if m else np.zeros(0, dtype=int)
-        self._group_size = np.bincount(self._group, minlength=len(self.suite.models)) if m else np.zeros(0, int)
+        self._group = np.concatenate([np.full(len(md.names), g) for g, md in enumerate(models)]).astype(int) \
+            if m else np.zeros(0, dtype=int)
+        self._group_size = np.bincount(self._group, minlength=len(models)) if m else np.zeros(0, dtype=int)
         self._path = np.array([not isinstance(self.suite.owner[n], EncoderModel) for n in self.names], dtype=bool)
         self._joints_kind = np.array([isinstance(self.suite.owner[n], EncoderModel) or
                                       self.suite.owner[n].kind == "tendons" for n in self.names], dtype=bool)
         N = int(c.window)
-        self._N = N
-        self._z = np.zeros((N, m))
-        self._z_n = np.zeros(m, dtype=np.int64)   # readings seen (ring position = count % N)
-        self._nu = np.zeros((N, m))
+        M = N // 2
+        self._N, self._M = N, M
+        self._z_last = np.zeros(m)
+        self._z_n = np.zeros(m, dtype=np.int64)  # readings seen
+        self._pairs = np.zeros((M, m))  # d^2 / (2 sigma^2) of the last M pairs (readings 2j, 2j + 1)
+        self._D = np.zeros(m)  # their sum
+        self._nu = np.zeros((N, m))  # the last N clipped nu^2
         self._nu_n = np.zeros(m, dtype=np.int64)
-        self._at_bound = np.zeros(m, dtype=np.int64)   # consecutive readings at or beyond the bound
+        self._T = np.zeros(m)  # their sum
+        self._at_bound = np.zeros(m, dtype=np.int64)  # consecutive readings at or beyond the bound
         self._bound_seen = np.full(m, -1, dtype=np.int64)  # reading count of the last one at the bound
-        self._passing = np.zeros(m, dtype=np.int64)   # consecutive readings passing re-admission
+        self._passing = np.zeros(m, dtype=np.int64)  # consecutive readings passing re-admission
         self._isolated = np.zeros(m, dtype=bool)
         self._reason: dict[str, str] = {}
         self.isolations: list[Isolation] = []
         self.left_out = 0
         """Readings left out of updates because their sensor was isolated."""
-        M = N // 2
         a, b = c.false_alarm, c.readmit_level
         self._stuck_lo, self._stuck_ok = float(chi2.ppf(a, M)), float(chi2.ppf(b, M))
         self._stuck_short = float(chi2.ppf(a, 2))
@@ -169,7 +173,6 @@ class SensorFaultMonitor:
         self._readmit = int(c.readmit_readings) or N
         self._clip = float(c.clip) ** 2
         self._plans: dict[tuple[str, ...], tuple[IntArray, IntArray]] = {}
-        self._order = (np.arange(N)[:, None])
         self._t_first: int | None = None
 
     # ------------------------------------------------------------------ state
@@ -182,6 +185,8 @@ class SensorFaultMonitor:
         """Forget the innovation windows (the filter was re-initialised: its old innovations say
         nothing of the sensors now); reading windows, bound counts and isolations are kept."""
         self._nu_n[:] = 0
+        self._T[:] = 0.0
+        self._nu[:] = 0.0
 
     def _plan(self, names: tuple[str, ...]) -> tuple[IntArray, IntArray]:
         """Positions in the message of its known names, and their sensor indices (cached)."""
@@ -205,7 +210,6 @@ class SensorFaultMonitor:
             return frozenset()
         if self._t_first is None:
             self._t_first = int(t_ns)
-        N = self._N
         pos, idx = self._plan(tuple(readings))
         if not len(idx):
             return frozenset()
@@ -214,91 +218,105 @@ class SensorFaultMonitor:
         except (TypeError, ValueError):
             vals = np.array([_as_float(v) for v in readings.values()])[pos]
         ok = np.isfinite(vals)
-        idx, vals = idx[ok], vals[ok]
-        if not len(idx):
-            return frozenset()
-        self._z[self._z_n[idx] % N, idx] = vals
-        self._z_n[idx] += 1
+        if not ok.all():
+            idx, vals = idx[ok], vals[ok]
+            if not len(idx):
+                return frozenset()
+        M, N = self._M, self._N
+        n = self._z_n[idx]
+        closing = (n % 2) == 1  # the reading that completes a pair
+        if closing.any():
+            ic = idx[closing]
+            with np.errstate(over="ignore", invalid="ignore"):  # hostile readings (1e300): D = inf, not stuck
+                d2 = (vals[closing] - self._z_last[ic]) ** 2 / (2.0 * self._sigma[ic] ** 2)
+            slot = (n[closing] // 2) % M
+            with np.errstate(invalid="ignore"):
+                self._D[ic] += d2 - self._pairs[slot, ic]
+            self._pairs[slot, ic] = d2
+            wrap = slot == M - 1  # re-sum exactly once per window (no drift of the running sum)
+            if wrap.any():
+                self._D[ic[wrap]] = self._pairs[:, ic[wrap]].sum(axis=0)
+        self._z_last[idx] = vals
+        self._z_n[idx] = n + 1
         at = np.abs(vals) >= self._bound[idx]
         self._at_bound[idx] = np.where(at, self._at_bound[idx] + 1, 0)
-        self._bound_seen[idx[at]] = self._z_n[idx[at]]
+        if at.any():
+            self._bound_seen[idx[at]] = self._z_n[idx[at]]
         if names and nu is not None and len(nu):
             _, iv = self._plan(tuple(names))
             nu2 = np.minimum(np.asarray(nu, dtype=float) ** 2, self._clip)
             good = np.isfinite(nu2)
-            iv, nu2 = iv[good], nu2[good]
-            self._nu[self._nu_n[iv] % N, iv] = nu2
+            if not good.all():
+                iv, nu2 = iv[good], nu2[good]
+            slot = self._nu_n[iv] % N
+            self._T[iv] += nu2 - self._nu[slot, iv]
+            self._nu[slot, iv] = nu2
             self._nu_n[iv] += 1
-        self._decide(int(t_ns), idx)
-        if not self._isolated[idx].any():
+            wrap = slot == N - 1
+            if wrap.any():
+                self._T[iv[wrap]] = self._nu[:, iv[wrap]].sum(axis=0)
+        self._decide(int(t_ns), idx, closing)
+        iso = self._isolated[idx]
+        if not iso.any():
             return frozenset()
-        out = frozenset(self.names[i] for i in idx[self._isolated[idx]])
+        out = frozenset(self.names[i] for i in idx[iso].tolist())
         self.left_out += len(out)
         return out
 
     # ------------------------------------------------------------------ tests
-    def _stuck_statistic(self, idx: IntArray) -> tuple[Array, Array]:
-        """``D`` of the sensors ``idx`` over the whole window and over its last 4 readings (2 pairs;
-        NaN where the window is not full)."""
-        N = self._N
-        n = self._z_n[idx]
-        rows = (n[None, :] + self._order) % N  # oldest first
-        Z = self._z[rows, idx[None, :]]
-        with np.errstate(over="ignore", invalid="ignore"):  # hostile readings (1e300): D = inf, not stuck
-            d2 = (Z[1::2] - Z[0::2]) ** 2 / (2.0 * self._sigma[idx] ** 2)
-        full = n >= N
-        return np.where(full, np.sum(d2, axis=0), np.nan), np.where(full, d2[-2] + d2[-1], np.nan)
-
-    def _innovation_ratio(self, idx: IntArray) -> tuple[Array, Array]:
-        """``T / (lambda_g chi2.ppf(1 - alpha, N))`` and the same at the re-admission level, of the
-        sensors ``idx`` (NaN where their window is not full)."""
-        N = self._N
-        full = self._nu_n >= N
-        T = np.where(full, self._nu.sum(axis=0), np.nan)
-        per = T / N
-        groups = self._group[idx]
-        lam_g: dict[int, float] = {}
+    def _lambda(self, groups: IntArray) -> Array:
+        """``lambda_g`` (the module docstring) of each of ``groups``."""
+        full = self._nu_n >= self._N
+        per = self._T / self._N
+        lam = {}
         for g in np.unique(groups).tolist():
             members = per[(self._group == g) & full]
-            lam_g[g] = max(1.0, float(np.median(members))) if len(members) >= 3 else 1.0
-        lam = np.array([lam_g[g] for g in groups.tolist()])
-        Ti = T[idx]
-        return Ti / (lam * self._innov_hi), Ti / (lam * self._innov_ok)
+            lam[g] = max(1.0, float(np.median(members))) if len(members) >= 3 else 1.0
+        return np.array([lam[g] for g in groups.tolist()])
 
-    def _decide(self, t_ns: int, idx: IntArray) -> None:
-        """Run the tests of the sensors ``idx`` and isolate or re-admit them."""
-        D, D_short = self._stuck_statistic(idx)
-        stuck = (D < self._stuck_lo) | (D_short < self._stuck_short)  # NaN: not tested
-        # "while others move": fewer than half of the sensors of the same message kind are stuck
-        kind = self._joints_kind[idx]
-        for joints in (False, True):
-            sel = kind == joints
-            if sel.any() and 2 * int(np.count_nonzero(stuck[sel])) >= int(np.count_nonzero(sel)):
-                stuck[sel] = False
+    def _decide(self, t_ns: int, idx: IntArray, closing: NDArray[np.bool_]) -> None:
+        """Run the tests of the sensors ``idx`` (``closing``: their reading completed a pair) and
+        isolate or re-admit them."""
+        M, N = self._M, self._N
+        pairs = self._z_n[idx] // 2
+        D = np.where(pairs >= M, self._D[idx], np.nan)
+        last2 = self._pairs[(pairs - 1) % M, idx] + self._pairs[(pairs - 2) % M, idx]
+        D_short = np.where(pairs >= 2, last2, np.nan)
+        stuck = closing & ((D < self._stuck_lo) | (D_short < self._stuck_short))  # NaN: not tested
+        if stuck.any():  # "while others move": fewer than half of the sensors of its message kind stuck
+            kind = self._joints_kind[idx]
+            for joints in (False, True):
+                sel = kind == joints
+                if sel.any() and 2 * int(np.count_nonzero(stuck[sel])) >= int(np.count_nonzero(sel)):
+                    stuck[sel] = False
         at_bound = self._at_bound[idx] >= self.config.bound_readings
-        ratio, ratio_ok = self._innovation_ratio(idx)
-        inconsistent = (ratio > 1.0) & self._path[idx]
-        # at most one per group per message, never more than half of a group
-        for g in np.unique(self._group[idx[inconsistent]]):
-            cand = np.flatnonzero(inconsistent & (self._group[idx] == g))
-            already = int(np.count_nonzero(self._isolated & (self._group == g)))
-            worst = cand[int(np.argmax(ratio[cand]))]
-            inconsistent[cand] = False
-            if not self._isolated[idx[worst]] and 2 * (already + 1) <= self._group_size[g]:
-                inconsistent[worst] = True
-        for k, i in enumerate(idx.tolist()):
-            if self._isolated[i]:
-                continue
-            reason = STUCK if stuck[k] else BOUND if at_bound[k] else INNOVATIONS if inconsistent[k] else None
-            if reason is not None:
-                self._isolate(i, reason, t_ns)
+        full = self._nu_n[idx] >= N
+        T = self._T[idx]
+        inconsistent = full & (T > self._innov_hi) & self._path[idx]  # lambda >= 1: a first screen
+        ratio = np.zeros(len(idx))
+        if inconsistent.any():
+            k = np.flatnonzero(inconsistent)
+            ratio[k] = T[k] / (self._lambda(self._group[idx[k]]) * self._innov_hi)
+            inconsistent &= ratio > 1.0
+            for g in np.unique(self._group[idx[inconsistent]]).tolist():  # one per group, at most half of it
+                cand = np.flatnonzero(inconsistent & (self._group[idx] == g))
+                already = int(np.count_nonzero(self._isolated & (self._group == g)))
+                worst = cand[int(np.argmax(ratio[cand]))]
+                inconsistent[cand] = False
+                if not self._isolated[idx[worst]] and 2 * (already + 1) <= self._group_size[g]:
+                    inconsistent[worst] = True
+        fault = stuck | at_bound | inconsistent
+        if fault.any():
+            for j in np.flatnonzero(fault & ~self._isolated[idx]).tolist():
+                self._isolate(int(idx[j]), STUCK if stuck[j] else BOUND if at_bound[j] else INNOVATIONS, t_ns)
         iso = np.flatnonzero(self._isolated[idx])
         if not len(iso):
             return
         ii = idx[iso]
-        clean = ~(D[iso] < self._stuck_ok) & ~(ratio_ok[iso] > 1.0)  # NaN (window not full) passes
-        clean &= (self._bound_seen[ii] < 0) | (self._z_n[ii] - self._bound_seen[ii] >= self._N)
-        clean &= (self._z_n[ii] >= self._N)
+        clean = ~(D[iso] < self._stuck_ok) & (self._z_n[ii] >= N)  # NaN passes
+        ok_T = np.where(full[iso], T[iso] / (self._lambda(self._group[ii]) * self._innov_ok), 0.0)
+        clean &= ~(ok_T > 1.0)
+        clean &= (self._bound_seen[ii] < 0) | (self._z_n[ii] - self._bound_seen[ii] >= N)
         self._passing[ii] = np.where(clean, self._passing[ii] + 1, 0)
         for i in ii[self._passing[ii] >= self._readmit].tolist():
             self._readmit_sensor(i, t_ns)
@@ -316,6 +334,8 @@ class SensorFaultMonitor:
         self._passing[i] = 0
         self._reason.pop(name, None)
         self._nu_n[i] = 0  # its innovations while isolated were against the others' state
+        self._T[i] = 0.0
+        self._nu[:, i] = 0.0
         for iso in reversed(self.isolations):
             if iso.name == name and iso.end_ns is None:
                 iso.end_ns = t_ns

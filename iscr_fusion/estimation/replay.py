@@ -13,11 +13,15 @@ import time
 from collections.abc import Callable, Sequence
 
 from ..kinematics.robot import Robot
-from .models import StateLayout
-from .online import PROGRESS_EVERY, OnlineSession
-from .static import solve_shape
+from .faults import FaultConfig, SensorFaultMonitor
+from .models import SensorSuite, StateLayout
+from .online import OnlineSession
+from .static import solve_shapes
 from .tracker import TrackerParams
-from .types import Measurement, RunResult, nearest_indices, strings_of
+from .types import Measurement, RunResult, nearest_indices
+
+CHUNK = 2048
+"""Samples handed to :func:`~iscr_fusion.estimation.static.solve_shapes` at a time (progress between)."""
 
 
 def run_tracker(robot: Robot, measurements: Sequence[Measurement], params: TrackerParams | None = None,
@@ -32,34 +36,58 @@ def run_tracker(robot: Robot, measurements: Sequence[Measurement], params: Track
 
 
 def run_static(robot: Robot, measurements: Sequence[Measurement], prior: bool = True,
-               progress: Callable[[int, int], None] | None = None) -> RunResult:
-    """The seed's baseline: a per-sample Gauss–Newton solve of ``l(c) = l*`` (:func:`solve_shape`).
+               progress: Callable[[int, int], None] | None = None,
+               faults: FaultConfig | None = None) -> RunResult:
+    """The seed's baseline: a per-sample Gauss–Newton solve of ``l(c) = l*`` (:func:`solve_shapes`).
 
     Each strings message is solved with the joints message nearest in time (encoders and tendons;
-    :func:`~iscr_fusion.estimation.types.nearest_indices`) and the prior, warm-started from the
-    previous solution; no motion model links the samples.
+    :func:`~iscr_fusion.estimation.types.nearest_indices`) and the prior; no motion model links
+    the samples, so they are solved in batches (:func:`solve_shapes` with ``warm``: one in
+    :data:`~iscr_fusion.estimation.static.STRIDE` from the straight shape, the others from the
+    solution of the one before them).
+    Sensors found stuck or at their geometric bound (:mod:`~iscr_fusion.estimation.faults`, the
+    tests that need no estimate, run over the messages in order) are left out of the samples
+    they are isolated in, and named in ``info``.
     """
     layout = StateLayout(robot)
     out = RunResult("static", [], [], [], layout.n_q, layout.names)  # q and the strains (the outputs stretch)
     t0 = time.perf_counter()
-    joints = [m for m in measurements if m.kind == "joints"]
-    strings = strings_of(measurements)
+    monitor = SensorFaultMonitor(SensorSuite(layout), faults if faults is not None else FaultConfig())
+    joints: list[Measurement] = []
+    strings: list[Measurement] = []
+    isolated: list[frozenset[str]] = []
+    for m in measurements:
+        monitor.observe(m.t_ns, m.readings)
+        if m.kind == "joints":
+            joints.append(m)
+        else:
+            strings.append(m)
+            isolated.append(frozenset(monitor.isolated))
     partner = nearest_indices([m.t_ns for m in joints], [m.t_ns for m in strings]).tolist()
-    x = None
     n = len(strings)
-    iters = 0
+    samples = []
+    left_out = 0
     for i, m in enumerate(strings):
-        latest = joints[partner[i]].readings if joints else {}
-        sol = solve_shape(robot, {**latest, **m.readings}, prior=prior, x0=x)
-        x = sol.state
-        iters += sol.iterations
-        out.t_ns.append(m.t_ns)
-        out.means.append(sol.state)
-        out.covs.append(sol.state_cov)
-        w = sol.whitened_residual
-        out.nis.append((float(w @ w), len(w)))
-        if progress and (i % PROGRESS_EVERY == 0 or i == n - 1):
-            progress(i + 1, n)
+        r = {**(joints[partner[i]].readings if joints else {}), **m.readings}
+        if isolated[i]:
+            kept = {k: v for k, v in r.items() if k not in isolated[i]}
+            left_out += len(r) - len(kept)
+            r = kept
+        samples.append(r)
+    iters = 0
+    for c0 in range(0, n, CHUNK):
+        for m, sol in zip(strings[c0:c0 + CHUNK], solve_shapes(robot, samples[c0:c0 + CHUNK], prior=prior, warm=True)):
+            iters += sol.iterations
+            out.t_ns.append(m.t_ns)
+            out.means.append(sol.state)
+            out.covs.append(sol.state_cov)
+            w = sol.whitened_residual
+            out.nis.append((float(w @ w), len(w)))
+        if progress:
+            progress(min(c0 + CHUNK, n), n)
     out.elapsed_s = time.perf_counter() - t0
     out.info = {"Gauss-Newton iterations": f"{iters / max(len(out.t_ns), 1):.1f} per sample"}
+    if left_out:
+        out.counts["isolated"] = left_out
+    out.info |= monitor.info()
     return out

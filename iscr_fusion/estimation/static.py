@@ -6,27 +6,35 @@ The maximum a posteriori shape minimises::
 
 by Gauss–Newton, ``(H^T R^-1 H + S0^-1) dx = H^T R^-1 (z - h) - S0^-1 (x - x0)``, with a
 backtracking step-length safeguard and a Levenberg–Marquardt fallback when no step length
-lowers ``f``.  The covariance is ``(H^T R^-1 H + S0^-1)^-1`` at the solution (without the prior
-term when the readings alone make the state observable).  This is the baseline the
-estimators must beat.  "Seed": A. L. Orekhov, J. Seo, N. Simaan, *Kinematics and Shape
-Sensing of a Collaborative Continuum Robot*.
+lowers ``f`` (``f`` must not rise: the step is halved up to :data:`BACKTRACKING_STEPS` times, then
+the damping ``lam`` of ``A + lam diag(A)`` raised tenfold, up to :data:`DAMPING_TRIALS` times).  It
+has converged when a step moves no state by more than :data:`STEP_TOL`, or when the step's
+predicted decrease ``g^T dx / 2`` is below the resolution of ``f`` (:data:`COST_RESOLUTION`): in
+a direction the readings barely see, ``f`` is flat to rounding while the step is still ~1e-8, and
+the search could only wander along it (the solution there is determined to ~1e-7 in any case:
+starting elsewhere moves it by that much).  The samples of a recording are independent: they are
+solved in batches (:func:`solve_shapes`), every step for all of them at once.  The covariance is
+``(H^T R^-1 H + S0^-1)^-1`` at the solution (without the prior term when the readings alone make
+the state observable).  This is the baseline the estimators must beat.  "Seed": A. L. Orekhov,
+J. Seo, N. Simaan, *Kinematics and Shape Sensing of a Collaborative Continuum Robot*.
 """
 
 from __future__ import annotations
 
 import weakref
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .._typing import Array
+from .._typing import Array, IntArray
 from ..errors import ObservabilityError
+from ..kinematics._compiled import readings
 from ..kinematics.robot import Robot
 from ..kinematics.segment import Segment
-from .models import SensorSuite, StateLayout, as_reading
+from .models import EncoderModel, SensorSuite, StateLayout, as_reading
 
-__all__ = ["ObservabilityError", "ShapeSolution", "solve_shape", "solve_shape_linear"]
+__all__ = ["ObservabilityError", "ShapeSolution", "solve_shape", "solve_shape_linear", "solve_shapes"]
 
 MAX_ITERATIONS = 50
 """Gauss–Newton iterations of :func:`solve_shape`."""
@@ -38,6 +46,9 @@ DAMPING_TRIALS = 30
 """Damping increases tried per iteration before giving up."""
 MIN_DAMPING = 1e-6
 """Smallest nonzero Levenberg–Marquardt damping."""
+COST_RESOLUTION = 64.0 * float(np.finfo(float).eps)
+"""A Gauss–Newton step whose predicted decrease ``g^T dx / 2`` is at most this fraction of ``f``
+cannot be told from rounding: the solve has converged (as far as ``f`` can say)."""
 RANK_RTOL = 1e-12
 """Singular values below this fraction of the largest mean an unobservable direction."""
 
@@ -122,66 +133,223 @@ def solve_shape(target: Segment | Robot, readings: Mapping[str, float] | Array, 
         when ``prior=False`` and the readings leave part of the state unobservable.
     """
     robot = _as_robot(target)
+    data = readings_dict(target, readings)  # non-finite readings are dropped by SensorSuite.split
+    return solve_shapes(robot, [data], prior, None if x0 is None else np.asarray(x0, dtype=float)[None],
+                        max_iterations, tol)[0]
+
+
+BATCH = 512
+"""Samples solved together by :func:`solve_shapes` (bounds the stacked Jacobians' memory)."""
+STRIDE = 8
+"""``solve_shapes(warm=True)``: one sample in this many is solved from the straight shape first."""
+
+
+class _Batch:
+    """Samples stacked over every sensor of the suite: readings ``z`` (B, M) and whitening weights
+    ``wt`` (B, M), ``1 / sigma`` where the sample has a usable reading and 0 where it has none (a
+    row of zeros adds nothing to the normal equations: the same solve as the sample's own rows)."""
+
+    def __init__(self, suite: SensorSuite, z: Array, wt: Array) -> None:
+        self.models = suite.models
+        self.z = z
+        self.wt = wt
+        self.n = suite.layout.size
+
+    def evaluate(self, X: Array) -> tuple[Array, Array]:
+        """``h`` (B, M) and ``H`` (B, M, n) of every sensor at the states ``X`` (B, n), each model
+        evaluated for all the states in one call."""
+        if not self.models:
+            return np.zeros((len(X), 0)), np.zeros((len(X), 0, self.n))
+        hs, Hs = zip(*(m.evaluate_all(X) for m in self.models))
+        return (np.concatenate(hs, axis=1), np.concatenate(Hs, axis=1)) if len(hs) > 1 else (hs[0], Hs[0])
+
+    def values(self, X: Array) -> Array:
+        """``h`` (B, M) alone (the same numbers as :meth:`evaluate`'s, without the Jacobian: a trial
+        point of the step-length search needs only its cost)."""
+        out = []
+        for m in self.models:
+            if isinstance(m, EncoderModel):
+                out.append(X[:, m.cols])
+                continue
+            p = m.paths
+            z = readings(p._W0, p._G, p._weights, p._starts, p.lengths0, X[:, m.cols], jacobian=False)[0]
+            rows = m._bias_rows
+            if len(rows):
+                z[:, rows] += X[:, m.bias_cols[rows]]
+            if m.strain_col >= 0:
+                z += X[:, m.strain_col, None] * p.lengths0
+            out.append(z)
+        return np.concatenate(out, axis=1) if len(out) > 1 else out[0] if out else np.zeros((len(X), 0))
+
+
+def _solve(M: Array, g: Array) -> Array:
+    """``M^-1 g`` of a stack of systems (B, n, n), (B, n); least squares for a singular one."""
+    try:
+        out = np.asarray(np.linalg.solve(M, g[..., None])[..., 0], dtype=float)
+        if np.all(np.isfinite(out)):
+            return out
+    except np.linalg.LinAlgError:
+        pass
+    return np.stack([np.linalg.lstsq(Mk, gk, rcond=None)[0] for Mk, gk in zip(M, g)])
+
+
+def solve_shapes(robot: Robot, samples: Sequence[Mapping[str, float]], prior: bool = True,
+                 x0: Array | None = None, max_iterations: int = MAX_ITERATIONS, tol: float = STEP_TOL,
+                 warm: bool = False) -> list[ShapeSolution]:
+    """:func:`solve_shape` of many samples at once (the ``static`` command's solve).
+
+    Samples that read the same set of sensors are stacked, up to :data:`BATCH` at a time, and
+    every Gauss–Newton step runs for the whole stack: one model evaluation per sensor group for all
+    the states, one batched linear solve.  Each sample keeps its own damping, step length and
+    convergence test (the per-sample rule of the module docstring, step for step); a sample that
+    has converged leaves the stack.  ``x0``: initial states (B, n) or (n,) (default: straight).
+    Each result equals the per-sample solve of that sample from the same start.
+
+    ``warm`` (samples in time order, no ``x0``): every :data:`STRIDE`-th sample is solved from the
+    straight shape first, then every other sample from the solution of the first-pass sample just
+    before it (a near shape: fewer steps), in a second batched pass.
+    """
     suite = _suite(robot)
     layout = suite.layout
-    data = readings_dict(target, readings)  # non-finite readings are dropped by SensorSuite.split
+    n = layout.size
     mu0, P0 = layout.prior()
-    Lam = np.linalg.inv(P0) if prior else np.zeros_like(P0)
-    x = np.zeros(layout.size)
-    if x0 is not None:  # a robot state, or one with the strains too
-        x0 = np.asarray(x0, dtype=float)
-        x[: min(len(x0), layout.size)] = x0[: layout.size]
+    Lam = np.asarray(np.linalg.inv(P0) if prior else np.zeros_like(P0), dtype=float)
+    X0 = np.zeros((len(samples), n))
+    if x0 is not None:  # robot states, or ones with the strains too
+        x0 = np.atleast_2d(np.asarray(x0, dtype=float))
+        k = min(x0.shape[1], n)
+        X0[:, :k] = x0[:, :k]
+    index = {nm: i for i, nm in enumerate(suite.names)}
+    sigma = np.concatenate([m.sigma for m in suite.models]) if suite.models else np.zeros(0)
+    Zs = np.zeros((len(samples), len(index)))
+    Wt = np.zeros((len(samples), len(index)))
+    for k, r in enumerate(samples):
+        for _, names, zg in suite.split(r).groups:  # the usable readings (the estimators' one rule)
+            cols = [index[nm] for nm in names]
+            Zs[k, cols] = zg
+            Wt[k, cols] = 1.0 / sigma[cols]
+    out: list[ShapeSolution | None] = [None] * len(samples)
+    # which samples to solve in each pass: all at once, or (warm) every STRIDE-th first
+    passes = [np.arange(len(samples))]
+    if warm and x0 is None and len(samples) > STRIDE:
+        first = np.arange(0, len(samples), STRIDE)
+        passes = [first, np.setdiff1d(np.arange(len(samples)), first)]
+    for p, rows in enumerate(passes):
+        if p:  # warm start from the solution of the first pass just before each sample
+            src = (rows // STRIDE) * STRIDE
+            X0[rows] = np.stack([out[j].state for j in src.tolist()])  # type: ignore[union-attr]
+        for c0 in range(0, len(rows), BATCH):
+            sel = rows[c0:c0 + BATCH]
+            sols = _gauss_newton(_Batch(suite, Zs[sel], Wt[sel]), X0[sel], mu0, Lam, layout, max_iterations, tol)
+            for j, sol in zip(sel.tolist(), sols):
+                out[j] = sol
+    return [sol for sol in out if sol is not None]
 
-    def cost_of(xv: Array) -> tuple[float, Array, Array, Array, Array]:
-        z, ev = suite.evaluate(xv, data)
-        w = (z - ev.h) / ev.sigma
-        d = xv - mu0
-        return 0.5 * float(w @ w + d @ Lam @ d), z, ev.h, ev.H, ev.sigma
 
-    f, z, h, H, sig = cost_of(x)
-    lam = 0.0
-    converged = False
-    it = 0
-    for it in range(1, max_iterations + 1):  # noqa: B007 (the count is returned)
-        Hw = H / sig[:, None]
-        A = Hw.T @ Hw + Lam
-        g = Hw.T @ ((z - h) / sig) - Lam @ (x - mu0)
-        accepted = False
-        for _ in range(DAMPING_TRIALS):
-            M = A + lam * np.diag(np.diag(A) + 1e-12)
-            dx = np.linalg.lstsq(M, g, rcond=None)[0]
-            step = 1.0
-            for _ in range(BACKTRACKING_STEPS):  # backtracking step-length safeguard
-                xn = x + step * dx
-                fn, zn, hn, Hn, sn = cost_of(xn)
-                if fn <= f + 1e-4 * step * min(0.0, -float(g @ dx)) or fn <= f:
-                    accepted = True
+def _gauss_newton(batch: _Batch, X: Array, mu0: Array, Lam: Array, layout: StateLayout, max_iterations: int,
+                  tol: float) -> list[ShapeSolution]:
+    """The module docstring's Gauss–Newton with backtracking and damping, for a stack of samples.
+
+    Each sample runs the per-sample rule step for step: iterations, damping trials (each from the
+    full step), step halvings.  The samples are at different points of it (one halving its third
+    step, another starting its next iteration), so each round gives every unfinished sample its
+    next trial point and evaluates all of them in one batched model call; a sample then accepts
+    (``f`` does not rise), halves its step, raises its damping or stops, as the rule says.
+    """
+    B, n = X.shape
+    Z, Wt = batch.z, batch.wt
+    eye = np.eye(n)
+
+    def cost_of(Xv: Array, rows: IntArray, h: Array) -> Array:
+        w = (Z[rows] - h) * Wt[rows]
+        d = Xv - mu0
+        f: Array = 0.5 * (np.einsum("bi,bi->b", w, w) + np.einsum("bi,ij,bj->b", d, Lam, d))
+        return f
+
+    h, H = batch.evaluate(X)
+    f = cost_of(X, np.arange(B), h)
+    lam = np.zeros(B)
+    converged = np.zeros(B, dtype=bool)
+    its = np.zeros(B, dtype=int)
+    it = np.ones(B, dtype=int)
+    trial = np.zeros(B, dtype=int)
+    halvings = np.zeros(B, dtype=int)
+    step = np.ones(B)
+    dx = np.zeros((B, n))
+    A = np.zeros((B, n, n))
+    g = np.zeros((B, n))
+    need_normal = np.ones(B, dtype=bool)  # at the start of an iteration: the normal equations at x
+    need_step = np.ones(B, dtype=bool)  # at the start of a damping trial: the full step
+    active = np.arange(B) if max_iterations >= 1 else np.zeros(0, dtype=int)
+    while len(active):
+        k = active[need_normal[active]]
+        if len(k):
+            its[k] = it[k]
+            Hw = H[k] * Wt[k][..., None]
+            A[k] = np.einsum("bmi,bmj->bij", Hw, Hw) + Lam
+            g[k] = np.einsum("bmi,bm->bi", Hw, (Z[k] - h[k]) * Wt[k]) - (X[k] - mu0) @ Lam.T
+            need_normal[k] = False
+        k = active[need_step[active]]
+        if len(k):
+            Ak = A[k]
+            M = Ak + lam[k, None, None] * ((np.einsum("bii->bi", Ak) + 1e-12)[:, :, None] * eye)
+            dx[k] = _solve(M, g[k])
+            step[k] = 1.0
+            halvings[k] = 0
+            need_step[k] = False
+            first = k[trial[k] == 0]  # a new iteration: can its step lower f by more than rounding?
+            pred = 0.5 * np.einsum("bi,bi->b", g[first], dx[first])
+            floor = first[~(pred > COST_RESOLUTION * np.abs(f[first]))]
+            if len(floor):  # converged to the resolution of f (the step is left untaken)
+                converged[floor] = True
+                active = np.setdiff1d(active, floor, assume_unique=True)
+                if not len(active):
                     break
-                step *= 0.5
-            if accepted:
-                break
-            lam = max(MIN_DAMPING, 10.0 * lam)  # Levenberg–Marquardt fallback
-        if not accepted:
-            break
-        small = float(np.max(np.abs(step * dx))) if dx.size else 0.0
-        x, f, z, h, H, sig = xn, fn, zn, hn, Hn, sn
-        lam = lam / 10.0 if lam > MIN_DAMPING else 0.0
-        if small < tol:
-            converged = True
-            break
-    Hw = H / sig[:, None]
-    A = Hw.T @ Hw + Lam
+        xt = X[active] + step[active, None] * dx[active]
+        ht = batch.values(xt)
+        ft = cost_of(xt, active, ht)
+        ok = ft <= f[active]  # (the Armijo term of the per-sample rule is <= 0: f_new <= f decides)
+        a = active[ok]
+        small = np.max(np.abs(step[a, None] * dx[a]), axis=1) if n else np.zeros(len(a))
+        X[a], f[a] = xt[ok], ft[ok]
+        if len(a):
+            h[a], H[a] = batch.evaluate(X[a])  # the Jacobian at the accepted point only
+        lam[a] = np.where(lam[a] > MIN_DAMPING, lam[a] / 10.0, 0.0)
+        done = small < tol
+        converged[a[done]] = True
+        nxt = a[~done]
+        it[nxt] += 1
+        need_normal[nxt] = need_step[nxt] = True
+        trial[nxt] = 0
+        finished = [a[done], nxt[it[nxt] > max_iterations]]
+        r = active[~ok]  # backtracking step-length safeguard, then the Levenberg–Marquardt fallback
+        step[r] *= 0.5
+        halvings[r] += 1
+        out_of_steps = r[halvings[r] >= BACKTRACKING_STEPS]
+        trial[out_of_steps] += 1
+        lam[out_of_steps] = np.maximum(MIN_DAMPING, 10.0 * lam[out_of_steps])
+        need_step[out_of_steps] = True
+        finished.append(out_of_steps[trial[out_of_steps] >= DAMPING_TRIALS])  # no step lowers f: it ends
+        active = np.setdiff1d(active, np.concatenate(finished), assume_unique=True)
+    Hw = H * Wt[..., None]
+    A = np.einsum("bmi,bmj->bij", Hw, Hw) + Lam
     s = np.linalg.svd(A, compute_uv=False)
-    if s.size and s[-1] <= s[0] * RANK_RTOL:
+    if s.size and np.any(s[:, -1] <= s[:, 0] * RANK_RTOL):
         raise ObservabilityError(
             "the readings leave part of the state unobservable; solve with prior=True "
             "(or run 'iscr-fusion analyze' to see which modes)")
     cov = np.linalg.inv(A)
-    cov = 0.5 * (cov + cov.T)
-    n = layout.n_q
-    strain = {nm: (float(x[i]), float(np.sqrt(cov[i, i]))) for nm, i in layout.strain_index.items()}
-    return ShapeSolution(x[:n], cov[:n, :n], it, converged, f, layout.names[:n], (z - h) / sig, strain,
-                         x, cov, list(layout.names))
+    cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
+    nq = layout.n_q
+    W = (Z - h) * Wt
+    used = Wt > 0
+    out = []
+    for b in range(B):
+        x, P = X[b], cov[b]
+        strain = {nm: (float(x[i]), float(np.sqrt(P[i, i]))) for nm, i in layout.strain_index.items()}
+        out.append(ShapeSolution(x[:nq].copy(), P[:nq, :nq].copy(), int(its[b]), bool(converged[b]), float(f[b]),
+                                 layout.names[:nq], W[b][used[b]], strain, x.copy(), P.copy(), list(layout.names)))
+    return out
 
 
 def is_linear(segment: Segment) -> bool:

@@ -148,3 +148,68 @@ def test_the_axial_strain_state_takes_the_rods_shortening_out_of_the_shape(iscr)
     e0, e1 = 1e3 * np.sqrt(np.mean(np.square(err["plain"]))), 1e3 * np.sqrt(np.mean(np.square(err["strain"])))
     print(f"static tip RMS on noise-free Cosserat readings: {e0:.2f} mm inextensible -> {e1:.2f} mm with the strain")
     assert e0 > 0.8 and e1 < 0.4 * e0
+
+
+def _samples(robot, k: int, seed: int):
+    from iscr_fusion.estimation.types import Measurement, nearest_indices, strings_of
+    from iscr_fusion.simulation.simulate import simulate
+    sim = simulate(robot, duration=(k - 1) / 50.0, rate=50.0, seed=seed)
+    msgs = [Measurement(t, "strings", dict(d)) for t, d in sim.strings] + \
+        [Measurement(t, "joints", dict(d)) for t, d in sim.joints]
+    joints = [m for m in msgs if m.kind == "joints"]
+    strings = strings_of(msgs)
+    partner = nearest_indices([m.t_ns for m in joints], [m.t_ns for m in strings]).tolist()
+    return [{**joints[partner[i]].readings, **m.readings} for i, m in enumerate(strings)]
+
+
+def test_the_batched_solve_equals_the_per_sample_solve(iscr):
+    """``solve_shapes`` (every Gauss-Newton step for the whole stack, samples with different sensors
+    in one batch) gives each sample what ``solve_shape`` gives it alone, from the same start."""
+    from iscr_fusion.estimation.static import solve_shapes
+    samples = _samples(iscr, 40, seed=4)
+    samples[3] = {k: v for k, v in samples[3].items() if k != "seg1/s2"}  # a reading missing
+    samples[5]["seg2/t1"] = float("nan")  # a reading skipped
+    batch = solve_shapes(iscr, samples)
+    for r, b in zip(samples, batch):
+        one = solve_shape(iscr, r)
+        assert one.iterations == b.iterations and one.converged == b.converged
+        assert np.allclose(b.state, one.state, rtol=0, atol=1e-10)
+        assert np.allclose(b.state_cov, one.state_cov, rtol=1e-9, atol=1e-14)
+        assert np.allclose(b.whitened_residual, one.whitened_residual, rtol=0, atol=1e-8)
+    assert len(batch[3].whitened_residual) == len(batch[0].whitened_residual) - 1
+
+
+def test_warm_batches_converge_to_the_same_shapes(iscr):
+    """``warm`` (one sample in STRIDE from the straight shape, the rest from those) lands on the
+    solutions of the cold solve, to within the flat directions' determinacy (1e-6 in the state)."""
+    from iscr_fusion.estimation.static import solve_shapes
+    samples = _samples(iscr, 40, seed=5)
+    cold, warm = solve_shapes(iscr, samples), solve_shapes(iscr, samples, warm=True)
+    for a, b in zip(cold, warm):
+        assert a.converged and b.converged
+        assert np.abs(a.state - b.state).max() < 1e-6
+        assert np.linalg.norm(iscr.tip(a.mean)[:3, 3] - iscr.tip(b.mean)[:3, 3]) < 1e-7
+
+
+def test_the_static_run_leaves_out_a_stuck_string(iscr):
+    """``run_static`` runs the estimate-free fault tests (stuck, at the bound) over the messages
+    and leaves the isolated sensor out of the samples, naming it."""
+    from iscr_fusion.estimation.replay import run_static
+    from iscr_fusion.estimation.types import Measurement
+    from iscr_fusion.simulation.simulate import simulate
+    sim = simulate(iscr, duration=4.0, rate=50.0, seed=3, truth_motion="random_walk")
+    msgs = sorted([Measurement(t, "strings", dict(d)) for t, d in sim.strings] +
+                  [Measurement(t, "joints", dict(d)) for t, d in sim.joints], key=lambda m: (m.t_ns, m.kind != "strings"))
+    t0 = msgs[0].t_ns
+    held = next(m.readings["seg1/s1"] for m in msgs if m.kind == "strings" and m.t_ns - t0 >= 1e9)
+    stuck = [Measurement(m.t_ns, m.kind, {**m.readings, "seg1/s1": held}) if m.kind == "strings" and
+             m.t_ns - t0 >= 1e9 else m for m in msgs]
+    clean, res = run_static(iscr, msgs), run_static(iscr, stuck)
+    assert "isolated sensors" not in clean.info
+    assert str(res.info["isolated sensors"]).startswith("seg1/s1 (stuck, from 1.0")
+    truth = {int(t): T[:3, 3] for t, T in zip(sim.string_times, sim.truth_tip)}
+    late = [k for k, t in enumerate(res.t_ns) if (t - t0) * 1e-9 > 1.2]
+    err = np.mean([np.linalg.norm(iscr.tip(res.means[k][:iscr.state_size])[:3, 3] - truth[res.t_ns[k]]) for k in late])
+    err_clean = np.mean([np.linalg.norm(iscr.tip(clean.means[k][:iscr.state_size])[:3, 3] - truth[clean.t_ns[k]])
+                         for k in late])
+    assert err < 2 * err_clean, (err, err_clean)
