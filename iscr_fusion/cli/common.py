@@ -17,6 +17,7 @@ moved into place only when all are complete (:mod:`iscr_fusion.cli.outputs`), on
 from __future__ import annotations
 
 import argparse
+import sys
 from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -157,10 +158,13 @@ def finish_report(opts: OutputOptions, robot: Robot, rec: Recording, res: RunRes
 
 
 def print_summary(opts: OutputOptions, report: RunReport) -> None:
-    """The one-screen summary of a run (nothing with ``--quiet``)."""
+    """The one-screen summary of a run (nothing with ``--quiet``; the warning naming isolated
+    sensors on stderr, also with ``--quiet``)."""
+    from .report import isolation_warnings, summary_text
+    for line in isolation_warnings(report.res):
+        print(line, file=sys.stderr)
     if opts.quiet:
         return
-    from .report import summary_text
     print(summary_text(report.res, report.rec))
     if opts.out is not None and report.written is not None:
         print(f"  wrote {opts.out} ({opts.storage}, {report.written} estimates)")

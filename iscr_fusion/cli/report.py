@@ -44,6 +44,13 @@ def summary_text(res: RunResult, rec: SensorCounts, extra: list[str] | None = No
     return "\n".join(lines)
 
 
+def isolation_warnings(res: RunResult) -> list[str]:
+    """The warning line of a run whose estimator isolated sensors as faulty (by name, with the
+    reason and the period; :mod:`~iscr_fusion.estimation.faults`): printed on stderr, ``--quiet`` too."""
+    text = res.info.get("isolated sensors")
+    return [f"warning: sensors isolated as faulty and left out of the estimate: {text}"] if text else []
+
+
 def fault_lines(faults: dict[str, int]) -> list[str]:
     """One line per data fault counted while reading (the stamp policy, dropped readings) and,
     for a live session, per packet count."""

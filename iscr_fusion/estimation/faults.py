@@ -73,6 +73,7 @@ from scipy.stats import chi2
 
 from .._typing import Array, IntArray
 from .models import EncoderModel, SensorSuite
+from .types import Measurement
 
 STUCK = "stuck"
 BOUND = "at its geometric bound"
@@ -378,8 +379,11 @@ def _as_float(v: object) -> float:
         return math.nan
 
 
-def without_isolated(readings: Mapping[str, float], t_ns: int, periods: Sequence[Isolation]) -> dict[str, float]:
-    """``readings`` without the sensors isolated at ``t_ns`` in ``periods`` (the smoother's and the
-    static solve's mask)."""
-    out = {k: v for k, v in readings.items() if not any(p.name == k and p.covers(t_ns) for p in periods)}
+def masked(measurements: Sequence[Measurement], periods: Sequence[Isolation]) -> list[Measurement]:
+    """``measurements`` without the readings of the sensors isolated at their stamps in ``periods``
+    (the smoother's mask: the factors of a faulty sensor left out over its isolated periods)."""
+    out = []
+    for m in measurements:
+        drop = {p.name for p in periods if p.covers(m.t_ns) and p.name in m.readings}
+        out.append(Measurement(m.t_ns, m.kind, {k: v for k, v in m.readings.items() if k not in drop}) if drop else m)
     return out

@@ -21,6 +21,11 @@ For recordings too long for one batch, ``window_s`` selects gtsam's
 about to leave the window (a fixed-lag smoothed estimate), and the rest at the end;
 :meth:`Smoother.smooth_stream` does it in one pass over a stream of messages.
 
+Faulty sensors: the EKF pass (the initial values) runs the per-sensor fault detection of
+:mod:`~iscr_fusion.estimation.faults`; the readings of a sensor it isolated are left out of the
+graph over the periods it was isolated (the fixed-lag smoother: while the EKF beside it isolates
+it), and the sensors are named in ``info``.
+
 With the constant-velocity model, a direction the readings do not see to first order gets the
 conditioning prior at every state (:func:`~iscr_fusion.estimation.weak.conditioning_directions`),
 decided from the sensors that report: in the whole recording (batch), in the stream's first
@@ -51,6 +56,7 @@ from ..kinematics.robot import Robot
 from .batch_graph import LINEARIZE_CHUNK, BatchProblem
 from .batch_graph import X as X
 from .chain import chain_marginals
+from .faults import masked
 from .models import SensorSuite, StateLayout, as_reading
 from .online import OnlineSession
 from .optimizer import RELATIVE_TOL, levenberg_marquardt
@@ -136,7 +142,16 @@ class Smoother:
 
     def initial_means(self, measurements: Iterable[Measurement], times: Sequence[int]) -> Array:
         """EKF means at the state times (T, n): the gated EKF runs causally over the same messages."""
-        by_t = {e.t_ns: e.mean for e in self._ekf().run(measurements)}
+        return self._means_at(self._ekf_pass(measurements)[0], times)
+
+    def _ekf_pass(self, measurements: Iterable[Measurement]) -> tuple[dict[int, Array], OnlineSession]:
+        """The EKF's means by stamp, and its session (whose fault monitor has decided which sensors
+        were isolated when: :mod:`~iscr_fusion.estimation.faults`)."""
+        session = self._ekf()
+        return {e.t_ns: e.mean for e in session.run(measurements)}, session
+
+    def _means_at(self, by_t: dict[int, Array], times: Sequence[int]) -> Array:
+        """The means ``by_t`` at the state times (the last one before, or the prior)."""
         last, _ = self.layout.prior()
         X0 = np.empty((len(times), self.layout.size))
         for k, t in enumerate(times):
@@ -185,10 +200,14 @@ class Smoother:
                progress: Callable[[int, int], None] | None = None) -> RunResult:
         """Batch smoothing of a whole recording: means and marginal covariances at every strings message."""
         t0 = time.perf_counter()
+        by_t, ekf = self._ekf_pass(measurements)
+        periods = ekf.tracker.faults.intervals()
+        if periods:  # the sensors the EKF isolated leave their factors out over the same periods
+            measurements = masked(measurements, periods)
         problem = self.batch_problem(measurements)
         times = problem.times
         n = len(times)
-        X0 = self.initial_means(measurements, times)
+        X0 = self._means_at(by_t, times)
         cost0 = problem.linearize(X0)[1]
         t_build = time.perf_counter() - t0
         opt = levenberg_marquardt(problem, X0, self.max_iterations, self.tol, progress)
@@ -220,6 +239,7 @@ class Smoother:
             res.info["conditioning"] = problem.conditioning.describe()
         res.info["marginals"] = marginals_by
         res.counts = {"readings": dof}
+        res.info |= ekf.tracker.faults.info()
         del problem
         self._attach_readings(res, measurements)
         return res
@@ -318,6 +338,9 @@ class Smoother:
             done = ekf.feed(m).final
             if done is not None:
                 ekf_mean[done.t_ns] = done.mean
+            isolated = ekf.tracker.faults.isolated  # the EKF's isolated sensors leave their factors out
+            if isolated:
+                m = Measurement(m.t_ns, m.kind, {k: v for k, v in m.readings.items() if k not in isolated})
             ready: list[SmoothedState] = []
             if m.kind == "joints":
                 joints.append(m)
@@ -347,7 +370,7 @@ class Smoother:
         busy += time.perf_counter() - c0
         yield from rest
         out.elapsed_s = busy
-        out.info = {"states": len(times), "window": f"{window_s:g} s"}
+        out.info = {"states": len(times), "window": f"{window_s:g} s", **ekf.tracker.faults.info()}
         if conditioning is not None:
             out.info["conditioning"] = conditioning.describe()
 

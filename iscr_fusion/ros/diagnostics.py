@@ -17,10 +17,13 @@ these values (``KeyValue``, numbers as text):
   as ``markers_latency_*`` to the publication of its markers (published after the estimate),
   ``held`` (messages in the reorder buffer);
 * ``wrong_type_publishers``: publishers of another type on a sensor topic (their messages never
-  arrive).
+  arrive);
+* ``isolated`` (readings left out because their sensor was isolated) and ``isolated_sensors``: the
+  sensors isolated now, by name with the reason (``seg1/s1 (stuck); ...``;
+  :mod:`~iscr_fusion.estimation.faults`).
 
-The level is ERROR with a wrong-type publisher, WARN when the recent NIS is outside its band or
-messages were late or malformed since the last report, else OK.
+The level is ERROR with a wrong-type publisher, WARN when the recent NIS is outside its band,
+messages were late or malformed since the last report or a sensor is isolated, else OK.
 """
 
 from __future__ import annotations
@@ -41,7 +44,7 @@ RECENT = 200
 OK, WARN, ERROR = 0, 1, 2
 """``DiagnosticStatus`` levels (the message stores them as one byte)."""
 COUNTS = ("messages", "estimates", "updates", "rejected", "skipped", "unknown", "late", "malformed", "errors",
-          "restarts")
+          "restarts", "isolated")
 
 
 def nis_band(total_dof: int) -> tuple[float, float]:
@@ -61,6 +64,8 @@ class Health:
     latency_s: deque[float] = field(default_factory=lambda: deque(maxlen=RECENT))
     marker_latency_s: deque[float] = field(default_factory=lambda: deque(maxlen=RECENT))
     wrong_types: dict[tuple[str, str], str] = field(default_factory=dict)
+    isolated: dict[str, str] = field(default_factory=dict)
+    """Sensors isolated now: name -> reason (the tracker's fault monitor)."""
     _last_report: tuple[float, int, int, int] | None = None  # (time, estimates, late, malformed)
 
     def add_nis(self, nis: float, dof: int) -> None:
@@ -114,6 +119,10 @@ class Health:
                 problems.append(f"{c[what] - last[i]} {what} message(s)")
         kv.append(("wrong_type_publishers", "; ".join(f"{t} on {topic} ({node})"
                                                       for (topic, t), node in self.wrong_types.items())))
+        kv.append(("isolated_sensors", "; ".join(f"{n} ({why})" for n, why in sorted(self.isolated.items()))))
+        if self.isolated:
+            level = max(level, WARN)
+            problems.append("isolated: " + ", ".join(sorted(self.isolated)))
         if self.wrong_types:
             level = ERROR
             problems.append("publisher(s) of a wrong message type on a sensor topic")

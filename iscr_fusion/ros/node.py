@@ -281,6 +281,8 @@ class EstimatorNode:
             c = self.health.counts
             for k in ("updates", "rejected", "skipped", "unknown"):
                 c[k] = self.session.tracker.counts[k]
+            c["isolated"] = self.session.tracker.counts.get("isolated", 0)
+            self.health.isolated = self.session.tracker.faults.isolated  # by name (estimation.faults)
             self.pub_diagnostics.publish(self.health.array(self.node.get_clock().now().nanoseconds, self.clock(),
                                                            self.robot.name, len(self.buffer)))
         except Exception as exc:

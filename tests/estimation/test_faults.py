@@ -207,3 +207,52 @@ def test_normalised_innovations_are_standard_normal_and_point_at_an_offset():
     assert np.allclose(nu.var(axis=0), 1.0, atol=0.1)
     y = L @ rng.normal(size=6) + 40.0 * np.eye(6)[2]
     assert int(np.argmax(np.abs(normalised_innovations(y, S)))) == 2
+
+
+@pytest.mark.parametrize("window", [None, 2.0])
+def test_the_smoother_leaves_out_the_isolated_string_over_its_period(iscr, recording, window):
+    """The smoother's EKF pass isolates the stuck string; its factors are left out over that period
+    (batch), or while the EKF beside the fixed-lag smoother isolates it: the smoothed tip is then as
+    good as the smoother's without that string, and the sensor is named in ``info``."""
+    from iscr_fusion.estimation.smoother import Smoother
+    msgs, t0, truth = recording
+    sm = Smoother(iscr)
+
+    def run(ms):
+        return sm.smooth(ms) if window is None else sm.smooth_incremental(ms, window)
+    res = run(faulty(msgs, t0, SENSOR, "stuck"))
+    ref = run(faulty(msgs, t0, SENSOR, "drop"))
+    assert str(res.info["isolated sensors"]).startswith(f"{SENSOR} (stuck, from 1.0")
+    assert "isolated sensors" not in ref.info
+    mean, _, _ = tip_stats(iscr, res, truth)
+    mean_ref, _, _ = tip_stats(iscr, ref, truth)
+    print(f"\nsmoother ({window}): tip error {1e3 * mean:.2f} mm, without the string {1e3 * mean_ref:.2f} mm")
+    assert mean <= 1.5 * mean_ref
+
+
+def test_the_commands_name_the_isolated_string(iscr, tmp_path, capsys):
+    """Through the real command line: ``track``, ``smooth`` and ``static`` of a recording whose
+    string is stuck from 1 s name it in a warning line on stderr (``--quiet`` too) and exit 0;
+    the clean recording gives no such line."""
+    from helpers import ROBOT
+    from iscr_fusion.cli import main
+    from iscr_fusion.io.bags import write_simulation
+    sim = simulate(iscr, duration=4.0, rate=50.0, seed=3, truth_motion="random_walk")
+    write_simulation(sim, tmp_path / "clean")
+    t0 = sim.strings[0][0]
+    held = next(d[SENSOR] for t, d in sim.strings if t - t0 >= 1e9)
+    for t, d in sim.strings:
+        if t - t0 >= 1e9:
+            d[SENSOR] = held
+    write_simulation(sim, tmp_path / "stuck")
+    for cmd in ("track", "smooth", "static"):
+        for rec in ("clean", "stuck"):
+            capsys.readouterr()
+            rc = main([cmd, str(tmp_path / rec), "--robot", ROBOT, "--out", str(tmp_path / f"{cmd}_{rec}"), "--quiet"])
+            err = capsys.readouterr().err
+            assert rc == 0
+            if rec == "clean":
+                assert "isolated" not in err, (cmd, err)
+            else:
+                assert f"warning: sensors isolated as faulty and left out of the estimate: {SENSOR} (stuck, from" \
+                    in err, (cmd, err)
