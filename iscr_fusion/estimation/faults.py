@@ -3,13 +3,9 @@
 :class:`SensorFaultMonitor` keeps, per sensor ``i`` (every name of the
 :class:`~iscr_fusion.estimation.models.SensorSuite`), its last ``N`` (:attr:`FaultConfig.window`)
 readings ``z_k`` and, where an estimator predicts it, its last ``N`` normalised innovations at the
-prior, ``nu_i = (S^-1 y)_i / sqrt((S^-1)_ii)`` of the message's innovations ``y = z - h(x^-)``
-with covariance ``S = H P^- H^T + R`` (before the gate, so a rejected reading still counts).  This
-is the generalised likelihood ratio of a fault on sensor ``i`` alone (an unknown offset along
-``e_i``): ``nu_i^2 = max_b [y^T S^-1 y - (y - b e_i)^T S^-1 (y - b e_i)]``, ``N(0, 1)`` for a healthy
-sensor of a consistent filter, and, unlike ``y_i / sqrt(S_ii)``, it points at the faulty sensor
-rather than at the neighbours whose innovations the fault's pull on the state has raised (a
-segment's strings alone barely outnumber its modes).  Three tests run on a full window; ``alpha``
+prior, ``nu_i = y_i / sqrt(S_ii)`` of the message's innovations ``y = z - h(x^-)`` with covariance
+``S = H P^- H^T + R`` (before the gate, so a rejected reading still counts; ``N(0, 1)`` for a
+healthy sensor of a consistent filter).  Three tests run on a full window; ``alpha``
 (:attr:`FaultConfig.false_alarm`, 1e-6) is each test's false-alarm probability per window on a
 healthy sensor:
 
@@ -360,15 +356,11 @@ class SensorFaultMonitor:
 
 
 def normalised_innovations(y: Array, S: Array) -> Array:
-    """``nu_i = (S^-1 y)_i / sqrt((S^-1)_ii)`` of innovations ``y`` with covariance ``S`` (the module
-    docstring); NaN where ``S`` is not positive definite."""
-    try:
-        Si = np.linalg.inv(S)
-    except np.linalg.LinAlgError:
-        return np.full(len(y), np.nan)
-    d = np.diagonal(Si)
+    """``nu_i = y_i / sqrt(S_ii)`` of innovations ``y`` with covariance ``S`` (the module docstring);
+    NaN where ``S_ii`` is not positive."""
+    d = np.diagonal(S)
     with np.errstate(invalid="ignore", divide="ignore"):
-        out: Array = (Si @ y) / np.sqrt(d)
+        out: Array = np.where(d > 0, y / np.sqrt(np.where(d > 0, d, 1.0)), np.nan)
     return out
 
 

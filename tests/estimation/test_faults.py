@@ -134,15 +134,22 @@ def test_a_stuck_string_is_re_admitted_when_it_moves_again(iscr, recording):
     assert SENSOR not in tr.faults.isolated
 
 
-def test_a_tendon_offset_is_isolated_by_its_innovations(iscr, recording):
-    """A tendon reading 6 sigma off from 1 s (a jump): the innovation test isolates that tendon."""
+@pytest.mark.parametrize("kind", ["jump", "drift"])
+def test_a_tendon_offset_is_isolated_by_its_innovations(iscr, recording, kind):
+    """A tendon reading 6 sigma off from 1 s (a jump), or drifting away at 4 sigma per second: the
+    innovation test isolates that tendon (the jump within 1 s, the drift within 2 s)."""
     msgs, t0, truth = recording
     name = "seg2/t3"
     tr = Tracker(iscr)
-    for m in faulty(msgs, t0, name, "jump", value=6 * 0.0005):
+    if kind == "jump":
+        bad = faulty(msgs, t0, name, "jump", value=6 * 0.0005)
+    else:
+        bad = [Measurement(m.t_ns, m.kind, {**m.readings, name: m.readings[name] + 4 * 0.0005 * max(
+            0.0, (m.t_ns - t0) * 1e-9 - FAULT_S)}) if name in m.readings else m for m in msgs]
+    for m in bad:
         tr.fuse(m)
     assert [(p.name, p.reason) for p in tr.faults.intervals()] == [(name, INNOVATIONS)]
-    assert (tr.faults.intervals()[0].start_ns - t0) * 1e-9 - FAULT_S <= 1.0
+    assert (tr.faults.intervals()[0].start_ns - t0) * 1e-9 - FAULT_S <= (1.0 if kind == "jump" else 2.0)
 
 
 def test_the_re_initialisation_uses_only_healthy_sensors(iscr, recording):
