@@ -54,7 +54,13 @@ Readings, not seconds, make the window: at 50 Hz the default 20 readings are 0.4
 bound sensor is isolated about 0.4 s after its fault begins.  Limits: a sensor quantised more
 coarsely than its ``sigma`` and at rest reads a constant, which the stuck test takes for a fault
 (describe its ``sigma`` as at least its resolution); a slow drift is found once its innovations
-exceed the group's by the bound above, not before.
+exceed the group's by the bound above, not before.  A segment's 4 strings barely outnumber its
+coefficients: a jump or drift of *one string* is largely explained by a wrong shape, and its
+innovations spread over its neighbours (on the default robot, a 30 sigma jump of ``seg1/s1``
+isolated ``seg1/s2`` for 2 s instead, and a drift of 20 sigma/s was isolated after 5.4 s); a
+tendon's jump or drift, which the strings contradict, is isolated within about 0.1 s and 1.6 s
+(``tests/estimation/test_faults.py``).  The stuck and bound tests need no estimate and name the
+sensor whatever the redundancy.
 """
 
 from __future__ import annotations
