@@ -158,6 +158,8 @@ class SensorFaultMonitor:
         self._z_n = np.zeros(m, dtype=np.int64)  # readings seen
         self._pairs = np.zeros((M, m))  # d^2 / (2 sigma^2) of the last M pairs (readings 2j, 2j + 1)
         self._D = np.zeros(m)  # their sum
+        self._D2 = np.zeros(m)  # the sum of the last 2
+        self._last_pair = np.zeros(m)
         self._nu = np.zeros((N, m))  # the last N clipped nu^2
         self._nu_n = np.zeros(m, dtype=np.int64)
         self._T = np.zeros(m)  # their sum
@@ -204,49 +206,64 @@ class SensorFaultMonitor:
 
     # ------------------------------------------------------------------ feeding
     def observe(self, t_ns: int, readings: Mapping[str, float], names: Sequence[str] = (),
-                nu: Array | None = None) -> frozenset[str]:
+                nu: Array | None = None, values: Array | None = None) -> frozenset[str]:
         """One message: its raw ``readings`` (every known name; non-finite values ignored) and, for
-        the evaluated ``names``, their normalised innovations ``nu`` (:func:`normalised_innovations`).
-        Updates the windows, runs the tests of the sensors it touched and returns the names of this
-        message that are isolated (to be left out of the update)."""
+        the evaluated ``names``, their normalised innovations ``nu`` (:func:`normalised_innovations`);
+        ``values``: the readings of ``names`` when those are all of the message's (finite, known:
+        then the raw readings are not read again).  Updates the windows, runs the tests of the
+        sensors it touched and returns the names of this message that are isolated (to be left out
+        of the update)."""
         if not self.config.enabled or not readings:
             return frozenset()
         if self._t_first is None:
             self._t_first = int(t_ns)
-        pos, idx = self._plan(tuple(readings))
-        if not len(idx):
-            return frozenset()
-        try:
-            vals = np.fromiter(readings.values(), dtype=float, count=len(readings))[pos]
-        except (TypeError, ValueError):
-            vals = np.array([_as_float(v) for v in readings.values()])[pos]
-        ok = np.isfinite(vals)
-        if not ok.all():
-            idx, vals = idx[ok], vals[ok]
+        if values is not None and names:
+            _, idx = self._plan(tuple(names))
+            vals = np.asarray(values, dtype=float)
+            iv = idx
+        else:
+            pos, idx = self._plan(tuple(readings))
             if not len(idx):
                 return frozenset()
+            try:
+                vals = np.fromiter(readings.values(), dtype=float, count=len(readings))[pos]
+            except (TypeError, ValueError):
+                vals = np.array([_as_float(v) for v in readings.values()])[pos]
+            ok = np.isfinite(vals)
+            if not ok.all():
+                idx, vals = idx[ok], vals[ok]
+                if not len(idx):
+                    return frozenset()
+            iv = self._plan(tuple(names))[1] if names else idx
         M, N = self._M, self._N
         n = self._z_n[idx]
+        absv = np.abs(vals)
         closing = (n % 2) == 1  # the reading that completes a pair
         if closing.any():
             ic = idx[closing]
-            with np.errstate(over="ignore", invalid="ignore"):  # hostile readings (1e300): D = inf, not stuck
+            if absv.max() < 1e150:
                 d2 = (vals[closing] - self._z_last[ic]) ** 2 / (2.0 * self._sigma[ic] ** 2)
+            else:
+                with np.errstate(over="ignore", invalid="ignore"):  # hostile readings (1e300): D = inf
+                    d2 = (vals[closing] - self._z_last[ic]) ** 2 / (2.0 * self._sigma[ic] ** 2)
+                d2 = np.where(np.isfinite(d2), d2, np.inf)
             slot = (n[closing] // 2) % M
-            with np.errstate(invalid="ignore"):
-                self._D[ic] += d2 - self._pairs[slot, ic]
+            old = self._pairs[slot, ic]
+            fine = np.isfinite(old) & np.isfinite(d2)
+            self._D[ic] = np.where(fine, self._D[ic] + d2 - np.where(fine, old, 0.0), np.inf)
             self._pairs[slot, ic] = d2
+            self._D2[ic] = d2 + self._last_pair[ic]
+            self._last_pair[ic] = d2
             wrap = slot == M - 1  # re-sum exactly once per window (no drift of the running sum)
             if wrap.any():
                 self._D[ic[wrap]] = self._pairs[:, ic[wrap]].sum(axis=0)
         self._z_last[idx] = vals
         self._z_n[idx] = n + 1
-        at = np.abs(vals) >= self._bound[idx]
+        at = absv >= self._bound[idx]
         self._at_bound[idx] = np.where(at, self._at_bound[idx] + 1, 0)
         if at.any():
             self._bound_seen[idx[at]] = self._z_n[idx[at]]
         if names and nu is not None and len(nu):
-            _, iv = self._plan(tuple(names))
             nu2 = np.minimum(np.asarray(nu, dtype=float) ** 2, self._clip)
             good = np.isfinite(nu2)
             if not good.all():
@@ -282,19 +299,19 @@ class SensorFaultMonitor:
         isolate or re-admit them."""
         M, N = self._M, self._N
         pairs = self._z_n[idx] // 2
+        T = self._T[idx]
+        at_bound = self._at_bound[idx] >= self.config.bound_readings
         D = np.where(pairs >= M, self._D[idx], np.nan)
-        last2 = self._pairs[(pairs - 1) % M, idx] + self._pairs[(pairs - 2) % M, idx]
-        D_short = np.where(pairs >= 2, last2, np.nan)
-        stuck = closing & ((D < self._stuck_lo) | (D_short < self._stuck_short))  # NaN: not tested
+        stuck = closing & ((D < self._stuck_lo) | ((self._D2[idx] < self._stuck_short) & (pairs >= 2)))
+        if not (stuck.any() or at_bound.any() or (T > self._innov_hi).any() or self._isolated[idx].any()):
+            return  # the usual case: every test passes and nothing is isolated
         if stuck.any():  # "while others move": fewer than half of the sensors of its message kind stuck
             kind = self._joints_kind[idx]
             for joints in (False, True):
                 sel = kind == joints
                 if sel.any() and 2 * int(np.count_nonzero(stuck[sel])) >= int(np.count_nonzero(sel)):
                     stuck[sel] = False
-        at_bound = self._at_bound[idx] >= self.config.bound_readings
         full = self._nu_n[idx] >= N
-        T = self._T[idx]
         inconsistent = full & (T > self._innov_hi) & self._path[idx]  # lambda >= 1: a first screen
         ratio = np.zeros(len(idx))
         if inconsistent.any():
@@ -365,9 +382,11 @@ def normalised_innovations(y: Array, S: Array) -> Array:
     """``nu_i = y_i / sqrt(S_ii)`` of innovations ``y`` with covariance ``S`` (the module docstring);
     NaN where ``S_ii`` is not positive."""
     d = np.diagonal(S)
+    if (d > 0).all():  # the usual case (NaN fails)
+        out: Array = y / np.sqrt(d)
+        return out
     with np.errstate(invalid="ignore", divide="ignore"):
-        out: Array = np.where(d > 0, y / np.sqrt(np.where(d > 0, d, 1.0)), np.nan)
-    return out
+        return np.where(d > 0, y / np.sqrt(np.where(d > 0, d, 1.0)), np.nan)
 
 
 def _as_float(v: object) -> float:

@@ -375,7 +375,8 @@ class Tracker:
         _, S = innovation_covariance(ekf.P, H, r)
         y = z - h
         isolated = self.faults.observe(t_ns, readings, stack.names, normalised_innovations(y, S)
-                                       if self.faults.config.enabled else None)
+                                       if self.faults.config.enabled else None,
+                                       z if not skipped and not unknown else None)
         if isolated:  # leave the isolated sensors out by name (estimation.faults), then as before
             groups = [(m, [nm for nm in g_names if nm not in isolated],
                        zg[[nm not in isolated for nm in g_names]]) for m, g_names, zg in groups]
