@@ -1,6 +1,6 @@
 """Every benchmark, one table: ``make bench`` (``python benchmarks/run_all.py [options]``).
 
-Runs ``bench_kinematics``, ``bench_tracker``, ``bench_smoother`` and ``bench_commands``, each
+Runs ``bench_kinematics``, ``bench_tracker``, ``bench_static``, ``bench_smoother`` and ``bench_commands``, each
 in its own process, and prints one table headed by the machine it ran on (CPU model, cores,
 Python and numpy versions, load).  Options:
 
@@ -101,7 +101,8 @@ def main(argv: list[str]) -> int:
     quick = "--quick" in argv
     ref = argv[argv.index("--baseline") + 1] if "--baseline" in argv else None
     sizes = ["2000", "10000"] if quick else ["2000", "10000", "50000"]
-    plan = [("bench_kinematics.py", []), ("bench_tracker.py", []), ("bench_smoother.py", sizes),
+    plan = [("bench_kinematics.py", []), ("bench_tracker.py", []), ("bench_static.py", ["1000"]),
+            ("bench_smoother.py", sizes),
             ("bench_commands.py", ["--quick"] if quick else [])]
     header = machine()
     print(header, flush=True)
