@@ -79,6 +79,48 @@ def test_fuzzed_streams_give_finite_estimates_or_one_error():
 
 
 
+@st.composite
+def faulty_streams(draw):
+    """The clean stream with faulty sensors (issue 23): stuck at a reading, at or beyond the bound,
+    jumping, drifting, from a drawn message on; the isolation periods must name known sensors."""
+    from iscr_fusion.estimation.models import SensorSuite, StateLayout
+    bound = SensorSuite(StateLayout(ROBOT)).bound
+    msgs = [Measurement(t, "strings", {n: z[n] for n in ROBOT.string_names}) for t, z in zip(TS, ZS)] + \
+        [Measurement(t, "joints", {n: z[n] for n in NAMES if n not in ROBOT.string_names}) for t, z in zip(TS, ZS)]
+    msgs = sorted_by_time(msgs)
+    for _ in range(draw(st.integers(1, 4))):
+        name = draw(st.sampled_from(NAMES))
+        start = draw(st.integers(0, len(msgs) - 1))
+        kind = draw(st.sampled_from(["stuck", "bound", "beyond", "jump", "drift"]))
+        size = draw(st.floats(-1.0, 1.0))
+        held = None
+        for k in range(start, len(msgs)):
+            r = msgs[k].readings
+            if name not in r:
+                continue
+            held = r[name] if held is None else held
+            r[name] = {"stuck": held, "bound": bound[name] * (1 if size >= 0 else -1),
+                       "beyond": bound[name] * 1.5, "jump": r[name] + 0.01 * size,
+                       "drift": r[name] + 0.001 * size * (k - start)}[kind]
+    return msgs
+
+
+def exercise_faults(msgs: list[Measurement]) -> None:
+    from iscr_fusion.estimation.online import OnlineSession
+    s = OnlineSession(ROBOT)
+    for _ in s.run(msgs):
+        pass
+    finite(s.result)
+    assert {p.name for p in s.tracker.faults.intervals()} <= set(NAMES)
+    finite(run_static(ROBOT, msgs))
+    with gtsam_errors():
+        finite(Smoother(ROBOT).smooth(msgs))
+
+
+def test_fuzzed_sensor_faults_give_finite_estimates():
+    fuzz_each(FAST, "faulty sensors (EKF, static, smoother)", faulty_streams(), exercise_faults)
+
+
 def test_a_smoother_without_strings_messages_gives_one_error():
     """Found by the fuzzer: joints readings and no strings message (no state to attach them to)."""
     joints = [n for n in NAMES if n not in ROBOT.string_names]
