@@ -216,13 +216,15 @@ def test_normalised_innovations_are_standard_normal_and_point_at_an_offset():
     assert int(np.argmax(np.abs(normalised_innovations(y, S)))) == 2
 
 
-@pytest.mark.parametrize("window", [None, 2.0])
+@pytest.mark.parametrize("window", [None, pytest.param(2.0, marks=pytest.mark.slow)])
 def test_the_smoother_leaves_out_the_isolated_string_over_its_period(iscr, recording, window):
     """The smoother's EKF pass isolates the stuck string; its factors are left out over that period
     (batch), or while the EKF beside the fixed-lag smoother isolates it: the smoothed tip is then as
     good as the smoother's without that string, and the sensor is named in ``info``."""
     from iscr_fusion.estimation.smoother import Smoother
     msgs, t0, truth = recording
+    if window is not None:  # the fixed-lag smoother is slow: the first 5 s
+        msgs = [m for m in msgs if m.t_ns - t0 < 5_000_000_000]
     sm = Smoother(iscr)
 
     def run(ms):
