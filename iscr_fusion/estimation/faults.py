@@ -50,8 +50,10 @@ re-admission level ``beta`` (:attr:`FaultConfig.readmit_level`, 1%: ``D >= chi2.
 :attr:`FaultConfig.readmit_readings` consecutive readings (default ``N``): the window that saw the
 fault has passed and a whole clean one after it.
 
-Readings, not seconds, make the window: at 50 Hz the default 20 readings are 0.4 s, so a stuck or
-bound sensor is isolated about 0.4 s after its fault begins.  Limits: a sensor quantised more
+Readings, not seconds, make the window: at 50 Hz the default 20 readings are 0.4 s.  A reading
+that repeats exactly is isolated after 4 readings, one at its bound after 3 (60-80 ms at 50 Hz), a
+stuck value with some jitter within a window, an inconsistent sensor once about six readings of a
+window are beyond ``3 sigma``; re-admission takes at least two windows.  Limits: a sensor quantised more
 coarsely than its ``sigma`` and at rest reads a constant, which the stuck test takes for a fault
 (describe its ``sigma`` as at least its resolution); a slow drift is found once its innovations
 exceed the group's by the bound above, not before.  A segment's 4 strings barely outnumber its
