@@ -24,8 +24,8 @@ out of it: ``track``'s replay (:func:`~iscr_fusion.estimation.replay.run_tracker
 * *The record*: :attr:`result`, a :class:`~iscr_fusion.estimation.types.RunResult`.  With
   ``keep=True`` it holds every estimate; with ``keep=False`` nothing but counts and a
   :class:`~iscr_fusion.estimation.types.NisTally` (bounded memory: a stream, a node running for
-  hours).  :meth:`finish` writes the counts, the time spent in the tracker and the health and
-  adaptive-noise summaries into it.
+  hours).  :meth:`finish` writes the counts, the time spent in the tracker and the health,
+  sensor-fault and adaptive-noise summaries into it.
 
 :meth:`feed` is the one place every measurement passes, once: what later runs beside the EKF on the
 same measurements (a fixed-lag smoother stream, per-sensor fault isolation) belongs there, and
@@ -186,10 +186,12 @@ class OnlineSession:
                 res.nis_tally.add(est.nis, est.nis_dof)
         if m.kind == "strings" and not est.refused:
             self._pending = (m, est)
-        if self.smoother is not None and not est.refused:  # what the EKF's gate rejected, the smoother never sees
-            self._inbox.append(m if not est.rejected else
+        if self.smoother is not None and not est.refused:
+            # what the EKF's gate rejected and the sensors it isolated, the smoother never sees
+            left_out = set(est.rejected) | set(self.tracker.faults.isolated)
+            self._inbox.append(m if not left_out & m.readings.keys() else
                                Measurement(m.t_ns, m.kind, {k: v for k, v in m.readings.items()
-                                                            if k not in set(est.rejected)}))
+                                                            if k not in left_out}))
             if self.budget is not None:
                 if self._last_arrival is not None:
                     a = self.budget.alpha
@@ -326,6 +328,7 @@ class OnlineSession:
                 f"({1e3 * sm.busy_s / msgs:.2f} ms against {1e3 * self.busy_s / msgs:.2f} ms per update)")
             res.info["fixed-lag window"] = ("; ".join(self.lag_changes) if self.lag_changes
                                             else f"{sm.window_s:g} s throughout")
+        res.info |= tr.faults.info()  # the isolated sensors, by name
         return res
 
 

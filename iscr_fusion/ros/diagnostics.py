@@ -23,6 +23,9 @@ these values (``KeyValue``, numbers as text):
   arrive);
 * ``same_name_nodes``: other nodes in the graph with this node's name and namespace (both
   publish the same topics);
+* ``isolated`` (readings left out because their sensor was isolated) and ``isolated_sensors``: the
+  sensors isolated now, by name with the reason (``seg1/s1 (stuck); ...``;
+  :mod:`~iscr_fusion.estimation.faults`);
 * with a fixed-lag smoother (``lag``): ``smoothed`` (its estimates), ``lag_window_s`` (its window
   now), ``lag_shortened`` (how often it was halved as it could not keep up, and the last reason),
   ``smoothed_latency_median_ms`` / ``_p99_ms`` / ``_max_ms`` (from the arrival of the newest
@@ -31,8 +34,8 @@ these values (``KeyValue``, numbers as text):
   ``_max_s`` (the newest fused stamp minus the published smoothed stamp).
 
 The level is ERROR with a wrong-type publisher, WARN when another node has this node's name,
-the recent NIS is outside its band, messages were late or malformed since the last report or the
-smoother's window was shortened since the last report, else OK.
+the recent NIS is outside its band, messages were late or malformed since the last report, a
+sensor is isolated or the smoother's window was shortened since the last report, else OK.
 """
 
 from __future__ import annotations
@@ -54,7 +57,7 @@ RECENT = 200
 OK, WARN, ERROR = 0, 1, 2
 """``DiagnosticStatus`` levels (the message stores them as one byte)."""
 COUNTS = ("messages", "estimates", "updates", "rejected", "skipped", "unknown", "late", "malformed", "errors",
-          "restarts", "implausible_stamp", "clock_jumps")
+          "restarts", "implausible_stamp", "clock_jumps", "isolated")
 
 
 def nis_band(total_dof: int) -> tuple[float, float]:
@@ -81,6 +84,8 @@ class Health:
     """The fixed-lag smoother's window now (None without one)."""
     lag_changes: list[str] = field(default_factory=list)
     _reported_changes: int = 0
+    isolated: dict[str, str] = field(default_factory=dict)
+    """Sensors isolated now: name -> reason (the tracker's fault monitor)."""
     _last_report: tuple[float, int, int, int] | None = None  # (time, estimates, late, malformed)
 
     def add_nis(self, nis: float, dof: int) -> None:
@@ -155,6 +160,10 @@ class Health:
         if self.same_name:
             level = max(level, WARN)
             problems.append(f"{self.same_name} other node(s) of this name")
+        kv.append(("isolated_sensors", "; ".join(f"{n} ({why})" for n, why in sorted(self.isolated.items()))))
+        if self.isolated:
+            level = max(level, WARN)
+            problems.append("isolated: " + ", ".join(sorted(self.isolated)))
         if self.wrong_types:
             level = ERROR
             problems.append("publisher(s) of a wrong message type on a sensor topic")
