@@ -50,19 +50,18 @@ re-admission level ``beta`` (:attr:`FaultConfig.readmit_level`, 1%: ``D >= chi2.
 :attr:`FaultConfig.readmit_readings` consecutive readings (default ``N``): the window that saw the
 fault has passed and a whole clean one after it.
 
-Readings, not seconds, make the window: at 50 Hz the default 20 readings are 0.4 s.  A reading
-that repeats exactly is isolated after 4 readings, one at its bound after 3 (60-80 ms at 50 Hz), a
-stuck value with some jitter within a window, an inconsistent sensor once about six readings of a
-window are beyond ``3 sigma``; re-admission takes at least two windows.  Limits: a sensor quantised more
+Readings, not seconds, make the window (its time span is ``N`` readings at the sensor's rate).  A
+reading that repeats exactly is isolated after 4 readings, one at its bound after 3, a stuck value
+with some jitter within a window, an inconsistent sensor once about six readings of a window are
+beyond ``3 sigma``; re-admission takes at least two windows.  Limits: a sensor quantised more
 coarsely than its ``sigma`` and at rest reads a constant, which the stuck test takes for a fault
 (describe its ``sigma`` as at least its resolution); a slow drift is found once its innovations
 exceed the group's by the bound above, not before.  A segment's 4 strings barely outnumber its
 coefficients: a jump or drift of *one string* is largely explained by a wrong shape, and its
-innovations spread over its neighbours (on the default robot, a 30 sigma jump of ``seg1/s1``
-isolated ``seg1/s2`` for 2 s instead, and a drift of 20 sigma/s was isolated after 5.4 s); a
-tendon's jump or drift, which the strings contradict, is isolated within about 0.1 s and 1.6 s
-(``tests/estimation/test_faults.py``).  The stuck and bound tests need no estimate and name the
-sensor whatever the redundancy.
+innovations spread over its neighbours (a large jump of one string can isolate its neighbour
+instead, and a drift is found late); a tendon's jump or drift, which the strings contradict, is
+isolated quickly (the delays measured: ``tests/estimation/test_faults.py``, run with ``-s``).
+The stuck and bound tests need no estimate and name the sensor whatever the redundancy.
 """
 
 from __future__ import annotations
@@ -393,7 +392,7 @@ def normalised_innovations(y: Array, S: Array) -> Array:
 
 def _as_float(v: object) -> float:
     try:
-        return float(v)  # type: ignore[arg-type]
+        return float(v)  # type: ignore[arg-type]  # any object: what float() refuses is caught below
     except (TypeError, ValueError):
         return math.nan
 

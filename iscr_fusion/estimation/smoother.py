@@ -307,7 +307,7 @@ class Smoother:
             yield dataclasses.replace(s, smoothed=False)
         out.n_estimates = fls.n_estimates
         out.elapsed_s = fls.busy_s
-        out.info = {"states": fls.n_states, "window": f"{window_s:g} s"}
+        out.info = {"states": fls.n_states, "window": f"{window_s:g} s"} | session.tracker.faults.info()
         if conditioning is not None:
             out.info["conditioning"] = conditioning.describe()
 

@@ -237,7 +237,7 @@ def solve_shapes(robot: Robot, samples: Sequence[Mapping[str, float]], prior: bo
     for p, rows in enumerate(passes):
         if p:  # warm start from the solution of the first pass just before each sample
             src = (rows // STRIDE) * STRIDE
-            X0[rows] = np.stack([out[j].state for j in src.tolist()])  # type: ignore[union-attr]
+            X0[rows] = np.stack([out[j].state for j in src.tolist()])  # type: ignore[union-attr]  # solved: not None
         for c0 in range(0, len(rows), BATCH):
             sel = rows[c0:c0 + BATCH]
             sols = _gauss_newton(_Batch(suite, Zs[sel], Wt[sel]), X0[sel], mu0, Lam, layout, max_iterations, tol)

@@ -37,11 +37,11 @@ SPHERE, LINE_STRIP = 2, 4
 
 def register_marker_types(store: Any, ros1: bool) -> None:
     """Add the MarkerArray types to a writer's type store: the definitions of rosbags' ROS 1 Noetic
-    store (``ros1``) or ROS 2 Jazzy store, so that the md5sums and schemas are the standard ones."""
-    from rosbags.typesys import Stores, get_typestore
-    src = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_JAZZY)
-    store.register({name: src.fielddefs[name] for name in MARKER_TYPES if name in src.fielddefs
-                    and name not in store.fielddefs})
+    store (``ros1``) or ROS 2 Jazzy store, so that the md5sums and schemas are the standard ones
+    (kept as data in :mod:`iscr_fusion.io.marker_types`: no type store is imported)."""
+    from .marker_types import fielddefs
+    defs = fielddefs(ros1)
+    store.register({name: defs[name] for name in MARKER_TYPES if name in defs and name not in store.fielddefs})
 
 
 class BagMarkers:

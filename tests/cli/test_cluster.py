@@ -192,6 +192,10 @@ def test_ctrl_c_cancels_the_run_and_leaves_nothing(recs, tmp_path):
     assert p.wait(timeout=120) == 130, err
     assert "Traceback" not in err and err.rstrip().endswith("interrupted; nothing written"), err
     assert not (tmp_path / "o").exists()
-    time.sleep(2)
-    left = subprocess.run(["pgrep", "-g", str(p.pid)], capture_output=True, text=True).stdout.split()
+    deadline = time.monotonic() + 30  # the workers are stopped by the command; give them time to exit
+    while True:
+        left = subprocess.run(["pgrep", "-g", str(p.pid)], capture_output=True, text=True).stdout.split()
+        if not left or time.monotonic() > deadline:
+            break
+        time.sleep(0.5)
     assert left == [], left  # no worker outlives the run

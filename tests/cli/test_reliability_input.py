@@ -194,15 +194,19 @@ CASES = cases()
 def _damage(case: Case, work: Path) -> None:
     """Damage the ``_readings`` kernel's files of the copied cache (the one every run calls)."""
     files = sorted((work / NUMBA_DIR).rglob("_compiled._readings-*"))
-    nbi = next(p for p in files if p.suffix == ".nbi")
-    nbc = next(p for p in files if p.suffix == ".nbc")
-    if case.cache == "truncate":
-        nbc.write_bytes(nbc.read_bytes()[:200])
-    elif case.cache == "random_index":
-        nbi.write_bytes(np.random.default_rng(3).bytes(512))
-    else:
-        nbi.write_bytes(b"")
-        nbc.write_bytes(b"")
+    nbis = [p for p in files if p.suffix == ".nbi"]
+    nbcs = [p for p in files if p.suffix == ".nbc"]
+    assert nbis and nbcs, files
+    for nbc in nbcs:  # every compiled signature (and every copy of the source the cache holds): any may be loaded
+        if case.cache == "truncate":
+            nbc.write_bytes(nbc.read_bytes()[:200])
+        elif case.cache != "random_index":
+            nbc.write_bytes(b"")
+    for nbi in nbis:
+        if case.cache == "random_index":
+            nbi.write_bytes(np.random.default_rng(3).bytes(512))
+        elif case.cache != "truncate":
+            nbi.write_bytes(b"")
 
 
 def _run(case: Case, ws, base: Path) -> dict:

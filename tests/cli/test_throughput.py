@@ -13,7 +13,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from helpers import ROBOT
 from iscr_fusion.cli import main
-from iscr_fusion.conventions import TRUTH_BACKBONE, TRUTH_STATE, TRUTH_TIP
+from iscr_fusion.conventions import EST_BACKBONE, EST_STATE, EST_TIP, TRUTH_BACKBONE, TRUTH_STATE, TRUTH_TIP
 from iscr_fusion.io import reader, wire
 from iscr_fusion.io.reader import BagQuery, read_estimates, read_for_robot
 from iscr_fusion.io.stream import MeasurementStream, stream_for_robot
@@ -175,7 +175,7 @@ def test_jobs_2_gives_the_outputs_of_one_at_a_time(recs, tmp_path, capsys):
             assert len(lines) == 3 and all(" ok " in ln for ln in lines), out
         for name in ("r0", "r1", "r2"):
             one, two = raw(tmp_path / f"{cmd}1" / name), raw(tmp_path / f"{cmd}2" / name)
-            assert one == two and len([r for r in one if r[0].startswith("/iscr/")]) == 3 * 31
+            assert one == two and len([r for r in one if r[0] in (EST_TIP, EST_BACKBONE, EST_STATE)]) == 3 * 31
         assert not (tmp_path / f"{cmd}1" / "bad").exists()
         single = tmp_path / f"{cmd}_single"
         assert main([cmd, str(recs / "r1"), "--robot", ROBOT, "--out", str(single), "--quiet", *extra]) == 0
