@@ -175,6 +175,15 @@ def test_design_on_the_cluster_equals_in_process(cluster, tmp_path):
     assert (tmp_path / "one_tip_std.png").exists() and (tmp_path / "cl_tip_std.png").exists()
 
 
+def _running(pid: str) -> bool:
+    """Whether the process is alive (an exited one waiting to be reaped -- pytest is the subreaper of
+    the processes the tests start, tests/children.py -- is not)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return False
+
+
 def test_ctrl_c_cancels_the_run_and_leaves_nothing(recs, tmp_path):
     """Ctrl-C (SIGINT to the whole process group, as a terminal sends it) once the first task is
     done: the run's tasks are cancelled, the workers stop, one line, nothing written."""
@@ -194,7 +203,8 @@ def test_ctrl_c_cancels_the_run_and_leaves_nothing(recs, tmp_path):
     assert not (tmp_path / "o").exists()
     deadline = time.monotonic() + 30  # the workers are stopped by the command; give them time to exit
     while True:
-        left = subprocess.run(["pgrep", "-g", str(p.pid)], capture_output=True, text=True).stdout.split()
+        left = [q for q in subprocess.run(["pgrep", "-g", str(p.pid)], capture_output=True, text=True).stdout.split()
+                if _running(q)]
         if not left or time.monotonic() > deadline:
             break
         time.sleep(0.5)
