@@ -238,14 +238,7 @@ def write_estimates(path: str | Path, estimates: Iterable[Estimate], base_frame:
             if not chunk:
                 continue
             m = len(chunk)
-            t = np.array([int(e.t_ns) for e in chunk], dtype=np.int64)
-            counts = [len(e.backbone) for e in chunk]
-            frames = np.concatenate([np.stack([e.tip for e in chunk])] + [e.backbone for e in chunk if len(e.backbone)])
-            rows = wire.matrices_to_poses(frames)
-            bbs = np.split(rows[m:], np.cumsum(counts)[:-1])
-            tips = enc.tips(t, chunk, rows[:m], w.take_seqs(m, EST_TIP))
-            backbones = enc.backbones(t, bbs, w.take_seqs(m, EST_BACKBONE))
-            states = enc.states(chunk)
+            t, tips, backbones, states = _encoded(w, enc, chunk, EST_TIP, EST_BACKBONE)
             tfs: list[bytes] = []
             if tf is not None:
                 tf.describe(w, int(t[0]))
@@ -299,17 +292,24 @@ def _ekf_of(w: BagWriter, enc: EstimateEncoder, both: list[Estimate], smoothed: 
     return [e for e in both if not e.smoothed]
 
 
-def _write_smoothed(w: BagWriter, enc: EstimateEncoder, chunk: list[Estimate]) -> None:
-    """The smoothed stream's tip, backbone and state messages of a chunk (no ``/tf``)."""
+def _encoded(w: BagWriter, enc: EstimateEncoder, chunk: list[Estimate], tip_topic: str,
+             backbone_topic: str) -> tuple[IntArray, list[bytes], list[bytes], list[bytes]]:
+    """A chunk's stamps and its tip, backbone and state messages, encoded in bulk (the poses of all
+    its frames converted in one call; the headers' ``seq`` counted on the topics named)."""
     m = len(chunk)
     t = np.array([int(e.t_ns) for e in chunk], dtype=np.int64)
     counts = [len(e.backbone) for e in chunk]
     frames = np.concatenate([np.stack([e.tip for e in chunk])] + [e.backbone for e in chunk if len(e.backbone)])
     rows = wire.matrices_to_poses(frames)
     bbs = np.split(rows[m:], np.cumsum(counts)[:-1])
-    tips = enc.tips(t, chunk, rows[:m], w.take_seqs(m, EST_SMOOTHED_TIP))
-    backbones = enc.backbones(t, bbs, w.take_seqs(m, EST_SMOOTHED_BACKBONE))
-    states = enc.states(chunk)
+    tips = enc.tips(t, chunk, rows[:m], w.take_seqs(m, tip_topic))
+    backbones = enc.backbones(t, bbs, w.take_seqs(m, backbone_topic))
+    return t, tips, backbones, enc.states(chunk)
+
+
+def _write_smoothed(w: BagWriter, enc: EstimateEncoder, chunk: list[Estimate]) -> None:
+    """The smoothed stream's tip, backbone and state messages of a chunk (no ``/tf``)."""
+    t, tips, backbones, states = _encoded(w, enc, chunk, EST_SMOOTHED_TIP, EST_SMOOTHED_BACKBONE)
     for i, ti in enumerate(t.tolist()):
         w.write_raw(EST_SMOOTHED_TIP, wire.POSE_WITH_COVARIANCE, tips[i], ti)
         w.write_raw(EST_SMOOTHED_BACKBONE, wire.POSE_ARRAY, backbones[i], ti)
