@@ -138,10 +138,13 @@ class Pool:
         self._client: Any = None
         self._cluster: Any = None
         self._kept: dict[str, str | None] = {}
+        self._children: set[int | None] = set()
 
     def __enter__(self) -> Pool:
         if self.engine.distributed:
             self._kept = {k: os.environ.get(k) for k in (*WORKER_THREAD_VARIABLES, "MALLOC_TRIM_THRESHOLD_")}
+            import multiprocessing
+            self._children = {c.pid for c in multiprocessing.active_children()}
             try:
                 self._client, self._cluster = _client(self.engine, self.quiet)
             except BaseException:
@@ -157,7 +160,21 @@ class Pool:
                 except Exception:  # shutting down a cluster that lost its workers may raise; the run is over
                     pass
         self._client = self._cluster = None
+        self._stop_workers()
         self._restore()
+
+    def _stop_workers(self) -> None:
+        """The local cluster's worker processes (children of this process) that its ``close`` left
+        running, e.g. when Ctrl-C cut it short: terminated, then killed; none outlives the run."""
+        import multiprocessing
+        left = [c for c in multiprocessing.active_children() if c.pid not in self._children]
+        for c in left:
+            c.terminate()
+        for c in left:
+            c.join(10)
+            if c.is_alive():
+                c.kill()
+                c.join(5)
 
     def _restore(self) -> None:
         """distributed sets its workers' thread variables in this process's environment too: undo it."""

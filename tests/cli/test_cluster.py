@@ -4,6 +4,7 @@ the run changes nothing, and an unreachable scheduler is one line."""
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -187,14 +188,19 @@ def _running(pid: str) -> bool:
 def test_ctrl_c_cancels_the_run_and_leaves_nothing(recs, tmp_path):
     """Ctrl-C (SIGINT to the whole process group, as a terminal sends it) once the first task is
     done: the run's tasks are cancelled, the workers stop, one line, nothing written."""
-    p = subprocess.Popen([sys.executable, "-m", "iscr_fusion", "smooth", *(str(recs / f"r{i}") for i in range(6)),
+    inputs = []
+    for k in range(4):  # 24 tasks: many are still to run when the first is done, however fast the machine
+        for i in range(N_RECORDINGS):
+            inputs.append(tmp_path / "in" / f"c{k}_{i}")
+            shutil.copytree(recs / f"r{i}", inputs[-1])
+    p = subprocess.Popen([sys.executable, "-m", "iscr_fusion", "smooth", *map(str, inputs),
                           "--robot", ROBOT, "--out-dir", str(tmp_path / "o"), "--jobs", "2"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     assert p.stderr is not None
     seen = []
     for line in p.stderr:
         seen.append(line)
-        if line.startswith("[1/6]"):
+        if line.startswith(f"[1/{len(inputs)}]"):
             os.killpg(p.pid, signal.SIGINT)
             break
     err = "".join(seen) + p.stderr.read()
